@@ -1,0 +1,74 @@
+"""Caustic maps as OpenEXR files with provenance (CONTRACT.md).
+
+In memory a map is an array ``[i, j]`` with ``i`` the y index (row 0 at y = 0);
+on disk it is stored as seen from above: file row ``r`` holds ``i = n-1-r``.
+Header attributes are strings (JSON for structured values) so any EXR reader
+shows them.  Writes are atomic: a temporary file in the same folder, renamed.
+"""
+from __future__ import annotations
+
+import json
+import os
+import tempfile
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import OpenEXR
+
+from .errors import InputError
+
+
+class ExrError(InputError):
+    """An unreadable or malformed EXR file (bad input: exit 2)."""
+
+
+@dataclass
+class CausticMap:
+    channels: dict[str, np.ndarray]          # name -> float array [i, j], i = y index
+    attributes: dict[str, str] = field(default_factory=dict)
+
+    @property
+    def Y(self) -> np.ndarray:
+        return self.channels["Y"]
+
+
+def write_exr(path: str | Path, channels: dict[str, np.ndarray], attributes: dict | None = None) -> None:
+    path = Path(path)
+    header = {"compression": OpenEXR.ZIP_COMPRESSION, "type": OpenEXR.scanlineimage}
+    for k, v in (attributes or {}).items():
+        header[k] = v if isinstance(v, str) else json.dumps(v, sort_keys=True)
+    data = {k: np.ascontiguousarray(np.asarray(v, dtype=np.float32)[::-1, :]) for k, v in channels.items()}
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=".tmp-", suffix=".exr", dir=path.parent)
+    os.close(fd)
+    try:
+        with OpenEXR.File(header, data) as f:
+            f.write(tmp)
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+
+
+_STD_KEYS = {"channels", "compression", "dataWindow", "displayWindow", "lineOrder",
+             "pixelAspectRatio", "screenWindowCenter", "screenWindowWidth", "type"}
+
+
+def read_exr(path: str | Path) -> CausticMap:
+    path = Path(path)
+    if not path.is_file():
+        raise ExrError(f"cannot read '{path}': no such file")
+    try:
+        with OpenEXR.File(str(path)) as f:
+            header = f.header()
+            chans = {name: np.array(c.pixels, dtype=np.float64)[::-1, :] for name, c in f.channels().items()}
+    except Exception as e:
+        raise ExrError(f"cannot read '{path}': not a valid OpenEXR file ({str(e).splitlines()[0] if str(e) else type(e).__name__})")
+    if "Y" not in chans:
+        raise ExrError(f"'{path}' has no channel 'Y' (has {sorted(chans)})")
+    for name, a in chans.items():
+        if a.ndim != 2:
+            raise ExrError(f"'{path}': channel '{name}' is not a single-component image")
+    attrs = {k: (v if isinstance(v, str) else str(v)) for k, v in header.items() if k not in _STD_KEYS}
+    return CausticMap(chans, attrs)

@@ -1,0 +1,87 @@
+"""Render a scene with a real-time method and time its passes."""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from .beams import largest_displacement
+from .errors import InputError
+from .gl import PassTimer, get_context, renderer_info
+from .methods import REGISTRY, DEFAULT_MEMORY_BUDGET, MethodParams
+from .scene import Scene
+
+
+@dataclass
+class RenderResult:
+    map: np.ndarray                 # caustic map [i, j], units of E_perp
+    method: str
+    params: dict
+    timings: dict                   # pass -> {median_ms, min_ms, max_ms, iqr_ms, repeats}
+    clock: str
+    renderer: dict
+    facing_away: int                # texels whose weight was clamped to 0
+    largest_displacement: float     # pixels, METHOD.md's definition
+    beam_sum: float                 # sum of the pre-pass beam weights
+
+    @property
+    def frame_ms(self) -> float:
+        return float(sum(t["median_ms"] for t in self.timings.values()))
+
+    def attributes(self) -> dict:
+        """EXR header attributes describing how this map was made."""
+        return {"method": self.method, "method_parameters": self.params, "timings_ms": self.timings,
+                "clock": self.clock, "renderer": self.renderer, "facing_away_texels": str(self.facing_away),
+                "largest_displacement_px": f"{self.largest_displacement:.6g}"}
+
+
+class MethodPool:
+    """Keeps one allocated method per (name, size, parameters), so sweeps reuse GPU resources."""
+
+    def __init__(self, ctx=None):
+        self.ctx = ctx
+        self._pool: dict = {}
+
+    def get(self, name: str, resolution: int, params: MethodParams):
+        if name not in REGISTRY:
+            raise InputError(f"method: unknown '{name}' (known: {', '.join(REGISTRY)})")
+        params.validate()
+        ctx = self.ctx or get_context()
+        self.ctx = ctx
+        key = (name, resolution, params.radius, params.weight)
+        m = self._pool.get(key)
+        if m is None:
+            if len(self._pool) >= 4:  # bound GPU memory held by a long sweep
+                old = self._pool.pop(next(iter(self._pool)))
+                old.release()
+            m = self._pool[key] = REGISTRY[name](ctx, resolution, params)
+        return m
+
+
+_DEFAULT_POOL = MethodPool()
+
+
+def render(scene: Scene, method: str = "two-pass", radius: int = 7, weight: str = "physical",
+           repeats: int = 5, memory_budget: int = DEFAULT_MEMORY_BUDGET, heights: np.ndarray | None = None,
+           pool: MethodPool | None = None) -> RenderResult:
+    """Render ``scene``; ``repeats`` timed frames follow one warm-up frame (dropped)."""
+    if repeats < 1:
+        raise InputError(f"repeats: must be >= 1, got {repeats}")
+    pool = pool or _DEFAULT_POOL
+    params = MethodParams(radius=radius, weight=weight, memory_budget=memory_budget)
+    m = pool.get(method, scene.resolution, params)
+    h = scene.heights() if heights is None else heights
+    if not np.all(np.isfinite(h)):
+        raise InputError("heights: NaN or infinite values")
+    m.set_scene(scene)
+    timer = PassTimer(m.ctx)
+    for _ in range(repeats + 1):
+        m.upload(h)
+        m.frame(timer)
+    out = m.read_map()
+    beams = m.read_beams()
+    return RenderResult(map=out, method=method, params={"radius": radius, "weight": weight},
+                        timings=timer.summary(drop_first=True), clock=timer.clock, renderer=renderer_info(m.ctx),
+                        facing_away=beams.facing_away, largest_displacement=largest_displacement(scene, beams),
+                        beam_sum=float(np.sum(beams.weight)))
