@@ -30,13 +30,16 @@ layout(location = 6) out vec4 o_6;
 layout(location = 7) out vec4 o_7;
 #endif
 
+// Periodic index. GLSL leaves % undefined for negative operands, so never feed it one.
+int wrap(int a, int n) { return a >= 0 ? a % n : (n - 1) - ((-a - 1) % n); }
+
 void main() {
     ivec2 p = ivec2(gl_FragCoord.xy);
     int n = textureSize(u_beams, 0).x;
     float acc[NT * 4];
     for (int j = 0; j < NT * 4; ++j) acc[j] = 0.0;
     for (int k = -R; k <= R; ++k) {
-        int tx = ((p.x - u_centre.x + k) % n + n) % n;
+        int tx = wrap(p.x - u_centre.x + k, n);
         vec4 b = texelFetch(u_beams, ivec2(tx, p.y), 0);
         // Texel column (unwrapped) is p.x - cx + k, so hit - pixel = k - cx + dx.
         float ax = max(0.0, 1.0 - abs(float(k - u_centre.x) + b.x));

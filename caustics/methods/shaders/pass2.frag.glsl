@@ -13,12 +13,15 @@ uniform sampler2D u_rows[NT]; // Pass 1 targets of this slice, 4 offsets each
         int j = 4 * T + c;                                                     \
         if (j < NJ) {                                                          \
             int jo = J0 + j - R;                                               \
-            int r = ((p.y - u_centre.y - jo) % n + n) % n;                     \
+            int r = wrap(p.y - u_centre.y - jo, n);                            \
             sum += texelFetch(u_rows[T], ivec2(p.x, r), 0)[c];                 \
         }                                                                      \
     }
 
 out float o_map;
+
+// Periodic index. GLSL leaves % undefined for negative operands, so never feed it one.
+int wrap(int a, int n) { return a >= 0 ? a % n : (n - 1) - ((-a - 1) % n); }
 
 void main() {
     ivec2 p = ivec2(gl_FragCoord.xy);
