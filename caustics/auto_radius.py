@@ -1,0 +1,65 @@
+"""``--radius auto``: the smallest R whose window captures a requested fraction of the light.
+
+The gather loses exactly the part of each beam's tent that falls on pixels
+outside its window.  For a beam landing ``d`` pixels (per axis) from its texel,
+the window of radius R around the search centre ``c`` keeps the tent mass
+``sum_{k=c-R}^{c+R} max(0, 1 - |d - k|)`` per axis; the captured fraction of the
+map is the weight-averaged product of the two.  This is evaluated from the
+height field alone (the float64 mirror of the pre-pass, no rendering), for all R
+at once, so the rule is exact for the method's own beams; the experiments
+(``experiments/presets/predictive.toml``) check it against the references on
+scenes it was never tuned on, and chart captured energy against R / D (D = the
+largest displacement) to show how the curves collapse.
+"""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from .beams import Beams, beams_from_heights, largest_displacement, search_centre
+from .errors import InputError
+from .scene import Scene
+
+
+def _window_mass(d: np.ndarray, c: int, radii: np.ndarray) -> np.ndarray:
+    """Tent mass of beams at offsets ``d`` inside ``[c-R, c+R]``, for each R: shape (len(radii), d.size)."""
+    # The tent max(0, 1-|d-k|) is nonzero for k = floor(d) and floor(d)+1 only.
+    k0 = np.floor(d)
+    w0 = 1.0 - (d - k0)        # mass on pixel offset k0
+    w1 = d - k0                # mass on pixel offset k0 + 1
+    lo = c - radii[:, None]
+    hi = c + radii[:, None]
+    in0 = (k0[None, :] >= lo) & (k0[None, :] <= hi)
+    in1 = (k0[None, :] + 1 >= lo) & (k0[None, :] + 1 <= hi)
+    return in0 * w0[None, :] + in1 * w1[None, :]
+
+
+def captured_fraction(scene: Scene, beams: Beams, radii) -> np.ndarray:
+    """Fraction of the beams' light the gather keeps at each radius in ``radii``."""
+    radii = np.asarray(radii, dtype=np.int64)
+    cx, cy = search_centre(scene)
+    w = beams.weight.ravel()
+    lit = w > 0
+    total = float(np.sum(w))
+    if total <= 0:
+        return np.ones(radii.shape)
+    mx = _window_mass(beams.dx.ravel()[lit], cx, radii)
+    my = _window_mass(beams.dy.ravel()[lit], cy, radii)
+    return (mx * my) @ w[lit] / total
+
+
+def auto_radius(scene: Scene, fraction: float = 0.99, weight: str = "physical", heights=None) -> dict:
+    """The smallest R capturing at least ``fraction`` of the light, with the numbers behind it."""
+    if not 0 < fraction <= 1:
+        raise InputError(f"energy fraction: must be in (0, 1], got {fraction}")
+    h = scene.heights() if heights is None else heights
+    beams = beams_from_heights(scene, np.asarray(h, dtype=np.float32), weight)
+    D = largest_displacement(scene, beams)
+    r_max = int(math.ceil(D)) + 2  # R >= D + 1 captures everything (see the energy test)
+    radii = np.arange(0, r_max + 1)
+    frac = captured_fraction(scene, beams, radii)
+    ok = np.nonzero(frac >= fraction - 1e-12)[0]
+    r = int(radii[ok[0]]) if ok.size else r_max
+    return {"radius": r, "fraction_requested": fraction, "fraction_predicted": float(frac[r]),
+            "largest_displacement_px": D, "radius_over_displacement": (r / D) if D > 0 else None}

@@ -1,0 +1,236 @@
+"""Sweep files (TOML) -> a resolved :class:`Sweep` -> a list of :class:`Cell`.
+
+A sweep file::
+
+    [sweep]
+    name = "default"
+    repeats = 5                 # timed frames per cell (one warm-up frame is dropped)
+    memory_budget = "4GiB"
+
+    [scene]                     # the base scene: exactly a scene file's tables
+    surface = { size = 1.0, resolution = 64, depth = 0.25, ior = 1.333 }
+    surface.waves = [{ amplitude = 0.002, cycles = [1, 0] }]
+    light = { zenith = 0.0 }
+
+    [reference]                 # what every cell is compared with
+    estimator = "photon"        # photon | ptracer (Mitsuba) | stratified (noise-free)
+    spp = 256                   # Mitsuba: samples (photons) per pixel over all passes
+    seed = 0
+    supersample = 8             # stratified: sub-beams per texel edge; also the bright/dark mask source
+    # target_error = 0.01, mesh_density = 256, passes = 16
+
+    [axes]                      # full factorial over these (values are lists)
+    radius = [0, 1, 2, 4, 8]
+    frequency = [1, 2, 4]
+
+    [[cells]]                   # or/also: explicit cells, each merged over the axes' first values
+
+Axis names: ``radius`` (int or "auto"), ``weight``, ``method``, ``energy_fraction``
+(method side); ``resolution``, ``depth``, ``ior``, ``size``, ``time``, ``zenith``,
+``azimuth`` (scene fields); ``frequency`` (an integer factor multiplying every
+base wave's ``cycles``: with one base wave of cycles [1, 0] it is the cycles per
+tile), ``amplitude`` (the first wave's amplitude, the others keep their ratio to
+it), ``spectrum_seed`` and ``rms_height`` (for a ``spectrum`` base surface); and
+any dotted path into the scene such as ``surface.waves.1.amplitude``.
+"""
+from __future__ import annotations
+
+import copy
+import hashlib
+import itertools
+import json
+import tomllib
+from dataclasses import dataclass, field
+from importlib import resources
+from pathlib import Path
+
+from caustics.errors import InputError
+from caustics.scene import Scene, SceneError, scene_from_dict
+
+METHOD_AXES = {"radius", "weight", "method", "energy_fraction"}
+SCENE_AXES = {"resolution": ("surface", "resolution"), "depth": ("surface", "depth"), "ior": ("surface", "ior"),
+              "size": ("surface", "size"), "time": ("surface", "time"),
+              "zenith": ("light", "zenith"), "azimuth": ("light", "azimuth"),
+              "spectrum_seed": ("surface", "spectrum", "seed"), "rms_height": ("surface", "spectrum", "rms_height")}
+DERIVED_AXES = {"frequency", "amplitude"}
+REFERENCE_KEYS = {"estimator", "spp", "seed", "supersample", "target_error", "mesh_density", "passes", "variant"}
+ESTIMATORS = ("photon", "ptracer", "stratified")
+
+
+@dataclass(frozen=True)
+class ReferenceSpec:
+    estimator: str = "stratified"
+    spp: int = 256
+    seed: int = 0
+    supersample: int = 8
+    target_error: float | None = None
+    mesh_density: int | None = None
+    passes: int = 16
+    variant: str | None = None
+
+    def to_dict(self) -> dict:
+        return {k: v for k, v in self.__dict__.items() if v is not None}
+
+
+@dataclass
+class Cell:
+    cell_id: str
+    values: dict            # axis -> value, as in the sweep
+    scene: Scene
+    method: str
+    radius: object          # int or "auto"
+    weight: str
+    energy_fraction: float
+
+    def reference_key(self, ref: ReferenceSpec) -> str:
+        """Cells that differ only in method parameters share a reference."""
+        h = hashlib.sha256((self.scene.identity() + json.dumps(ref.to_dict(), sort_keys=True)).encode())
+        return h.hexdigest()[:16]
+
+
+@dataclass
+class Sweep:
+    name: str
+    base_scene: dict
+    reference: ReferenceSpec
+    axes: dict
+    cells: list = field(default_factory=list)   # explicit cells
+    repeats: int = 5
+    memory_budget: str = "4GiB"
+    source: str = ""
+
+    def to_dict(self) -> dict:
+        return {"sweep": {"name": self.name, "repeats": self.repeats, "memory_budget": self.memory_budget},
+                "scene": self.base_scene, "reference": self.reference.to_dict(), "axes": self.axes,
+                "cells": self.cells}
+
+    def expand(self) -> list[Cell]:
+        """Full factorial over ``axes`` plus the explicit ``cells``, in a stable order."""
+        names = list(self.axes)
+        assignments = []
+        if names and not (self.cells and not self.axes):
+            for combo in itertools.product(*(self.axes[n] for n in names)):
+                assignments.append(dict(zip(names, combo)))
+        first = {n: self.axes[n][0] for n in names}
+        for c in self.cells:
+            assignments.append({**first, **c})
+        if not assignments:
+            assignments = [{}]
+        out, seen = [], set()
+        for a in assignments:
+            cell = self.make_cell(a)
+            if cell.cell_id not in seen:
+                seen.add(cell.cell_id)
+                out.append(cell)
+        return out
+
+    def make_cell(self, values: dict) -> Cell:
+        scene_dict = copy.deepcopy(self.base_scene)
+        method, radius, weight, frac = "two-pass", 7, "physical", 0.99
+        for name, v in values.items():
+            if name == "method":
+                method = v
+            elif name == "radius":
+                radius = v
+            elif name == "weight":
+                weight = v
+            elif name == "energy_fraction":
+                frac = float(v)
+            elif name in SCENE_AXES:
+                _set_path(scene_dict, SCENE_AXES[name], v)
+            elif name == "frequency":
+                for w in scene_dict["surface"].get("waves", []):
+                    w["cycles"] = [int(c) * int(v) for c in w["cycles"]]
+            elif name == "amplitude":
+                waves = scene_dict["surface"].get("waves", [])
+                if not waves:
+                    raise InputError("axis 'amplitude' needs base waves in [scene]")
+                a0 = float(waves[0]["amplitude"])
+                for w in waves:
+                    w["amplitude"] = float(v) * (float(w["amplitude"]) / a0 if a0 else 1.0)
+            elif "." in name:
+                _set_path(scene_dict, tuple(int(p) if p.isdigit() else p for p in name.split(".")), v)
+            else:
+                raise InputError(f"axes: unknown axis '{name}'")
+        try:
+            scene = scene_from_dict(scene_dict)
+        except SceneError as e:
+            raise InputError(f"cell {values}: {e}")
+        ident = json.dumps({"values": values, "scene": scene.identity()}, sort_keys=True, default=str)
+        cell_id = hashlib.sha256(ident.encode()).hexdigest()[:12]
+        return Cell(cell_id, dict(values), scene, method, radius, weight, frac)
+
+
+def _set_path(d: dict, path: tuple, value):
+    cur = d
+    for p in path[:-1]:
+        if isinstance(p, int):
+            cur = cur[p]
+        else:
+            cur = cur.setdefault(p, {})
+    cur[path[-1]] = value
+
+
+def preset_path(name: str) -> Path:
+    return Path(str(resources.files("experiments").joinpath("presets", f"{name}.toml")))
+
+
+def preset_names() -> list[str]:
+    return sorted(p.name[:-5] for p in resources.files("experiments").joinpath("presets").iterdir()
+                  if p.name.endswith(".toml"))
+
+
+def load_sweep(spec: str | Path) -> Sweep:
+    """A preset name (``experiments/presets/NAME.toml``) or a sweep file path."""
+    path = Path(spec)
+    if not path.suffix and not path.exists():
+        path = preset_path(str(spec))
+        if not path.exists():
+            raise InputError(f"sweep: no preset '{spec}' (presets: {', '.join(preset_names())}) and no such file")
+    try:
+        text = path.read_text()
+    except OSError as e:
+        raise InputError(f"sweep file '{path}': {e.strerror or e}")
+    try:
+        d = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as e:
+        raise InputError(f"sweep file '{path}': malformed TOML: {e}")
+    return sweep_from_dict(d, source=str(path))
+
+
+def sweep_from_dict(d: dict, source: str = "") -> Sweep:
+    extra = set(d) - {"sweep", "scene", "reference", "axes", "cells"}
+    if extra:
+        raise InputError(f"sweep: unknown table '{sorted(extra)[0]}'")
+    meta = d.get("sweep", {})
+    bad = set(meta) - {"name", "repeats", "memory_budget"}
+    if bad:
+        raise InputError(f"sweep: unknown field '{sorted(bad)[0]}'")
+    if "scene" not in d:
+        raise InputError("sweep: missing table [scene] (the base scene)")
+    ref = d.get("reference", {})
+    bad = set(ref) - REFERENCE_KEYS
+    if bad:
+        raise InputError(f"reference: unknown field '{sorted(bad)[0]}'")
+    spec = ReferenceSpec(**ref)
+    if spec.estimator not in ESTIMATORS:
+        raise InputError(f"reference.estimator: expected one of {ESTIMATORS}, got '{spec.estimator}'")
+    if spec.spp <= 0 or spec.supersample < 1:
+        raise InputError("reference: spp and supersample must be positive")
+    axes = d.get("axes", {})
+    for k, v in axes.items():
+        if not isinstance(v, list) or not v:
+            raise InputError(f"axes.{k}: expected a non-empty list of values")
+        if k not in METHOD_AXES | set(SCENE_AXES) | DERIVED_AXES and "." not in k:
+            raise InputError(f"axes: unknown axis '{k}'")
+    cells = d.get("cells", [])
+    if not isinstance(cells, list) or not all(isinstance(c, dict) for c in cells):
+        raise InputError("cells: expected an array of tables [[cells]]")
+    repeats = meta.get("repeats", 5)
+    if not isinstance(repeats, int) or repeats < 1:
+        raise InputError(f"sweep.repeats: must be an integer >= 1, got {repeats!r}")
+    sw = Sweep(name=meta.get("name", Path(source).stem or "sweep"), base_scene=d["scene"], reference=spec,
+               axes=axes, cells=cells, repeats=repeats, memory_budget=meta.get("memory_budget", "4GiB"),
+               source=source)
+    sw.expand()  # validates every cell's scene now, before any work starts
+    return sw
