@@ -373,7 +373,7 @@ def validate(sc: Scene) -> None:
         bound = sum(abs(w.amplitude) for w in sc.waves)
         lowest = -bound
         if sc.depth - bound <= 0:
-            m = max(64, 4 * max([max(abs(c) for c in w.cycles) for w in sc.waves] + [1]))
+            m = max(256, 16 * max([max(abs(c) for c in w.cycles) for w in sc.waves] + [1]))
             lowest = float(np.min(surface_grid(sc, m, 0.0)[0]))
     if sc.depth + lowest <= 0:
         raise SceneError(f"surface: reaches the ground (depth {sc.depth} + lowest height {lowest:.6g} <= 0)")
@@ -388,7 +388,7 @@ def load_heightmap(path: Path, resolution: int) -> np.ndarray:
             data = np.load(path, allow_pickle=False)
         elif path.suffix.lower() == ".exr":
             from .exr import read_exr
-            data = read_exr(path).channels["Y"]
+            data = read_exr(path).channels["Y"][::-1, :]  # back to file order, like .npy
         else:
             raise SceneError(f"surface.heightmap: '{path.name}' is neither .npy nor .exr")
     except SceneError:

@@ -153,6 +153,10 @@ def run_cell(sweep_dict: dict, values: dict, run_dir: str) -> dict:
         m = compare_maps(res.map, ref.Y, ref.channels.get("Y_stderr"), mask=mask)
         row["metrics_wall_s"] = time.perf_counter() - t2
         row.update(flatten_metrics(m))
+        se = ref.channels.get("Y_stderr")
+        if se is not None and np.sum(ref.Y) > 0:
+            # Pixel errors are independent, so the tile sum's error adds in quadrature.
+            row["captured_energy_stderr"] = float(row["captured_energy"] * np.sqrt(np.sum(se ** 2)) / np.sum(ref.Y))
         row["reference_mean"] = float(np.mean(ref.Y))
         row["map_mean"] = float(np.mean(res.map))
         row["finite"] = bool(np.all(np.isfinite(res.map)))
