@@ -51,7 +51,9 @@ class MethodPool:
         self.ctx = ctx
         key = (name, resolution, params.radius, params.weight)
         m = self._pool.get(key)
-        if m is None:
+        if m is not None:
+            REGISTRY[name].check_fits(ctx, resolution, params)  # the budget may differ from when it was made
+        else:
             if len(self._pool) >= 4:  # bound GPU memory held by a long sweep
                 old = self._pool.pop(next(iter(self._pool)))
                 old.release()

@@ -150,7 +150,8 @@ def run_cell(sweep_dict: dict, values: dict, run_dir: str) -> dict:
         row["reference_source"] = ref.attributes.get("estimator", sweep.reference.estimator)
         row["reference_variant"] = ref.attributes.get("variant", "")
         t2 = time.perf_counter()
-        m = compare_maps(res.map, ref.Y, ref.channels.get("Y_stderr"), mask=mask)
+        m = compare_maps(res.map, ref.Y, r_stderr=ref.channels.get("Y_stderr"), mask=mask,
+                         mask_source="noise-free reference" if mask is not None else None)
         row["metrics_wall_s"] = time.perf_counter() - t2
         row.update(flatten_metrics(m))
         se = ref.channels.get("Y_stderr")

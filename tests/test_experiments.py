@@ -1,0 +1,148 @@
+"""The sweep spec, the runner's table, resume after an interruption, failures, parallel engines."""
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from caustics.errors import InputError
+from experiments.runner import PROVENANCE_COLUMNS, run_sweep
+from experiments.sweep import load_sweep, sweep_from_dict
+
+TINY = """
+[sweep]
+name = "tiny"
+repeats = 1
+memory_budget = "{budget}"
+
+[scene]
+surface = {{ size = 1.0, resolution = 32, depth = 0.4, ior = 1.333, waves = [
+  {{ amplitude = 0.003, cycles = [1, 0] }}, {{ amplitude = 0.0015, cycles = [0, 1], phase = 0.5 }} ] }}
+light = {{ zenith = 20.0, azimuth = 30.0 }}
+
+[reference]
+estimator = "stratified"
+supersample = 4
+
+[axes]
+frequency = [1, 3]
+radius = {radii}
+"""
+
+
+def tiny(tmp_path, radii="[0, 1, 3]", budget="4GiB") -> Path:
+    p = tmp_path / "tiny.toml"
+    p.write_text(TINY.format(radii=radii, budget=budget))
+    return p
+
+
+def comparable(df: pd.DataFrame) -> pd.DataFrame:
+    keep = [c for c in df.columns if c not in PROVENANCE_COLUMNS]
+    return df[keep].sort_values("cell_id").reset_index(drop=True)
+
+
+def test_sweep_is_full_factorial_and_axes_reach_the_scene(tmp_path):
+    sw = load_sweep(tiny(tmp_path))
+    cells = sw.expand()
+    assert len(cells) == 6 and len({c.cell_id for c in cells}) == 6
+    f3 = [c for c in cells if c.values["frequency"] == 3][0]
+    assert [w.cycles for w in f3.scene.waves] == [(3, 0), (0, 3)]
+    assert {c.radius for c in cells} == {0, 1, 3}
+
+
+def test_explicit_cells_and_unknown_axis(tmp_path):
+    d = {"scene": {"surface": {"size": 1.0, "resolution": 16, "depth": 0.3, "ior": 1.333,
+                               "waves": [{"amplitude": 0.002, "cycles": [1, 0]}]}},
+         "cells": [{"zenith": 60.0, "radius": 4}, {"amplitude": 0.004, "radius": 2}]}
+    cells = sweep_from_dict(d).expand()
+    assert cells[0].scene.light.zenith == 60.0 and cells[0].radius == 4
+    assert cells[1].scene.waves[0].amplitude == 0.004
+    with pytest.raises(InputError, match="unknown axis 'wobble'"):
+        sweep_from_dict({**d, "axes": {"wobble": [1]}})
+    with pytest.raises(InputError, match="ior"):
+        sweep_from_dict({**d, "axes": {"ior": [0.9]}})
+
+
+def test_run_writes_table_maps_and_provenance(tmp_path, gl):
+    run = tmp_path / "run"
+    df = run_sweep(load_sweep(tiny(tmp_path)), run, progress=False)
+    assert len(df) == 6 and (df["status"] == "ok").all()
+    for col in ("captured_energy", "rel_l1", "frame_ms", "radius", "axis_frequency", "largest_displacement"):
+        assert col in df.columns
+    info = json.loads((run / "run.json").read_text())
+    assert info["provenance_columns"] == PROVENANCE_COLUMNS and info["code_revision"] and info["software"]["mitsuba"]
+    assert pd.read_csv(run / "results.csv").shape[0] == 6
+    for cid in df["cell_id"]:
+        assert (run / "cells" / cid / "map.exr").exists()
+    # Cells that differ only in R share one reference per frequency.
+    assert df.groupby("axis_frequency")["reference_key"].nunique().eq(1).all()
+    assert len(list((run / "references").glob("*.exr"))) == 2
+    # Captured energy never decreases as R grows.
+    for _, g in df.groupby("axis_frequency"):
+        e = g.sort_values("radius_used")["captured_energy"].to_numpy()
+        assert np.all(np.diff(e) >= -1e-6), e
+
+
+def test_resume_redoes_only_missing_cells_and_matches(tmp_path, gl):
+    spec = load_sweep(tiny(tmp_path))
+    run = tmp_path / "run"
+    full = run_sweep(spec, run, progress=False)
+    rows = sorted((run / "cells").glob("*/row.json"))
+    kept = {p: p.stat().st_mtime_ns for p in rows[::2]}
+    for p in rows[1::2]:
+        p.unlink()
+    again = run_sweep(spec, run, progress=False)
+    assert all(p.stat().st_mtime_ns == t for p, t in kept.items()), "finished cells must not be redone"
+    pd.testing.assert_frame_equal(comparable(full), comparable(again))
+
+
+def test_killed_run_resumes_to_the_uninterrupted_table(tmp_path, gl):
+    """SIGKILL mid-sweep (no clean-up at all), then resume: same table as a clean run."""
+    spec_file = tiny(tmp_path, radii="[0, 1, 2, 3, 4, 5]")
+    clean = run_sweep(load_sweep(spec_file), tmp_path / "clean", progress=False)
+    run = tmp_path / "killed"
+    proc = subprocess.Popen([sys.executable, "-m", "caustics.cli", "sweep", str(spec_file), "--out", str(run),
+                             "--no-progress"], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    deadline = time.time() + 120
+    while time.time() < deadline and len(list((run / "cells").glob("*/row.json"))) < 2:
+        time.sleep(0.05)
+    proc.send_signal(signal.SIGKILL)
+    proc.wait(timeout=30)
+    n_done = len(list((run / "cells").glob("*/row.json")))
+    assert 2 <= n_done < 12, f"kill came at {n_done} finished cells"
+    resumed = run_sweep(load_sweep(spec_file), run, progress=False)
+    pd.testing.assert_frame_equal(comparable(clean), comparable(resumed))
+
+
+def test_failed_cell_is_recorded_and_sweep_goes_on(tmp_path, gl):
+    """A budget that fits R = 0 but not R = 3: those cells fail with the reason, the rest finish."""
+    df = run_sweep(load_sweep(tiny(tmp_path, radii="[0, 3]", budget="48KiB")), tmp_path / "run", progress=False)
+    ok, failed = df[df.status == "ok"], df[df.status == "failed"]
+    assert set(ok["radius"]) == {"0"} and set(failed["radius"]) == {"3"}
+    assert failed["error"].str.contains("budget").all()
+
+
+def test_two_local_spawn_workers_match_one(tmp_path, gl):
+    spec = load_sweep(tiny(tmp_path, radii="[0, 2]"))
+    one = run_sweep(spec, tmp_path / "one", progress=False)
+    two = run_sweep(spec, tmp_path / "two", workers=2, progress=False)
+    assert two["pid"].nunique() == 2 or len(two) < 2
+    pd.testing.assert_frame_equal(comparable(one), comparable(two))
+
+
+@pytest.mark.timeout(240)
+def test_dask_local_cluster_two_cells(tmp_path, gl):
+    """Dask on 127.0.0.1: a two-cell sweep on the noise-free reference, then explicit shutdown."""
+    spec = load_sweep(tiny(tmp_path, radii="[2]"))
+    df = run_sweep(spec, tmp_path / "dask", workers=2, backend="dask", progress=False)
+    assert len(df) == 2 and (df["status"] == "ok").all()
+    local = run_sweep(spec, tmp_path / "local", progress=False)
+    pd.testing.assert_frame_equal(comparable(local), comparable(df))
