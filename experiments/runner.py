@@ -290,12 +290,24 @@ def assemble_table(run_dir: Path, cells: list[Cell]) -> pd.DataFrame:
         df = df.drop(columns=[c for c in ("traceback",) if c in df.columns])
         order = {c.cell_id: i for i, c in enumerate(cells)}
         df = df.sort_values("cell_id", key=lambda s: s.map(order)).reset_index(drop=True)
+        df = _uniform_object_columns(df)
     tmp = run_dir / ".tmp-results.parquet"
     df.to_parquet(tmp, index=False)
     os.replace(tmp, run_dir / "results.parquet")
     tmp = run_dir / ".tmp-results.csv"
     df.to_csv(tmp, index=False)
     os.replace(tmp, run_dir / "results.csv")
+    return df
+
+
+def _uniform_object_columns(df: pd.DataFrame) -> pd.DataFrame:
+    """Columns mixing value types (an axis ``radius = [0, 2, "auto"]``) as strings, so Parquet can hold them."""
+    for col in df.columns:
+        if df[col].dtype != object:
+            continue
+        kinds = {type(v) for v in df[col] if v is not None and not (isinstance(v, float) and math.isnan(v))}
+        if len(kinds) > 1:
+            df[col] = [None if v is None or (isinstance(v, float) and math.isnan(v)) else str(v) for v in df[col]]
     return df
 
 
