@@ -19,9 +19,11 @@ def gl_ctx():
 @pytest.fixture
 def gl(gl_ctx):
     """The shared context; a test fails if it leaves a GL error behind (moderngl's own test style)."""
-    assert gl_ctx.error == "GL_NO_ERROR", f"GL error before the test: {gl_ctx.error}"
+    before = gl_ctx.error  # reading the error also clears it: read once
+    assert before == "GL_NO_ERROR", f"GL error before the test: {before}"
     yield gl_ctx
-    assert gl_ctx.error == "GL_NO_ERROR", f"GL error after the test: {gl_ctx.error}"
+    after = gl_ctx.error
+    assert after == "GL_NO_ERROR", f"GL error after the test: {after}"
 
 
 @pytest.fixture

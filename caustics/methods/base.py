@@ -58,6 +58,15 @@ class MethodParams:
             raise InputError(f"memory budget: must be > 0 bytes, got {self.memory_budget}")
 
 
+def idle_framebuffer(ctx):
+    """A 1x1 framebuffer that lives as long as the context, bound while others are freed."""
+    fbo = getattr(ctx, "_caustics_idle_fbo", None)
+    if fbo is None:
+        fbo = ctx.framebuffer(color_attachments=[ctx.renderbuffer((1, 1))])
+        ctx._caustics_idle_fbo = fbo
+    return fbo
+
+
 class GLMethod:
     """Base: owns the height texture, the pre-pass and its beam texture."""
     name = "?"
@@ -149,10 +158,17 @@ class GLMethod:
         a = np.frombuffer(self.beam_tex.read(), dtype=np.float32).reshape(self.n, self.n, 4).astype(np.float64)
         return Beams(a[..., 0], a[..., 1], a[..., 2], int(np.count_nonzero(a[..., 3] > 0.5)))
 
+    def gl_objects(self) -> list:
+        """Every GL object this method owns (subclasses add theirs)."""
+        return [self.beam_fbo, self.vao, self.prepass_prog, self.height_tex, self.beam_tex]
+
     def release(self) -> None:
-        for obj in list(vars(self).values()):
-            if hasattr(obj, "release") and obj is not self.ctx:
-                try:
-                    obj.release()
-                except Exception:
-                    pass
+        """Free the GPU resources: framebuffers and vertex arrays before what they reference."""
+        # moderngl rebinds "the current framebuffer" after creating others; never let
+        # that be one deleted here (GL_INVALID_OPERATION on the next allocation).
+        idle_framebuffer(self.ctx).use()
+        seen = set()
+        for obj in self.gl_objects():
+            if id(obj) not in seen:
+                seen.add(id(obj))
+                obj.release()

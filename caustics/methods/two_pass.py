@@ -97,5 +97,10 @@ class TwoPass(GLMethod):
     def passes(self):
         return [("pass1", self.pass1), ("pass2", self.pass2)]
 
+    def gl_objects(self):
+        objs = [self.map_fbo] + [s["fbo"] for s in self.slices] + [s[k] for s in self.slices for k in ("vao1", "vao2")]
+        objs += [s[k] for s in self.slices for k in ("p1", "p2")] + [t for s in self.slices for t in s["targets"]]
+        return objs + [self.map_tex] + super().gl_objects()
+
     def read_map(self):
         return np.frombuffer(self.map_tex.read(), dtype=np.float32).reshape(self.n, self.n).astype(np.float64)
