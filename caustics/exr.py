@@ -61,7 +61,7 @@ def read_exr(path: str | Path) -> CausticMap:
         raise ExrError(f"cannot read '{path}': no such file")
     try:
         with OpenEXR.File(str(path)) as f:
-            header = f.header()
+            header = dict(f.header())  # a copy: OpenEXR 3.5 empties the File's header dict on close
             chans = {name: np.array(c.pixels, dtype=np.float64)[::-1, :] for name, c in f.channels().items()}
     except Exception as e:
         raise ExrError(f"cannot read '{path}': not a valid OpenEXR file ({str(e).splitlines()[0] if str(e) else type(e).__name__})")
