@@ -1,0 +1,255 @@
+"""Mitsuba 3 particle-tracing ground truth of a caustics scene (issue 3).
+
+Public API (what the experiment runner calls)::
+
+    from reference import get_reference, load_reference, ReferenceResult
+
+    ref = get_reference(scene, estimator="photon", spp=1024, seed=0,
+                        target_rel_stderr=None, target_of="tile", passes=16,
+                        mesh_density=None, variant=None, cache=True,
+                        progress=True, estimate_bias=False)
+    ref.mean      # float64 [i, j] (i = y index, row 0 at y = 0), units of E_perp
+    ref.stderr    # its Monte Carlo standard error, same shape (K - 1 = ref.dof degrees of freedom)
+    ref.attributes  # the EXR header (str -> str): scene, estimator, samples, seed, variant, ...
+    ref.write("MAP.exr")      # channels Y and Y_stderr, as `caustics reference` writes them
+
+    ref = load_reference("MAP.exr")   # a reference file; bad or damaged file -> InputError
+
+``get_reference`` arguments
+
+``scene``             a :class:`caustics.scene.Scene`.
+``estimator``         ``'photon'`` (default: the periodic Dr.Jit photon loop over the Mitsuba
+                      scene, several times cheaper for the same noise, see reference/README.md)
+                      or ``'ptracer'`` (Mitsuba's own particle tracer, the named ground truth).
+                      Where ``ptracer`` cannot work (a pinhole fov beyond 150 degrees in very
+                      shallow water) the photon loop runs and ``attributes['estimator_fallback']``
+                      says why; ``photon`` on ``scalar_rgb`` falls back to ``ptracer`` likewise.
+``spp``               samples per pixel over all passes (photons per pixel for ``photon``);
+                      default 1024, or with a target the budget, default 65536.
+``seed``              base seed; pass ``k`` uses seeds hashed from (seed, k).
+``target_rel_stderr`` stop once the relative standard error of ``target_of`` (``'tile'``:
+                      the tile mean; ``'pixels'``: RMS per-pixel stderr / tile mean) is below it.
+``passes``            independent passes, at least 16 (the error bars come from their spread).
+``mesh_density``      water-mesh vertices per tile edge; default max(2 x resolution, 32 per
+                      shortest wavelength) (:func:`reference.mitsuba_scene.default_mesh_density`).
+``variant``           Mitsuba variant; default cuda_ad_mono > llvm_ad_mono > scalar_rgb.
+``cache``             look up / store the result in the reference cache (``$CAUSTICS_CACHE``
+                      or ``<repo>/.cache/references``), checkpointing finished passes.
+``estimate_bias``     also render at twice the mesh density with the same seeds and record the
+                      paired difference (the discretisation-bias estimate) in the header.
+
+All bad input raises :class:`caustics.errors.InputError`.
+"""
+from __future__ import annotations
+
+import json
+import math
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from caustics.errors import InputError
+from caustics.scene import Scene
+
+DEFAULT_SPP = 1024
+DEFAULT_TARGET_BUDGET = 65536
+DEFAULT_ESTIMATOR = "photon"
+
+__all__ = ["get_reference", "load_reference", "ReferenceResult", "DEFAULT_SPP", "DEFAULT_ESTIMATOR"]
+
+
+@dataclass
+class ReferenceResult:
+    mean: np.ndarray              # [i, j] float64, units of E_perp
+    stderr: np.ndarray            # [i, j] float64, Monte Carlo standard error of mean
+    attributes: dict              # EXR header attributes (str -> str)
+    estimator: str
+    samples: int                  # samples (photons) per pixel over all passes
+    passes: int
+    seed: int
+    variant: str
+    mesh_density: int
+    from_cache: bool = False
+    path: Path | None = None      # the cache file, if stored
+    seconds: float = 0.0          # render time (0 when read from the cache)
+    bias: dict | None = None      # discretisation-bias estimate, when computed
+
+    @property
+    def dof(self) -> int:
+        """Degrees of freedom of ``stderr`` (passes - 1)."""
+        return self.passes - 1
+
+    @property
+    def tile_mean(self) -> float:
+        return float(self.attributes.get("tile_mean", np.mean(self.mean)))
+
+    @property
+    def tile_stderr(self) -> float:
+        return float(self.attributes["tile_stderr"])
+
+    def write(self, path) -> None:
+        from caustics.exr import write_exr
+        write_exr(path, {"Y": self.mean, "Y_stderr": self.stderr}, self.attributes)
+
+
+def _result_from_map(cm, path=None, from_cache=False) -> ReferenceResult:
+    a = cm.attributes
+    try:
+        bias = json.loads(a["discretisation_bias"]) if "discretisation_bias" in a else None
+        return ReferenceResult(mean=cm.channels["Y"], stderr=cm.channels["Y_stderr"], attributes=dict(a),
+                               estimator=a.get("estimator", "?"), samples=int(a.get("samples_per_pixel", 0)),
+                               passes=int(a.get("passes", 0)), seed=int(a.get("seed", 0)),
+                               variant=a.get("variant", "?"), mesh_density=int(a.get("mesh_density", 0)),
+                               from_cache=from_cache, path=path, bias=bias)
+    except (ValueError, KeyError) as e:
+        raise InputError(f"reference '{path}': malformed header ({e})")
+
+
+def load_reference(path) -> ReferenceResult:
+    """A reference EXR (``Y`` and ``Y_stderr``); unreadable, incomplete or damaged -> InputError."""
+    from .cache import read_reference_file
+    return _result_from_map(read_reference_file(path), Path(path))
+
+
+def resolve_estimator(scene: Scene, estimator: str, variant: str, mesh_density: int | None) -> tuple[str, str | None]:
+    """The estimator that will run, and why it differs from the one asked for (None if it does not)."""
+    from . import mitsuba_scene, variants
+    from .estimators import ESTIMATORS
+    if estimator not in ESTIMATORS:
+        raise InputError(f"--estimator: unknown '{estimator}' (known: {', '.join(ESTIMATORS)})")
+    vectorized = variants.is_vectorized(variant)
+    if estimator == "ptracer":
+        ok, fov = mitsuba_scene.ptracer_feasible(scene, mesh_density)
+        if not ok:
+            if not vectorized:
+                raise InputError(f"scene: the water is too shallow for ptracer (fov {fov:.1f} deg) and the photon "
+                                 f"loop needs a vectorised variant, not '{variant}'")
+            return "photon", (f"ptracer's in-water pinhole would need a {fov:.1f} degree field of view "
+                              f"(> {mitsuba_scene.MAX_FOV_DEG:g}): water too shallow; used the photon loop")
+        return "ptracer", None
+    if not vectorized:
+        ok, fov = mitsuba_scene.ptracer_feasible(scene, mesh_density)
+        if not ok:
+            raise InputError(f"--estimator photon needs a vectorised variant, not '{variant}', and the water is "
+                             f"too shallow for ptracer (fov {fov:.1f} deg)")
+        return "ptracer", f"the photon loop needs a vectorised variant, not '{variant}'; used ptracer"
+    return "photon", None
+
+
+def reference_key_fields(scene: Scene, estimator: str, mesh_density: int, spp: int, passes: int,
+                         target: float | None, target_of: str, seed: int, variant: str,
+                         estimate_bias: bool) -> dict:
+    from .estimators import ALGORITHM_VERSION
+    from .variants import mitsuba_version
+    return {"scene_id": scene.identity(), "estimator": estimator, "estimator_version": ALGORITHM_VERSION[estimator],
+            "mesh_density": int(mesh_density), "spp": int(spp), "passes": int(passes),
+            "target_rel_stderr": target, "target_of": target_of if target is not None else None,
+            "seed": int(seed), "mitsuba": mitsuba_version(), "variant": variant, "bias_check": bool(estimate_bias)}
+
+
+def get_reference(scene: Scene, estimator: str = DEFAULT_ESTIMATOR, spp: int | None = None, seed: int = 0,
+                  target_rel_stderr: float | None = None, target_of: str = "tile", passes: int = 16,
+                  mesh_density: int | None = None, variant: str | None = None, cache: bool = True,
+                  progress: bool = True, estimate_bias: bool = False, cache_dir: Path | None = None) -> ReferenceResult:
+    """The reference caustic map of ``scene`` (see the module docstring for the arguments)."""
+    from caustics.provenance import map_attributes
+    from . import cache as cache_mod, estimators, mitsuba_scene, progressive, variants
+
+    if not isinstance(scene, Scene):
+        raise InputError(f"scene: expected a caustics.scene.Scene, got {type(scene).__name__}")
+    if spp is None:
+        spp = DEFAULT_SPP if target_rel_stderr is None else DEFAULT_TARGET_BUDGET
+    if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0:
+        raise InputError(f"--seed: must be a non-negative integer, got {seed!r}")
+    progressive.validate(spp, passes, target_rel_stderr, target_of)
+    if mesh_density is not None:
+        mesh_density = mitsuba_scene.check_mesh_density(scene, mesh_density)
+    if estimator not in estimators.ESTIMATORS:
+        raise InputError(f"--estimator: unknown '{estimator}' (known: {', '.join(estimators.ESTIMATORS)})")
+    choice = variants.select_variant(variant)
+    used, fallback = resolve_estimator(scene, estimator, choice.variant, mesh_density)
+    m = mesh_density or mitsuba_scene.default_mesh_density(scene)
+    if estimate_bias:
+        mitsuba_scene.check_mesh_density(scene, 2 * m)
+    fields = reference_key_fields(scene, used, m, spp, passes, target_rel_stderr, target_of, seed,
+                                  choice.variant, estimate_bias)
+    key = cache_mod.cache_key(fields)
+    folder = Path(cache_dir) if cache_dir is not None else None
+    if cache:
+        cm = cache_mod.load(key, folder)
+        if cm is not None:
+            return _result_from_map(cm, cache_mod.path_for(key, folder), from_cache=True)
+
+    est = estimators.make(used, scene, m, choice.variant)
+    paired = estimators.make(used, scene, 2 * m, choice.variant) if estimate_bias else None
+    t0 = time.perf_counter()
+    pr = progressive.render(est, spp, seed, passes, target_rel_stderr, target_of,
+                            checkpoint=cache_mod.checkpoint_path(key, folder) if cache else None, key=key,
+                            progress=progress, paired=paired)
+    wall = time.perf_counter() - t0
+    # Stored as float32; return exactly what a later cache hit will return.
+    mean = pr.mean.astype(np.float32).astype(np.float64)
+    stderr = pr.stderr.astype(np.float32).astype(np.float64)
+    extra = {
+        "method": "reference",
+        "estimator": used,
+        "estimator_requested": estimator,
+        "samples_per_pixel": str(pr.samples),
+        "passes": str(pr.passes),
+        "pass_spp": pr.pass_spp,
+        "seed": str(seed),
+        "stderr_dof": str(pr.passes - 1),
+        "target_rel_stderr": "none" if target_rel_stderr is None else repr(float(target_rel_stderr)),
+        "target_of": target_of if target_rel_stderr is not None else "none",
+        "stopped_by": pr.stopped_by,
+        "tile_mean": repr(pr.tile_mean),
+        "tile_stderr": repr(pr.tile_stderr),
+        "rel_stderr_tile": repr(pr.rel_stderr_tile),
+        "rel_stderr_pixels": repr(pr.rel_stderr_pixels),
+        "render_seconds": f"{pr.seconds:.3f}",
+        "mitsuba_version": variants.mitsuba_version(),
+        "units": "irradiance / E_perp (sun normal irradiance)",
+        "Y_stderr": "Monte Carlo standard error of Y only (from the spread of the passes); "
+                    "mesh discretisation bias is separate (discretisation_bias)",
+    }
+    extra.update(choice.attributes())
+    extra.update(est.attributes())
+    if est.lost:
+        extra["photons_lost"] = est.lost
+    if fallback:
+        extra["estimator_fallback"] = fallback
+    bias = None
+    if paired is not None:
+        bias = _bias_summary(pr, m)
+        extra["discretisation_bias"] = bias
+    extra["reference_key_fields"] = fields
+    attrs = {k: (v if isinstance(v, str) else json.dumps(v, sort_keys=True))
+             for k, v in map_attributes(scene, extra).items()}
+    path = None
+    if cache:
+        path = cache_mod.store(key, mean, stderr, attrs, folder)
+        attrs["cache_key"] = key
+        attrs["data_sha256"] = cache_mod.data_digest(mean, stderr)
+        cache_mod.checkpoint_path(key, folder).unlink(missing_ok=True)
+    return ReferenceResult(mean=mean, stderr=stderr, attributes=attrs, estimator=used, samples=pr.samples,
+                           passes=pr.passes, seed=seed, variant=choice.variant, mesh_density=m,
+                           from_cache=False, path=path, seconds=wall, bias=bias)
+
+
+def _bias_summary(pr, m: int) -> dict:
+    """The paired difference (this density - twice it), relative to the tile mean."""
+    p = pr.paired
+    mu = pr.tile_mean
+    d, sd = p["diff_mean"], p["diff_stderr"]
+    rms = float(np.sqrt(np.mean(d * d)))
+    noise = float(np.sqrt(np.mean(sd * sd)))
+    return {
+        "density": int(m), "check_density": int(2 * m),
+        "tile_mean_rel": p["tile_diff"] / mu, "tile_mean_rel_stderr": p["tile_diff_stderr"] / mu,
+        "pixel_rel_rms": rms / mu, "pixel_noise_rel_rms": noise / mu,
+        "pixel_bias_rel_rms": math.sqrt(max(rms * rms - noise * noise, 0.0)) / mu,
+        "note": "difference of this map and the same passes at twice the mesh density (same seeds); at second "
+                "order the bias of this density is about 4/3 of it",
+    }

@@ -1,0 +1,100 @@
+"""``caustics reference SCENE.toml --out MAP.exr [--spp N] [--seed S] ...`` (CONTRACT.md)."""
+from __future__ import annotations
+
+import sys
+import warnings
+from pathlib import Path
+
+from caustics.errors import InputError
+
+
+def add_arguments(p):
+    p.add_argument("scene", help="scene file (TOML, see CONTRACT.md)")
+    p.add_argument("--out", "-o", required=True, help="reference map to write (OpenEXR, channels Y and Y_stderr)")
+    p.add_argument("--spp", default=None,
+                   help="samples per pixel over all passes (photons per pixel for the photon loop); "
+                        "default 1024, with --target-error the budget (default 65536)")
+    p.add_argument("--seed", default="0", help="base seed (default 0); pass k uses seeds hashed from (seed, k)")
+    p.add_argument("--estimator", default="photon",
+                   help="photon (default: periodic Dr.Jit photon loop) or ptracer (Mitsuba's particle tracer)")
+    p.add_argument("--target-error", default=None,
+                   help="stop at this relative standard error (e.g. 0.01) instead of spending --spp")
+    p.add_argument("--target-of", default="tile",
+                   help="what --target-error applies to: tile (the tile mean, default) or pixels "
+                        "(RMS per-pixel standard error / tile mean)")
+    p.add_argument("--passes", default="16", help="independent passes, >= 16 (default 16)")
+    p.add_argument("--variant", default=None,
+                   help="Mitsuba variant (default: cuda_ad_mono on an NVIDIA GPU, else llvm_ad_mono, else scalar_rgb)")
+    p.add_argument("--mesh-density", default=None,
+                   help="water-mesh vertices per tile edge (default max(2 x resolution, 32 per shortest wavelength))")
+    p.add_argument("--bias-check", action="store_true",
+                   help="also render at twice the mesh density (same seeds) and record the difference in the header")
+    p.add_argument("--no-cache", action="store_true", help="neither read nor write the reference cache")
+    p.add_argument("--quiet", "-q", action="store_true", help="no progress bar")
+
+
+def _int(text, name):
+    if text is None:
+        return None
+    try:
+        return int(str(text))
+    except ValueError:
+        raise InputError(f"{name}: expected an integer, got '{text}'")
+
+
+def _float(text, name):
+    if text is None:
+        return None
+    try:
+        return float(text)
+    except ValueError:
+        raise InputError(f"{name}: expected a number, got '{text}'")
+
+
+def run(args) -> int:
+    from caustics.scene import load_scene
+
+    from . import get_reference
+    from .cache import CacheWarning
+
+    out = Path(args.out)
+    if out.is_dir():
+        raise InputError(f"--out: '{out}' is a directory")
+    spp = _int(args.spp, "--spp")
+    seed = _int(args.seed, "--seed")
+    passes = _int(args.passes, "--passes")
+    target = _float(args.target_error, "--target-error")
+    density = _int(args.mesh_density, "--mesh-density")
+    if spp is not None and spp <= 0:
+        raise InputError(f"--spp: must be > 0, got {spp}")
+    scene = load_scene(args.scene)
+
+    def show(message, category, filename, lineno, file=None, line=None):
+        prefix = "warning" if issubclass(category, CacheWarning) else category.__name__
+        print(f"caustics reference: {prefix}: {message}", file=sys.stderr)
+
+    old = warnings.showwarning
+    warnings.showwarning = show
+    try:
+        ref = get_reference(scene, estimator=args.estimator, spp=spp, seed=seed, target_rel_stderr=target,
+                            target_of=args.target_of, passes=passes, mesh_density=density, variant=args.variant,
+                            cache=not args.no_cache, progress=(not args.quiet) and sys.stderr.isatty(),
+                            estimate_bias=args.bias_check)
+    finally:
+        warnings.showwarning = old
+    ref.write(out)
+    a = ref.attributes
+    src = "from the cache" if ref.from_cache else f"in {float(a.get('render_seconds', 0)):.1f} s"
+    print(f"reference {ref.estimator} ({a.get('variant')}) {scene.resolution}^2, mesh {ref.mesh_density}, "
+          f"{ref.samples} spp in {ref.passes} passes, seed {ref.seed}, {src}")
+    if "estimator_fallback" in a:
+        print(f"  note: {a['estimator_fallback']}")
+    print(f"  tile mean {float(a['tile_mean']):.6g} +- {float(a['tile_stderr']):.3g} "
+          f"(rel. stderr tile {float(a['rel_stderr_tile']):.2e}, pixels {float(a['rel_stderr_pixels']):.2e}; "
+          f"stopped by {a.get('stopped_by')})")
+    if ref.bias:
+        b = ref.bias
+        print(f"  mesh {b['density']} vs {b['check_density']}: tile mean {b['tile_mean_rel']:+.2e}, "
+              f"pixels rel. RMS {b['pixel_rel_rms']:.2e} (noise {b['pixel_noise_rel_rms']:.2e})")
+    print(f"wrote {out}")
+    return 0

@@ -1,0 +1,187 @@
+"""The two Monte Carlo estimators of the ground irradiance, one pass at a time.
+
+Both return, for one pass of ``spp`` samples per pixel, the caustic map as a
+float64 array ``[i, j]`` (i = y index, row 0 at y = 0) in units of ``E_perp``.
+Passes with different seeds are independent; :mod:`reference.progressive`
+turns K of them into a mean and a standard error.
+
+``ptracer``
+    Mitsuba's own particle tracer (``mi.render`` with the ``ptracer``
+    integrator) on the scene of :func:`reference.mitsuba_scene.build`: light
+    paths from the sun rectangle, refracted (or reflected, chosen by Fresnel) by
+    the ``dielectric``, connected from the ground to the in-water pinhole.
+    ``spp`` is Mitsuba's samples per pixel: ``spp * res^2`` light paths.  This
+    is the named ground truth; nothing of it is ours except the scene.
+
+``photon``
+    A periodic photon loop written with Dr.Jit over the same Mitsuba water mesh:
+    photons start on a horizontal plane just above the crests over exactly one
+    period ``[0, size)^2`` (stratified: ``spp`` jittered photons per texel square),
+    travel along the sun direction, ``scene.ray_intersect`` the water, are
+    refracted by the water BSDF's own ``sample`` (``TransportMode.Importance``,
+    transmission lobe only, so the photon carries the Fresnel transmittance as its
+    weight instead of being killed with probability R), ``ray_intersect`` again,
+    and if they reach the ground their hit is wrapped modulo the tile and binned
+    per pixel with ``dr.scatter_reduce``.  A photon carries
+    ``E_perp * cos(zenith) * texel^2 / spp`` of flux, so a pixel's irradiance is
+    ``cos(zenith) / spp * sum T``.  No camera, no slack around the tile, no
+    Fresnel coin flip: about an order of magnitude less noise per unit time than
+    ``ptracer`` (reference/README.md has the measurements).
+
+Photons that miss the water (none should), hit the water a second time from
+below (steep waves under a low sun) or leave the ground are counted and
+dropped, as ``ptracer`` with ``max_depth = 3`` drops those paths.
+"""
+from __future__ import annotations
+
+import hashlib
+import math
+
+import numpy as np
+
+from caustics.errors import InputError
+from caustics.scene import Scene
+
+from . import mitsuba_scene, variants
+
+ESTIMATORS = ("photon", "ptracer")
+# Samples in one Mitsuba launch.  Mitsuba refuses a wavefront of 2^32 or more (its
+# per-pass limit); far below that, a launch's memory and the granularity of the
+# progress bar decide.  On the CPU a few million lanes keep both cores busy.
+LAUNCH_CAP = {"cuda": 2**28, "llvm": 2**23, "scalar": 2**20}
+# Bumped whenever a change to an estimator changes its output for the same seed;
+# it is part of the cache key.
+ALGORITHM_VERSION = {"photon": 1, "ptracer": 1}
+
+
+def launch_seed(seed: int, pass_index: int, launch_index: int) -> int:
+    """A 32-bit seed for one launch, hashed from (seed, pass, launch): streams never overlap."""
+    h = hashlib.sha256(f"caustics-reference:{int(seed)}:{int(pass_index)}:{int(launch_index)}".encode()).digest()
+    return int.from_bytes(h[:4], "little")
+
+
+def _cap(variant: str) -> int:
+    for k, v in LAUNCH_CAP.items():
+        if variant.startswith(k):
+            return v
+    return LAUNCH_CAP["scalar"]
+
+
+class Estimator:
+    name = "?"
+
+    def __init__(self, scene: Scene, mesh_density: int | None = None, variant: str | None = None):
+        self.scene = scene
+        self.choice = variants.select_variant(variant)
+        self.mi = variants.mitsuba()
+        self.setup = mitsuba_scene.build(scene, self.name, mesh_density)
+        self.mesh_density = self.setup.mesh_density
+        self.cap = _cap(self.choice.variant)
+        self.lost = {}
+
+    def run_pass(self, spp: int, seed: int, pass_index: int) -> np.ndarray:
+        raise NotImplementedError
+
+    def attributes(self) -> dict:
+        d = {"estimator": self.name, "estimator_version": str(ALGORITHM_VERSION[self.name])}
+        d.update(self.setup.attributes())
+        return d
+
+
+class PtracerEstimator(Estimator):
+    name = "ptracer"
+
+    def run_pass(self, spp: int, seed: int, pass_index: int) -> np.ndarray:
+        mi = self.mi
+        res = self.scene.resolution
+        per_launch = max(1, self.cap // (res * res))
+        acc = np.zeros((res, res))
+        done, j = 0, 0
+        while done < spp:
+            n = min(per_launch, spp - done)
+            img = mi.render(self.setup.mi_scene, spp=n, seed=launch_seed(seed, pass_index, j))
+            a = np.array(img, dtype=np.float64).reshape(res, res)
+            acc += n * a
+            done += n
+            j += 1
+        # Film row 0 is the y = size edge; the camera looks down with +y up, +x right.
+        return (math.pi / mitsuba_scene.ALBEDO) * acc[::-1, :] / spp
+
+
+class PhotonEstimator(Estimator):
+    name = "photon"
+
+    def __init__(self, *a, **k):
+        super().__init__(*a, **k)
+        if not variants.is_vectorized(self.choice.variant):
+            raise InputError(f"--estimator photon needs a vectorised variant (cuda_ad_mono or llvm_ad_mono), "
+                             f"not '{self.choice.variant}'")
+        self.lost = {"missed_water": 0, "not_ground": 0}
+
+    def run_pass(self, spp: int, seed: int, pass_index: int) -> np.ndarray:
+        res = self.scene.resolution
+        cells = res * res
+        total = cells * spp
+        acc = np.zeros(cells)
+        start, j = 0, 0
+        while start < total:
+            n = min(self.cap, total - start)
+            acc += self._launch(start, n, spp, launch_seed(seed, pass_index, j))
+            start += n
+            j += 1
+        return acc.reshape(res, res)
+
+    def _launch(self, start: int, n: int, spp: int, seed: int) -> np.ndarray:
+        mi = self.mi
+        import drjit as dr
+        sc = self.scene
+        res, L = sc.resolution, sc.size
+        cells = res * res
+        texel = L / res
+        l = sc.light.direction
+        z_cut = 0.5 * self.setup.z_min  # water hits lie above it, ground hits at z = 0
+
+        cell = (dr.arange(mi.UInt32, n) + (start % cells)) % cells
+        ci = mi.Float(cell // res)
+        cj = mi.Float(cell % res)
+        sampler = mi.load_dict({"type": "independent"})
+        sampler.seed(seed, n)
+        u = sampler.next_2d()
+        o = mi.Point3f((cj + u.x) * texel, (ci + u.y) * texel, self.setup.launch_z)
+        ray = mi.Ray3f(o, mi.Vector3f(float(l[0]), float(l[1]), float(l[2])))
+        si = self.setup.mi_scene.ray_intersect(ray)
+        hit_water = si.is_valid() & (si.p.z > z_cut)
+        ctx = mi.BSDFContext(mi.TransportMode.Importance, mi.BSDFFlags.DeltaTransmission, 1)
+        bsdf = si.bsdf(ray)
+        bs, w = bsdf.sample(ctx, si, mi.Float(0.5), mi.Point2f(0.5, 0.5), hit_water)
+        ok = hit_water & (bs.pdf > 0)
+        # To the ground plane z = 0; a shadow-ray test against the scene over that
+        # segment tells whether the photon meets the water again first.
+        ray2 = si.spawn_ray(si.to_world(bs.wo))
+        t_ground = -ray2.o.z / ray2.d.z
+        down = ok & (ray2.d.z < 0)
+        ray2.maxt = t_ground * (1.0 - 1e-4)
+        ground = down & ~self.setup.mi_scene.ray_test(ray2, down)
+        fx = (ray2.o.x + t_ground * ray2.d.x) / L
+        fy = (ray2.o.y + t_ground * ray2.d.y) / L
+        ix = mi.UInt32(mi.Int32(dr.floor((fx - dr.floor(fx)) * res))) % res
+        iy = mi.UInt32(mi.Int32(dr.floor((fy - dr.floor(fy)) * res))) % res
+        idx = iy * res + ix
+        wf = w[0] if dr.size_v(w) == 1 else mi.luminance(w)
+        weight = wf * (math.cos(math.radians(sc.light.zenith)) / spp)
+        img = dr.zeros(mi.Float, cells)
+        dr.scatter_reduce(dr.ReduceOp.Add, img, weight, idx, ground)
+        missed = ~hit_water
+        not_ground = hit_water & ~ground
+        dr.eval(img, missed, not_ground)  # one kernel: counting first would trace the photons twice
+        self.lost["missed_water"] += int(np.count_nonzero(np.array(missed)))
+        self.lost["not_ground"] += int(np.count_nonzero(np.array(not_ground)))
+        return np.array(img, dtype=np.float64)
+
+
+def make(name: str, scene: Scene, mesh_density: int | None = None, variant: str | None = None) -> Estimator:
+    if name == "photon":
+        return PhotonEstimator(scene, mesh_density, variant)
+    if name == "ptracer":
+        return PtracerEstimator(scene, mesh_density, variant)
+    raise InputError(f"--estimator: unknown '{name}' (known: {', '.join(ESTIMATORS)})")
