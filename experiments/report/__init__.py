@@ -1,0 +1,65 @@
+"""``caustics report RUN_DIR``: the HTML and Markdown report of a run folder.
+
+    data.py     the run folder, read (run.json, results table, completeness, maps, pass timings)
+    figures.py  matplotlib figures, each a PNG plus a CSV of the numbers it plots
+    page.py     the tables and the two pages (index.html, summary.md) built from them
+    cli.py      the command
+
+The report folder (``reports/<run folder name>`` unless ``--out``) holds
+``index.html`` (opens from disk: no server, no scripts, no network), ``summary.md``
+and ``figures/*.png|csv`` beside them.  It is written into a temporary folder and
+swapped in whole, so an interrupted report never leaves a half-written one.
+"""
+from __future__ import annotations
+
+import os
+import shutil
+from pathlib import Path
+
+from caustics.errors import InputError
+
+MARKER = ".caustics-report"
+
+
+def build_report(run_dir, out_dir=None) -> Path:
+    """Write the report of ``run_dir``; returns the path of its index.html."""
+    import matplotlib
+    matplotlib.use("Agg", force=False)  # figures use the Agg canvas directly; this keeps pyplot off screens too
+    from .data import load_run
+    from .figures import all_figures, image_panels, stability_panels
+    from .page import (Page, completeness_tables, environment_table, glance, results_table, stability_table,
+                       timings_table, validation_table)
+
+    run = load_run(run_dir)
+    out = Path(out_dir) if out_dir else Path("reports") / run.name
+    if out.exists() and not out.is_dir():
+        raise InputError(f"--out '{out}': exists and is not a directory")
+    if out.is_dir() and any(out.iterdir()) and not (out / MARKER).exists():
+        raise InputError(f"--out '{out}': a non-empty folder that is not a report; choose another")
+    out.parent.mkdir(parents=True, exist_ok=True)
+    tmp = out.parent / f".tmp-report-{out.name}-{os.getpid()}"
+    shutil.rmtree(tmp, ignore_errors=True)
+    tmp.mkdir()
+    try:
+        figures = all_figures(run, tmp)
+        panels = image_panels(run, tmp)
+        cases, stab_figs = stability_panels(run, tmp)
+        page = Page(run=run, glance=glance(run, cases), figures=figures, panels=panels,
+                    stability=stability_table(run, cases), stability_figs=stab_figs, n_cases=len(cases),
+                    tables={"timings": timings_table(run), "validation": validation_table(run),
+                            "results": results_table(run), "environment": environment_table(run)},
+                    completeness=completeness_tables(run))
+        (tmp / "index.html").write_text(page.html(), encoding="utf-8")
+        (tmp / "summary.md").write_text(page.markdown(), encoding="utf-8")
+        (tmp / MARKER).write_text(f"report of {run.path.resolve()}\n")
+        old = None
+        if out.exists():
+            old = out.parent / f".old-report-{out.name}-{os.getpid()}"
+            os.replace(out, old)
+        os.replace(tmp, out)
+        if old is not None:
+            shutil.rmtree(old, ignore_errors=True)
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise
+    return out / "index.html"
