@@ -92,3 +92,23 @@ def central_slopes(h: np.ndarray, texel: float):
     hx = (np.roll(h, -1, axis=1) - np.roll(h, 1, axis=1)) / (2 * texel)
     hy = (np.roll(h, -1, axis=0) - np.roll(h, 1, axis=0)) / (2 * texel)
     return hx, hy
+
+
+def surface_tile_mean(scene, samples: int | None = None) -> float:
+    """The closed-form tile mean of the ground irradiance: sum of T * (-l . N) dA / L^2.
+
+    Energy conservation over a periodic tile (METHOD.md): every photon entering the
+    tile's water lands on the tile's ground (wrapped), so the ground's mean equals
+    the light transmitted through the surface per unit horizontal area.  Evaluated
+    with the exact slopes on a ``samples x samples`` midpoint grid (default 8 per
+    texel and 64 per shortest wavelength; the integrand is smooth and periodic, so
+    the midpoint rule converges spectrally).  Valid while no texel faces away from
+    the sun and no crest shadows another.
+    """
+    from .scene import surface_grid
+    if samples is None:
+        per_wave = 64 * scene.resolution / max(scene.shortest_wavelength_texels(), 1e-9)
+        samples = int(max(8 * scene.resolution, per_wave))
+        samples += (-samples) % scene.resolution  # height maps need a multiple of the resolution
+    _, hx, hy = surface_grid(scene, samples, 0.5)
+    return float(np.mean(beam_weight(scene.light.direction, hx, hy, scene.ior, "physical")))

@@ -18,5 +18,5 @@ def reference_for(scene: Scene, spec: ReferenceSpec) -> dict:
     from reference import get_reference
     r = get_reference(scene, estimator=spec.estimator, spp=spec.spp, seed=spec.seed,
                       target_rel_stderr=spec.target_error, mesh_density=spec.mesh_density,
-                      variant=spec.variant, cache=True, progress=False)
+                      passes=spec.passes, variant=spec.variant, cache=True, progress=False)
     return {"mean": r.mean, "stderr": r.stderr, "attributes": dict(r.attributes)}

@@ -38,7 +38,7 @@ from caustics.errors import InputError
 from .sweep import Cell, Sweep, sweep_from_dict
 
 PROVENANCE_COLUMNS = ["frame_ms", "frame_ms_min", "frame_ms_max", "prepass_ms", "pass1_ms", "pass2_ms",
-                      "method_wall_s", "reference_wall_s", "metrics_wall_s", "started", "finished", "worker",
+                      "method_wall_s", "reference_wall_s", "reference_build_s", "metrics_wall_s", "started", "finished", "worker",
                       "pid", "gpu", "renderer", "gl_version", "clock", "cpu", "lp_num_threads",
                       "reference_source", "reference_variant"]
 
@@ -93,7 +93,11 @@ def build_reference(sweep_dict: dict, values: dict, run_dir: str) -> dict:
     if sweep.reference.estimator != "stratified" and not _readable(mp):
         nf = noise_free_reference(cell.scene, sweep.reference.supersample)
         write_exr(mp, {"Y": nf["mean"]}, {**scene_attributes(cell.scene), **nf["attributes"]})
-    return {"key": key, "wall_s": time.perf_counter() - t0}
+    info = {"key": key, "wall_s": time.perf_counter() - t0, "estimator": sweep.reference.estimator}
+    side = out.with_suffix(".json")
+    if not side.exists():  # the first build's time is the reference's cost; cache hits don't overwrite it
+        atomic_write_text(side, json.dumps(info))
+    return info
 
 
 def _readable(path: Path) -> bool:
@@ -147,6 +151,9 @@ def run_cell(sweep_dict: dict, values: dict, run_dir: str) -> dict:
         ref = read_exr(ref_file)
         mask = read_exr(mask_path(run_dir, key)).Y if mask_path(run_dir, key).exists() else None
         row["reference_wall_s"] = time.perf_counter() - t1
+        side = ref_file.with_suffix(".json")
+        if side.exists():
+            row["reference_build_s"] = json.loads(side.read_text()).get("wall_s")
         row["reference_source"] = ref.attributes.get("estimator", sweep.reference.estimator)
         row["reference_variant"] = ref.attributes.get("variant", "")
         t2 = time.perf_counter()
@@ -312,7 +319,8 @@ def _uniform_object_columns(df: pd.DataFrame) -> pd.DataFrame:
 
 
 def run_sweep(sweep: Sweep, run_dir: str | Path, workers: int = 1, backend: str = "local",
-              scheduler: str | None = None, retry_failed: bool = False, progress: bool = True) -> pd.DataFrame:
+              scheduler: str | None = None, retry_failed: bool = False, progress: bool = True,
+              validate: bool = True) -> pd.DataFrame:
     run_dir = Path(run_dir)
     run_dir.mkdir(parents=True, exist_ok=True)
     cells = sweep.expand()
@@ -341,6 +349,13 @@ def run_sweep(sweep: Sweep, run_dir: str | Path, workers: int = 1, backend: str 
                     bar.write(f"cell {row['cell_id']} failed: {row.get('error')}")
     finally:
         engine.close()
+    if validate:
+        from .validation import write_validation
+        try:
+            write_validation(run_dir, sweep, cells)
+        except Exception as e:  # a failed check is data; a crash here must not lose the table
+            atomic_write_text(run_dir / "validation.json", json.dumps(
+                [{"check": "validation", "passed": False, "detail": f"{type(e).__name__}: {e}"}]))
     return assemble_table(run_dir, cells)
 
 
