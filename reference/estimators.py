@@ -73,14 +73,18 @@ class Estimator:
     def __init__(self, scene: Scene, mesh_density: int | None = None, variant: str | None = None):
         self.scene = scene
         self.choice = variants.select_variant(variant)
-        self.mi = variants.mitsuba()
-        self.setup = mitsuba_scene.build(scene, self.name, mesh_density)
+        self.mi = variants.mitsuba(self.choice.variant)
+        self.setup = mitsuba_scene.build(scene, self.name, mesh_density, self.choice.variant)
         self.mesh_density = self.setup.mesh_density
         self.cap = _cap(self.choice.variant)
         self.lost = {}
 
     def run_pass(self, spp: int, seed: int, pass_index: int) -> np.ndarray:
+        """One pass: the map [i, j] averaged over ``spp`` samples per pixel."""
         raise NotImplementedError
+
+    def _ensure_variant(self) -> None:
+        variants.select_variant(self.choice.variant)  # another caller may have switched it
 
     def attributes(self) -> dict:
         d = {"estimator": self.name, "estimator_version": str(ALGORITHM_VERSION[self.name])}
@@ -92,6 +96,7 @@ class PtracerEstimator(Estimator):
     name = "ptracer"
 
     def run_pass(self, spp: int, seed: int, pass_index: int) -> np.ndarray:
+        self._ensure_variant()
         mi = self.mi
         res = self.scene.resolution
         per_launch = max(1, self.cap // (res * res))
@@ -119,6 +124,7 @@ class PhotonEstimator(Estimator):
         self.lost = {"missed_water": 0, "not_ground": 0}
 
     def run_pass(self, spp: int, seed: int, pass_index: int) -> np.ndarray:
+        self._ensure_variant()
         res = self.scene.resolution
         cells = res * res
         total = cells * spp

@@ -210,9 +210,10 @@ def _water_mesh(mi, scene: Scene, grid: SurfaceGrid, ext, name="water"):
     props["bsdf"] = mi.load_dict({"type": "dielectric", "int_ior": float(scene.ior), "ext_ior": 1.0})
     mesh = mi.Mesh(name, len(pos), len(faces), props, has_vertex_normals=True)
     params = mi.traverse(mesh)
-    params["vertex_positions"] = mi.Float(pos.astype(np.float32).ravel())
-    params["vertex_normals"] = mi.Float(nrm.astype(np.float32).ravel())
-    params["faces"] = mi.UInt32(faces.ravel())
+    # the buffers' own types: mi.Float/UInt32 on vectorised variants, dr.scalar.ArrayX* on scalar ones
+    params["vertex_positions"] = type(params["vertex_positions"])(pos.astype(np.float32).ravel())
+    params["vertex_normals"] = type(params["vertex_normals"])(nrm.astype(np.float32).ravel())
+    params["faces"] = type(params["faces"])(faces.ravel())
     params.update()
     extent = (j0 * L / m, j1 * L / m, i0 * L / m, i1 * L / m)
     return mesh, extent, len(pos), len(faces)

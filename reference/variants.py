@@ -131,20 +131,26 @@ def cpu_name() -> str:
     return f"CPU ({os.cpu_count()} logical cores)"
 
 
-_CHOICE: VariantChoice | None = None
+_CHOICE: VariantChoice | None = None   # the variant Mitsuba is set to now
+_AUTO: VariantChoice | None = None     # the automatic choice, made once per process
 
 
 def select_variant(requested: str | None = None) -> VariantChoice:
-    """Choose (once) and set the Mitsuba variant; ``requested`` overrides the automatic order.
+    """Set the Mitsuba variant: ``requested``, or (None) the automatic choice, made once.
 
-    A second call with a different explicit variant switches Mitsuba to it (Mitsuba allows
-    that within one process); ``None`` keeps whatever was chosen first.
+    Mitsuba may switch variants within a process; an explicit request switches to
+    it, and a later call with None switches back to the automatic choice.
     """
-    global _CHOICE
+    global _AUTO
     if requested is not None and requested not in ALLOWED:
         raise VariantError(f"--variant: unknown '{requested}' (known: {', '.join(ALLOWED)})")
-    if _CHOICE is not None and (requested is None or requested == _CHOICE.variant):
+    if _CHOICE is not None and requested is not None and requested == _CHOICE.variant:
         return _CHOICE
+    if requested is None and _AUTO is not None:
+        if _CHOICE is not _AUTO:
+            import mitsuba as mi
+            _set(mi, _AUTO)
+        return _AUTO
     llvm = find_libllvm()
     if llvm:
         os.environ["DRJIT_LIBLLVM_PATH"] = llvm
@@ -171,14 +177,13 @@ def select_variant(requested: str | None = None) -> VariantChoice:
         return choice
 
     gpu = cuda_gpu_name()
-    choice = None
     if gpu is not None and "cuda_ad_mono" in available:
         choice = VariantChoice("cuda_ad_mono", f"NVIDIA GPU usable ({gpu})", None, gpu)
         try:
             _set(mi, choice)
+            _AUTO = choice
             return choice
         except Exception as e:  # driver present but unusable (e.g. too old): fall through
-            choice = None
             gpu_failure = f"cuda_ad_mono failed ({type(e).__name__}); "
     else:
         gpu_failure = "no usable NVIDIA GPU; "
@@ -187,6 +192,7 @@ def select_variant(requested: str | None = None) -> VariantChoice:
     else:
         choice = VariantChoice("scalar_rgb", gpu_failure + f"no libLLVM >= {MIN_LLVM}", None, cpu_name())
     _set(mi, choice)
+    _AUTO = choice
     return choice
 
 

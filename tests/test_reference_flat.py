@@ -45,3 +45,15 @@ def test_flat_pixels_pass_per_pixel_test(zenith, azimuth, estimator):
     assert test.run(), test.message
     # The error bars are honest, not inflated: the typical pixel's stderr is small.
     assert float((ref.stderr / expect).mean()) < 0.05
+
+
+def test_scalar_variant_fallback_gives_cos_times_fresnel():
+    """scalar_rgb (no LLVM): the photon loop needs a vectorised variant, so ptracer runs, and says so."""
+    from reference import get_reference
+    from _reference_support import flat_scene
+    ref = get_reference(flat_scene(30.0, 35.0, resolution=8), spp=1024, seed=1, variant="scalar_rgb",
+                        cache=False, progress=False)
+    assert ref.variant == "scalar_rgb" and ref.estimator == "ptracer"
+    assert "vectorised" in ref.attributes["estimator_fallback"]
+    test = MeanTest(ref.tile_mean, ref.tile_stderr, ref.dof, optics.flat_irradiance(30.0, IOR), rel_tolerance=0.03)
+    assert test.run(), test.message

@@ -1,0 +1,109 @@
+"""``caustics reference``: bad input exits 2 with one line and writes nothing; a good run writes
+Y and Y_stderr with the header CONTRACT.md asks for; shallow water falls back to the photon loop."""
+from __future__ import annotations
+
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+import test_bad_input as bad
+from caustics.cli import main
+from caustics.exr import read_exr
+
+
+@pytest.fixture
+def scene_dir(tmp_path, monkeypatch):
+    monkeypatch.setenv("CAUSTICS_CACHE", str(tmp_path / "cache"))
+    np.save(tmp_path / "h.npy", np.zeros((32, 32)))
+    np.save(tmp_path / "nan.npy", np.where(np.eye(32) > 0, np.nan, 0.0))
+    np.save(tmp_path / "inf.npy", np.where(np.eye(32) > 0, np.inf, 0.0))
+    np.save(tmp_path / "small.npy", np.zeros((16, 32)))
+    (tmp_path / "corrupt.npy").write_bytes(b"\x93NUMPY garbage")
+    (tmp_path / "corrupt.exr").write_bytes(b"v/1\x01" + b"\0" * 50)
+    (tmp_path / "ok.toml").write_text(bad.scene_text().replace("resolution = 32", "resolution = 16"))
+    return tmp_path
+
+
+def run_cli(args, capsys):
+    try:
+        code = main(["reference", *args])
+    except SystemExit as e:  # argparse's own errors
+        code = e.code
+    cap = capsys.readouterr()
+    return code, cap.err.strip(), cap.out
+
+
+def assert_bad(code, err, needle, out_path, folder):
+    assert code == 2, err
+    assert len(err.splitlines()) == 1 and needle.lower() in err.lower(), err
+    assert not out_path.exists()
+    assert not [p for p in folder.iterdir() if p.name.startswith(".tmp-")]
+
+
+@pytest.mark.parametrize("case", sorted(bad.CASES))
+def test_bad_scene_exits_2_with_one_line(case, scene_dir, capsys):
+    text, needle = bad.CASES[case]
+    (scene_dir / "bad.toml").write_text(text)
+    out = scene_dir / "out.exr"
+    code, err, _ = run_cli([str(scene_dir / "bad.toml"), "--out", str(out), "--spp", "16"], capsys)
+    assert_bad(code, err, needle, out, scene_dir)
+
+
+@pytest.mark.parametrize("args,needle", [
+    (["--spp", "0"], "--spp"),
+    (["--spp", "-16"], "--spp"),
+    (["--spp", "many"], "--spp"),
+    (["--spp", "8"], "--spp"),                    # fewer than one sample per pass
+    (["--variant", "cuda_rgb_nonsense"], "--variant"),
+    (["--variant", "scalar_spectral"], "--variant"),  # exists in Mitsuba, not a variant we support
+    (["--estimator", "bdpt"], "--estimator"),
+    (["--mesh-density", "1"], "--mesh-density"),
+    (["--mesh-density", "dense"], "--mesh-density"),
+    (["--target-error", "0"], "--target-error"),
+    (["--target-error", "1.5"], "--target-error"),
+    (["--target-error", "0.01", "--target-of", "corners"], "--target-of"),
+    (["--passes", "4"], "--passes"),
+    (["--seed", "-1"], "--seed"),
+])
+def test_bad_options_exit_2(args, needle, scene_dir, capsys):
+    out = scene_dir / "out.exr"
+    code, err, _ = run_cli([str(scene_dir / "ok.toml"), "--out", str(out), "--spp", "16", *args], capsys)
+    assert_bad(code, err, needle, out, scene_dir)
+
+
+def test_writes_reference_with_header(scene_dir, capsys):
+    out = scene_dir / "ref.exr"
+    code, err, stdout = run_cli([str(scene_dir / "ok.toml"), "--out", str(out), "--spp", "32", "--seed", "5"], capsys)
+    assert code == 0, err
+    m = read_exr(out)
+    assert set(m.channels) == {"Y", "Y_stderr"} and m.Y.shape == (16, 16)
+    assert np.all(m.channels["Y_stderr"] > 0) and abs(m.Y.mean() / float(m.attributes["tile_mean"]) - 1) < 1e-6
+    a = m.attributes
+    assert (a["estimator"], a["samples_per_pixel"], a["seed"]) == ("photon", "32", "5")
+    for key in ("scene", "scene_id", "mesh_density", "mitsuba_version", "variant", "passes"):
+        assert key in a
+    # the same command again is served from the cache
+    code, err, stdout = run_cli([str(scene_dir / "ok.toml"), "--out", str(out), "--spp", "32", "--seed", "5"], capsys)
+    assert code == 0 and "from the cache" in stdout, stdout
+
+
+def test_shallow_water_falls_back_to_photon_loop_and_says_so(scene_dir, capsys):
+    """depth 0.02 under a 1 m tile: the pinhole would need a ~175 degree field of view."""
+    scene = scene_dir / "shallow.toml"
+    scene.write_text(bad.scene_text(waves="").replace("resolution = 32", "resolution = 16")
+                     .replace("depth = 0.25", "depth = 0.02"))
+    out = scene_dir / "shallow.exr"
+    code, err, stdout = run_cli([str(scene), "--out", str(out), "--spp", "32", "--estimator", "ptracer"], capsys)
+    assert code == 0, err
+    a = read_exr(out).attributes
+    assert a["estimator"] == "photon" and a["estimator_requested"] == "ptracer"
+    assert "field of view" in a["estimator_fallback"] and "note:" in stdout
+
+
+def test_console_script_exit_status_is_2(scene_dir):
+    r = subprocess.run([sys.executable, "-m", "caustics.cli", "reference", str(scene_dir / "ok.toml"),
+                        "--out", str(scene_dir / "x.exr"), "--spp", "0"], capture_output=True, text=True)
+    assert r.returncode == 2 and len(r.stderr.strip().splitlines()) == 1, r.stderr
+    assert not (scene_dir / "x.exr").exists()
