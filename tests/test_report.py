@@ -6,6 +6,7 @@ The runs are built here with the real runner on 32^2 sweeps against the noise-fr
 """
 from __future__ import annotations
 
+import html
 import json
 import math
 import shutil
@@ -119,7 +120,7 @@ def full_run(tmp_path_factory, gl_ctx):
     run = tmp / "run"
     df = run_sweep(_sweep(tmp, "full"), run, progress=False)
     assert (df["status"] == "ok").all(), df[["cell_id", "error"]]
-    (run / "validation.json").write_text(json.dumps(VALIDATION))
+    assert (run / "validation.json").exists(), "the runner writes the reference's validation"
     index = build_report(run, tmp / "out" / "report")
     return run, index, df
 
@@ -223,9 +224,9 @@ def test_timing_validation_environment_and_stability_tables(full_run):
         assert f"{v['min_ms']:.4g}–{v['max_ms']:.4g}" in tim
         assert v["min_ms"] <= v["median_ms"] <= v["max_ms"]
     val = page.section_text(text, "table-validation")
-    for v in VALIDATION:
-        assert v["check"] in val
-    assert "2 of 3 checks passed" in text and "NO" in val
+    checks = json.loads((run / "validation.json").read_text())
+    assert checks and all(html.escape(v["check"]) in val and html.escape(v.get("scope", "")) in val for v in checks)
+    assert f"{sum(v['passed'] for v in checks)} of {len(checks)} checks passed" in val
     env = page.section_text(text, "table-environment")
     info = json.loads((run / "run.json").read_text())
     for needle in (info["code_revision"], df["renderer"].iloc[0], df["gl_version"].iloc[0], info["software"]["mitsuba"],
@@ -278,7 +279,8 @@ def test_page_loads_in_headless_chromium(full_run, tmp_path):
 def test_run_with_missing_and_failed_cells_still_reports_what_is_missing(tmp_path, gl):
     """R = 3 does not fit a 48 KiB budget (those cells fail); one finished cell's row is then lost."""
     run = tmp_path / "run"
-    df = run_sweep(_sweep(tmp_path, "broken", radii="[0, 3]", budget="48KiB", extra=""), run, progress=False)
+    df = run_sweep(_sweep(tmp_path, "broken", radii="[0, 3]", budget="48KiB", extra=""), run, progress=False,
+                   validate=False)
     failed = df[df["status"] == "failed"]
     assert len(failed) == 4
     lost = df[df["status"] == "ok"]["cell_id"].iloc[0]
@@ -324,9 +326,13 @@ supersample = 2
 [axes]
 radius = [0, 2]
 """)
-    run_sweep(load_sweep(p), tmp_path / "run", progress=False)
+    run_sweep(load_sweep(p), tmp_path / "run", progress=False, validate=False)
+    (tmp_path / "run" / "validation.json").write_text(json.dumps(VALIDATION))  # the {check, value, ...} format
     index = build_report(tmp_path / "run", tmp_path / "report")
     text = index.read_text()
+    val = Page(text).section_text(text, "table-validation")
+    assert all(v["check"] in val for v in VALIDATION) and "2 of 3 checks passed" in val and "NO" in val
+    assert "0.97963" in val and 'data-value="1.0004"' in val
     assert 'id="fig-energy_vs_radius"><h3>' in text and "figures/energy_vs_radius.png" in text
     assert "Not drawn for this run: the run has no wave frequency" in text
     assert "Not drawn for this run: needs two or more finished cells with a non-zero largest displacement" in text

@@ -91,17 +91,22 @@ class Run:
     # ------------------------------------------------------------------ derived columns
     @cached_property
     def frequency_column(self) -> str | None:
-        """The column curves are split by: the sweep's frequency axis, else the cycles per tile."""
-        for c in ("axis_frequency", "max_cycles"):
-            if c in self.table.columns and self.table[c].notna().any():
-                return c
-        return None
+        """The column curves are split by: the sweep's frequency axis where every cell with waves has it,
+        else the cycles per tile of the scene (explicit cells may leave the axis unset)."""
+        return self._axis_or_scene("axis_frequency", "max_cycles")
 
     @cached_property
     def amplitude_column(self) -> str | None:
-        for c in ("axis_amplitude", "amplitude"):
-            if c in self.table.columns and self.table[c].notna().any():
-                return c
+        return self._axis_or_scene("axis_amplitude", "amplitude")
+
+    def _axis_or_scene(self, axis: str, scene: str) -> str | None:
+        df = self.ok if len(self.ok) else self.table
+        has_axis = axis in df.columns and df[axis].notna().any()
+        has_scene = scene in df.columns and df[scene].notna().any()
+        if has_axis and (not has_scene or df.loc[df[scene].notna(), axis].notna().all()):
+            return axis
+        if has_scene:
+            return scene
         return None
 
     def other_axes(self, exclude=()) -> list[str]:
@@ -111,7 +116,7 @@ class Run:
         for c in self.table.columns:
             if not c.startswith("axis_") or c in exclude or c in ("axis_radius",):
                 continue
-            if c in (self.frequency_column, self.amplitude_column):
+            if c in (self.frequency_column, self.amplitude_column, "axis_frequency", "axis_amplitude"):
                 continue
             if df[c].astype(str).nunique() > 1:
                 out.append(c)

@@ -59,14 +59,14 @@ def _save(fig: Figure, out: Path, key: str, data: pd.DataFrame | None) -> tuple[
     return png, csv
 
 
-def fmt_value(v, unit: str = "") -> str:
+def fmt_value(v, unit: str = "", sig: int = 4) -> str:
     if isinstance(v, str):
         return v
     if v is None or (isinstance(v, float) and math.isnan(v)):
         return "n/a"
-    if isinstance(v, (int, np.integer)) or float(v).is_integer() and abs(v) < 1e6:
+    if isinstance(v, (int, np.integer)) or (float(v).is_integer() and abs(v) < 1e6):
         return f"{int(v)}{unit}"
-    return f"{float(v):.4g}{unit}"
+    return f"{float(v):.{sig}g}{unit}"
 
 
 def freq_label(run: Run, v) -> str:
@@ -116,10 +116,49 @@ def _styles(run: Run, df: pd.DataFrame):
             parts.append(freq_label(run, row[fc]))
         if ac:
             parts.append(amp_label(row[ac]))
-        parts += [f"{_axis_name(c)} = {row[c]}" for c in others]
+        parts += [f"{_axis_name(c)} = {row[c]}" for c in others if _given(row[c])]
         return ", ".join(parts) or "all cells"
 
-    return style, label
+    def legend_proxies():
+        """A factored legend (one entry per colour, line style and marker) for runs with many curves."""
+        out = [(Line2D([], [], color=cmap(i % 10), lw=2), freq_label(run, f)) for i, f in enumerate(freqs)]
+        out += [(Line2D([], [], color="black", ls=LINESTYLES[i % len(LINESTYLES)]), amp_label(a))
+                for i, a in enumerate(amps)]
+        if others:
+            out += [(Line2D([], [], color="black", ls="", marker=MARKERS[i % len(MARKERS)]),
+                     ", ".join(f"{_axis_name(c)} = {v}" for c, v in zip(others, k) if v not in ("nan", "None")) or
+                     "base scene")
+                    for i, k in enumerate(other_keys)]
+        return out
+
+    return style, label, legend_proxies
+
+
+def _given(v) -> bool:
+    return v is not None and not (isinstance(v, float) and math.isnan(v)) and str(v) not in ("nan", "None", "")
+
+
+def _draw_curves(ax, run: Run, df: pd.DataFrame, x: str, has_err: bool, styles):
+    """Curves of captured energy against ``x``; groups of a single cell are drawn as grey points.
+
+    Returns (curves drawn, single cells drawn, extra legend handles)."""
+    style, label, proxies = styles
+    groups = list(_curves(run, df)) if len(df) else []
+    multi = [(r, g) for r, g in groups if len(g) >= 2]
+    single = [g for _, g in groups if len(g) < 2]
+    factored = len(multi) > 10
+    for row, g in multi:
+        g = g.sort_values(x)
+        color, ls, marker = style(row)
+        yerr = g["captured_energy_stderr"].to_numpy(float) if has_err else None
+        ax.errorbar(g[x], g["captured_energy"], yerr=yerr, color=color, ls=ls, marker=marker, ms=4, lw=1.3,
+                    capsize=2.5, label=None if factored else label(row))
+    if single:
+        s = pd.concat(single)
+        yerr = s["captured_energy_stderr"].to_numpy(float) if has_err else None
+        ax.errorbar(s[x], s["captured_energy"], yerr=yerr, ls="", marker="o", ms=4, color="0.55", capsize=2.5,
+                    label=f"single cells, not part of a curve ({len(s)})")
+    return len(multi), sum(len(g) for g in single), (proxies() if factored else [])
 
 
 def _curves(run: Run, df: pd.DataFrame):
@@ -177,18 +216,16 @@ def energy_vs_radius(run: Run, out: Path) -> FigureOut:
     if num["radius_used"].nunique() < 2:
         return FigureOut(key, title, skipped=f"needs finished cells at two or more fixed radii "
                                              f"(this run has {num['radius_used'].nunique()})")
+    if not any(len(g) >= 2 for _, g in _curves(run, num)):
+        return FigureOut(key, title, skipped="no scene of this run is run at two or more fixed radii (each "
+                                             "cell is its own scene), so there is no curve against R")
     has_err, err_note = _errbar_note(run, df)
-    style, label = _styles(run, df)
+    styles = _styles(run, df)
+    style = styles[0]
     fig = _figure(8.6, 4.6)
     ax = fig.add_subplot()
-    for row, g in _curves(run, num):
-        g = g.sort_values("radius_used")
-        color, ls, marker = style(row)
-        yerr = g["captured_energy_stderr"].to_numpy(float) if has_err else None
-        ax.errorbar(g["radius_used"], g["captured_energy"], yerr=yerr, color=color, ls=ls, marker=marker,
-                    ms=4, lw=1.4, capsize=2.5, label=label(row))
+    n_curves, n_single, extra = _draw_curves(ax, run, num, "radius_used", has_err, styles)
     auto = df[run.is_auto(df)]
-    extra = []
     if len(auto):
         for _, r in auto.iterrows():
             color, _, _ = style(r)
@@ -217,6 +254,7 @@ def energy_vs_radius(run: Run, out: Path) -> FigureOut:
            f"search radius R, {curves}. The gather only loses light, so a curve rises towards 1 as the window "
            f"grows past the beams' displacement. {err_note} "
            + ("Stars: cells run with radius 'auto', placed at the R the rule chose. " if len(auto) else "")
+           + (f"Grey points: {n_single} cell(s) whose scene is run at one R only. " if n_single else "")
            + _not_drawn_note(run, len(df)))
     return FigureOut(key, title, cap, png, csv, data=data)
 
@@ -236,18 +274,13 @@ def energy_vs_radius_over_displacement(run: Run, out: Path) -> FigureOut:
         return FigureOut(key, title, skipped="needs two or more finished cells with a non-zero largest "
                                              f"displacement ({len(flat)} cell(s) have none: flat water)")
     has_err, err_note = _errbar_note(run, df)
-    style, label = _styles(run, df)
+    styles = _styles(run, df)
+    style = styles[0]
     fig = _figure(8.6, 4.6)
     ax = fig.add_subplot()
     num = df[~run.is_auto(df)]
-    for row, g in _curves(run, num):
-        g = g.sort_values("r_over_d")
-        color, ls, marker = style(row)
-        yerr = g["captured_energy_stderr"].to_numpy(float) if has_err else None
-        ax.errorbar(g["r_over_d"], g["captured_energy"], yerr=yerr, color=color, ls=ls, marker=marker,
-                    ms=4, lw=1.2, capsize=2.5, label=label(row))
+    n_curves, n_single, extra = _draw_curves(ax, run, num, "r_over_d", has_err, styles)
     auto = df[run.is_auto(df)]
-    extra = []
     for _, r in auto.iterrows():
         color, _, _ = style(r)
         ax.scatter([r["r_over_d"]], [r["captured_energy"]], marker="*", s=170, color=color,
@@ -262,8 +295,7 @@ def energy_vs_radius_over_displacement(run: Run, out: Path) -> FigureOut:
     ax.axvline(1.0, color="0.4", lw=0.8, ls=":")
     ax.text(1.02, 0.02, "R = D", transform=ax.get_xaxis_transform(), fontsize=7, color="0.3")
     ax.axhline(1.0, color="0.5", lw=0.8, ls="--")
-    ax.set_xlabel("R / D  (search radius over largest beam displacement D, both in pixels; "
-                  "linear below 1, log above)")
+    ax.set_xlabel("R / D  (search radius / largest beam displacement, both in pixels; log above 1)")
     ax.set_ylabel("captured energy Σmap / Σreference")
     ax.set_title(f"{run.sweep_name}: captured energy vs R / D")
     ax.grid(alpha=0.3, which="both")
@@ -280,7 +312,8 @@ def energy_vs_radius_over_displacement(run: Run, out: Path) -> FigureOut:
            + ("Stars: radius 'auto' (the R it chose is in the CSV). " if len(auto) else
               "No cell in this run used radius 'auto'. ")
            + (f"{len(flat)} cell(s) with D = 0 (flat water) have no finite R / D and are not drawn. " if len(flat)
-              else "") + err_note + " " + _not_drawn_note(run, len(df)))
+              else "") + (f"Grey points: {n_single} cell(s) whose scene is run at one R only. " if n_single else "")
+           + err_note + " " + _not_drawn_note(run, len(df)))
     return FigureOut(key, title, cap, png, csv, data=data)
 
 
@@ -346,7 +379,8 @@ def error_heatmap(run: Run, out: Path, metric: str = "rel_l1") -> FigureOut:
         if facet_cols:
             parts = []
             for c, v in zip(facet_cols, fkey if isinstance(fkey, tuple) else (fkey,)):
-                parts.append(amp_label(v) if c == run.amplitude_column else f"{_axis_name(c)} = {v}")
+                if _given(v):
+                    parts.append(amp_label(v) if c == run.amplitude_column else f"{_axis_name(c)} = {v}")
             ax.set_title(", ".join(parts), fontsize=9)
     for k in range(n, nrows * ncols):
         axs[k // ncols][k % ncols].set_visible(False)

@@ -129,12 +129,13 @@ def completeness_tables(run: Run) -> list[Table]:
 RESULT_COLUMNS = [("radius_used", "R used"), ("captured_energy", "captured energy"),
                   ("captured_energy_stderr", "± stderr"), ("rel_l1", "rel L1"), ("rel_rmse", "rel RMSE"),
                   ("ssim", "SSIM"), ("psnr", "PSNR (dB)"), ("delta_e_mean", "ΔE mean"),
+                  ("noise_rel_rmse", "noise rel RMSE"), ("pixels_within_noise", "within 3σ"),
                   ("frame_ms", "frame (ms)"), ("largest_displacement", "D (px)"), ("facing_away", "facing away")]
 
 
 def results_table(run: Run) -> Table:
     axes = _axis_cols(run)
-    cols = [c for c, _ in RESULT_COLUMNS if c in run.table.columns]
+    cols = [c for c, _ in RESULT_COLUMNS if c in run.table.columns and run.table[c].notna().any()]
     rows = []
     for _, r in run.table.iterrows():
         rows.append([C(r["cell_id"], cell=r["cell_id"]), C(r["status"], col="status", cell=r["cell_id"],
@@ -197,26 +198,29 @@ def timings_table(run: Run) -> Table:
 def validation_table(run: Run) -> Table:
     v = run.validation
     title = "Validation results that make the reference trustworthy"
+    head = ["check", "scope", "value", "expected", "tolerance", "passed", "detail"]
     if v is None:
-        return Table("table-validation", title, ["check", "value", "expected", "tolerance", "passed", "detail"], [],
+        return Table("table-validation", title, head, [],
                      empty="validation.json is missing from the run folder: no check of the reference (flat "
                            "water, energy conservation, estimator agreement) was recorded for this run, so its "
-                           "accuracy figures rest on the reference unverified.")
+                           "accuracy figures rest on an unverified reference.")
     rows = []
     for x in v:
         passed = x.get("passed")
-        rows.append([str(x.get("check", "?")), _vtext(x.get("value")), _vtext(x.get("expected")),
-                     _vtext(x.get("tolerance")),
+        rows.append([str(x.get("check", "?")), str(x.get("scope", "")), _vtext(x.get("value")),
+                     _vtext(x.get("expected")), _vtext(x.get("tolerance")),
                      C("yes" if passed is True else "NO" if passed is False else str(passed),
-                       cls="" if passed is True else "bad"), str(x.get("detail", ""))])
+                       cls="" if passed is True else "bad"), C(str(x.get("detail", "")), cls="wrap")])
     n_pass = sum(1 for x in v if x.get("passed") is True)
-    return Table("table-validation", title, ["check", "value", "expected", "tolerance", "passed", "detail"], rows,
-                 f"From validation.json: {n_pass} of {len(v)} checks passed.")
+    return Table("table-validation", title, head, rows,
+                 f"From the run's validation.json: {n_pass} of {len(v)} checks passed. Energy conservation: each "
+                 "reference's tile mean against the closed-form surface sum; estimator agreement: a Monte Carlo "
+                 "reference against the noise-free one, per pixel; flat water: against cos(zenith) T(zenith).")
 
 
 def _vtext(v) -> C:
     if isinstance(v, (int, float)) and not isinstance(v, bool):
-        return C(fmt_value(v), float(v))
+        return C(fmt_value(v, sig=9), float(v))
     return C("" if v is None else (json.dumps(v) if isinstance(v, (list, dict)) else str(v)))
 
 
@@ -339,6 +343,7 @@ figcaption,.caption{font-size:.88em;color:#444;margin-top:.4em}
 th,td{border:1px solid #ddd;padding:2px 6px;text-align:right;white-space:nowrap}
 th{background:#f0f0f0;position:sticky;top:0} td:first-child,th:first-child{text-align:left}
 td.bad{color:#b00000;font-weight:600;white-space:normal;text-align:left}
+td.wrap{white-space:normal;text-align:left;min-width:20em}
 .glance{background:#eef5ff;border:1px solid #bcd4f5;padding:.6em 1.2em} .notes{color:#8a5a00}
 .empty{font-style:italic;color:#555}
 """
