@@ -103,3 +103,39 @@ def test_orientation_matches_realtime_map():
     for flipped in (rt[:, ::-1], rt[::-1, :], rt.T):  # a mirrored map would not match
         f = flipped - flipped.mean()
         assert float(np.sum(a * f) / math.sqrt(np.sum(a * a) * np.sum(f * f))) < 0.5
+
+
+def test_heightmap_of_sampled_waves_renders_as_the_waves(tmp_path):
+    """A height map's surface is the periodic band-limited interpolant of its samples: for
+    samples of waves below Nyquist that is the waves themselves, so (same mesh density, same
+    seed, same photons) the reference is the waves' reference up to float rounding."""
+    import json
+    from caustics.scene import scene_from_dict
+    from reference import get_reference
+    sc = wave_scene()
+    np.save(tmp_path / "h.npy", sc.heights()[::-1, :])  # files are stored as seen from above
+    d = sc.to_dict()
+    del d["surface"]["waves"], d["surface"]["time"]
+    d["surface"]["heightmap"] = "h.npy"
+    hm = scene_from_dict(d, tmp_path)
+    a = get_reference(hm, spp=64, seed=11, cache=False, progress=False)
+    b = get_reference(sc, spp=64, seed=11, cache=False, progress=False)
+    assert a.mesh_density == b.mesh_density == 128
+    assert a.attributes["heightmap_sha256"] and a.attributes["scene_id"] != b.attributes["scene_id"]
+    diff = np.abs(a.mean - b.mean)
+    assert np.all((diff <= 1e-4 * b.mean) | (diff <= 1e-2 * b.stderr)), float(diff.max())
+
+
+def test_bias_check_records_the_mesh_discretisation_error():
+    """estimate_bias renders the same passes at twice the density; the header gets the
+    paired difference, small at the default density and clearly larger on a coarse mesh."""
+    import json
+    from reference import get_reference
+    sc = wave_scene(32)
+    fine = get_reference(sc, spp=256, seed=4, cache=False, progress=False, estimate_bias=True)
+    coarse = get_reference(sc, spp=256, seed=4, mesh_density=12, cache=False, progress=False, estimate_bias=True)
+    b = json.loads(fine.attributes["discretisation_bias"])
+    assert b == fine.bias and (b["density"], b["check_density"]) == (fine.mesh_density, 2 * fine.mesh_density)
+    assert abs(b["tile_mean_rel"]) < 1e-4 and b["pixel_bias_rel_rms"] < 0.01
+    assert coarse.bias["pixel_bias_rel_rms"] > 5 * b["pixel_bias_rel_rms"]
+    assert coarse.bias["pixel_bias_rel_rms"] > 3 * coarse.bias["pixel_noise_rel_rms"]
