@@ -81,7 +81,7 @@ EXPOSURE_MEAN_LEVEL = 0.5          # the reference's mean maps to this linear le
 # The pool floor: square tiles in two blues with light grout lines, in map units.
 SUN_RGB = (1.0, 0.97, 0.90)        # linear sRGB, a warm white
 TILES_PER_EDGE = 8
-GROUT_FRACTION = 0.1               # of a tile's edge
+GROUT_FRACTION = 0.15              # of a tile's edge
 TILE_RGB = ((0.25, 0.55, 0.65), (0.18, 0.42, 0.58))
 GROUT_RGB = (0.70, 0.70, 0.66)
 

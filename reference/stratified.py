@@ -118,27 +118,6 @@ class NoiseFreeReference:
 
 
 # ---------------------------------------------------------------- the surface
-def _height_bounds(scene: Scene, h_grid_max: float, h_grid_min: float):
-    """Bounds on the surface's highest point, lowest point and steepest slope.
-
-    Waves: sums of amplitudes (exact bounds).  Height maps: the fine grid's extremes;
-    the check marches interpolate that grid bilinearly, so they are exact for it.
-    """
-    if scene.heightmap_data is None:
-        amp = sum(abs(w.amplitude) for w in scene.waves)
-        grad = sum(abs(w.amplitude) * 2 * math.pi * math.hypot(*w.cycles) / scene.size for w in scene.waves)
-        return amp, -amp, grad
-    return h_grid_max, h_grid_min, None
-
-
-def _upstream_slope_bound(scene: Scene, a: np.ndarray) -> float | None:
-    """Upper bound on -(a . grad h) over the surface (waves), None for height maps."""
-    if scene.heightmap_data is not None:
-        return None
-    return sum(abs(w.amplitude) * 2 * math.pi * abs(a[0] * w.cycles[0] + a[1] * w.cycles[1]) / scene.size
-               for w in scene.waves)
-
-
 class _Surface:
     """Heights and slopes of the scene's continuous surface on the fine grid, by rows, and at any point."""
 
@@ -154,6 +133,13 @@ class _Surface:
             return tuple(g[r0:r1] for g in self._grid)
         return surface_points(self.scene, self.centres[None, :], self.centres[r0:r1, None])
 
+    def subgrid(self, idx: np.ndarray):
+        """(h, h_x, h_y) at the fine-grid points of rows and columns ``idx``."""
+        if self._grid is not None:
+            return tuple(g[np.ix_(idx, idx)] for g in self._grid)
+        c = self.centres[idx]
+        return surface_points(self.scene, c[None, :], c[:, None])
+
     def height_at(self, x: np.ndarray, y: np.ndarray) -> np.ndarray:
         """h at arbitrary points (periodic): exact for waves, bilinear on the fine grid for height maps."""
         if self._grid is None:
@@ -168,6 +154,23 @@ class _Surface:
         j1, i1 = (j0 + 1) % m, (i0 + 1) % m
         return ((g[i0, j0] * (1 - fu) + g[i0, j1] * fu) * (1 - fv)
                 + (g[i1, j0] * (1 - fu) + g[i1, j1] * fu) * fv)
+
+    def bounds(self, a: np.ndarray):
+        """(highest h, lowest h, steepest |grad h|, steepest rise towards the sun -(a . grad h)), upper bounds.
+
+        Waves: sums over the waves (exact bounds).  Height maps: those of the bilinear
+        interpolation of the fine grid, which is the surface the check marches see.
+        """
+        sc = self.scene
+        if self._grid is None:
+            k = [(abs(w.amplitude) * 2 * math.pi / sc.size, w.cycles) for w in sc.waves]
+            amp = sum(abs(w.amplitude) for w in sc.waves)
+            return (amp, -amp, sum(ak * math.hypot(*c) for ak, c in k),
+                    sum(ak * abs(a[0] * c[0] + a[1] * c[1]) for ak, c in k))
+        g = self._grid[0]
+        grad = math.hypot(float(np.max(np.abs(np.roll(g, -1, 1) - g))),
+                          float(np.max(np.abs(np.roll(g, -1, 0) - g)))) / self.cell
+        return float(g.max()), float(g.min()), grad, grad
 
 
 # ---------------------------------------------------------------- the reference
@@ -261,28 +264,14 @@ def _check_validity(scene, surf: _Surface, l, a, facing_away, max_up, check, max
     if not check:
         return ValidityFlags(**result)
     idx = np.arange(0, m, stride)
-    px, py = np.meshgrid(surf.centres[idx], surf.centres[idx])
-    px, py = px.ravel(), py.ravel()
-    if surf._grid is not None:
-        h, hx, hy = (g[np.ix_(idx, idx)].ravel() for g in surf._grid)
-    else:
-        h, hx, hy = surface_points(scene, px, py)
-    hmax_grid, hmin_grid = float(np.max(h)), float(np.min(h))
-    if surf._grid is not None:
-        hmax_grid, hmin_grid = float(np.max(surf._grid[0])), float(np.min(surf._grid[0]))
-    hmax, hmin, grad_bound = _height_bounds(scene, hmax_grid, hmin_grid)
-    if grad_bound is None:  # height map: the steepest slope of the bilinear surface the marches see
-        g = surf._grid[0]
-        grad_bound = math.hypot(float(np.max(np.abs(np.roll(g, -1, 1) - g))),
-                                float(np.max(np.abs(np.roll(g, -1, 0) - g)))) / surf.cell
+    px, py = (c.ravel() for c in np.meshgrid(surf.centres[idx], surf.centres[idx]))
+    h, hx, hy = (v.ravel() for v in surf.subgrid(idx))
+    hmax, hmin, grad_bound, up_bound = surf.bounds(a)
     step = MARCH_STEP_TEXELS * scene.texel
     w = optics.beam_weight(l, hx, hy, scene.ior)
     flagged = np.zeros(px.shape, dtype=bool)
 
     # Sun shadowing: impossible when the surface's rise towards the sun stays below cot(zenith).
-    up_bound = _upstream_slope_bound(scene, a)
-    if up_bound is None:
-        up_bound = grad_bound
     if zen > 0 and up_bound >= cot:
         extent = np.maximum(hmax - h, 0.0) * math.tan(zen)     # beyond it the ray is above every crest
         shadow = _march(surf, px, py, h, -a[0], -a[1], cot, extent, step, side=+1)
