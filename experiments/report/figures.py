@@ -528,7 +528,7 @@ def cell_panel(run: Run, row, out: Path, key: str, why: str = "") -> FigureOut:
     ax.set_title("signed difference (method − reference)", fontsize=9)
     axes_txt = ", ".join(f"{_axis_name(c)}={row[c]}" for c in run.table.columns
                          if c.startswith("axis_") and pd.notna(row.get(c)))
-    nums = (f"captured energy {fmt_value(row.get('captured_energy'))}, rel_l1 {fmt_value(row.get('rel_l1'))}"
+    nums = (f"captured energy {fmt_value(row.get('captured_energy'), sig=6)}, rel_l1 {fmt_value(row.get('rel_l1'))}"
             if row.get("status") == "ok" else f"FAILED: {str(row.get('error', ''))[:80]}")
     fig.suptitle(f"cell {cid} ({axes_txt}) — {nums}", fontsize=9)
     png, _ = _save(fig, out, key, None)

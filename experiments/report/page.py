@@ -31,13 +31,18 @@ class C:
     cls: str = ""
 
 
+# Significant digits shown per column (captured energy sits near 1, where 4 digits hide the loss).
+SIG = {"captured_energy": 6, "captured_energy_bright": 6, "captured_energy_dark": 6, "captured_energy_stderr": 3}
+
+
 def num(row, col: str, unit: str = "") -> C:
     v = row.get(col) if hasattr(row, "get") else None
     try:
         fv = float(v)
     except (TypeError, ValueError):
         fv = float("nan")
-    return C(fmt_value(fv, unit) if not math.isnan(fv) else "n/a", fv, col, str(row.get("cell_id", "")) or None)
+    return C(fmt_value(fv, unit, SIG.get(col, 4)) if not math.isnan(fv) else "n/a", fv, col,
+             str(row.get("cell_id", "")) or None)
 
 
 @dataclass
@@ -69,8 +74,10 @@ class Table:
                     attrs += f' data-cell="{esc(c.cell)}"'
                 if c.value is not None and isinstance(c.value, (int, float, np.number)):
                     attrs += f' data-value="{float(c.value)!r}"'
-                if c.cls:
-                    attrs += f' class="{c.cls}"'
+                numeric = c.value is not None and isinstance(c.value, (int, float, np.number))
+                cls = c.cls or ("" if numeric else "txt")
+                if cls:
+                    attrs += f' class="{cls}"'
                 tds.append(f"<td{attrs}>{esc(c.text)}</td>")
             h.append("<tr>" + "".join(tds) + "</tr>")
         h.append("</tbody></table></div></section>")
@@ -153,7 +160,7 @@ def results_table(run: Run) -> Table:
 def timings_table(run: Run) -> Table:
     ok = run.ok
     per_cell = {cid: run.pass_timings(cid) for cid in ok["cell_id"]}
-    passes: list[str] = []
+    passes: list[str] = [p for p in ("prepass", "pass1", "pass2") if any(p in t for t in per_cell.values())]
     for t in per_cell.values():
         for p in t:
             if p not in passes:
@@ -296,7 +303,7 @@ def glance(run: Run, cases: pd.DataFrame) -> list[str]:
         out.append(f"How fast: {f.min():.3g}–{f.max():.3g} ms per frame (median {f.median():.3g} ms) on {rend}.")
     if len(ok) and "captured_energy" in ok.columns and ok["captured_energy"].notna().any():
         ce, l1 = ok["captured_energy"].dropna(), ok["rel_l1"].dropna() if "rel_l1" in ok.columns else pd.Series()
-        s = f"How wrong: captured energy {ce.min():.4g}–{ce.max():.4g}"
+        s = f"How wrong: captured energy {ce.min():.6g}–{ce.max():.6g}"
         if len(l1):
             s += f", relative L1 error {l1.min():.3g}–{l1.max():.3g}"
         out.append(s + ".")
@@ -343,7 +350,7 @@ figcaption,.caption{font-size:.88em;color:#444;margin-top:.4em}
 th,td{border:1px solid #ddd;padding:2px 6px;text-align:right;white-space:nowrap}
 th{background:#f0f0f0;position:sticky;top:0} td:first-child,th:first-child{text-align:left}
 td.bad{color:#b00000;font-weight:600;white-space:normal;text-align:left}
-td.wrap{white-space:normal;text-align:left;min-width:20em}
+td.wrap{white-space:normal;text-align:left;min-width:20em} td.txt{text-align:left}
 .glance{background:#eef5ff;border:1px solid #bcd4f5;padding:.6em 1.2em} .notes{color:#8a5a00}
 .empty{font-style:italic;color:#555}
 """
