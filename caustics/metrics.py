@@ -167,6 +167,11 @@ def pool_floor(shape) -> np.ndarray:
     return np.where(grout[..., None], np.asarray(GROUT_RGB), tiles)
 
 
+def _srgb_white():
+    import colour
+    return colour.RGB_COLOURSPACES["sRGB"].whitepoint
+
+
 def floor_lab(E, exposure: float, albedo=None, sun_rgb=SUN_RGB) -> np.ndarray:
     """CIE Lab (``[i, j, 3]``) of the pool floor lit by irradiance map ``E``."""
     import colour
@@ -267,7 +272,12 @@ def compare_maps(m, r, *, r_stderr=None, mask=None, mask_source: str | None = No
                     "sun_rgb": list(SUN_RGB), "colourspace": "linear sRGB -> XYZ -> Lab (sRGB white point D65), no clipping",
                     "floor_texture": {"name": "pool tiles", "tiles_per_edge": TILES_PER_EDGE,
                                       "grout_fraction": GROUT_FRACTION, "tile_rgb": [list(c) for c in TILE_RGB],
-                                      "grout_rgb": list(GROUT_RGB), "sampling": "pixel centres"}},
+                                      "grout_rgb": list(GROUT_RGB),
+                                      "layout": "pixel (i, j), i the y index (file row n-1-i), samples "
+                                                "u = 8 (j + 0.5) / n_x, v = 8 (i + 0.5) / n_y; tile (floor v, floor u) "
+                                                "takes tile_rgb[(floor u + floor v) % 2], grout where frac(u) or "
+                                                "frac(v) < grout_fraction"},
+                    "white_point_xy": [float(v) for v in _srgb_white()]},
         "noise": {"within_sigmas": WITHIN_NOISE_SIGMAS, "dominated_when": f"deviation <= {DOMINANCE_FACTOR} x noise floor",
                   "simulation_seed": NOISE_SIM_SEED, "reference_has_stderr": r_stderr is not None},
     }

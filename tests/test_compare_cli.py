@@ -144,3 +144,65 @@ def test_the_installed_command_runs(files):
                          capture_output=True, text=True, timeout=120)
     assert res.returncode == 0, res.stderr
     assert 0 < json.loads(res.stdout)["captured_energy"] < 1
+
+
+def test_metrics_recomputed_from_the_files_by_their_written_definitions_agree(tmp_path, capsys):
+    """An independent reading: OpenEXR directly (file orientation, float32 -> float64), every metric from its
+    definition in caustics/metrics.py's docstring and the recorded parameters, no code of caustics.metrics."""
+    import math
+
+    import colour
+    import OpenEXR
+    from skimage.metrics import structural_similarity
+
+    rng = np.random.default_rng(7)
+    n = 24
+    y, x = np.mgrid[0:n, 0:n] / n
+    ref = 0.8 + 0.4 * np.sin(2 * np.pi * 2 * x + 0.3) * np.cos(2 * np.pi * y) ** 2 + 0.02 * rng.random((n, n))
+    mp = 0.95 * np.roll(ref, (1, 2), axis=(0, 1)) + 0.01 * rng.standard_normal((n, n))
+    se = 0.01 + 0.005 * rng.random((n, n))
+    write_exr(tmp_path / "m.exr", {"Y": mp})
+    write_exr(tmp_path / "r.exr", {"Y": ref, "Y_stderr": se})
+    rc, out, _ = _compare(capsys, tmp_path / "m.exr", tmp_path / "r.exr")
+    got = json.loads(out)
+    P = got["parameters"]
+
+    def load(path):
+        with OpenEXR.File(str(path)) as f:
+            return {k: np.array(c.pixels, dtype=np.float64) for k, c in f.channels().items()}
+    m, rr = load(tmp_path / "m.exr")["Y"], load(tmp_path / "r.exr")
+    r, s = rr["Y"], rr["Y_stderr"]
+    d = m - r
+    k = math.ceil(n * n / 20)
+    order = np.argsort(r.ravel())
+    want = {
+        "captured_energy": m.sum() / r.sum(),
+        "captured_energy_bright": m.ravel()[order[-k:]].sum() / r.ravel()[order[-k:]].sum(),
+        "captured_energy_dark": m.ravel()[order[:k]].sum() / r.ravel()[order[:k]].sum(),
+        "rel_l1": np.abs(d).sum() / np.abs(r).sum(),
+        "rel_rmse": math.sqrt(np.mean(d * d)) / r.mean(),
+        "max_abs_error": np.abs(d).max(),
+        "mean_signed_error": d.mean() / r.mean(),
+        "psnr": 10 * math.log10(r.max() ** 2 / np.mean(d * d)),
+        "ssim": structural_similarity(r, m, data_range=r.max(), win_size=7, K1=0.01, K2=0.03),
+        "noise_rel_rmse": math.sqrt(np.mean(s * s)) / r.mean(),
+        "pixels_within_noise": np.mean(np.abs(d) <= 3 * s),
+    }
+    # The lit pool floor, built from the recorded description, in file orientation (row rr is i = n-1-rr).
+    T = P["delta_e"]["floor_texture"]
+    i = (n - 1 - np.arange(n))[:, None] + 0 * np.arange(n)[None, :]
+    j = np.arange(n)[None, :] + 0 * i
+    u, v = T["tiles_per_edge"] * (j + 0.5) / n, T["tiles_per_edge"] * (i + 0.5) / n
+    albedo = np.asarray(T["tile_rgb"])[((np.floor(u) + np.floor(v)) % 2).astype(int)]
+    grout = (u % 1 < T["grout_fraction"]) | (v % 1 < T["grout_fraction"])
+    albedo[grout] = T["grout_rgb"]
+    cs = colour.RGB_COLOURSPACES["sRGB"]
+
+    def lab(E):
+        rgb = P["delta_e"]["exposure"] * np.asarray(P["delta_e"]["sun_rgb"]) * albedo * E[..., None]
+        return colour.XYZ_to_Lab(colour.RGB_to_XYZ(rgb, cs), P["delta_e"]["white_point_xy"])
+    dE = colour.delta_E(lab(m), lab(r), method="CIE 2000")
+    want["delta_e_mean"], want["delta_e_p95"] = dE.mean(), np.percentile(dE, 95)
+    assert rc == 0 and P["delta_e"]["exposure"] == pytest.approx(0.5 / r.mean(), rel=1e-12)
+    for key, value in want.items():
+        assert got[key] == pytest.approx(value, rel=1e-9), key
