@@ -165,6 +165,14 @@ def run_cell(sweep_dict: dict, values: dict, run_dir: str) -> dict:
         if se is not None and np.sum(ref.Y) > 0:
             # Pixel errors are independent, so the tile sum's error adds in quadrature.
             row["captured_energy_stderr"] = float(row["captured_energy"] * np.sqrt(np.sum(se ** 2)) / np.sum(ref.Y))
+        row.update(where_wrong(res.map, ref.Y, se))
+        nf_attrs = read_exr(mask_path(run_dir, key)).attributes if mask is not None else ref.attributes
+        if "valid" in nf_attrs:  # the noise-free reference's model-validity checks (METHOD.md)
+            row["model_valid"] = nf_attrs["valid"] == "true"
+            v = json.loads(nf_attrs.get("validity", "{}"))
+            row["model_problems"] = "; ".join(v.get("problems", []))
+            row["facing_away_fraction_ref"] = v.get("facing_away_fraction")
+            row["affected_energy_fraction"] = v.get("affected_energy_fraction")
         row["reference_mean"] = float(np.mean(ref.Y))
         row["map_mean"] = float(np.mean(res.map))
         row["finite"] = bool(np.all(np.isfinite(res.map)))
@@ -178,6 +186,21 @@ def run_cell(sweep_dict: dict, values: dict, run_dir: str) -> dict:
     row["finished"] = _now()
     atomic_write_text(cell_dir / "row.json", json.dumps(row, sort_keys=True, default=_json_default))
     return row
+
+
+def where_wrong(m: np.ndarray, r: np.ndarray, se: np.ndarray | None) -> dict:
+    """How far and where the map over- or underestimates: pixel fractions and the worst pixel.
+
+    A pixel counts as over (under) when it exceeds (falls short of) the reference by
+    more than 5% of the tile mean plus 3 standard errors, so noise alone rarely counts.
+    """
+    tol = 0.05 * float(np.mean(r)) + (3 * se if se is not None else 0.0)
+    d = m - r
+    i, j = np.unravel_index(int(np.argmax(np.abs(d))), d.shape)
+    bright = r >= np.quantile(r, 0.95)
+    return {"over_fraction": float(np.mean(d > tol)), "under_fraction": float(np.mean(d < -tol)),
+            "worst_pixel_i": int(i), "worst_pixel_j": int(j), "worst_signed_error": float(d[i, j]),
+            "worst_in_bright": bool(bright[i, j])}
 
 
 def base_row(sweep: Sweep, cell: Cell) -> dict:
@@ -298,6 +321,7 @@ def assemble_table(run_dir: Path, cells: list[Cell]) -> pd.DataFrame:
         order = {c.cell_id: i for i, c in enumerate(cells)}
         df = df.sort_values("cell_id", key=lambda s: s.map(order)).reset_index(drop=True)
         df = _uniform_object_columns(df)
+    write_flicker(run_dir, df)
     tmp = run_dir / ".tmp-results.parquet"
     df.to_parquet(tmp, index=False)
     os.replace(tmp, run_dir / "results.parquet")
@@ -316,6 +340,45 @@ def _uniform_object_columns(df: pd.DataFrame) -> pd.DataFrame:
         if len(kinds) > 1:
             df[col] = [None if v is None or (isinstance(v, float) and math.isnan(v)) else str(v) for v in df[col]]
     return df
+
+
+FRAME_KEYS = ["method", "radius", "weight", "resolution", "size", "depth", "ior", "zenith", "azimuth",
+              "n_waves", "amplitude", "cycles_x", "cycles_y", "reference_estimator"]
+
+
+def flicker_table(df: pd.DataFrame) -> pd.DataFrame:
+    """Frame-to-frame flicker of the error over animated sequences (cells differing only in ``time``).
+
+    Per sequence of >= 3 frames: the spread (standard deviation) over frames of the
+    captured energy and of the relative L1 error, the mean frame-to-frame jump of the
+    captured energy, and, for scale, the relative spread of the reference's own tile
+    mean (the light that really changes between frames).
+    """
+    if "time" not in df.columns or "captured_energy" not in df.columns:
+        return pd.DataFrame()
+    ok = df[df["status"] == "ok"]
+    keys = [k for k in FRAME_KEYS if k in ok.columns]
+    out = []
+    for key, g in ok.groupby(keys, dropna=False):
+        if g["time"].nunique() < 3:
+            continue
+        g = g.sort_values("time")
+        ce = g["captured_energy"].to_numpy(dtype=float)
+        ref_mean = g["reference_mean"].to_numpy(dtype=float)
+        out.append({**dict(zip(keys, key)), "frames": len(g), "time_first": g["time"].min(), "time_last": g["time"].max(),
+                    "captured_energy_mean": float(ce.mean()), "captured_energy_spread": float(ce.std(ddof=1)),
+                    "captured_energy_mean_jump": float(np.mean(np.abs(np.diff(ce)))),
+                    "rel_l1_mean": float(g["rel_l1"].mean()), "rel_l1_spread": float(g["rel_l1"].std(ddof=1)),
+                    "reference_mean_rel_spread": float(ref_mean.std(ddof=1) / ref_mean.mean())})
+    return pd.DataFrame(out)
+
+
+def write_flicker(run_dir: Path, df: pd.DataFrame) -> None:
+    fl = flicker_table(df) if len(df) else pd.DataFrame()
+    if len(fl):
+        tmp = run_dir / ".tmp-flicker.csv"
+        fl.to_csv(tmp, index=False)
+        os.replace(tmp, run_dir / "flicker.csv")
 
 
 def run_sweep(sweep: Sweep, run_dir: str | Path, workers: int = 1, backend: str = "local",
