@@ -359,3 +359,18 @@ def test_bad_input_is_one_line_and_exit_2(tmp_path):
     (keep / "notes.txt").write_text("precious")
     r = report(tmp_path / "ok", "--out", keep)
     assert r.returncode == 2 and "not a report" in r.stderr and (keep / "notes.txt").read_text() == "precious"
+
+
+def test_run_with_no_finished_cell_lists_every_cell_as_missing(tmp_path):
+    """A sweep that was started but finished nothing (only run.json): every figure says why it is absent."""
+    from experiments.runner import write_run_json
+    sweep = _sweep(tmp_path, "started")
+    cells = sweep.expand()
+    run = tmp_path / "run"
+    run.mkdir()
+    write_run_json(run, sweep, cells, "local", 1)
+    text = build_report(run, tmp_path / "report").read_text()
+    assert f"{len(cells)} cells in the sweep: 0 finished, 0 failed, {len(cells)} missing" in text
+    miss = Page(text).section_text(text, "table-missing")
+    assert all(f'data-cell="{c.cell_id}"' in miss for c in cells)
+    assert text.count("Not drawn for this run") >= 5 and "<img" not in text

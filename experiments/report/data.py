@@ -28,6 +28,9 @@ NUMERIC_COLUMNS = [
     "captured_energy_stderr", "auto_fraction_predicted", "reference_spp", "axis_frequency", "axis_amplitude",
 ]
 
+CORE_COLUMNS = ["radius_used", "resolution", "zenith", "captured_energy", "rel_l1", "frame_ms",
+                "largest_displacement", "facing_away"]
+
 # Tolerance above 1 before a captured energy counts as an overestimate: float32 rounding of the
 # two maps' sums reaches ~1e-5, so 0.1 % (or 3 standard errors of a Monte Carlo reference).
 OVERESTIMATE_TOLERANCE = 1e-3
@@ -253,6 +256,11 @@ def _normalise(df: pd.DataFrame, info: dict) -> pd.DataFrame:
     if "radius" not in df.columns:
         df["radius"] = df.get("radius_used", pd.Series([""] * len(df)))
     df["radius"] = df["radius"].astype(str)
+    for c in CORE_COLUMNS:  # an empty or foreign table still has what the figures look up
+        if c not in df.columns:
+            df[c] = np.nan
+    if "reference_key" not in df.columns:
+        df["reference_key"] = ""
     for c in NUMERIC_COLUMNS:
         if c in df.columns:
             df[c] = pd.to_numeric(df[c], errors="coerce")
