@@ -31,7 +31,13 @@ def get_context(require: int = 330):
     except ImportError as e:  # pragma: no cover - the venv has it
         raise GLUnavailable(f"moderngl is not installed ({e}); run scripts/bootstrap.sh") from e
     kwargs = {}
+    if not os.environ.get("CAUSTICS_EGL_DEVICE") and os.environ.get("CAUSTICS_BIND_GPU") == "auto":
+        from .devices import egl_index_for_visible_gpu
+        idx = egl_index_for_visible_gpu()
+        if idx is not None:
+            os.environ["CAUSTICS_EGL_DEVICE"] = str(idx)
     if os.environ.get("CAUSTICS_EGL_DEVICE"):
+        # EGL ignores CUDA_VISIBLE_DEVICES: bind the GL context to the worker's own GPU.
         kwargs["device_index"] = int(os.environ["CAUSTICS_EGL_DEVICE"])
     try:
         ctx = moderngl.create_standalone_context(backend="egl", require=require, **kwargs)
@@ -61,7 +67,7 @@ def renderer_info(ctx) -> dict:
     info = ctx.info
     renderer = info["GL_RENDERER"]
     d = {"renderer": renderer, "gl_version": info["GL_VERSION"], "gl_vendor": info["GL_VENDOR"],
-         "software": is_software(ctx)}
+         "software": is_software(ctx), "egl_device": os.environ.get("CAUSTICS_EGL_DEVICE", "default")}
     if d["software"]:
         d["cpu"] = cpu_model()
         d["lp_num_threads"] = os.environ.get("LP_NUM_THREADS", f"default ({os.cpu_count()})")

@@ -4,7 +4,7 @@ Workers declare a ``GPU`` resource and every job asks for one, so a worker runs
 one cell at a time and its GL context and Mitsuba's kernel cache stay warm
 between cells.  Without ``--scheduler`` a local cluster on 127.0.0.1 is started
 with one worker process per GPU (or ``--workers`` on a machine without one), each
-bound to its own device through :mod:`experiments.devices`: ``CUDA_VISIBLE_DEVICES``
+bound to its own device through :mod:`caustics.devices`: ``CUDA_VISIBLE_DEVICES``
 for Mitsuba and ``CAUSTICS_EGL_DEVICE`` for the GL context (EGL ignores the former).
 
 On a SLURM or PBS cluster (dask-jobqueue), start the scheduler and workers there
@@ -27,7 +27,7 @@ import os
 
 from caustics.errors import InputError
 
-from . import devices
+from caustics import devices
 
 
 class DaskEngine:

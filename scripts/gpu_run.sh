@@ -24,7 +24,7 @@ for m in ("numpy", "scipy", "pandas", "pyarrow", "skimage", "colour", "matplotli
 from caustics.gl import get_context, renderer_info
 print(renderer_info(get_context()))
 import mitsuba as mi; mi.set_variant("cuda_ad_mono"); print("mitsuba variant", mi.variant())
-from experiments import devices; print("gpus", devices.list_gpus(), "egl->cuda", devices.egl_devices_cuda_ordinals())
+from caustics import devices; print("gpus", devices.list_gpus(), "egl->cuda", devices.egl_devices_cuda_ordinals())
 PY
       ;;
     bench)

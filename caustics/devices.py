@@ -76,3 +76,25 @@ def binding_env(gpu: dict) -> dict:
     if egl is not None:
         env["CAUSTICS_EGL_DEVICE"] = str(egl)
     return env
+
+
+def egl_index_for_visible_gpu() -> int | None:
+    """The EGL device of the GPU this process was given through ``CUDA_VISIBLE_DEVICES``.
+
+    For a batch job (SLURM, PBS) that sets only ``CUDA_VISIBLE_DEVICES``: its first
+    entry (an index or a UUID) is looked up in ``nvidia-smi``'s list, and the EGL
+    device driving that CUDA ordinal is returned.  EGL itself ignores the variable,
+    so the lookup runs with it unset.
+    """
+    vis = os.environ.get("CUDA_VISIBLE_DEVICES", "").split(",")[0].strip()
+    if not vis:
+        return None
+    gpus = list_gpus()
+    match = [g for g in gpus if vis in (str(g["index"]), g["uuid"])]
+    if not match:
+        return None
+    saved = os.environ.pop("CUDA_VISIBLE_DEVICES")
+    try:
+        return egl_index_for_cuda(match[0]["index"])
+    finally:
+        os.environ["CUDA_VISIBLE_DEVICES"] = saved
