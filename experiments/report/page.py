@@ -314,7 +314,9 @@ def glance(run: Run, cases: pd.DataFrame) -> list[str]:
                 need.append(int(hit["radius_used"].min()) if len(hit) else None)
         if need:
             got = [n for n in need if n is not None]
-            s = f"R needed to capture 99 % of the light: {min(got)}–{max(got)} pixels over {len(got)} scene(s)" \
+            span = (f"{min(got)}–{max(got)} pixels" if got and min(got) != max(got) else
+                    f"{got[0]} pixel{'s' if got and got[0] != 1 else ''}" if got else "")
+            s = f"R needed to capture 99 % of the light: {span} over {len(got)} scene(s)" \
                 if got else "No scene reaches 99 % of the light within the radii swept"
             if got and len(got) < len(need):
                 s += f"; {len(need) - len(got)} scene(s) never reach it within the radii swept"
