@@ -56,16 +56,12 @@ def test_tile_energy_of_a_sinusoid_is_the_surface_integral():
 
 def test_tile_energy_with_an_oblique_sun_is_the_surface_sum():
     """Two crossing waves, oblique sun, beams landing ~6 pixels downstream (so wrapping matters): the tile mean
-    equals the surface sum of T * (-l . N) dA / L^2 within 1e-6.  The sum is a periodic trapezoid rule on its own
-    512^2 grid, converged (256^2 agrees to 1e-12: spectral accuracy for a smooth periodic integrand)."""
+    equals the surface sum of T * (-l . N) dA / L^2 within 1e-6.  The sum (optics.surface_tile_mean) is a midpoint
+    rule on its own 512^2 grid, converged (256^2 agrees to 1e-12: spectral accuracy for a smooth periodic
+    integrand)."""
     scene = make_scene(32, waves=[(0.003, (4, 0), 0.0), (0.0015, (1, 3), 0.7)], zenith=40, azimuth=20)
-    l = scene.light.direction
-
-    def surface_sum(M):
-        _, hx, hy = surface_grid(scene, M, 0.0)
-        return float(np.mean(optics.beam_weight(l, hx, hy, scene.ior)))
-    exact = surface_sum(512)
-    assert surface_sum(256) == pytest.approx(exact, abs=1e-12)
+    exact = optics.surface_tile_mean(scene, 512)
+    assert optics.surface_tile_mean(scene, 256) == pytest.approx(exact, abs=1e-12)
     assert abs(exact - optics.flat_irradiance(40, IOR)) > 1e-5
     for deposit in ("area", "point"):
         assert stratified_reference(scene, 4, deposit=deposit).mean.mean() == pytest.approx(exact, abs=1e-6)
