@@ -16,7 +16,9 @@ turns K of them into a mean and a standard error.
 ``photon``
     A periodic photon loop written with Dr.Jit over the same Mitsuba water mesh:
     photons start on a horizontal plane just above the crests over exactly one
-    period ``[0, size)^2`` (stratified: ``spp`` jittered photons per texel square),
+    period ``[0, size)^2`` (stratified: ``spp`` photons per texel square on a
+    rank-1 lattice with a random shift per texel and pass, so each photon is
+    uniform over its texel and passes stay independent),
     travel along the sun direction, ``scene.ray_intersect`` the water, are
     refracted by the water BSDF's own ``sample`` (``TransportMode.Importance``,
     transmission lobe only, so the photon carries the Fresnel transmittance as its
@@ -51,7 +53,8 @@ ESTIMATORS = ("photon", "ptracer")
 LAUNCH_CAP = {"cuda": 2**28, "llvm": 2**23, "scalar": 2**20}
 # Bumped whenever a change to an estimator changes its output for the same seed;
 # it is part of the cache key.
-ALGORITHM_VERSION = {"photon": 1, "ptracer": 1}
+ALGORITHM_VERSION = {"photon": 2, "ptracer": 1}
+_PHI = 0.6180339887498949  # golden-ratio conjugate: the lattice's second coordinate
 
 
 def launch_seed(seed: int, pass_index: int, launch_index: int) -> int:
@@ -129,12 +132,12 @@ class PhotonEstimator(Estimator):
         cells = res * res
         total = cells * spp
         acc = np.zeros(cells)
-        start, j = 0, 0
+        start = 0
+        pass_seed = launch_seed(seed, pass_index, 0)  # one lattice shift per texel and pass
         while start < total:
             n = min(self.cap, total - start)
-            acc += self._launch(start, n, spp, launch_seed(seed, pass_index, j))
+            acc += self._launch(start, n, spp, pass_seed)
             start += n
-            j += 1
         return acc.reshape(res, res)
 
     def _launch(self, start: int, n: int, spp: int, seed: int) -> np.ndarray:
@@ -147,13 +150,24 @@ class PhotonEstimator(Estimator):
         l = sc.light.direction
         z_cut = 0.5 * self.setup.z_min  # water hits lie above it, ground hits at z = 0
 
-        cell = (dr.arange(mi.UInt32, n) + (start % cells)) % cells
+        g = dr.arange(mi.UInt32, n) + start          # photon index within the pass
+        cell = g % cells
+        sub = mi.Float(g // cells)                    # 0 .. spp-1 within its texel
         ci = mi.Float(cell // res)
         cj = mi.Float(cell % res)
-        sampler = mi.load_dict({"type": "independent"})
-        sampler.seed(seed, n)
-        u = sampler.next_2d()
-        o = mi.Point3f((cj + u.x) * texel, (ci + u.y) * texel, self.setup.launch_z)
+        # A randomly shifted rank-1 lattice per texel: ((k + 1/2)/spp, k * phi) mod 1,
+        # shifted by a uniform offset drawn per (texel, pass) (Cranley-Patterson
+        # rotation).  Each photon is uniform over its texel, so a pass is unbiased
+        # and passes are independent; within a pass the photons cover the texel
+        # evenly, so the count landing in a pixel fluctuates far less than with
+        # independent points.
+        ux = mi.sample_tea_float32(cell, mi.UInt32(seed), 8)
+        uy = mi.sample_tea_float32(cell, mi.UInt32(seed ^ 0x9E3779B9), 8)
+        lx = (sub + 0.5) / spp + ux
+        ly = sub * _PHI + uy
+        lx = lx - dr.floor(lx)
+        ly = ly - dr.floor(ly)
+        o = mi.Point3f((cj + lx) * texel, (ci + ly) * texel, self.setup.launch_z)
         ray = mi.Ray3f(o, mi.Vector3f(float(l[0]), float(l[1]), float(l[2])))
         si = self.setup.mi_scene.ray_intersect(ray)
         hit_water = si.is_valid() & (si.p.z > z_cut)

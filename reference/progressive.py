@@ -8,12 +8,15 @@ Two ways to stop:
   'tile'``: ``stderr(tile mean) / tile mean``) or of the pixels (``'pixels'``:
   the RMS over pixels of the per-pixel standard error divided by the tile mean,
   i.e. the typical pixel's error relative to the mean level; a relative error per
-  pixel would be dominated by the darkest pixels of a caustic).  Passes come in
-  rounds of ``passes``: a pilot round, then rounds sized from the measured error
-  (error ~ 1/sqrt(samples)) until the target is met or ``spp`` is spent.
+  pixel would be dominated by the darkest pixels of a caustic).  All passes then
+  have the same size (about 2^18 samples, at most ``spp / passes`` per
+  pixel): a first round of ``passes``, then as many more as the measured error
+  says are needed (error ~ 1/sqrt(passes) for i.i.d. passes, whatever the
+  estimator's convergence within a pass), until the target is met or ``spp`` is
+  spent.  Equal passes keep the standard error exact even for the photon loop,
+  whose stratified passes converge faster than 1/sqrt(samples).
 
-Passes of different sizes are combined by :class:`caustics.stats.PassAccumulator`
-(sample-weighted mean, unbiased spread), so the rounds need not be equal.  Pass
+Passes are combined by :class:`caustics.stats.PassAccumulator`.  Pass
 ``k`` uses seeds hashed from ``(seed, k, launch)`` alone, so a render that is
 interrupted and resumed from its checkpoint gives the same numbers as one that
 ran through.  Each pass is split into launches below Mitsuba's per-pass limits
@@ -153,8 +156,8 @@ def render(estimator, spp: int, seed: int = 0, passes: int = MIN_PASSES, target:
             planned = plan_budget(spp, passes)
         else:
             res = estimator.scene.resolution
-            pilot = max(1, min(spp // (8 * passes), math.ceil(2**18 / (res * res))))
-            planned = [pilot] * passes
+            size = max(1, min(spp // passes, math.ceil(2**18 / (res * res))))
+            planned = [size] * passes
         acc, tile = PassAccumulator(), PassAccumulator()
         acc2, diff, tdiff = PassAccumulator(), PassAccumulator(), PassAccumulator()
         seconds, resumed = 0.0, 0
@@ -196,14 +199,12 @@ def render(estimator, spp: int, seed: int = 0, passes: int = MIN_PASSES, target:
             if e <= target:
                 stopped_by = "target"
                 break
-            done = sum(planned)
-            left = spp - done
-            if left < passes:
+            size = planned[-1]
+            more = min(math.ceil(len(planned) * ((e / target) ** 2 * 1.05 - 1)), (spp - sum(planned)) // size)
+            if more < 1:
                 stopped_by = "budget"
                 break
-            need = done * (e / target) ** 2 * 1.05
-            n = max(1, min(math.ceil((need - done) / passes), left // passes))
-            planned += [n] * passes
+            planned += [size] * more
             if bar is not None:
                 bar.total = sum(planned)
                 bar.refresh()

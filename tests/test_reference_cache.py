@@ -1,5 +1,6 @@
 """Same seed, same result; the cache returns stored references and re-renders damaged ones;
 an interrupted render resumes from its checkpoint."""
+import json
 import math
 import warnings
 
@@ -141,11 +142,19 @@ def test_interrupted_render_resumes_from_checkpoint(scene, tmp_path, monkeypatch
 
 
 def test_target_error_stops_at_the_target(scene):
-    r = get_reference(scene, spp=4096, seed=1, target_rel_stderr=0.02, target_of="pixels", cache=False,
+    """16 equal passes first (~0.2% here), then as many more equal passes as the error says."""
+    r = get_reference(scene, spp=2**16, seed=1, target_rel_stderr=0.0015, target_of="pixels", cache=False,
                       progress=False)
     assert r.attributes["stopped_by"] == "target"
-    assert float(r.attributes["rel_stderr_pixels"]) <= 0.02
-    assert r.passes >= 16 and r.passes % 16 == 0
-    assert r.samples < 4096  # it did not need the whole budget
+    assert float(r.attributes["rel_stderr_pixels"]) <= 0.0015
+    assert r.passes > 16  # the first round was not enough
+    assert len(set(json.loads(r.attributes["pass_spp"]))) == 1  # equal passes: the stderr stays exact
+    assert r.samples < 2**16  # it did not need the whole budget
     rms = math.sqrt(float(np.mean(r.stderr ** 2)))
     assert rms / r.mean.mean() == pytest.approx(float(r.attributes["rel_stderr_pixels"]), rel=1e-3)
+
+
+def test_target_error_out_of_budget_says_so(scene):
+    r = get_reference(scene, spp=64, seed=1, target_rel_stderr=1e-4, target_of="pixels", cache=False,
+                      progress=False)
+    assert r.attributes["stopped_by"] == "budget" and r.samples == 64

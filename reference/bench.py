@@ -1,0 +1,97 @@
+"""Throughput of the two estimators and the time they need for a 1% per-pixel standard error.
+
+    python -m reference.bench [--scene scenes/demo.toml] [--res 128 256] [--estimators photon ptracer]
+                              [--samples-per-pass 4194304] [--variant V] [--json OUT.json]
+
+For each estimator and resolution: build the Mitsuba scene, run one warm-up pass
+(JIT compilation, BVH), then 16 timed passes of about ``--samples-per-pass``
+samples each.  Reported: samples (paths or photons) per second over the timed
+passes, the per-pixel relative standard error reached (RMS over pixels of
+stderr / tile mean, the ``pixels`` criterion of ``--target-of``), and the time a
+1% error needs, extrapolated with error ~ 1/sqrt(samples) from the measured
+variance and rate (plus the scene build).  ``--verify`` also runs the photon
+loop at the first resolution with ``--target-error 0.01`` to check the
+extrapolation.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+import time
+
+
+def bench_one(scene, name, variant, samples_per_pass, passes=16):
+    from caustics.stats import PassAccumulator
+    from reference import estimators
+    t0 = time.perf_counter()
+    est = estimators.make(name, scene, None, variant)
+    build = time.perf_counter() - t0
+    res = scene.resolution
+    spp = max(1, round(samples_per_pass / (res * res)))
+    t0 = time.perf_counter()
+    est.run_pass(spp, 12345, 0)
+    warm = time.perf_counter() - t0
+    acc, tile = PassAccumulator(), PassAccumulator()
+    t0 = time.perf_counter()
+    for k in range(passes):
+        img = est.run_pass(spp, 0, k)
+        acc.add(img, spp)
+        tile.add(img.mean(), spp)
+    secs = time.perf_counter() - t0
+    mean = float(tile.mean)
+    import numpy as np
+    e_pix = float(np.sqrt(np.mean(acc.stderr ** 2))) / mean
+    total = spp * passes
+    rate = total * res * res / secs
+    spp_1 = total * (e_pix / 0.01) ** 2
+    return {"estimator": name, "resolution": res, "variant": est.choice.variant, "device": est.choice.device,
+            "mesh_density": est.mesh_density, "build_s": round(build, 3), "warmup_s": round(warm, 3),
+            "spp_measured": total, "seconds": round(secs, 3), "samples_per_s": rate,
+            "rel_stderr_pixels": e_pix, "rel_stderr_tile": float(tile.stderr) / mean,
+            "spp_for_1pct": math.ceil(spp_1), "seconds_for_1pct": spp_1 * res * res / rate + build}
+
+
+def main(argv=None):
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--scene", default="scenes/demo.toml")
+    p.add_argument("--res", type=int, nargs="+", default=[128, 256])
+    p.add_argument("--estimators", nargs="+", default=["photon", "ptracer"])
+    p.add_argument("--samples-per-pass", type=int, default=2**22)
+    p.add_argument("--variant", default=None)
+    p.add_argument("--verify", action="store_true")
+    p.add_argument("--json", default=None)
+    a = p.parse_args(argv)
+    from caustics.scene import load_scene
+    from reference import variants
+    choice = variants.select_variant(a.variant)
+    base = load_scene(a.scene)
+    rows = []
+    for res in a.res:
+        sc = base.with_(resolution=res)
+        for name in a.estimators:
+            r = bench_one(sc, name, choice.variant, a.samples_per_pass)
+            rows.append(r)
+            print(f"{name:8s} {res:5d}^2  {r['samples_per_s'] / 1e6:8.2f} M/s  pixels {r['rel_stderr_pixels']:.4f} "
+                  f"at {r['spp_measured']} spp -> 1%: {r['spp_for_1pct']} spp, {r['seconds_for_1pct']:.1f} s "
+                  f"(build {r['build_s']:.2f} s, mesh {r['mesh_density']})", flush=True)
+    if a.verify:
+        from reference import get_reference
+        sc = base.with_(resolution=a.res[0])
+        t0 = time.perf_counter()
+        ref = get_reference(sc, estimator="photon", target_rel_stderr=0.01, target_of="pixels", spp=2**20,
+                            cache=False, progress=False)
+        rows.append({"verify": "photon", "resolution": a.res[0], "seconds": time.perf_counter() - t0,
+                     "spp": ref.samples, "rel_stderr_pixels": float(ref.attributes["rel_stderr_pixels"])})
+        print(f"verify photon {a.res[0]}^2 to 1%: {ref.samples} spp in {rows[-1]['seconds']:.1f} s "
+              f"(reached {rows[-1]['rel_stderr_pixels']:.4f})")
+    print(f"variant {choice.variant} on {choice.device}", flush=True)
+    if a.json:
+        with open(a.json, "w") as f:
+            json.dump({"variant": choice.attributes(), "rows": rows}, f, indent=1)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
