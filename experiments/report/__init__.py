@@ -27,8 +27,8 @@ def build_report(run_dir, out_dir=None) -> Path:
     matplotlib.use("Agg", force=False)  # figures use the Agg canvas directly; this keeps pyplot off screens too
     from .data import load_run
     from .figures import all_figures, image_panels, stability_panels
-    from .page import (Page, completeness_tables, environment_table, glance, results_table, stability_table,
-                       timings_table, validation_table)
+    from .page import (Page, completeness_tables, environment_table, flicker_table, glance, results_table,
+                       stability_table, timings_table, validation_table)
 
     run = load_run(run_dir)
     out = Path(out_dir) if out_dir else Path("reports") / run.name
@@ -47,7 +47,8 @@ def build_report(run_dir, out_dir=None) -> Path:
         page = Page(run=run, glance=glance(run, cases), figures=figures, panels=panels,
                     stability=stability_table(run, cases), stability_figs=stab_figs, n_cases=len(cases),
                     tables={"timings": timings_table(run), "validation": validation_table(run),
-                            "results": results_table(run), "environment": environment_table(run)},
+                            "results": results_table(run), "environment": environment_table(run),
+                            "flicker": flicker_table(run)},
                     completeness=completeness_tables(run))
         (tmp / "index.html").write_text(page.html(), encoding="utf-8")
         (tmp / "summary.md").write_text(page.markdown(), encoding="utf-8")

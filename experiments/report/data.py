@@ -165,6 +165,18 @@ class Run:
         except Exception:
             return {}
 
+    @cached_property
+    def flicker(self) -> pd.DataFrame | None:
+        """The runner's flicker.csv (animated sequences), if any."""
+        p = self.path / "flicker.csv"
+        if not p.is_file():
+            return None
+        try:
+            return pd.read_csv(p)
+        except Exception as e:
+            self.notes.append(f"flicker.csv is unreadable ({type(e).__name__})")
+            return None
+
     # ------------------------------------------------------------------ validation
     @cached_property
     def validation(self) -> list[dict] | None:
@@ -307,6 +319,10 @@ def failure_cases(run: Run) -> pd.DataFrame:
             tol = max(OVERESTIMATE_TOLERANCE, 3 * float(se) if finite(se) else 0.0)
             if finite(ce) and float(ce) > 1 + tol:
                 why.append(f"overestimates: captured energy {float(ce):.4f} > 1 + {tol:.2g}")
+            mv = r.get("model_valid") if "model_valid" in df.columns else None
+            if mv is not None and str(mv).lower() in ("false", "0", "0.0"):
+                why.append("outside the model: " + (str(r.get("model_problems") or "") or
+                                                     "flagged by the noise-free reference's validity checks"))
             fa = r.get("facing_away")
             if finite(fa) and float(fa) > 0:
                 why.append(f"{int(fa)} texel(s) face away from the sun (weight clamped to 0)")

@@ -526,7 +526,7 @@ def cell_panel(run: Run, row, out: Path, key: str, why: str = "") -> FigureOut:
         diff_note = "not drawn"
         d = None
     ax.set_title("signed difference (method − reference)", fontsize=9)
-    axes_txt = ", ".join(f"{_axis_name(c)}={row[c]}" for c in run.table.columns
+    axes_txt = ", ".join(f"{_axis_name(c)}={fmt_value(row[c], sig=6)}" for c in run.table.columns
                          if c.startswith("axis_") and pd.notna(row.get(c)))
     nums = (f"captured energy {fmt_value(row.get('captured_energy'), sig=6)}, rel_l1 {fmt_value(row.get('rel_l1'))}"
             if row.get("status") == "ok" else f"FAILED: {str(row.get('error', ''))[:80]}")

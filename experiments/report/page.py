@@ -108,6 +108,10 @@ def _axis_cols(run: Run) -> list[str]:
     return [c for c in run.table.columns if c.startswith("axis_")]
 
 
+def _row_axes(run: Run, r) -> str:
+    return ", ".join(f"{c[5:]}={fmt_value(r[c], sig=6)}" for c in _axis_cols(run) if pd.notna(r.get(c)))
+
+
 def _axes_text(values: dict) -> str:
     return ", ".join(f"{k}={v}" for k, v in values.items())
 
@@ -119,7 +123,7 @@ def completeness_tables(run: Run) -> list[Table]:
     failed_rows = []
     for _, r in run.failed.iterrows():
         failed_rows.append([C(r["cell_id"], cell=r["cell_id"]),
-                            ", ".join(f"{c[5:]}={r[c]}" for c in _axis_cols(run) if pd.notna(r.get(c))),
+                            _row_axes(run, r),
                             C(r.get("error", "") or "(no error recorded)", col="error", cell=r["cell_id"])])
     return [
         Table("table-missing", f"Missing cells ({len(run.missing)} of {len(run.expected)})",
@@ -148,7 +152,7 @@ def results_table(run: Run) -> Table:
         rows.append([C(r["cell_id"], cell=r["cell_id"]), C(r["status"], col="status", cell=r["cell_id"],
                                                            cls="bad" if r["status"] != "ok" else ""),
                      C(r.get("method", ""), col="method", cell=r["cell_id"])]
-                    + [C(str(r.get(a)), col=a, cell=r["cell_id"]) for a in axes]
+                    + [C(fmt_value(r.get(a), sig=6), col=a, cell=r["cell_id"]) for a in axes]
                     + [num(r, c) for c in cols])
     head = ["cell", "status", "method"] + [a[5:] for a in axes] + [dict(RESULT_COLUMNS)[c] for c in cols]
     return Table("table-results", f"All cells ({len(run.table)} rows)", head, rows,
@@ -276,20 +280,42 @@ def stability_table(run: Run, cases: pd.DataFrame) -> Table:
         cid = r["cell_id"]
         z = r.get("zenith")
         cot = 1 / math.tan(math.radians(float(z))) if finite(z) and float(z) > 0 else float("inf")
-        rows.append([C(cid, cell=cid), ", ".join(f"{c[5:]}={r[c]}" for c in _axis_cols(run) if pd.notna(r.get(c))),
+        rows.append([C(cid, cell=cid), _row_axes(run, r),
                      C("; ".join(r["reasons"]), cls="bad"), num(r, "radius_used"), num(r, "captured_energy"),
                      num(r, "rel_l1"), num(r, "facing_away"), num(r, "largest_displacement"), num(r, "max_slope"),
                      C(fmt_value(cot) if math.isfinite(cot) else "∞", cot if math.isfinite(cot) else None),
-                     num(r, "zenith")])
+                     num(r, "zenith"), num(r, "affected_energy_fraction")])
     return Table("table-stability", f"Failure cases ({len(rows)})",
                  ["cell", "axis values", "why", "R used", "captured energy", "rel L1", "facing away (texels)",
-                  "D (px)", "max slope", "cot(zenith)", "zenith (°)"], rows,
+                  "D (px)", "max slope", "cot(zenith)", "zenith (°)", "light affected (model)"], rows,
                  "Cells where the method breaks or leaves its model: failed; captured energy above 1 (by more than "
                  "0.1 % or 3 standard errors: the gather can only lose light, so more means it counted light the "
                  "physics blocks); texels facing away from the sun (weight clamped to 0: the model holds while the "
-                 "slope along the sun's azimuth stays below cot(zenith)); non-finite maps or metrics; or every cell "
-                 "of a stability sweep.", empty="None: no cell failed, overestimated, had texels facing away or "
+                 "slope along the sun's azimuth stays below cot(zenith)); outside the model by the noise-free "
+                 "reference's validity checks (crest shadowing, rays that meet the surface again; 'light affected' "
+                 "is the fraction of the light concerned); non-finite maps or metrics; or every cell of a stability "
+                 "sweep.", empty="None: no cell failed, overestimated, had texels facing away or "
                                                 "non-finite values.")
+
+
+def flicker_table(run: Run) -> Table | None:
+    fl = run.flicker
+    if fl is None or not len(fl):
+        return None
+    keys = [c for c in fl.columns if c not in FLICKER_VALUES and fl[c].astype(str).nunique() > 1]
+    cols = keys + [c for c in FLICKER_VALUES if c in fl.columns]
+    rows = []
+    for _, r in fl.iterrows():
+        rows.append([C(fmt_value(r[c]), float(r[c]) if isinstance(r[c], (int, float, np.number)) else None)
+                     if not isinstance(r[c], str) else C(r[c]) for c in cols])
+    return Table("table-flicker", f"Flicker over animated sequences ({len(fl)})", cols, rows,
+                 "From the run's flicker.csv: for cells that differ only in time (>= 3 frames), the spread "
+                 "(standard deviation over frames) of captured energy and rel L1, the mean frame-to-frame jump of "
+                 "captured energy, and the relative spread of the reference's own tile mean for scale.")
+
+
+FLICKER_VALUES = ["frames", "time_first", "time_last", "captured_energy_mean", "captured_energy_spread",
+                  "captured_energy_mean_jump", "rel_l1_mean", "rel_l1_spread", "reference_mean_rel_spread"]
 
 
 # --------------------------------------------------------------------------- at a glance
@@ -350,8 +376,8 @@ figcaption,.caption{font-size:.88em;color:#444;margin-top:.4em}
 .skipped{color:#8a5a00;background:#fff6e0;padding:.5em;border-left:4px solid #e0a000}
 .scroll{overflow-x:auto} table{border-collapse:collapse;font-size:.8em;margin:.3em 0}
 th,td{border:1px solid #ddd;padding:2px 6px;text-align:right;white-space:nowrap}
-th{background:#f0f0f0;position:sticky;top:0} td:first-child,th:first-child{text-align:left}
-td.bad{color:#b00000;font-weight:600;white-space:normal;text-align:left}
+th{background:#f0f0f0;position:sticky;top:0;text-align:left} td:first-child,th:first-child{text-align:left}
+td.bad{color:#b00000;font-weight:600;white-space:normal;text-align:left;min-width:24em}
 td.wrap{white-space:normal;text-align:left;min-width:20em} td.txt{text-align:left}
 .glance{background:#eef5ff;border:1px solid #bcd4f5;padding:.6em 1.2em} .notes{color:#8a5a00}
 .empty{font-style:italic;color:#555}
@@ -422,6 +448,8 @@ class Page:
             h.append('<p class="skipped">Not drawn for this run: no finished cell to show.</p>')
         h.append('</section><section id="stability"><h2>Stability: where it breaks</h2>')
         h.append(self.stability.html())
+        if self.tables.get("flicker") is not None:
+            h.append(self.tables["flicker"].html())
         if self._stability_note():
             h.append(f'<p class="caption">{esc(self._stability_note())}</p>')
         h += [figure_html(f) for f in self.stability_figs]
@@ -447,6 +475,8 @@ class Page:
         out += ["## Speed", "", figure_md(self.figures["speed_vs_accuracy"]), self.tables["timings"].markdown()]
         out += ["## Images of chosen cells", ""] + [figure_md(f) for f in self.panels]
         out += ["## Stability: where it breaks", "", self.stability.markdown()]
+        if self.tables.get("flicker") is not None:
+            out.append(self.tables["flicker"].markdown())
         if self._stability_note():
             out += [self._stability_note(), ""]
         out += [figure_md(f) for f in self.stability_figs]
