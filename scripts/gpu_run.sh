@@ -31,7 +31,7 @@ PY
       python3 -m experiments.benchmark --resolutions 512,1024,2048 --radii 3,7,15 --repeats 20 --out "$OUT/two-pass-gpu.csv"
       ;;
     refbench)
-      python3 -m reference.benchmark --out "$OUT/reference-gpu.csv" || true
+      python3 -m reference.bench --res 128 256 512 --samples-per-pass 33554432 --json "$OUT/reference-gpu.json" || true
       ;;
     sweep)
       python3 -m caustics.cli sweep "${PRESET:-gpu}" --out /tmp/run --no-progress && \
