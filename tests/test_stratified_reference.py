@@ -254,7 +254,8 @@ MITSUBA_SPP = 4096
 @pytest.mark.parametrize("zenith, azimuth", [(0, 0), (40, 30)])
 def test_agrees_with_mitsuba_within_standard_errors(waves, zenith, azimuth):
     """Mitsuba's photon reference (4096 photons per pixel, 16 passes; over waves a per-pixel relative standard error
-    of ~0.6-1.2%) agrees with the noise-free reference (s = 32, its own error ~0.1%) pixel by pixel under the
+    of ~0.15%) agrees with the noise-free reference (s = 64, its own error ~0.05%; at s = 16 the oblique case
+    fails, 93% of pixels) pixel by pixel under the
     project's test (caustics.stats.PixelTest: 97.5% of pixels at p > 0.01, the worst above the Sidak level), over
     two crossing waves and over flat water, at a vertical and an oblique sun.  The standard errors get a floor of one
     photon's share of a pixel (mean / spp): under a vertical sun over flat water every pass lands the same
@@ -268,7 +269,7 @@ def test_agrees_with_mitsuba_within_standard_errors(waves, zenith, azimuth):
     scene = make_scene(32, waves=waves, zenith=zenith, azimuth=azimuth)
     mitsuba = get_reference(scene, estimator="photon", spp=MITSUBA_SPP, seed=1, passes=16, cache=False,
                             progress=False)
-    nf = stratified_reference(scene, 32 if waves else 2)
+    nf = stratified_reference(scene, 64 if waves else 2)
     assert nf.valid
     floor = float(nf.mean.mean()) / MITSUBA_SPP
     test = PixelTest(a=mitsuba.mean, se_a=mitsuba.stderr, dof_a=mitsuba.dof, b=nf.mean, stderr_floor=floor)
