@@ -14,7 +14,7 @@ POOL = MethodPool()
 @pytest.mark.parametrize("weight", ["physical", "unit"])
 @pytest.mark.parametrize("zenith,azimuth", [(0.0, 0.0), (40.0, 33.0), (70.0, 200.0)])
 def test_prepass_hits_and_weights_match_float64(gl, weight, zenith, azimuth):
-    waves = [(0.006, (3, 1), 0.2), (0.004, (-2, 5), 1.3), (0.002, (7, -4), 2.0)]
+    waves = [(0.012, (3, 1), 0.2), (0.008, (-2, 5), 1.3), (0.004, (7, -4), 2.0)]
     scene = make_scene(64, waves=waves, zenith=zenith, azimuth=azimuth)
     render(scene, radius=2, weight=weight, repeats=1, pool=POOL)
     got = POOL.get("two-pass", 64, MethodParams(radius=2, weight=weight)).read_beams()
