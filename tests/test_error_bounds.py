@@ -103,3 +103,38 @@ def test_stability_cases_finite_and_bounded(gl, case, radius):
     assert res.map.sum() <= res.beam_sum * (1 + 1e-5)
     if case.startswith("grazing"):
         assert res.facing_away > 0, "at 80 deg these waves face away from the sun in places: counted"
+
+
+@pytest.mark.parametrize("seed", [101, 202, 303])
+def test_auto_radius_on_random_spectra_it_was_never_tuned_on(gl, seed):
+    """Ocean-like random spectra (the rule only ever saw sinusoid pairs): still >= 99% of the light."""
+    from caustics.scene import scene_from_dict
+    sc = scene_from_dict({"surface": {"size": 1.0, "resolution": 48, "depth": 1.0, "ior": 1.333,
+                                      "spectrum": {"seed": seed, "rms_height": 0.006, "max_cycles": 5, "count": 16}},
+                          "light": {"zenith": 25.0, "azimuth": 60.0}})
+    ref = stratified_reference(sc, supersample=16)
+    a = auto_radius(sc, fraction=0.99)
+    assert a["largest_displacement_px"] > 1.0, "the spectrum must displace light beyond R = 0"
+    m = render(sc, radius=a["radius"], repeats=1, pool=POOL).map
+    assert compare_maps(m, ref.mean)["captured_energy"] >= 0.99
+
+
+@pytest.fixture(scope="module")
+def mitsuba_reference():
+    """One photon-loop reference of a canonical scene at 48^2, shared by the Mitsuba bounds."""
+    from reference import get_reference
+    sc = canonical(2, 30.0, 25.0, resolution=48)
+    return sc, get_reference(sc, estimator="photon", spp=1024, seed=7, progress=False)
+
+
+def test_captured_energy_against_mitsuba_within_three_standard_errors(gl, mitsuba_reference):
+    sc, ref = mitsuba_reference
+    total_se = float(np.sqrt(np.sum(ref.stderr ** 2)) / np.sum(ref.mean))
+    D = auto_radius(sc)["largest_displacement_px"]
+    energies = []
+    for r in range(0, int(math.ceil(D)) + 3):
+        m = render(sc, radius=r, repeats=1, pool=POOL).map
+        energies.append(compare_maps(m, ref.mean, r_stderr=ref.stderr)["captured_energy"])
+    assert max(energies) <= 1 + 3 * total_se, (energies, total_se)
+    assert all(b >= a - 1e-7 for a, b in zip(energies, energies[1:])), energies
+    assert energies[-1] >= 1 - 3 * total_se - 1e-3, "all the light, within the reference's noise and mesh bias"
