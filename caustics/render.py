@@ -47,9 +47,10 @@ class MethodPool:
         if name not in REGISTRY:
             raise InputError(f"method: unknown '{name}' (known: {', '.join(REGISTRY)})")
         params.validate()
-        ctx = self.ctx or get_context()
+        cls = REGISTRY[name]
+        ctx = self.ctx or get_context(cls.gl_require)
         self.ctx = ctx
-        key = (name, resolution, params.radius, params.weight)
+        key = (name, resolution, params.radius, params.weight) + tuple(getattr(params, k) for k in cls.option_names)
         m = self._pool.get(key)
         if m is not None:
             REGISTRY[name].check_fits(ctx, resolution, params)  # the budget may differ from when it was made
@@ -66,12 +67,17 @@ _DEFAULT_POOL = MethodPool()
 
 def render(scene: Scene, method: str = "two-pass", radius: int = 7, weight: str = "physical",
            repeats: int = 5, memory_budget: int = DEFAULT_MEMORY_BUDGET, heights: np.ndarray | None = None,
-           pool: MethodPool | None = None) -> RenderResult:
-    """Render ``scene``; ``repeats`` timed frames follow one warm-up frame (dropped)."""
+           pool: MethodPool | None = None, mesh_grid: int = 4, fold: str = "add",
+           mesh_surface: str = "spline") -> RenderResult:
+    """Render ``scene``; ``repeats`` timed frames follow one warm-up frame (dropped).
+
+    ``mesh_grid``, ``fold`` and ``mesh_surface`` are mesh-warp's (other methods ignore them).
+    """
     if repeats < 1:
         raise InputError(f"repeats: must be >= 1, got {repeats}")
     pool = pool or _DEFAULT_POOL
-    params = MethodParams(radius=radius, weight=weight, memory_budget=memory_budget)
+    params = MethodParams(radius=radius, weight=weight, memory_budget=memory_budget, mesh_grid=mesh_grid, fold=fold,
+                          mesh_surface=mesh_surface)
     m = pool.get(method, scene.resolution, params)
     h = scene.heights() if heights is None else heights
     if not np.all(np.isfinite(h)):
@@ -83,7 +89,8 @@ def render(scene: Scene, method: str = "two-pass", radius: int = 7, weight: str 
         m.frame(timer)
     out = m.read_map()
     beams = m.read_beams()
-    return RenderResult(map=out, method=method, params={"radius": radius, "weight": weight},
+    recorded = {"radius": radius, "weight": weight, **{k: getattr(params, k) for k in m.option_names}}
+    return RenderResult(map=out, method=method, params=recorded,
                         timings=timer.summary(drop_first=True), clock=timer.clock, renderer=renderer_info(m.ctx),
                         facing_away=beams.facing_away, largest_displacement=largest_displacement(scene, beams),
                         beam_sum=float(np.sum(beams.weight)))

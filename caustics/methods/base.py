@@ -32,8 +32,20 @@ def register(name: str):
 
 
 def shader_source(name: str, defines: dict | None = None) -> str:
-    """A GLSL file of methods/shaders with ``#define``s inserted after its ``#version`` line."""
+    """A GLSL file of methods/shaders with ``#define``s inserted after its ``#version`` line.
+
+    A line ``#include "other.glsl"`` is replaced by that file of methods/shaders (one level, no ``#version``).
+    """
     src = resources.files("caustics.methods").joinpath("shaders", name).read_text()
+    if "#include" in src:
+        lines = []
+        for line in src.split("\n"):
+            t = line.strip()
+            if t.startswith("#include"):
+                inc = t[len("#include"):].strip().strip('"')
+                line = resources.files("caustics.methods").joinpath("shaders", inc).read_text()
+            lines.append(line)
+        src = "\n".join(lines)
     if not defines:
         return src
     first, rest = src.split("\n", 1)
@@ -41,11 +53,19 @@ def shader_source(name: str, defines: dict | None = None) -> str:
     return f"{first}\n{lines}{rest}"
 
 
+MAX_MESH_GRID = 64
+FOLD_MODES = ("add", "overwrite")
+MESH_SURFACES = ("spline", "catmull-rom")
+
+
 @dataclass
 class MethodParams:
     radius: int = 7
     weight: str = "physical"
     memory_budget: int = DEFAULT_MEMORY_BUDGET
+    mesh_grid: int = 4          # mesh-warp: surface grid cells per texel edge (grid = k x the texel grid)
+    fold: str = "add"           # mesh-warp: 'add' (blend folded triangles) or 'overwrite' (last one drawn wins)
+    mesh_surface: str = "spline"  # mesh-warp: height field between texels, 'spline' (C2) or 'catmull-rom' (C1)
 
     def validate(self):
         if isinstance(self.radius, bool) or not isinstance(self.radius, (int, np.integer)):
@@ -56,6 +76,14 @@ class MethodParams:
             raise InputError(f"weight: expected 'physical' or 'unit', got {self.weight!r}")
         if not self.memory_budget > 0:
             raise InputError(f"memory budget: must be > 0 bytes, got {self.memory_budget}")
+        if isinstance(self.mesh_grid, bool) or not isinstance(self.mesh_grid, (int, np.integer)):
+            raise InputError(f"mesh grid: expected an integer, got {self.mesh_grid!r}")
+        if not 1 <= self.mesh_grid <= MAX_MESH_GRID:
+            raise InputError(f"mesh grid: must be in [1, {MAX_MESH_GRID}] cells per texel edge, got {self.mesh_grid}")
+        if self.fold not in FOLD_MODES:
+            raise InputError(f"fold: expected 'add' or 'overwrite', got {self.fold!r}")
+        if self.mesh_surface not in MESH_SURFACES:
+            raise InputError(f"mesh surface: expected 'spline' or 'catmull-rom', got {self.mesh_surface!r}")
 
 
 def idle_framebuffer(ctx):
@@ -70,6 +98,10 @@ def idle_framebuffer(ctx):
 class GLMethod:
     """Base: owns the height texture, the pre-pass and its beam texture."""
     name = "?"
+    gl_require = 330                 # OpenGL version the method needs (430: compute shaders)
+    uses_radius = True               # False: R has no effect (scatter, mesh-warp)
+    uses_prepass = True              # False: the frame does not run the pre-pass (mesh-warp refracts its own grid)
+    option_names: tuple = ()         # MethodParams fields beyond radius/weight it records (mesh_grid, fold)
 
     def __init__(self, ctx, resolution: int, params: MethodParams):
         params.validate()
@@ -97,6 +129,10 @@ class GLMethod:
 
     @classmethod
     def check_fits(cls, ctx, resolution: int, params: MethodParams) -> None:
+        if ctx.version_code < cls.gl_require:
+            raise InputError(f"{cls.name} needs OpenGL {cls.gl_require // 100}.{cls.gl_require % 100 // 10} "
+                             f"(compute shaders); this context is {ctx.version_code // 100}.{ctx.version_code % 100 // 10} "
+                             f"({ctx.info['GL_RENDERER']})")
         info = ctx.info
         max_tex = int(info["GL_MAX_TEXTURE_SIZE"])
         if resolution > max_tex:
@@ -118,14 +154,17 @@ class GLMethod:
         if scene.resolution != self.n:
             raise InputError(f"scene resolution {scene.resolution} differs from the allocated {self.n}")
         self.scene = scene
-        p = self.prepass_prog
-        p["u_light"].value = tuple(float(v) for v in scene.light.direction)
-        p["u_texel"].value = scene.texel
-        p["u_depth"].value = scene.depth
-        p["u_ior"].value = scene.ior
-        if "u_unit_weight" in p:
-            p["u_unit_weight"].value = optics.flat_irradiance(scene.light.zenith, scene.ior)
+        self.set_optics_uniforms(self.prepass_prog, scene)
         self.centre = search_centre(scene)
+
+    @staticmethod
+    def set_optics_uniforms(p, scene: Scene) -> None:
+        """The pre-pass's scene constants (light, texel, depth, ior, unit weight) on any program declaring them."""
+        for name, value in (("u_light", tuple(float(v) for v in scene.light.direction)), ("u_texel", scene.texel),
+                            ("u_depth", scene.depth), ("u_ior", scene.ior),
+                            ("u_unit_weight", optics.flat_irradiance(scene.light.zenith, scene.ior))):
+            if name in p:
+                p[name].value = value
 
     def upload(self, heights: np.ndarray) -> None:
         self.height_tex.write(np.ascontiguousarray(heights, dtype=np.float32).tobytes())
@@ -143,7 +182,7 @@ class GLMethod:
 
     def frame(self, timer=None) -> None:
         """One frame from the uploaded heights: pre-pass and the method's passes."""
-        steps = [("prepass", self.run_prepass)] + list(self.passes())
+        steps = ([("prepass", self.run_prepass)] if self.uses_prepass else []) + list(self.passes())
         for name, fn in steps:
             if timer is None:
                 fn()
@@ -153,8 +192,19 @@ class GLMethod:
     def read_map(self) -> np.ndarray:
         raise NotImplementedError
 
+    def traffic(self) -> list[tuple[str, int, int]]:
+        """(pass, bytes read, bytes written) of every pass of a frame, each input and output counted once.
+
+        What the bytes-moving bound (:mod:`caustics.methods.bound`) moves: the least
+        memory traffic a pass with these inputs and outputs can have.
+        """
+        n2 = self.n * self.n
+        return [("prepass", 4 * n2, 16 * n2)]
+
     def read_beams(self) -> Beams:
         """The pre-pass output as :class:`Beams` (for tests and statistics, outside timed frames)."""
+        if not self.uses_prepass:
+            self.run_prepass()
         a = np.frombuffer(self.beam_tex.read(), dtype=np.float32).reshape(self.n, self.n, 4).astype(np.float64)
         return Beams(a[..., 0], a[..., 1], a[..., 2], int(np.count_nonzero(a[..., 3] > 0.5)))
 

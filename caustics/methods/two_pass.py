@@ -97,6 +97,10 @@ class TwoPass(GLMethod):
     def passes(self):
         return [("pass1", self.pass1), ("pass2", self.pass2)]
 
+    def traffic(self):
+        n2, targets = self.n * self.n, sum(len(s["targets"]) for s in self.slices)
+        return super().traffic() + [("pass1", 16 * n2, 16 * targets * n2), ("pass2", 16 * targets * n2, 4 * n2)]
+
     def gl_objects(self):
         objs = [self.map_fbo] + [s["fbo"] for s in self.slices] + [s[k] for s in self.slices for k in ("vao1", "vao2")]
         objs += [s[k] for s in self.slices for k in ("p1", "p2")] + [t for s in self.slices for t in s["targets"]]

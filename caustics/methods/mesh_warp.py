@@ -1,0 +1,236 @@
+"""The area-ratio method of WebGL Water and Unity HDRP water (``mesh-warp``).
+
+The surface is a grid of ``K`` cells per texel edge (``--mesh-grid K``): lattice
+vertex ``(J, I)`` sits at ``(J/K + 0.5, I/K + 0.5)`` pixels, so every K-th vertex is
+a texel centre.  Every vertex refracts like a pre-pass beam (``optics.glsl``);
+every grid triangle then carries
+
+    intensity = (mean of its vertices' beam weights) x area before / area after
+
+(the area ratio, clamped at ``MAX_GAIN``) onto the ground, rasterised into an R32F
+map: a pixel gets the intensity of the triangles covering its centre.  The sum over
+a tile is therefore a pixel-centre quadrature of every triangle's light, exact for
+flat water, with an error that shrinks as K grows.
+
+The height field between texels (``--mesh-surface``), a bicubic Hermite patch per
+texel cell from per-texel ``(h, h_x, h_y, h_xy)``:
+
+* ``spline`` (default): the periodic interpolating bicubic spline (C2), its knot
+  derivatives by the B-spline prefilter as two separable FIR passes (31 taps).
+* ``catmull-rom``: bicubic Catmull-Rom, tangents the pre-pass's central
+  differences (C1; at texel centres exactly the pre-pass's heights and slopes, so
+  ``K = 1`` refracts exactly the pre-pass's beams).  Its curvature jumps at texel
+  centres, so the irradiance jumps there; as these sit on pixel centres (shifted by
+  the displacement), pixel-centre coverage then has a bias that does not vanish as
+  K grows (~ +0.4% of the tile's energy on a gentle 32-texel wave); the C2 surface
+  has none (tests/test_peer_methods.py).
+
+Fold modes (``--fold``): ``add`` blends (ONE, ONE), so where the refracted grid
+folds over itself every sheet's light adds up, as physics does; ``overwrite``
+draws without blending, the last triangle drawn winning, as WebGL Water and HDRP
+do: light is lost wherever triangles overlap.
+
+Periodic wrap: the geometry shader shifts each triangle by the multiple of ``n``
+that brings its lowest corner into the tile and emits a copy one tile over where
+it sticks out; raster positions lie on a 1/256-pixel grid (the rasteriser's 8
+subpixel bits), so a copy covers exactly the shifted pixels of the original.
+
+Passes: the surface data (``spline_x``, ``spline_y``, or ``surface`` for
+Catmull-Rom) and ``mesh`` (one instanced triangle-strip draw of ``K n`` rows
+through a geometry shader).  The pre-pass's beams are not used, so the pre-pass is
+not part of a frame (it runs, untimed, only when statistics read the beams).
+"""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from .. import optics
+from ..errors import InputError
+from .base import GLMethod, MethodParams, register, shader_source
+
+MAX_GAIN = 1e6           # largest area ratio (area before / after) a triangle may have
+MAX_LATTICE = 1 << 15    # vertices per edge: positions stay exact on the 1/256-pixel grid below 2^15
+SPLINE_TAPS = 15         # |D_m| < 1e-8 beyond
+
+
+def spline_derivative_taps(m_max: int = SPLINE_TAPS) -> np.ndarray:
+    """D_1..D_M of the periodic interpolating cubic spline's knot slope, ``s_j = sum_m D_m (h_{j+m} - h_{j-m})``.
+
+    The spline's B-spline coefficients are ``c = p * h`` with the prefilter
+    ``p_k = sqrt(3) z^|k|``, ``z = sqrt(3) - 2`` (the inverse of ``[1, 4, 1] / 6``);
+    its knot slope is ``(c_{j+1} - c_{j-1}) / 2`` per texel.
+    """
+    z = math.sqrt(3.0) - 2.0
+    p = lambda k: math.sqrt(3.0) * z ** abs(k)  # noqa: E731
+    return np.array([(p(m - 1) - p(m + 1)) / 2.0 for m in range(1, m_max + 1)])
+
+
+@register("mesh-warp")
+class MeshWarp(GLMethod):
+    uses_radius = False
+    uses_prepass = False
+    option_names = ("mesh_grid", "fold", "mesh_surface")
+
+    @classmethod
+    def intermediate_bytes(cls, resolution, params):
+        return super().intermediate_bytes(resolution, params) + (16 + 8) * resolution * resolution
+
+    @classmethod
+    def check_fits(cls, ctx, resolution, params):
+        m = params.mesh_grid * resolution
+        if m > MAX_LATTICE:
+            raise InputError(f"mesh-warp: grid of {params.mesh_grid} x {resolution} = {m} vertices per edge exceeds "
+                             f"{MAX_LATTICE} (lower --mesh-grid)")
+        super().check_fits(ctx, resolution, params)
+
+    def __init__(self, ctx, resolution, params: MethodParams):
+        super().__init__(ctx, resolution, params)
+        n, k = resolution, params.mesh_grid
+        self.k = k
+        self.spline = params.mesh_surface == "spline"
+        self.surface_tex = ctx.texture((n, n), 4, dtype="f4")
+        self.map_tex = ctx.texture((n, n), 1, dtype="f4")
+        self._textures = [self.surface_tex, self.map_tex]
+        self._programs = []
+        if self.spline:
+            taps = ", ".join(f"{v:.9e}" for v in spline_derivative_taps())
+            self.hx_tex = ctx.texture((n, n), 2, dtype="f4")
+            self._textures.append(self.hx_tex)
+            self.hx_fbo = ctx.framebuffer(color_attachments=[self.hx_tex])
+            self.sx_prog, self.sx_vao = self.program("mesh_spline.frag.glsl", {"AXIS_X": None, "M": SPLINE_TAPS, "TAPS": taps})
+            self.sy_prog, self.sy_vao = self.program("mesh_spline.frag.glsl", {"AXIS_Y": None, "M": SPLINE_TAPS, "TAPS": taps})
+            self._programs += [(self.sx_prog, self.sx_vao), (self.sy_prog, self.sy_vao)]
+            for p in (self.sx_prog, self.sy_prog):
+                p["u_in"].value = 0
+        else:
+            self.surface_prog, self.surface_vao = self.program("mesh_surface.frag.glsl")
+            self.surface_prog["u_height"].value = 0
+            self._programs.append((self.surface_prog, self.surface_vao))
+        for t in self._textures:
+            t.filter = (ctx.NEAREST, ctx.NEAREST)
+        self.surface_fbo = ctx.framebuffer(color_attachments=[self.surface_tex])
+        self.map_fbo = ctx.framebuffer(color_attachments=[self.map_tex])
+        defines = {"K": k, "MAX_GAIN": f"{MAX_GAIN:.1f}"}
+        if params.weight == "unit":
+            defines["WEIGHT_UNIT"] = None
+        self.mesh_prog = ctx.program(vertex_shader=shader_source("mesh.vert.glsl", defines),
+                                     geometry_shader=shader_source("mesh.geom.glsl", defines),
+                                     fragment_shader=shader_source("mesh.frag.glsl"))
+        self.mesh_prog["u_surface"].value = 0
+        self.mesh_prog["u_n"].value = n
+        self.mesh_vao = ctx.vertex_array(self.mesh_prog, [])
+
+    def set_scene(self, scene):
+        super().set_scene(scene)
+        for p, _ in self._programs:
+            p["u_texel"].value = scene.texel
+        self.set_optics_uniforms(self.mesh_prog, scene)
+
+    def _fullscreen(self, fbo, tex, vao):
+        fbo.use()
+        self.ctx.viewport = (0, 0, self.n, self.n)
+        tex.use(0)
+        vao.render(vertices=3)
+
+    def spline_x(self):
+        self._fullscreen(self.hx_fbo, self.height_tex, self.sx_vao)
+
+    def spline_y(self):
+        self._fullscreen(self.surface_fbo, self.hx_tex, self.sy_vao)
+
+    def surface(self):
+        self._fullscreen(self.surface_fbo, self.height_tex, self.surface_vao)
+
+    def mesh(self):
+        ctx, n, m = self.ctx, self.n, self.k * self.n
+        self.map_fbo.use()
+        ctx.viewport = (0, 0, n, n)
+        self.map_fbo.clear(0.0, 0.0, 0.0, 0.0)
+        self.surface_tex.use(0)
+        add = self.params.fold == "add"
+        if add:
+            ctx.enable(ctx.BLEND)
+            ctx.blend_func = ctx.ONE, ctx.ONE
+        try:
+            self.mesh_vao.render(mode=ctx.TRIANGLE_STRIP, vertices=2 * (m + 1), instances=m)
+        finally:
+            if add:
+                ctx.disable(ctx.BLEND)
+
+    def passes(self):
+        surf = [("spline_x", self.spline_x), ("spline_y", self.spline_y)] if self.spline else [("surface", self.surface)]
+        return surf + [("mesh", self.mesh)]
+
+    def traffic(self):
+        n2 = self.n * self.n
+        surf = ([("spline_x", 4 * n2, 8 * n2), ("spline_y", 8 * n2, 16 * n2)] if self.spline
+                else [("surface", 4 * n2, 16 * n2)])
+        return surf + [("mesh", 16 * n2, 4 * n2)]
+
+    def gl_objects(self):
+        fbos = [self.surface_fbo, self.map_fbo] + ([self.hx_fbo] if self.spline else [])
+        return (fbos + [self.mesh_vao] + [v for _, v in self._programs] + [self.mesh_prog]
+                + [p for p, _ in self._programs] + self._textures + super().gl_objects())
+
+    def read_map(self):
+        return np.frombuffer(self.map_tex.read(), dtype=np.float32).reshape(self.n, self.n).astype(np.float64)
+
+
+# ---------------------------------------------------------------- float64 mirror
+def surface_data(h: np.ndarray, texel: float, surface: str = "spline"):
+    """Per texel ``(h, h_x, h_y, h_xy)``: the Hermite data the surface passes compute, in float64."""
+    h = np.asarray(h, dtype=np.float64)
+    if surface == "catmull-rom":
+        hx, hy = optics.central_slopes(h, texel)
+        hxy = (np.roll(hx, -1, axis=0) - np.roll(hx, 1, axis=0)) / (2 * texel)
+        return h, hx, hy, hxy
+
+    def deriv(a, axis):
+        s = np.zeros_like(a)
+        for m, d in enumerate(spline_derivative_taps(), start=1):
+            s += d * (np.roll(a, -m, axis=axis) - np.roll(a, m, axis=axis))
+        return s / texel
+    hx = deriv(h, 1)
+    return h, hx, deriv(h, 0), deriv(hx, 0)
+
+
+def lattice_surface(h: np.ndarray, texel: float, k: int, surface: str = "spline"):
+    """h, dh/dx, dh/dy at the lattice vertices ``(J, I)``, ``J, I in [0, k n)`` (array [I, J]), in float64:
+    the bicubic Hermite patches mesh.vert.glsl evaluates."""
+    n = np.shape(h)[0]
+    H, HX, HY, HXY = surface_data(h, texel, surface)
+    idx = np.arange(k * n)
+    t0, f = idx // k, (idx % k) / k
+    t1 = (t0 + 1) % n
+    A = np.stack([(2 * f - 3) * f * f + 1, (3 - 2 * f) * f * f])          # (2, kn)
+    B = np.stack([((f - 2) * f + 1) * f, (f - 1) * f * f])
+    dA = np.stack([6 * f * (f - 1), 6 * f * (1 - f)])
+    dB = np.stack([(3 * f - 4) * f + 1, (3 * f - 2) * f])
+    cells = (t0, t1)
+    out_h = np.zeros((k * n, k * n))
+    out_x = np.zeros_like(out_h)
+    out_y = np.zeros_like(out_h)
+    for a in range(2):          # corner along x (columns)
+        for b in range(2):      # corner along y (rows)
+            sel = np.ix_(cells[b], cells[a])
+            P, X, Y, C = H[sel], HX[sel], HY[sel], HXY[sel]
+            Au, Bu, dAu, dBu = (v[a][None, :] for v in (A, B, dA, dB))
+            Av, Bv, dAv, dBv = (v[b][:, None] for v in (A, B, dA, dB))
+            out_h += Au * Av * P + texel * (Bu * Av * X + Au * Bv * Y) + texel ** 2 * Bu * Bv * C
+            out_x += dAu * Av * P / texel + dBu * Av * X + dAu * Bv * Y + texel * dBu * Bv * C
+            out_y += Au * dAv * P / texel + Bu * dAv * X + Au * dBv * Y + texel * Bu * dBv * C
+    return out_h, out_x, out_y
+
+
+def mesh_energy(scene, h: np.ndarray, k: int, weight: str = "physical", surface: str = "spline") -> float:
+    """The light the mesh sends to the ground: sum over triangles of weight x area before (pixel^2, float64).
+
+    What the map's sum would be with exact (area) coverage; the map's pixel-centre
+    coverage differs from it by the quadrature error.
+    """
+    _, hx, hy = lattice_surface(h, scene.texel, k, surface)
+    w = optics.beam_weight(scene.light.direction, hx, hy, scene.ior, weight, scene.light.zenith)
+    # Every vertex of the periodic grid is in six triangles with weight 1/3 each; a triangle's area is 1/(2 k^2).
+    return float(np.sum(w)) / (k * k)

@@ -1,0 +1,74 @@
+"""Every beam splatted with the tent by additive blending (``scatter``): no window.
+
+Each beam draws one instanced, pixel-aligned 2x2-pixel quad over the only pixels
+its tent ``weight * max(0,1-|dx|) * max(0,1-|dy|)`` can reach; the fragment
+computes the tent with the same arithmetic as Pass 1, and blending (ONE, ONE)
+adds it into an R32F target.  Periodic wrap: a quad's corner is wrapped into
+``[0, n)``, so a quad reaches at most pixel ``n``; the target is ``(n+1)^2`` and a
+resolve pass folds its last row and column onto row and column 0.  Nothing is
+lost to R (R has no effect), so it equals ``two-pass`` once R covers every
+displacement (``R >= D + 1.5`` with the search centre's rounding).
+"""
+from __future__ import annotations
+
+import numpy as np
+
+from .base import GLMethod, MethodParams, register, shader_source
+
+
+@register("scatter")
+class Scatter(GLMethod):
+    uses_radius = False
+
+    @classmethod
+    def intermediate_bytes(cls, resolution, params):
+        return super().intermediate_bytes(resolution, params) + 4 * (resolution + 1) ** 2
+
+    def __init__(self, ctx, resolution, params: MethodParams):
+        super().__init__(ctx, resolution, params)
+        n = resolution
+        self.splat_prog = ctx.program(vertex_shader=shader_source("scatter.vert.glsl"),
+                                      fragment_shader=shader_source("scatter.frag.glsl"))
+        self.splat_prog["u_beams"].value = 0
+        self.splat_vao = ctx.vertex_array(self.splat_prog, [])
+        self.padded_tex = ctx.texture((n + 1, n + 1), 1, dtype="f4")
+        self.map_tex = ctx.texture((n, n), 1, dtype="f4")
+        for t in (self.padded_tex, self.map_tex):
+            t.filter = (ctx.NEAREST, ctx.NEAREST)
+        self.padded_fbo = ctx.framebuffer(color_attachments=[self.padded_tex])
+        self.map_fbo = ctx.framebuffer(color_attachments=[self.map_tex])
+        self.fold_prog, self.fold_vao = self.program("fold_edges.frag.glsl")
+        self.fold_prog["u_padded"].value = 0
+
+    def splat(self):
+        ctx, n = self.ctx, self.n
+        self.padded_fbo.use()
+        ctx.viewport = (0, 0, n + 1, n + 1)
+        self.padded_fbo.clear(0.0, 0.0, 0.0, 0.0)
+        self.beam_tex.use(0)
+        ctx.enable(ctx.BLEND)
+        ctx.blend_func = ctx.ONE, ctx.ONE
+        try:
+            self.splat_vao.render(mode=ctx.TRIANGLE_STRIP, vertices=4, instances=n * n)
+        finally:
+            ctx.disable(ctx.BLEND)
+
+    def resolve(self):
+        self.map_fbo.use()
+        self.ctx.viewport = (0, 0, self.n, self.n)
+        self.padded_tex.use(0)
+        self.fold_vao.render(vertices=3)
+
+    def passes(self):
+        return [("splat", self.splat), ("resolve", self.resolve)]
+
+    def traffic(self):
+        n2, p2 = self.n * self.n, (self.n + 1) ** 2
+        return super().traffic() + [("splat", 16 * n2, 4 * p2), ("resolve", 4 * p2, 4 * n2)]
+
+    def gl_objects(self):
+        return ([self.padded_fbo, self.map_fbo, self.splat_vao, self.fold_vao, self.splat_prog, self.fold_prog,
+                 self.padded_tex, self.map_tex] + super().gl_objects())
+
+    def read_map(self):
+        return np.frombuffer(self.map_tex.read(), dtype=np.float32).reshape(self.n, self.n).astype(np.float64)

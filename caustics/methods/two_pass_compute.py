@@ -1,0 +1,98 @@
+"""Yuksel & Keyser's two passes as OpenGL 4.3 compute shaders (``two-pass-compute``).
+
+The same numbers as ``two-pass`` (fragment shaders) up to float rounding: the
+pre-pass, Pass 1 and Pass 2 are the fragment shaders' arithmetic in compute
+shaders.  Pass 1 works on tiles of ``TX x TY`` pixels whose ``TX + 2R`` beams per
+row are first copied to shared memory; its ``N = 2R+1`` partial sums per pixel go
+to the ``N`` layers of an R32F texture array (the same ``4 N`` bytes per pixel as
+the fragment path's RGBA32F targets for ``N`` a multiple of 4), which Pass 2 reads
+in one dispatch for every ``N``.  On GPUs where only a few units run fragment
+shaders (an NVIDIA H100 is one) this is the fair speed figure of the algorithm.
+"""
+from __future__ import annotations
+
+import numpy as np
+
+from ..errors import InputError
+from .base import GLMethod, MethodParams, register, shader_source
+
+TX, TY = 64, 4                 # Pass 1 tile; Pass 2 and the pre-pass use the same or 16 x 16
+MIN_SHARED_BYTES = 32768       # GL_MAX_COMPUTE_SHARED_MEMORY_SIZE is at least this in every GL 4.3 context
+
+
+def tile_rows(radius: int) -> int:
+    """Rows per Pass 1 tile that keep its shared beams within 32 KiB (0: none fit)."""
+    per_row = (TX + 2 * radius) * 16
+    return min(TY, MIN_SHARED_BYTES // per_row)
+
+
+@register("two-pass-compute")
+class TwoPassCompute(GLMethod):
+    gl_require = 430
+
+    @classmethod
+    def intermediate_bytes(cls, resolution, params):
+        return super().intermediate_bytes(resolution, params) + resolution * resolution * 4 * (2 * params.radius + 1)
+
+    @classmethod
+    def check_fits(cls, ctx, resolution, params):
+        super().check_fits(ctx, resolution, params)   # the GL version first
+        N = 2 * params.radius + 1
+        layers = int(ctx.info["GL_MAX_ARRAY_TEXTURE_LAYERS"])
+        if N > layers:
+            raise InputError(f"two-pass-compute: N = 2R+1 = {N} exceeds this context's GL_MAX_ARRAY_TEXTURE_LAYERS {layers}")
+        if tile_rows(params.radius) < 1:
+            raise InputError(f"two-pass-compute: R={params.radius} needs {(TX + 2 * params.radius) * 16} bytes of shared "
+                             f"memory per tile row, over the {MIN_SHARED_BYTES} every GL 4.3 context has")
+
+    def __init__(self, ctx, resolution, params: MethodParams):
+        super().__init__(ctx, resolution, params)
+        n, R = resolution, params.radius
+        self.ty = tile_rows(R)
+        self.prepass_cs = ctx.compute_shader(shader_source("prepass.comp.glsl", self._prepass_defines()))
+        self.pass1_cs = ctx.compute_shader(shader_source("pass1.comp.glsl", {"R": R, "TX": TX, "TY": self.ty}))
+        self.pass2_cs = ctx.compute_shader(shader_source("pass2.comp.glsl", {"R": R, "TX": TX, "TY": TY}))
+        self.rows_tex = ctx.texture_array((n, n, 2 * R + 1), 1, dtype="f4")
+        self.map_tex = ctx.texture((n, n), 1, dtype="f4")
+        for t in (self.rows_tex, self.map_tex):
+            t.filter = (ctx.NEAREST, ctx.NEAREST)
+
+    def set_scene(self, scene):
+        super().set_scene(scene)
+        self.set_optics_uniforms(self.prepass_cs, scene)
+        self.pass1_cs["u_centre"].value = self.centre
+        self.pass2_cs["u_centre"].value = self.centre
+
+    def _groups(self, tx, ty):
+        return (self.n + tx - 1) // tx, (self.n + ty - 1) // ty
+
+    def run_prepass(self):
+        self.height_tex.use(0)
+        self.beam_tex.bind_to_image(0, read=False, write=True)
+        self.prepass_cs.run(*self._groups(16, 16))
+        self.ctx.memory_barrier()
+
+    def pass1(self):
+        self.beam_tex.use(0)
+        self.rows_tex.bind_to_image(0, read=False, write=True)
+        self.pass1_cs.run(*self._groups(TX, self.ty))
+        self.ctx.memory_barrier()
+
+    def pass2(self):
+        self.rows_tex.use(0)
+        self.map_tex.bind_to_image(0, read=False, write=True)
+        self.pass2_cs.run(*self._groups(TX, TY))
+        self.ctx.memory_barrier()
+
+    def passes(self):
+        return [("pass1", self.pass1), ("pass2", self.pass2)]
+
+    def traffic(self):
+        n2, N = self.n * self.n, 2 * self.params.radius + 1
+        return super().traffic() + [("pass1", 16 * n2, 4 * N * n2), ("pass2", 4 * N * n2, 4 * n2)]
+
+    def gl_objects(self):
+        return [self.prepass_cs, self.pass1_cs, self.pass2_cs, self.rows_tex, self.map_tex] + super().gl_objects()
+
+    def read_map(self):
+        return np.frombuffer(self.map_tex.read(), dtype=np.float32).reshape(self.n, self.n).astype(np.float64)
