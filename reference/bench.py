@@ -9,15 +9,17 @@ samples each.  Reported: samples (paths or photons) per second over the timed
 passes, the per-pixel relative standard error reached (RMS over pixels of
 stderr / tile mean, the ``pixels`` criterion of ``--target-of``), and the time a
 1% error needs, extrapolated with error ~ 1/sqrt(samples) from the measured
-variance and rate (plus the scene build).  ``--verify`` also runs the photon
-loop at the first resolution with ``--target-error 0.01`` to check the
-extrapolation.
+variance and rate (plus the scene build) -- right for ``ptracer``, whose error
+falls as 1/sqrt(samples).  The photon loop's stratified passes converge faster,
+so for it the time to 1% is measured: 16 passes of 1, 2, 3, 4, 6, 8, ... photons
+per pixel until the error is below 1%.
 """
 from __future__ import annotations
 
 import argparse
 import json
 import math
+import os
 import sys
 import time
 
@@ -53,6 +55,35 @@ def bench_one(scene, name, variant, samples_per_pass, passes=16):
             "spp_for_1pct": math.ceil(spp_1), "seconds_for_1pct": spp_1 * res * res / rate + build}
 
 
+def photon_to_target(scene, variant, target=0.01, passes=16, max_spp_per_pass=4096):
+    """Smallest pass size (1, 2, 3, 4, 6, 8, 11, ...) whose 16 passes reach ``target`` (pixels), measured, not
+    extrapolated: the photon loop's lattice converges faster than 1/sqrt(samples), so an
+    extrapolation from a long run would be optimistic."""
+    import numpy as np
+    from caustics.stats import PassAccumulator
+    from reference import estimators
+    t0 = time.perf_counter()
+    est = estimators.make("photon", scene, None, variant)
+    build = time.perf_counter() - t0
+    est.run_pass(1, 12345, 0)  # JIT warm-up
+    s, tried = 1, []
+    while s <= max_spp_per_pass:
+        acc, tile = PassAccumulator(), PassAccumulator()
+        t0 = time.perf_counter()
+        for k in range(passes):
+            img = est.run_pass(s, 0, k)
+            acc.add(img, s)
+            tile.add(img.mean(), s)
+        secs = time.perf_counter() - t0
+        e = float(np.sqrt(np.mean(acc.stderr ** 2))) / float(tile.mean)
+        tried.append({"spp": s * passes, "seconds": round(secs, 3), "rel_stderr_pixels": e})
+        if e <= target:
+            break
+        s = max(s + 1, round(s * 1.41))
+    return {"estimator": "photon", "resolution": scene.resolution, "build_s": round(build, 3),
+            "to_target": tried[-1], "tried": tried}
+
+
 def main(argv=None):
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--scene", default="scenes/demo.toml")
@@ -60,7 +91,8 @@ def main(argv=None):
     p.add_argument("--estimators", nargs="+", default=["photon", "ptracer"])
     p.add_argument("--samples-per-pass", type=int, default=2**22)
     p.add_argument("--variant", default=None)
-    p.add_argument("--verify", action="store_true")
+    p.add_argument("--no-measure-photon", dest="measure_photon", action="store_false",
+                   help="skip the photon loop's measured time to 1%%")
     p.add_argument("--json", default=None)
     a = p.parse_args(argv)
     from caustics.scene import load_scene
@@ -76,20 +108,17 @@ def main(argv=None):
             print(f"{name:8s} {res:5d}^2  {r['samples_per_s'] / 1e6:8.2f} M/s  pixels {r['rel_stderr_pixels']:.4f} "
                   f"at {r['spp_measured']} spp -> 1%: {r['spp_for_1pct']} spp, {r['seconds_for_1pct']:.1f} s "
                   f"(build {r['build_s']:.2f} s, mesh {r['mesh_density']})", flush=True)
-    if a.verify:
-        from reference import get_reference
-        sc = base.with_(resolution=a.res[0])
-        t0 = time.perf_counter()
-        ref = get_reference(sc, estimator="photon", target_rel_stderr=0.01, target_of="pixels", spp=2**20,
-                            cache=False, progress=False)
-        rows.append({"verify": "photon", "resolution": a.res[0], "seconds": time.perf_counter() - t0,
-                     "spp": ref.samples, "rel_stderr_pixels": float(ref.attributes["rel_stderr_pixels"])})
-        print(f"verify photon {a.res[0]}^2 to 1%: {ref.samples} spp in {rows[-1]['seconds']:.1f} s "
-              f"(reached {rows[-1]['rel_stderr_pixels']:.4f})")
-    print(f"variant {choice.variant} on {choice.device}", flush=True)
+            if name == "photon" and a.measure_photon:
+                r = photon_to_target(sc, choice.variant)
+                rows.append(r)
+                t = r["to_target"]
+                print(f"photon   {res:5d}^2  measured to 1%: {t['spp']} spp (16 passes) in {t['seconds']:.2f} s "
+                      f"+ build {r['build_s']:.2f} s (reached {t['rel_stderr_pixels']:.4f})", flush=True)
+    load = os.getloadavg() if hasattr(os, "getloadavg") else None
+    print(f"variant {choice.variant} on {choice.device}; load average at the end {load}", flush=True)
     if a.json:
         with open(a.json, "w") as f:
-            json.dump({"variant": choice.attributes(), "rows": rows}, f, indent=1)
+            json.dump({"variant": choice.attributes(), "load_average": load, "rows": rows}, f, indent=1)
     return 0
 
 

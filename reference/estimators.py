@@ -50,10 +50,10 @@ ESTIMATORS = ("photon", "ptracer")
 # Samples in one Mitsuba launch.  Mitsuba refuses a wavefront of 2^32 or more (its
 # per-pass limit); far below that, a launch's memory and the granularity of the
 # progress bar decide.  On the CPU a few million lanes keep both cores busy.
-LAUNCH_CAP = {"cuda": 2**28, "llvm": 2**23, "scalar": 2**20}
+LAUNCH_CAP = {"cuda": 2**26, "llvm": 2**23, "scalar": 2**20}
 # Bumped whenever a change to an estimator changes its output for the same seed;
 # it is part of the cache key.
-ALGORITHM_VERSION = {"photon": 2, "ptracer": 1}
+ALGORITHM_VERSION = {"photon": 3, "ptracer": 1}
 _PHI = 0.6180339887498949  # golden-ratio conjugate: the lattice's second coordinate
 
 
@@ -150,7 +150,9 @@ class PhotonEstimator(Estimator):
         l = sc.light.direction
         z_cut = 0.5 * self.setup.z_min  # water hits lie above it, ground hits at z = 0
 
-        g = dr.arange(mi.UInt32, n) + start          # photon index within the pass
+        # Values that change between launches enter as opaque variables, not literals,
+        # so Dr.Jit compiles the kernel once rather than once per pass size or seed.
+        g = dr.arange(mi.UInt32, n) + dr.opaque(mi.UInt32, start)  # photon index within the pass
         cell = g % cells
         sub = mi.Float(g // cells)                    # 0 .. spp-1 within its texel
         ci = mi.Float(cell // res)
@@ -161,9 +163,9 @@ class PhotonEstimator(Estimator):
         # and passes are independent; within a pass the photons cover the texel
         # evenly, so the count landing in a pixel fluctuates far less than with
         # independent points.
-        ux = mi.sample_tea_float32(cell, mi.UInt32(seed), 8)
-        uy = mi.sample_tea_float32(cell, mi.UInt32(seed ^ 0x9E3779B9), 8)
-        lx = (sub + 0.5) / spp + ux
+        ux = mi.sample_tea_float32(cell, dr.opaque(mi.UInt32, seed), 8)
+        uy = mi.sample_tea_float32(cell, dr.opaque(mi.UInt32, seed ^ 0x9E3779B9), 8)
+        lx = (sub + 0.5) * dr.opaque(mi.Float, 1.0 / spp) + ux
         ly = sub * _PHI + uy
         lx = lx - dr.floor(lx)
         ly = ly - dr.floor(ly)
@@ -188,7 +190,7 @@ class PhotonEstimator(Estimator):
         iy = mi.UInt32(mi.Int32(dr.floor((fy - dr.floor(fy)) * res))) % res
         idx = iy * res + ix
         wf = w[0] if dr.size_v(w) == 1 else mi.luminance(w)
-        weight = wf * (math.cos(math.radians(sc.light.zenith)) / spp)
+        weight = wf * dr.opaque(mi.Float, math.cos(math.radians(sc.light.zenith)) / spp)
         img = dr.zeros(mi.Float, cells)
         dr.scatter_reduce(dr.ReduceOp.Add, img, weight, idx, ground)
         missed = ~hit_water
