@@ -15,6 +15,7 @@ from dataclasses import dataclass
 import numpy as np
 
 _CTX = None
+PREFERRED_GL = 430   # compute shaders (two-pass-compute, the bytes-moving bound)
 
 
 class GLUnavailable(RuntimeError):
@@ -39,8 +40,17 @@ def get_context(require: int = 330):
     if os.environ.get("CAUSTICS_EGL_DEVICE"):
         # EGL ignores CUDA_VISIBLE_DEVICES: bind the GL context to the worker's own GPU.
         kwargs["device_index"] = int(os.environ["CAUSTICS_EGL_DEVICE"])
+    ctx = None
+    if require < PREFERRED_GL:
+        # Ask for 4.3 first where the driver has it (an NVIDIA EGL context is 3.3 unless asked), so
+        # compute-shader methods share the one context with the others; else what was required.
+        try:
+            ctx = moderngl.create_standalone_context(backend="egl", require=PREFERRED_GL, **kwargs)
+        except Exception:
+            ctx = None
     try:
-        ctx = moderngl.create_standalone_context(backend="egl", require=require, **kwargs)
+        if ctx is None:
+            ctx = moderngl.create_standalone_context(backend="egl", require=require, **kwargs)
     except Exception as e:
         first = str(e).splitlines()[0] if str(e) else type(e).__name__
         raise GLUnavailable(

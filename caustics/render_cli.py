@@ -55,6 +55,13 @@ def add_arguments(p):
     p.add_argument("--memory-budget", default="4GiB", help="largest GPU memory the method may allocate (default 4GiB)")
     p.add_argument("--energy-fraction", type=float, default=0.99,
                    help="with --radius auto: fraction of the energy the chosen R must capture (default 0.99)")
+    p.add_argument("--mesh-grid", type=int, default=4, metavar="K",
+                   help="mesh-warp: surface grid cells per texel edge, 1..64 (default 4)")
+    p.add_argument("--fold", default="add", choices=("add", "overwrite"),
+                   help="mesh-warp: where the refracted grid folds, add the triangles' light (default) "
+                        "or let the last one drawn overwrite (WebGL Water, HDRP)")
+    p.add_argument("--mesh-surface", default="spline", choices=("spline", "catmull-rom"),
+                   help="mesh-warp: height field between texels, the C2 bicubic spline (default) or C1 Catmull-Rom")
 
 
 def run(args) -> int:
@@ -70,7 +77,8 @@ def run(args) -> int:
         radius = auto["radius"]
     try:
         res = render(scene, method=args.method, radius=radius, weight=args.weight,
-                     repeats=args.repeats, memory_budget=budget)
+                     repeats=args.repeats, memory_budget=budget, mesh_grid=args.mesh_grid, fold=args.fold,
+                     mesh_surface=args.mesh_surface)
     except GLUnavailable as e:
         raise InputError(str(e))
     attrs = map_attributes(scene, res.attributes())
@@ -78,7 +86,8 @@ def run(args) -> int:
         attrs["auto_radius"] = auto
     write_exr(args.out, {"Y": res.map}, attrs)
     r = res.renderer
-    print(f"{res.method} R={radius} weight={args.weight} {scene.resolution}^2 on {r['renderer']} "
+    extra = "".join(f" {k}={v}" for k, v in res.params.items() if k not in ("radius", "weight"))
+    print(f"{res.method} R={radius} weight={args.weight}{extra} {scene.resolution}^2 on {r['renderer']} "
           f"({r['gl_version']}); clock: {res.clock}" + (f"; CPU {r['cpu']}, LP_NUM_THREADS={r['lp_num_threads']}" if r.get("software") else ""))
     for name, t in res.timings.items():
         print(f"  {name:8s} median {t['median_ms']:9.3f} ms  [min {t['min_ms']:.3f}, max {t['max_ms']:.3f}, n={t['repeats']}]")

@@ -139,7 +139,7 @@ def run_cell(sweep_dict: dict, values: dict, run_dir: str) -> dict:
         from caustics.render_cli import parse_bytes
         t0 = time.perf_counter()
         res = render(cell.scene, method=cell.method, radius=int(radius), weight=cell.weight,
-                     repeats=sweep.repeats, memory_budget=parse_bytes(sweep.memory_budget))
+                     repeats=sweep.repeats, memory_budget=parse_bytes(sweep.memory_budget), **cell.options)
         row["method_wall_s"] = time.perf_counter() - t0
         write_exr(cell_dir / "map.exr", {"Y": res.map}, map_attributes(cell.scene, res.attributes()))
         row.update(method_columns(res))

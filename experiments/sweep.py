@@ -25,9 +25,9 @@ A sweep file::
 
     [[cells]]                   # or/also: explicit cells, each merged over the axes' first values
 
-Axis names: ``radius`` (int or "auto"), ``weight``, ``method``, ``energy_fraction``
-(method side); ``resolution``, ``depth``, ``ior``, ``size``, ``time``, ``zenith``,
-``azimuth`` (scene fields); ``frequency`` (an integer factor multiplying every
+Axis names: ``radius`` (int or "auto"), ``weight``, ``method``, ``energy_fraction``,
+``mesh_grid``, ``fold``, ``mesh_surface`` (method side; the last three mesh-warp's);
+``resolution``, ``depth``, ``ior``, ``size``, ``time``, ``zenith``, ``azimuth`` (scene fields); ``frequency`` (an integer factor multiplying every
 base wave's ``cycles``: with one base wave of cycles [1, 0] it is the cycles per
 tile), ``amplitude`` (the first wave's amplitude, the others keep their ratio to
 it), ``spectrum_seed`` and ``rms_height`` (for a ``spectrum`` base surface); and
@@ -47,7 +47,8 @@ from pathlib import Path
 from caustics.errors import InputError
 from caustics.scene import Scene, SceneError, scene_from_dict
 
-METHOD_AXES = {"radius", "weight", "method", "energy_fraction"}
+METHOD_AXES = {"radius", "weight", "method", "energy_fraction", "mesh_grid", "fold", "mesh_surface"}
+METHOD_OPTIONS = ("mesh_grid", "fold", "mesh_surface")   # render() keywords of some methods (mesh-warp)
 SCENE_AXES = {"resolution": ("surface", "resolution"), "depth": ("surface", "depth"), "ior": ("surface", "ior"),
               "size": ("surface", "size"), "time": ("surface", "time"),
               "zenith": ("light", "zenith"), "azimuth": ("light", "azimuth"),
@@ -81,6 +82,7 @@ class Cell:
     radius: object          # int or "auto"
     weight: str
     energy_fraction: float
+    options: dict = field(default_factory=dict)   # METHOD_OPTIONS set by the cell's axes (render() keywords)
 
     def reference_key(self, ref: ReferenceSpec) -> str:
         """Cells that differ only in method parameters share a reference."""
@@ -127,6 +129,7 @@ class Sweep:
     def make_cell(self, values: dict) -> Cell:
         scene_dict = copy.deepcopy(self.base_scene)
         method, radius, weight, frac = "two-pass", 7, "physical", 0.99
+        options = {}
         for name, v in values.items():
             if name == "method":
                 method = v
@@ -136,6 +139,8 @@ class Sweep:
                 weight = v
             elif name == "energy_fraction":
                 frac = float(v)
+            elif name in METHOD_OPTIONS:
+                options[name] = v
             elif name in SCENE_AXES:
                 _set_path(scene_dict, SCENE_AXES[name], v)
             elif name == "frequency":
@@ -152,13 +157,19 @@ class Sweep:
                 _set_path(scene_dict, tuple(int(p) if p.isdigit() else p for p in name.split(".")), v)
             else:
                 raise InputError(f"axes: unknown axis '{name}'")
+        if options:
+            from caustics.methods import MethodParams
+            try:
+                MethodParams(**options).validate()
+            except (InputError, TypeError) as e:
+                raise InputError(f"cell {values}: {e}")
         try:
             scene = scene_from_dict(scene_dict)
         except SceneError as e:
             raise InputError(f"cell {values}: {e}")
         ident = json.dumps({"values": values, "scene": scene.identity()}, sort_keys=True, default=str)
         cell_id = hashlib.sha256(ident.encode()).hexdigest()[:12]
-        return Cell(cell_id, dict(values), scene, method, radius, weight, frac)
+        return Cell(cell_id, dict(values), scene, method, radius, weight, frac, options)
 
 
 def _set_path(d: dict, path: tuple, value):

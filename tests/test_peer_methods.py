@@ -1,0 +1,305 @@
+"""The peer methods: naive-gather, scatter, mesh-warp, two-pass-compute, and the bytes-moving bound.
+
+naive-gather and two-pass-compute are the brute-force gather (float64 oracle) to
+the two-pass tolerance; scatter is two-pass once R covers every displacement;
+mesh-warp is exact on flat water, conserves the tile's energy to 1e-3 from a grid
+of 4x the texel grid, and converges towards the noise-free reference and the
+closed form as its grid is refined.
+"""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from caustics import optics
+from caustics.beams import gather_oracle, search_centre
+from caustics.cli import main
+from caustics.errors import InputError
+from caustics.methods import REGISTRY, MethodParams
+from caustics.methods.mesh_warp import mesh_energy
+from caustics.render import MethodPool, render
+from conftest import make_scene
+from test_two_pass_gather import scene_with_displacement
+
+POOL = MethodPool()
+PEERS = ("naive-gather", "scatter", "mesh-warp", "two-pass-compute")
+
+
+def beams_of(method, scene, radius, **options):
+    return POOL.get(method, scene.resolution, MethodParams(radius=radius, **options)).read_beams()
+
+
+def rel_l1(m, r):
+    return float(np.sum(np.abs(m - r)) / np.sum(np.abs(r)))
+
+
+# ------------------------------------------------------------------ gathers
+@pytest.mark.parametrize("method", ["naive-gather", "two-pass-compute"])
+@pytest.mark.parametrize("zenith,azimuth", [(0.0, 0.0), (35.0, 27.0)])
+@pytest.mark.parametrize("radius", [0, 1, 3, 7, 16])
+def test_gathers_equal_brute_force_gather(gl, rng, method, radius, zenith, azimuth):
+    """max|GL - oracle| <= 1e-5 max(oracle), displacements reaching ~0.8 R (as test_two_pass_gather)."""
+    target = max(0.8 * radius, 0.4)
+    scene = scene_with_displacement(rng, target, 64, zenith, azimuth)
+    res = render(scene, method=method, radius=radius, repeats=1, pool=POOL)
+    assert res.largest_displacement == pytest.approx(target, rel=0.05)
+    oracle = gather_oracle(beams_of(method, scene, radius), radius, search_centre(scene))
+    err = np.max(np.abs(res.map - oracle))
+    assert err <= 1e-5 * np.max(oracle), f"max |GL - oracle| = {err:.3g}, max oracle = {np.max(oracle):.3g}"
+
+
+def test_two_pass_compute_is_two_pass_within_rounding(gl, rng):
+    """Same pre-pass beams (compute vs fragment) and the same map, R = 40 included (81 layers, 3 fragment slices)."""
+    for radius, n in ((5, 64), (40, 96)):
+        scene = scene_with_displacement(rng, 0.8 * radius, n, 30.0, 200.0)
+        frag = render(scene, method="two-pass", radius=radius, repeats=1, pool=POOL)
+        comp = render(scene, method="two-pass-compute", radius=radius, repeats=1, pool=POOL)
+        bf, bc = beams_of("two-pass", scene, radius), beams_of("two-pass-compute", scene, radius)
+        for a, b in ((bf.dx, bc.dx), (bf.dy, bc.dy), (bf.weight, bc.weight)):
+            np.testing.assert_allclose(b, a, rtol=0, atol=1e-6 * np.max(np.abs(a)))
+        assert np.max(np.abs(comp.map - frag.map)) <= 1e-6 * np.max(frag.map)
+
+
+@pytest.mark.parametrize("method", PEERS)
+@pytest.mark.parametrize("weight", ["physical", "unit"])
+def test_flat_water_gives_cos_times_fresnel_everywhere(gl, method, weight):
+    for zenith, azimuth in ((0.0, 0.0), (30.0, 20.0), (60.0, 135.0)):
+        scene = make_scene(32, zenith=zenith, azimuth=azimuth)
+        res = render(scene, method=method, radius=2, weight=weight, repeats=1, pool=POOL)
+        np.testing.assert_allclose(res.map, optics.flat_irradiance(zenith, scene.ior), rtol=2e-6,
+                                   err_msg=f"{method} at zenith {zenith}")
+
+
+# ------------------------------------------------------------------ scatter
+@pytest.mark.parametrize("zenith,azimuth,disp", [(0.0, 0.0, 3.0), (40.0, 250.0, 6.0)])
+def test_scatter_equals_two_pass_once_radius_covers_every_displacement(gl, rng, zenith, azimuth, disp):
+    scene = scene_with_displacement(rng, disp, 64, zenith, azimuth)
+    sc = render(scene, method="scatter", repeats=1, pool=POOL)
+    beams = beams_of("scatter", scene, 7)
+    # Nothing is lost to a window: the map holds every beam's light, wherever (wrapped) it lands.
+    assert np.sum(sc.map) == pytest.approx(np.sum(beams.weight), rel=1e-6)
+    # R >= D + 1.5 covers every beam (the search centre rounds the flat offset by up to half a pixel).
+    radius = math.ceil(sc.largest_displacement + 1.5)
+    tp = render(scene, method="two-pass", radius=radius, repeats=1, pool=POOL)
+    assert np.max(np.abs(sc.map - tp.map)) <= 1e-5 * np.max(tp.map)
+    # Below the displacement the gather loses light that scatter keeps.
+    small = render(scene, method="two-pass", radius=max(0, math.floor(sc.largest_displacement) - 2), repeats=1, pool=POOL)
+    assert np.sum(small.map) < np.sum(sc.map) * (1 - 1e-4)
+
+
+# ------------------------------------------------------------------ mesh-warp
+SINUSOID = dict(resolution=64, depth=0.3, waves=[(0.006, (3, 0), 0.3)])          # no focal line on the ground
+WAVES = dict(resolution=64, depth=0.3, zenith=25.0, azimuth=40.0,
+             waves=[(0.002, (2, 1), 0.3), (0.0015, (-1, 3), 1.0), (0.001, (3, -2), 2.0)])
+
+
+def mesh(scene, k, **kw):
+    return render(scene, method="mesh-warp", mesh_grid=k, repeats=1, pool=POOL, **kw)
+
+
+@pytest.mark.parametrize("fold", ["add", "overwrite"])
+def test_mesh_warp_flat_water_exact_at_every_grid(gl, fold):
+    for zenith, azimuth in ((0.0, 0.0), (30.0, 20.0), (60.0, 135.0)):
+        scene = make_scene(32, zenith=zenith, azimuth=azimuth)
+        for k in (1, 2, 3, 4):
+            res = mesh(scene, k, fold=fold)
+            np.testing.assert_allclose(res.map, optics.flat_irradiance(zenith, scene.ior), rtol=1e-6,
+                                       err_msg=f"K={k} zenith {zenith}")
+
+
+def test_mesh_warp_tile_energy_conserved_from_grid_4(gl, capsys):
+    """Pixel-centre coverage is a quadrature of each triangle's light: its error over the tile, measured
+    against the mesh's own light (float64 mirror), is <= 1e-3 from K = 4; K = 1 and 2 are reported."""
+    errors = {}
+    for name, kw in (("sinusoid", SINUSOID), ("waves", WAVES)):
+        scene = make_scene(**kw)
+        h = scene.heights().astype(np.float32)
+        tile = optics.surface_tile_mean(scene) * scene.resolution ** 2
+        for k in (1, 2, 4, 8):
+            light = mesh_energy(scene, h, k)
+            assert light == pytest.approx(tile, rel=1e-6)   # the spline surface's light is the continuous surface's
+            errors[name, k] = float(np.sum(mesh(scene, k).map)) / light - 1
+    with capsys.disabled():
+        print("\nmesh-warp tile energy error (pixel-centre quadrature): "
+              + ", ".join(f"{n} K={k}: {e:+.2e}" for (n, k), e in errors.items()))
+    for (name, k), e in errors.items():
+        if k >= 4:
+            assert abs(e) <= 1e-3, f"{name} K={k}: {e:+.2e}"
+    for name in ("sinusoid", "waves"):
+        assert abs(errors[name, 1]) > abs(errors[name, 4]) and abs(errors[name, 1]) > 1e-3
+
+
+def test_catmull_rom_surface_keeps_a_coverage_bias(gl):
+    """The C1 surface's curvature (so irradiance) jumps at texel centres, which land near pixel centres:
+    the tile's energy error stays at ~+0.4% however fine the grid, where the C2 spline's vanishes."""
+    scene = make_scene(64, depth=0.3, waves=[(0.004, (2, 0), 0.3)])
+    h = scene.heights().astype(np.float32)
+    for k in (4, 8):
+        cr = np.sum(mesh(scene, k, mesh_surface="catmull-rom").map) / mesh_energy(scene, h, k, surface="catmull-rom") - 1
+        sp = np.sum(mesh(scene, k).map) / mesh_energy(scene, h, k) - 1
+        assert cr > 3e-3 and abs(sp) < 5e-4, (k, cr, sp)
+
+
+def test_mesh_warp_converges_to_noise_free_reference(gl):
+    from reference.stratified import stratified_reference
+    scene = make_scene(**WAVES)
+    ref = stratified_reference(scene, supersample=16).mean
+    errs = [rel_l1(mesh(scene, k).map, ref) for k in (1, 2, 4, 8)]
+    assert all(b < a for a, b in zip(errs, errs[1:])), errs
+    assert errs[-1] < 0.3 * errs[0], errs
+
+
+def test_mesh_warp_converges_to_sinusoid_closed_form(gl):
+    """From K = 2 on the error halves per refinement (it tends to the gap between the irradiance at pixel
+    centres and its box filter, which is smaller still here); K = 1 happens to sit at texel centres ~ pixel
+    centres under a vertical sun and is not in the sequence."""
+    from reference.stratified import closed_form_sinusoid
+    scene = make_scene(**SINUSOID)
+    cf = closed_form_sinusoid(scene)
+    errs = {k: rel_l1(mesh(scene, k).map, cf) for k in (1, 2, 4, 8, 16)}
+    seq = [errs[k] for k in (2, 4, 8, 16)]
+    assert all(b < 0.7 * a for a, b in zip(seq, seq[1:])), errs
+    assert errs[16] < 0.5 * errs[1], errs
+
+
+def test_mesh_warp_folds_add_up_or_overwrite(gl):
+    """Without folds the two modes agree exactly. Where the refracted grid folds (focal lines before the
+    ground) adding keeps the tile's light to a few percent (slivers near the focal lines, of tiny area and
+    huge intensity, make pixel-centre coverage noisy) and overwriting (WebGL Water, HDRP) loses much of it;
+    adding is never below overwriting."""
+    gentle = make_scene(**SINUSOID)
+    assert np.array_equal(mesh(gentle, 2).map, mesh(gentle, 2, fold="overwrite").map)
+    from reference.stratified import closed_form_sinusoid
+    with pytest.raises(ValueError):   # it does fold: the closed form's X(x) stops being monotone
+        closed_form_sinusoid(make_scene(64, depth=4.0, waves=[(0.006, (3, 0), 0.3)]))
+    folded = make_scene(64, depth=4.0, waves=[(0.006, (3, 0), 0.3), (0.004, (1, 2), 1.0)])
+    light = mesh_energy(folded, folded.heights().astype(np.float32), 4)
+    add, over = mesh(folded, 4).map, mesh(folded, 4, fold="overwrite").map
+    assert np.all(over <= add)
+    assert np.sum(add) / light == pytest.approx(1.0, abs=0.05)
+    assert np.sum(over) / light < 0.6
+
+
+# ------------------------------------------------------------------ refusals and bad parameters
+class _Context33:
+    """The real context, reporting OpenGL 3.3 (an NVIDIA EGL context unless 4.3 is asked for)."""
+    version_code = 330
+
+    def __init__(self, real):
+        self._real = real
+
+    def __getattr__(self, name):
+        return getattr(self._real, name)
+
+
+def test_two_pass_compute_refuses_a_context_without_4_3(gl, tmp_path, monkeypatch, capsys):
+    with pytest.raises(InputError, match="4.3"):
+        REGISTRY["two-pass-compute"].check_fits(_Context33(gl), 32, MethodParams(radius=2))
+    import caustics.render
+    monkeypatch.setattr(caustics.render, "_DEFAULT_POOL", MethodPool(_Context33(gl)))
+    scene, out = _scene_file(tmp_path), tmp_path / "m.exr"
+    assert main(["render", str(scene), "--method", "two-pass-compute", "--out", str(out), "--repeats", "1"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and "OpenGL 4.3" in err and not out.exists()
+
+
+def _scene_file(tmp_path):
+    p = tmp_path / "s.toml"
+    p.write_text("[surface]\nsize = 1.0\nresolution = 16\ndepth = 0.25\nior = 1.333\n"
+                 "[[surface.waves]]\namplitude = 0.002\ncycles = [1, 1]\n")
+    return p
+
+
+BAD = [
+    (["--radius", "-1"], "--radius"),
+    (["--radius", "x"], "--radius"),
+    (["--mesh-grid", "0"], "mesh grid"),
+    (["--mesh-grid", "65"], "mesh grid"),
+    (["--mesh-grid", "two"], "--mesh-grid"),
+    (["--fold", "blend"], "--fold"),
+    (["--mesh-surface", "bilinear"], "--mesh-surface"),
+    (["--memory-budget", "1KiB"], "budget"),
+    (["--weight", "heavy"], "--weight"),
+]
+
+
+@pytest.mark.parametrize("method", PEERS)
+@pytest.mark.parametrize("args,names", BAD, ids=[" ".join(a) for a, _ in BAD])
+def test_bad_parameters_exit_2_with_one_line(gl, tmp_path, capsys, method, args, names):
+    scene, out = _scene_file(tmp_path), tmp_path / "m.exr"
+    try:
+        rc = main(["render", str(scene), "--method", method, "--out", str(out), "--repeats", "1"] + args)
+    except SystemExit as e:   # argparse's own errors (choices, int types) exit 2 from parse_args
+        rc = e.code
+    err = capsys.readouterr().err.strip()
+    assert rc == 2 and len(err.splitlines()) == 1 and names in err, err
+    assert not out.exists()
+
+
+def test_sizes_beyond_the_context_are_refused_before_allocating(gl):
+    with pytest.raises(InputError, match="LAYERS"):
+        REGISTRY["two-pass-compute"].check_fits(gl, 64, MethodParams(radius=1500))
+    with pytest.raises(InputError, match="vertices per edge"):
+        REGISTRY["mesh-warp"].check_fits(gl, 1024, MethodParams(mesh_grid=64))
+    for name in PEERS:
+        with pytest.raises(InputError, match="budget"):
+            REGISTRY[name].check_fits(gl, 4096, MethodParams(radius=15, memory_budget=2**20))
+    for bad in (dict(mesh_grid=1.5), dict(mesh_grid=True), dict(fold="x"), dict(mesh_surface="x")):
+        with pytest.raises(InputError):
+            MethodParams(**bad).validate()
+
+
+# ------------------------------------------------------------------ bound, benchmark, sweeps
+def test_bytes_bound_moves_the_bytes(gl):
+    from caustics.methods.bound import BytesBound
+    b = BytesBound(gl)
+    try:
+        src = np.arange(4000, dtype=np.float32)
+        b._buffers(16000, 4800)
+        b.src.write(src.tobytes())
+        b.run(16000, 4800)
+        got = np.frombuffer(b.dst.read(4800), dtype=np.float32).reshape(-1, 4)
+        want = np.zeros((300, 4))
+        np.add.at(want, np.arange(1000) % 300, src.reshape(-1, 4))
+        np.testing.assert_array_equal(got, want)
+        # Chunked like a transfer over GL_MAX_SHADER_STORAGE_BLOCK_SIZE: every byte still read.
+        b.limit = 4096
+        parts = b._dispatches(40000, 100)
+        assert sum(p[1] for p in parts) == 40000 and all(p[1] <= 4096 and p[3] > 0 for p in parts)
+    finally:
+        b.release()
+
+
+def test_benchmark_lists_every_method_with_its_bound(gl, tmp_path):
+    import pandas as pd
+    from experiments.benchmark import main as bench
+    out = tmp_path / "b.csv"
+    bench(["--methods", "all", "--resolutions", "32", "--radii", "1,2", "--repeats", "1", "--mesh-grid", "1,2",
+           "--out", str(out)])
+    df = pd.read_csv(out)
+    assert set(df["method"]) == set(REGISTRY) and (df["status"] == "ok").all()
+    assert (df["bound_ms"] > 0).all() and (df["x_bound"] > 0).all()
+    mw = df[df["method"] == "mesh-warp"]
+    assert sorted(mw["mesh_grid"].unique()) == [1, 2] and not mw["radius_applies"].any()
+
+
+def test_sweep_axes_reach_the_method(gl, tmp_path):
+    from experiments.runner import run_sweep
+    from experiments.sweep import sweep_from_dict
+    sw = sweep_from_dict({
+        "sweep": {"name": "peers", "repeats": 1},
+        "scene": {"surface": {"size": 1.0, "resolution": 16, "depth": 0.3, "ior": 1.333,
+                              "waves": [{"amplitude": 0.003, "cycles": [1, 1]}]}},
+        "reference": {"estimator": "stratified", "supersample": 2},
+        "axes": {"method": ["mesh-warp"], "mesh_grid": [1, 4], "fold": ["add"]},
+        "cells": [{"method": m, "radius": 2} for m in ("naive-gather", "scatter", "two-pass-compute")]})
+    cells = sw.expand()
+    assert [c.options.get("mesh_grid") for c in cells[:2]] == [1, 4]
+    df = run_sweep(sw, tmp_path / "run", progress=False, validate=False)
+    assert (df["status"] == "ok").all() and len(df) == 5
+    mw = df[df["method"] == "mesh-warp"].sort_values("axis_mesh_grid")
+    assert mw["map_mean"].nunique() == 2   # K reached the renderer
+    with pytest.raises(InputError, match="mesh grid"):
+        sweep_from_dict({**sw.to_dict(), "axes": {"method": ["mesh-warp"], "mesh_grid": [0]}, "cells": []})
