@@ -5,7 +5,7 @@ Public API (what the experiment runner calls)::
     from reference import get_reference, load_reference, ReferenceResult
 
     ref = get_reference(scene, estimator="photon", spp=1024, seed=0,
-                        target_rel_stderr=None, target_of="tile", passes=16,
+                        target_rel_stderr=None, target_of="pixels", passes=16,
                         mesh_density=None, variant=None, cache=True,
                         progress=True, estimate_bias=False)
     ref.mean      # float64 [i, j] (i = y index, row 0 at y = 0), units of E_perp
@@ -27,8 +27,9 @@ Public API (what the experiment runner calls)::
 ``spp``               samples per pixel over all passes (photons per pixel for ``photon``);
                       default 1024, or with a target the budget, default 65536.
 ``seed``              base seed; pass ``k`` uses seeds hashed from (seed, k).
-``target_rel_stderr`` stop once the relative standard error of ``target_of`` (``'tile'``:
-                      the tile mean; ``'pixels'``: RMS per-pixel stderr / tile mean) is below it.
+``target_rel_stderr`` stop once the relative standard error of ``target_of`` (``'pixels'``, the
+                      default: RMS per-pixel stderr / tile mean; ``'tile'``: the tile mean, which
+                      for the photon loop is nearly exact from the first pass) is below it.
 ``passes``            independent passes, at least 16 (the error bars come from their spread).
 ``mesh_density``      water-mesh vertices per tile edge; default max(2 x resolution, 32 per
                       shortest wavelength) (:func:`reference.mitsuba_scene.default_mesh_density`).
@@ -150,7 +151,7 @@ def reference_key_fields(scene: Scene, estimator: str, mesh_density: int, spp: i
 
 
 def get_reference(scene: Scene, estimator: str = DEFAULT_ESTIMATOR, spp: int | None = None, seed: int = 0,
-                  target_rel_stderr: float | None = None, target_of: str = "tile", passes: int = 16,
+                  target_rel_stderr: float | None = None, target_of: str = "pixels", passes: int = 16,
                   mesh_density: int | None = None, variant: str | None = None, cache: bool = True,
                   progress: bool = True, estimate_bias: bool = False, cache_dir: Path | None = None) -> ReferenceResult:
     """The reference caustic map of ``scene`` (see the module docstring for the arguments)."""

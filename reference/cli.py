@@ -19,9 +19,9 @@ def add_arguments(p):
                    help="photon (default: periodic Dr.Jit photon loop) or ptracer (Mitsuba's particle tracer)")
     p.add_argument("--target-error", default=None,
                    help="stop at this relative standard error (e.g. 0.01) instead of spending --spp")
-    p.add_argument("--target-of", default="tile",
-                   help="what --target-error applies to: tile (the tile mean, default) or pixels "
-                        "(RMS per-pixel standard error / tile mean)")
+    p.add_argument("--target-of", default="pixels",
+                   help="what --target-error applies to: pixels (RMS per-pixel standard error / tile mean, "
+                        "default) or tile (the tile mean)")
     p.add_argument("--passes", default="16", help="independent passes, >= 16 (default 16)")
     p.add_argument("--variant", default=None,
                    help="Mitsuba variant (default: cuda_ad_mono on an NVIDIA GPU, else llvm_ad_mono, else scalar_rgb)")

@@ -4,12 +4,12 @@ Two ways to stop:
 
 * a sample budget: ``spp`` samples per pixel in total, split as evenly as
   possible over ``passes`` passes (the first ``spp % passes`` get one more);
-* a target relative standard error, either of the tile mean (``target_of =
-  'tile'``: ``stderr(tile mean) / tile mean``) or of the pixels (``'pixels'``:
-  the RMS over pixels of the per-pixel standard error divided by the tile mean,
-  i.e. the typical pixel's error relative to the mean level; a relative error per
-  pixel would be dominated by the darkest pixels of a caustic).  All passes then
-  have the same size (about 2^18 samples, at most ``spp / passes`` per
+* a target relative standard error, either of the pixels (``target_of =
+  'pixels'``, the default: the RMS over pixels of the per-pixel standard error
+  divided by the tile mean, i.e. the typical pixel's error relative to the mean
+  level; a relative error per pixel would be dominated by the darkest pixels of
+  a caustic) or of the tile mean (``'tile'``: ``stderr(tile mean) / tile mean``).
+  All passes then have the same size (about 2^18 samples, at most ``spp / passes`` per
   pixel): a first round of ``passes``, then as many more as the measured error
   says are needed (error ~ 1/sqrt(passes) for i.i.d. passes, whatever the
   estimator's convergence within a pass), until the target is met or ``spp`` is
@@ -135,7 +135,7 @@ def _unpack(prefix: str, st: dict) -> PassAccumulator:
 
 
 def render(estimator, spp: int, seed: int = 0, passes: int = MIN_PASSES, target: float | None = None,
-           target_of: str = "tile", checkpoint: Path | None = None, key: str = "", progress: bool = True,
+           target_of: str = "pixels", checkpoint: Path | None = None, key: str = "", progress: bool = True,
            paired=None) -> ProgressiveResult:
     """Run passes of ``estimator`` until the budget or the target is reached.
 
