@@ -1,11 +1,12 @@
 """Every beam splatted with the tent by additive blending (``scatter``): no window.
 
-Each beam draws one instanced, pixel-aligned 2x2-pixel quad over the only pixels
-its tent ``weight * max(0,1-|dx|) * max(0,1-|dy|)`` can reach; the fragment
-computes the tent with the same arithmetic as Pass 1, and blending (ONE, ONE)
-adds it into an R32F target.  Periodic wrap: a quad's corner is wrapped into
-``[0, n)``, so a quad reaches at most pixel ``n``; the target is ``(n+1)^2`` and a
-resolve pass folds its last row and column onto row and column 0.  Nothing is
+Each beam draws one point of size 2: a pixel-aligned 2x2-pixel square over the
+only pixels its tent ``weight * max(0,1-|dx|) * max(0,1-|dy|)`` can reach (one
+vertex per beam); the fragment computes the tent with the same arithmetic as
+Pass 1, and blending (ONE, ONE) adds it into an R32F target.  Periodic wrap: a
+square's corner is wrapped into ``[0, n)``, so it reaches at most pixel ``n``; the
+target is ``(n+1)^2`` and a resolve pass folds its last row and column onto row
+and column 0.  Nothing is
 lost to R (R has no effect), so it equals ``two-pass`` once R covers every
 displacement (``R >= D + 1.5`` with the search centre's rounding).
 """
@@ -46,12 +47,12 @@ class Scatter(GLMethod):
         ctx.viewport = (0, 0, n + 1, n + 1)
         self.padded_fbo.clear(0.0, 0.0, 0.0, 0.0)
         self.beam_tex.use(0)
-        ctx.enable(ctx.BLEND)
+        ctx.enable(ctx.BLEND | ctx.PROGRAM_POINT_SIZE)
         ctx.blend_func = ctx.ONE, ctx.ONE
         try:
-            self.splat_vao.render(mode=ctx.TRIANGLE_STRIP, vertices=4, instances=n * n)
+            self.splat_vao.render(mode=ctx.POINTS, vertices=n * n)
         finally:
-            ctx.disable(ctx.BLEND)
+            ctx.disable(ctx.BLEND | ctx.PROGRAM_POINT_SIZE)
 
     def resolve(self):
         self.map_fbo.use()
