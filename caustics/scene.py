@@ -174,20 +174,7 @@ def surface_grid(scene: Scene, m: int, offset: float = 0.5):
     if scene.heightmap_data is not None:
         return _fourier_grid(scene.heightmap_data.astype(np.float64), L, m, offset)
     c = (np.arange(m) + offset) * (L / m)
-    x = c[None, :]
-    y = c[:, None]
-    h = np.zeros((m, m))
-    hx = np.zeros((m, m))
-    hy = np.zeros((m, m))
-    for w in scene.waves:
-        kx = 2 * math.pi * w.cycles[0] / L
-        ky = 2 * math.pi * w.cycles[1] / L
-        arg = kx * x + ky * y + (w.phase - scene.wave_omega(w) * scene.time)
-        s, co = np.sin(arg), np.cos(arg)
-        h += w.amplitude * s
-        hx += w.amplitude * kx * co
-        hy += w.amplitude * ky * co
-    return h, hx, hy
+    return surface_points(scene, c[None, :], c[:, None])
 
 
 def surface_points(scene: Scene, x: np.ndarray, y: np.ndarray):
@@ -195,6 +182,7 @@ def surface_points(scene: Scene, x: np.ndarray, y: np.ndarray):
     if scene.heightmap_data is not None:
         raise ValueError("surface_points needs an analytic surface; use surface_grid for height maps")
     L = scene.size
+    x, y = np.broadcast_arrays(np.asarray(x, dtype=np.float64), np.asarray(y, dtype=np.float64))
     h = np.zeros(np.broadcast(x, y).shape)
     hx = np.zeros_like(h)
     hy = np.zeros_like(h)

@@ -121,14 +121,8 @@ def cuda_gpu_name() -> str | None:
 
 
 def cpu_name() -> str:
-    try:
-        with open("/proc/cpuinfo") as f:
-            for line in f:
-                if line.startswith("model name"):
-                    return f"{line.split(':', 1)[1].strip()} ({os.cpu_count()} logical cores)"
-    except OSError:
-        pass
-    return f"CPU ({os.cpu_count()} logical cores)"
+    from caustics.gl import cpu_model
+    return f"{cpu_model()} ({os.cpu_count()} logical cores)"
 
 
 _CHOICE: VariantChoice | None = None   # the variant Mitsuba is set to now
