@@ -28,13 +28,14 @@ from caustics import devices; print("gpus", devices.list_gpus(), "egl->cuda", de
 PY
       ;;
     bench)
-      python3 -m experiments.benchmark --resolutions 512,1024,2048 --radii 3,7,15 --repeats 20 --out "$OUT/two-pass-gpu.csv"
+      python3 -m experiments.benchmark --methods "${METHODS:-two-pass,two-pass-compute,naive-gather,scatter,mesh-warp}" --resolutions 512,1024,2048 --radii 3,7,15 --repeats 20 --out "$OUT/methods-gpu.csv"
       ;;
     refbench)
       python3 -m reference.bench --res 128 256 512 --samples-per-pass 33554432 --json "$OUT/reference-gpu.json" || true
       ;;
     sweep)
-      python3 -m caustics.cli sweep "${PRESET:-gpu}" --out /tmp/run --no-progress && \
+      python3 -c "import scipy, pandas, pyarrow, skimage, colour, matplotlib" || { echo "sweep skipped: packages missing"; continue; }
+      python3 -m caustics.cli sweep "${PRESET:-gpu}" --out /tmp/run --workers "${WORKERS:-4}" --no-progress && \
       python3 -m caustics.cli report /tmp/run --out /tmp/report && \
       tar -C /tmp -czf "$OUT/report.tgz" report && \
       tar -C /tmp -czf "$OUT/run-tables.tgz" run/results.parquet run/results.csv run/run.json run/validation.json
