@@ -146,3 +146,32 @@ def test_dask_local_cluster_two_cells(tmp_path, gl):
     assert len(df) == 2 and (df["status"] == "ok").all()
     local = run_sweep(spec, tmp_path / "local", progress=False)
     pd.testing.assert_frame_equal(comparable(local), comparable(df))
+
+
+@pytest.mark.timeout(300)
+def test_dask_worker_killed_mid_sweep_finishes_on_the_others(tmp_path, gl):
+    """SIGKILL one of two Dask workers mid-sweep: the sweep completes and no finished cell is lost."""
+    import threading
+    from dask.distributed import Client, LocalCluster
+    spec = load_sweep(tiny(tmp_path, radii="[0, 1, 2, 3, 4, 5, 6, 7]"))
+    run = tmp_path / "dask-fault"
+    with LocalCluster(n_workers=2, threads_per_worker=1, processes=True, host="127.0.0.1",
+                      dashboard_address=None, resources={"GPU": 1}) as cluster, Client(cluster) as client:
+        pids = list(client.run(os.getpid).values())
+        killed = {}
+
+        def kill_one_after_first_rows():
+            deadline = time.time() + 120
+            while time.time() < deadline and len(list((run / "cells").glob("*/row.json"))) < 3:
+                time.sleep(0.05)
+            killed["at"] = len(list((run / "cells").glob("*/row.json")))
+            os.kill(pids[0], signal.SIGKILL)
+
+        t = threading.Thread(target=kill_one_after_first_rows)
+        t.start()
+        df = run_sweep(spec, run, backend="dask", scheduler=cluster.scheduler_address, progress=False)
+        t.join()
+    assert 3 <= killed["at"] < 16, killed
+    assert len(df) == 16 and (df["status"] == "ok").all()
+    clean = run_sweep(spec, tmp_path / "clean", progress=False)
+    pd.testing.assert_frame_equal(comparable(clean), comparable(df))
