@@ -31,7 +31,7 @@ PY
       python3 -m experiments.benchmark --methods "${METHODS:-two-pass,two-pass-compute,naive-gather,scatter,mesh-warp}" --resolutions 512,1024,2048 --radii 3,7,15 --repeats 20 --out "$OUT/methods-gpu.csv"
       ;;
     refbench)
-      python3 -m reference.bench --res 128 256 512 --samples-per-pass 33554432 --json "$OUT/reference-gpu.json" || true
+      python3 -m reference.bench --res 128 256 --samples-per-pass 33554432 --json "$OUT/reference-gpu.json" || true
       ;;
     sweep)
       python3 -c "import scipy, pandas, pyarrow, skimage, colour, matplotlib" || { echo "sweep skipped: packages missing"; continue; }
