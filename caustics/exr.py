@@ -7,8 +7,10 @@ shows them.  Writes are atomic: a temporary file in the same folder, renamed.
 """
 from __future__ import annotations
 
+import contextlib
 import json
 import os
+import sys
 import tempfile
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -55,12 +57,39 @@ _STD_KEYS = {"channels", "compression", "dataWindow", "displayWindow", "lineOrde
              "pixelAspectRatio", "screenWindowCenter", "screenWindowWidth", "type"}
 
 
+@contextlib.contextmanager
+def _quiet_native_output():
+    """Silence file descriptors 1 and 2 while OpenEXR reads: on a damaged file its C
+    library prints several lines to stderr and the binding a warning to stdout, which
+    would break the CLI's one-line error message (and ``compare``'s JSON on stdout)."""
+    for s in (sys.stdout, sys.stderr):
+        try:
+            s.flush()
+        except (AttributeError, ValueError, OSError):
+            pass
+    try:
+        saved = [os.dup(1), os.dup(2)]
+    except OSError:
+        yield
+        return
+    devnull = os.open(os.devnull, os.O_WRONLY)
+    try:
+        os.dup2(devnull, 1)
+        os.dup2(devnull, 2)
+        yield
+    finally:
+        os.dup2(saved[0], 1)
+        os.dup2(saved[1], 2)
+        for fd in saved + [devnull]:
+            os.close(fd)
+
+
 def read_exr(path: str | Path) -> CausticMap:
     path = Path(path)
     if not path.is_file():
         raise ExrError(f"cannot read '{path}': no such file")
     try:
-        with OpenEXR.File(str(path)) as f:
+        with _quiet_native_output(), OpenEXR.File(str(path)) as f:
             header = dict(f.header())  # a copy: OpenEXR 3.5 empties the File's header dict on close
             chans = {name: np.array(c.pixels, dtype=np.float64)[::-1, :] for name, c in f.channels().items()}
     except Exception as e:

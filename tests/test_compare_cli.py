@@ -105,6 +105,23 @@ def test_corrupt_or_missing_files_exit_2(files, tmp_path, capsys, content):
     assert rc == 2 and "missing.exr" in err
 
 
+def test_truncated_exr_gives_one_line_on_stderr_and_nothing_on_stdout(tmp_path):
+    """A real EXR cut short: OpenEXR's C library and binding print to fds 2 and 1 themselves; the CLI must
+    still leave one line on stderr and nothing on stdout (checked at the file-descriptor level)."""
+    pm, pr = tmp_path / "m64.exr", tmp_path / "r64.exr"
+    rng = np.random.default_rng(0)
+    write_exr(pm, {"Y": rng.random((64, 64))})   # several scanline chunks, so the cut lands past the first
+    write_exr(pr, {"Y": rng.random((64, 64)), "Y_stderr": np.full((64, 64), 0.004)})
+    data = pr.read_bytes()
+    bad = tmp_path / "cut.exr"
+    bad.write_bytes(data[: len(data) * 2 // 3])
+    res = subprocess.run([sys.executable, "-m", "caustics.cli", "compare", str(pm), str(bad)],
+                         capture_output=True, text=True, timeout=120)
+    assert res.returncode == 2
+    assert res.stdout == ""
+    assert len(res.stderr.strip().splitlines()) == 1 and "cut.exr" in res.stderr
+
+
 def test_diff_exr_is_map_minus_reference_in_map_orientation(files, tmp_path, capsys):
     pm, pr = files
     d = tmp_path / "out" / "diff.exr"
