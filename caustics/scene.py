@@ -149,9 +149,13 @@ class Scene:
         return tomli_w.dumps(self.to_dict())
 
     def heightmap_sha256(self) -> str | None:
+        """SHA-256 of the height-map data: the heights as little-endian float64, row-major in
+        file order (row 0 = the y = size edge), i.e. ``sha256(np.load(f).astype('<f8').tobytes())``
+        for a ``.npy`` file.  Independent of the file format, so .npy and .exr of the same
+        heights share an identity."""
         if self.heightmap_data is None:
             return None
-        return hashlib.sha256(np.ascontiguousarray(self.heightmap_data, dtype="<f8").tobytes()).hexdigest()
+        return hashlib.sha256(np.ascontiguousarray(self.heightmap_data[::-1, :], dtype="<f8").tobytes()).hexdigest()
 
     def identity(self) -> str:
         """SHA-256 of the canonical TOML plus the height-map data's hash: the scene's identity."""
@@ -355,6 +359,10 @@ def validate(sc: Scene) -> None:
             raise SceneError(f"surface.waves[{i}].cycles: [0, 0] is not a wave")
     if sc.heightmap_data is not None:
         lowest = float(np.min(sc.heightmap_data))
+        if sc.depth + lowest < 0.25 * sc.depth:
+            # Close to the ground: the references' band-limited surface between the
+            # samples can dip below them, so check it on a twice finer grid too.
+            lowest = min(lowest, float(np.min(surface_grid(sc, 2 * sc.resolution, 0.25)[0])))
     else:
         # Conservative bound on the lowest point: the sum of amplitudes, refined
         # by the sampled minimum of a fine grid when the bound is inconclusive.

@@ -108,7 +108,7 @@ def test_size_beyond_budget_refused_before_allocation(scene_dir, capsys):
     scene.write_text(scene_text(replace=("resolution = 32", "resolution = 4096")))
     out = scene_dir / "out.exr"
     code, err = run_cli(["render", str(scene), "--radius", "64", "--out", str(out)], capsys)
-    assert code == 2 and "budget" in err and "MiB" in err, err
+    assert code == 2 and "budget" in err and "GiB" in err, err
     assert not out.exists()
 
 

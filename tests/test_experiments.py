@@ -153,7 +153,7 @@ def test_dask_worker_killed_mid_sweep_finishes_on_the_others(tmp_path, gl):
     """SIGKILL one of two Dask workers mid-sweep: the sweep completes and no finished cell is lost."""
     import threading
     from dask.distributed import Client, LocalCluster
-    spec = load_sweep(tiny(tmp_path, radii="[0, 1, 2, 3, 4, 5, 6, 7]"))
+    spec = load_sweep(tiny(tmp_path, radii="[0, 1, 2, 3, 4, 5, 6, 7, 8, 9, 10, 11]"))
     run = tmp_path / "dask-fault"
     with LocalCluster(n_workers=2, threads_per_worker=1, processes=True, host="127.0.0.1",
                       dashboard_address=None, resources={"GPU": 1}) as cluster, Client(cluster) as client:
@@ -162,7 +162,7 @@ def test_dask_worker_killed_mid_sweep_finishes_on_the_others(tmp_path, gl):
 
         def kill_one_after_first_rows():
             deadline = time.time() + 120
-            while time.time() < deadline and len(list((run / "cells").glob("*/row.json"))) < 3:
+            while time.time() < deadline and len(list((run / "cells").glob("*/row.json"))) < 2:
                 time.sleep(0.05)
             killed["at"] = len(list((run / "cells").glob("*/row.json")))
             os.kill(pids[0], signal.SIGKILL)
@@ -171,7 +171,7 @@ def test_dask_worker_killed_mid_sweep_finishes_on_the_others(tmp_path, gl):
         t.start()
         df = run_sweep(spec, run, backend="dask", scheduler=cluster.scheduler_address, progress=False)
         t.join()
-    assert 3 <= killed["at"] < 16, killed
-    assert len(df) == 16 and (df["status"] == "ok").all()
+    assert 2 <= killed["at"] < 24, killed
+    assert len(df) == 24 and (df["status"] == "ok").all()
     clean = run_sweep(spec, tmp_path / "clean", progress=False)
     pd.testing.assert_frame_equal(comparable(clean), comparable(df))

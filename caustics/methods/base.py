@@ -86,6 +86,14 @@ class MethodParams:
             raise InputError(f"mesh surface: expected 'spline' or 'catmull-rom', got {self.mesh_surface!r}")
 
 
+def _size(nbytes: int) -> str:
+    """Bytes in the largest binary unit that keeps them >= 1 (KiB, MiB, GiB)."""
+    for unit, f in (("GiB", 2**30), ("MiB", 2**20), ("KiB", 2**10)):
+        if nbytes >= f:
+            return f"{nbytes / f:.1f} {unit}"
+    return f"{nbytes} B"
+
+
 def idle_framebuffer(ctx):
     """A 1x1 framebuffer that lives as long as the context, bound while others are freed."""
     fbo = getattr(ctx, "_caustics_idle_fbo", None)
@@ -139,8 +147,8 @@ class GLMethod:
             raise InputError(f"resolution {resolution} exceeds this context's GL_MAX_TEXTURE_SIZE {max_tex}")
         need = cls.intermediate_bytes(resolution, params)
         if need > params.memory_budget:
-            raise InputError(f"{cls.name} at {resolution}^2 with R={params.radius} needs {need / 2**20:.0f} MiB "
-                             f"of GPU memory, over the budget of {params.memory_budget / 2**20:.0f} MiB "
+            raise InputError(f"{cls.name} at {resolution}^2 with R={params.radius} needs {_size(need)} "
+                             f"of GPU memory, over the budget of {_size(params.memory_budget)} "
                              "(--memory-budget raises it)")
 
     # ----------------------------------------------------------------- frames
