@@ -99,23 +99,28 @@ class Sweep:
     cells: list = field(default_factory=list)   # explicit cells
     repeats: int = 5
     memory_budget: str = "4GiB"
+    cross_cells: bool = False
     source: str = ""
 
     def to_dict(self) -> dict:
-        return {"sweep": {"name": self.name, "repeats": self.repeats, "memory_budget": self.memory_budget},
+        return {"sweep": {"name": self.name, "repeats": self.repeats, "memory_budget": self.memory_budget,
+                          "cross_cells": self.cross_cells},
                 "scene": self.base_scene, "reference": self.reference.to_dict(), "axes": self.axes,
                 "cells": self.cells}
 
     def expand(self) -> list[Cell]:
-        """Full factorial over ``axes`` plus the explicit ``cells``, in a stable order."""
+        """Full factorial over ``axes`` plus the explicit ``cells`` (or, with ``cross_cells``,
+        every explicit cell crossed with the factorial), in a stable order."""
         names = list(self.axes)
+        combos = [dict(zip(names, combo)) for combo in itertools.product(*(self.axes[n] for n in names))]
         assignments = []
-        if names and not (self.cells and not self.axes):
-            for combo in itertools.product(*(self.axes[n] for n in names)):
-                assignments.append(dict(zip(names, combo)))
-        first = {n: self.axes[n][0] for n in names}
-        for c in self.cells:
-            assignments.append({**first, **c})
+        if self.cross_cells:
+            # Every explicit cell under every combination of the axes (e.g. each stress case x each method).
+            assignments = [{**a, **c} for c in self.cells for a in combos]
+        else:
+            assignments = list(combos) if names else []
+            first = {n: self.axes[n][0] for n in names}
+            assignments += [{**first, **c} for c in self.cells]
         if not assignments:
             assignments = [{}]
         out, seen = [], set()
@@ -214,7 +219,7 @@ def sweep_from_dict(d: dict, source: str = "") -> Sweep:
     if extra:
         raise InputError(f"sweep: unknown table '{sorted(extra)[0]}'")
     meta = d.get("sweep", {})
-    bad = set(meta) - {"name", "repeats", "memory_budget"}
+    bad = set(meta) - {"name", "repeats", "memory_budget", "cross_cells"}
     if bad:
         raise InputError(f"sweep: unknown field '{sorted(bad)[0]}'")
     if "scene" not in d:
@@ -242,6 +247,7 @@ def sweep_from_dict(d: dict, source: str = "") -> Sweep:
         raise InputError(f"sweep.repeats: must be an integer >= 1, got {repeats!r}")
     sw = Sweep(name=meta.get("name", Path(source).stem or "sweep"), base_scene=d["scene"], reference=spec,
                axes=axes, cells=cells, repeats=repeats, memory_budget=meta.get("memory_budget", "4GiB"),
+               cross_cells=bool(meta.get("cross_cells", False)),
                source=source)
     sw.expand()  # validates every cell's scene now, before any work starts
     return sw
