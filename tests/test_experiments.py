@@ -175,3 +175,16 @@ def test_dask_worker_killed_mid_sweep_finishes_on_the_others(tmp_path, gl):
     assert len(df) == 24 and (df["status"] == "ok").all()
     clean = run_sweep(spec, tmp_path / "clean", progress=False)
     pd.testing.assert_frame_equal(comparable(clean), comparable(df))
+
+
+def test_cross_cells_puts_every_explicit_cell_under_every_axis_combination():
+    d = {"sweep": {"cross_cells": True},
+         "scene": {"surface": {"size": 1.0, "resolution": 16, "depth": 0.3, "ior": 1.333,
+                               "waves": [{"amplitude": 0.002, "cycles": [1, 0]}]}},
+         "axes": {"method": ["two-pass", "scatter"], "weight": ["physical", "unit"]},
+         "cells": [{"zenith": 60.0, "radius": 4}, {"depth": 0.5, "radius": 2}]}
+    cells = sweep_from_dict(d).expand()
+    assert len(cells) == 8
+    assert {(c.method, c.weight, c.scene.light.zenith, c.scene.depth) for c in cells} == {
+        (m, w, z, dp) for m in ("two-pass", "scatter") for w in ("physical", "unit")
+        for z, dp in ((60.0, 0.3), (0.0, 0.5))}
