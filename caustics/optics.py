@@ -1,7 +1,7 @@
 """The physics, once, in float64: Snell refraction, Fresnel transmittance,
 the beam weight and where a refracted beam lands on the ground.
 
-The GLSL pre-pass (methods/shaders/prepass.frag.glsl) states the same formulas;
+The GLSL pre-passes (methods/shaders/optics.glsl) state the same formulas;
 tests/test_prepass_matches_optics.py pins the two equal.
 
 Conventions: the light travels along ``l`` (unit, pointing down); the surface

@@ -1,6 +1,6 @@
-// The pre-pass's physics as functions (prepass.frag.glsl states the same formulas
-// inline; tests/test_peer_methods.py pins the compute pre-pass that includes this
-// file equal to it).  Needs the uniforms u_light, u_texel, u_depth, u_ior, u_unit_weight.
+// The pre-pass's physics, once for GLSL (mirrors caustics/optics.py; the fragment and
+// compute pre-passes both include this file, and tests/test_prepass_matches_optics.py
+// pins the read-back beams to the float64 module).
 uniform vec3 u_light;         // unit direction the light travels (z < 0)
 uniform float u_texel;        // texel edge, metres
 uniform float u_depth;        // mean water depth, metres
@@ -35,3 +35,14 @@ vec4 refract_beam(float h, vec2 slope) {
     return vec4(hit, w, facing ? 0.0 : 1.0);
 }
 
+
+// dh/dx, dh/dy by central differences with periodic wrap: a simulated surface has no
+// analytic form.  (p + n - 1) % n keeps % away from negative operands.
+vec2 central_slope(sampler2D heights, ivec2 p) {
+    ivec2 n = textureSize(heights, 0);
+    float hxp = texelFetch(heights, ivec2((p.x + 1) % n.x, p.y), 0).r;
+    float hxm = texelFetch(heights, ivec2((p.x + n.x - 1) % n.x, p.y), 0).r;
+    float hyp = texelFetch(heights, ivec2(p.x, (p.y + 1) % n.y), 0).r;
+    float hym = texelFetch(heights, ivec2(p.x, (p.y + n.y - 1) % n.y), 0).r;
+    return vec2(hxp - hxm, hyp - hym) / (2.0 * u_texel);
+}

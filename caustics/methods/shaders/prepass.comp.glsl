@@ -10,12 +10,5 @@ void main() {
     ivec2 p = ivec2(gl_GlobalInvocationID.xy);
     ivec2 n = textureSize(u_height, 0);
     if (p.x >= n.x || p.y >= n.y) return;
-    float h = texelFetch(u_height, p, 0).r;
-    // Central differences with periodic wrap, as the fragment pre-pass.
-    float hxp = texelFetch(u_height, ivec2((p.x + 1) % n.x, p.y), 0).r;
-    float hxm = texelFetch(u_height, ivec2((p.x + n.x - 1) % n.x, p.y), 0).r;
-    float hyp = texelFetch(u_height, ivec2(p.x, (p.y + 1) % n.y), 0).r;
-    float hym = texelFetch(u_height, ivec2(p.x, (p.y + n.y - 1) % n.y), 0).r;
-    vec2 slope = vec2(hxp - hxm, hyp - hym) / (2.0 * u_texel);
-    imageStore(u_beams, p, refract_beam(h, slope));
+    imageStore(u_beams, p, refract_beam(texelFetch(u_height, p, 0).r, central_slope(u_height, p)));
 }
