@@ -419,7 +419,20 @@ def run_sweep(sweep: Sweep, run_dir: str | Path, workers: int = 1, backend: str 
         except Exception as e:  # a failed check is data; a crash here must not lose the table
             atomic_write_text(run_dir / "validation.json", json.dumps(
                 [{"check": "validation", "passed": False, "detail": f"{type(e).__name__}: {e}"}]))
-    return assemble_table(run_dir, cells)
+    df = assemble_table(run_dir, cells)
+    record_devices(run_dir, df)
+    return df
+
+
+def record_devices(run_dir: Path, df: pd.DataFrame) -> None:
+    """Add the renderers (GL_RENDERER, version, clock), GPUs and Mitsuba variants the cells ran on to run.json."""
+    path = run_dir / "run.json"
+    info = json.loads(path.read_text())
+    for col, key in (("renderer", "renderers"), ("gl_version", "gl_versions"), ("clock", "clocks"),
+                     ("gpu", "gpus"), ("cpu", "cpus"), ("reference_variant", "reference_variants")):
+        if col in df.columns:
+            info[key] = sorted({str(v) for v in df[col].dropna() if str(v)})
+    atomic_write_text(path, json.dumps(info, indent=2, sort_keys=True, default=str))
 
 
 def build_reference_safe(args):
