@@ -335,7 +335,12 @@ def glance(run: Run, cases: pd.DataFrame) -> list[str]:
         out.append(s + ".")
         need = []
         if "reference_key" in ok.columns:
-            for _, g in ok[ok["radius"] != "auto"].groupby("reference_key"):
+            windowed = ok[ok["radius"] != "auto"]
+            if "method" in windowed.columns:  # R means nothing to scatter and mesh-warp
+                from caustics.methods import REGISTRY
+                windowed = windowed[[getattr(REGISTRY.get(m), "uses_radius", True) for m in windowed["method"]]]
+            for _, g in windowed.groupby(["reference_key", "method"] if "method" in windowed.columns
+                                         else "reference_key"):
                 hit = g[g["captured_energy"] >= 0.99]
                 need.append(int(hit["radius_used"].min()) if len(hit) else None)
         if need:
