@@ -17,14 +17,13 @@ from __future__ import annotations
 
 import hashlib
 import math
-import tomllib
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
 import tomli_w
 
-from .errors import InputError
+from .errors import InputError, load_toml
 
 G = 9.81  # m/s^2, for the dispersion relation of animated waves
 
@@ -405,12 +404,4 @@ def load_heightmap(path: Path, resolution: int) -> np.ndarray:
 
 def load_scene(path: str | Path) -> Scene:
     path = Path(path)
-    try:
-        text = path.read_text()
-    except OSError as e:
-        raise SceneError(f"scene file '{path}': {e.strerror or e}")
-    try:
-        d = tomllib.loads(text)
-    except tomllib.TOMLDecodeError as e:
-        raise SceneError(f"scene file '{path}': malformed TOML: {e}")
-    return scene_from_dict(d, path.parent)
+    return scene_from_dict(load_toml(path, "scene file", SceneError), path.parent)

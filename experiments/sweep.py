@@ -39,12 +39,11 @@ import copy
 import hashlib
 import itertools
 import json
-import tomllib
 from dataclasses import dataclass, field
 from importlib import resources
 from pathlib import Path
 
-from caustics.errors import InputError
+from caustics.errors import InputError, load_toml
 from caustics.scene import Scene, SceneError, scene_from_dict
 
 METHOD_AXES = {"radius", "weight", "method", "energy_fraction", "mesh_grid", "fold", "mesh_surface"}
@@ -203,14 +202,7 @@ def load_sweep(spec: str | Path) -> Sweep:
         path = preset_path(str(spec))
         if not path.exists():
             raise InputError(f"sweep: no preset '{spec}' (presets: {', '.join(preset_names())}) and no such file")
-    try:
-        text = path.read_text()
-    except OSError as e:
-        raise InputError(f"sweep file '{path}': {e.strerror or e}")
-    try:
-        d = tomllib.loads(text)
-    except tomllib.TOMLDecodeError as e:
-        raise InputError(f"sweep file '{path}': malformed TOML: {e}")
+    d = load_toml(path, "sweep file")
     return sweep_from_dict(d, source=str(path))
 
 
