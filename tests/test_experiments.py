@@ -156,8 +156,10 @@ def test_dask_worker_killed_mid_sweep_finishes_on_the_others(tmp_path, gl):
     spec = load_sweep(tiny(tmp_path, radii="[0, 1, 2, 3, 4, 5, 6, 7, 8, 9, 10, 11]"))
     run = tmp_path / "dask-fault"
     with LocalCluster(n_workers=2, threads_per_worker=1, processes=True, host="127.0.0.1",
-                      dashboard_address=None, resources={"GPU": 1}) as cluster, Client(cluster) as client:
-        pids = list(client.run(os.getpid).values())
+                      dashboard_address=None, resources={"GPU": 1}) as cluster:
+        # One client per process at a time: the sweep's engine opens its own, so ask the pids first.
+        with Client(cluster) as client:
+            pids = list(client.run(os.getpid).values())
         killed = {}
 
         def kill_one_after_first_rows():
