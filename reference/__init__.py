@@ -141,19 +141,21 @@ def resolve_estimator(scene: Scene, estimator: str, variant: str, mesh_density: 
 
 def reference_key_fields(scene: Scene, estimator: str, mesh_density: int, spp: int, passes: int,
                          target: float | None, target_of: str, seed: int, variant: str,
-                         estimate_bias: bool) -> dict:
+                         estimate_bias: bool, companion_density: int | None = None) -> dict:
     from .estimators import ALGORITHM_VERSION
     from .variants import mitsuba_version
     return {"scene_id": scene.identity(), "estimator": estimator, "estimator_version": ALGORITHM_VERSION[estimator],
             "mesh_density": int(mesh_density), "spp": int(spp), "passes": int(passes),
             "target_rel_stderr": target, "target_of": target_of if target is not None else None,
-            "seed": int(seed), "mitsuba": mitsuba_version(), "variant": variant, "bias_check": bool(estimate_bias)}
+            "seed": int(seed), "mitsuba": mitsuba_version(), "variant": variant, "bias_check": bool(estimate_bias),
+            "companion_density": companion_density}
 
 
 def get_reference(scene: Scene, estimator: str = DEFAULT_ESTIMATOR, spp: int | None = None, seed: int = 0,
                   target_rel_stderr: float | None = None, target_of: str = "pixels", passes: int = 16,
                   mesh_density: int | None = None, variant: str | None = None, cache: bool = True,
-                  progress: bool = True, estimate_bias: bool = False, cache_dir: Path | None = None) -> ReferenceResult:
+                  progress: bool = True, estimate_bias: bool = False, cache_dir: Path | None = None,
+                  mesh_extrapolation: bool = True) -> ReferenceResult:
     """The reference caustic map of ``scene`` (see the module docstring for the arguments)."""
     from caustics.provenance import map_attributes
     from . import cache as cache_mod, estimators, mitsuba_scene, progressive, variants
@@ -174,8 +176,9 @@ def get_reference(scene: Scene, estimator: str = DEFAULT_ESTIMATOR, spp: int | N
     m = mesh_density or mitsuba_scene.default_mesh_density(scene)
     if estimate_bias:
         mitsuba_scene.check_mesh_density(scene, 2 * m)
+    m_c = mitsuba_scene.companion_density(scene, m) if mesh_extrapolation else None
     fields = reference_key_fields(scene, used, m, spp, passes, target_rel_stderr, target_of, seed,
-                                  choice.variant, estimate_bias)
+                                  choice.variant, estimate_bias, m_c)
     key = cache_mod.cache_key(fields)
     folder = Path(cache_dir) if cache_dir is not None else None
     if cache:
@@ -185,14 +188,16 @@ def get_reference(scene: Scene, estimator: str = DEFAULT_ESTIMATOR, spp: int | N
 
     est = estimators.make(used, scene, m, choice.variant)
     paired = estimators.make(used, scene, 2 * m, choice.variant) if estimate_bias else None
+    companion = estimators.make(used, scene, m_c, choice.variant) if m_c else None
     t0 = time.perf_counter()
     pr = progressive.render(est, spp, seed, passes, target_rel_stderr, target_of,
                             checkpoint=cache_mod.checkpoint_path(key, folder) if cache else None, key=key,
-                            progress=progress, paired=paired)
+                            progress=progress, paired=paired, companion=companion)
     wall = time.perf_counter() - t0
+    floor = stderr_floor(scene, pr.samples, pr.passes)
     # Stored as float32; return exactly what a later cache hit will return.
     mean = pr.mean.astype(np.float32).astype(np.float64)
-    stderr = pr.stderr.astype(np.float32).astype(np.float64)
+    stderr = np.maximum(pr.stderr, floor).astype(np.float32).astype(np.float64)
     extra = {
         "method": "reference",
         "estimator": used,
@@ -212,8 +217,13 @@ def get_reference(scene: Scene, estimator: str = DEFAULT_ESTIMATOR, spp: int | N
         "render_seconds": f"{pr.seconds:.3f}",
         "mitsuba_version": variants.mitsuba_version(),
         "units": "irradiance / E_perp (sun normal irradiance)",
-        "Y_stderr": "Monte Carlo standard error of Y only (from the spread of the passes); "
-                    "mesh discretisation bias is separate (discretisation_bias)",
+        "Y_stderr": "standard error of Y from the spread of the passes (each pass extrapolated to the "
+                    "continuous surface when mesh_extrapolation is on, so it covers the correction's noise), "
+                    "at least stderr_floor",
+        "stderr_floor": repr(floor),
+        "mesh_extrapolation": json.dumps(_extrapolation_summary(pr, m, stderr) if m_c else
+                                         {"on": False, "why": "turned off" if not mesh_extrapolation else
+                                          "no coarser mesh of a valid density"}, sort_keys=True),
     }
     extra.update(choice.attributes())
     extra.update(est.attributes())
@@ -237,6 +247,35 @@ def get_reference(scene: Scene, estimator: str = DEFAULT_ESTIMATOR, spp: int | N
     return ReferenceResult(mean=mean, stderr=stderr, attributes=attrs, estimator=used, samples=pr.samples,
                            passes=pr.passes, seed=seed, variant=choice.variant, mesh_density=m,
                            from_cache=False, path=path, seconds=wall, bias=bias)
+
+
+def stderr_floor(scene: Scene, samples: int, passes: int) -> float:
+    """The smallest standard error a pixel may claim: that of one photon flipping in or out of it.
+
+    Along a wave that varies in one direction the lattice can hand a pixel exactly the
+    same photons in every pass, so its sample variance is 0 although its value is not
+    exact.  If a photon of weight ``w`` (one pass's ``cos(zenith) / pass_spp``, T <= 1)
+    changed pixels with a probability too small to be seen in K passes (below ~3/K,
+    the rule of three), the standard error of the mean would be up to
+    ``w * sqrt(3) / K``, i.e. ``sqrt(3) * cos(zenith) / samples`` in all.
+    """
+    return math.sqrt(3.0) * math.cos(math.radians(scene.light.zenith)) / max(int(samples), 1)
+
+
+def _extrapolation_summary(pr, m: int, stderr: np.ndarray) -> dict:
+    """How far the extrapolation moved the map: the raw mesh's estimated bias."""
+    e = pr.extrapolation
+    c, mu = e["correction"], pr.tile_mean
+    with np.errstate(divide="ignore", invalid="ignore"):
+        z = np.abs(c) / np.where(stderr > 0, stderr, np.inf)
+    return {"on": True, "density": int(m), "companion_density": e["companion_density"],
+            "factor": e["factor"], "order": 2,
+            "raw_bias_pixel_rel_rms": float(np.sqrt(np.mean(c * c))) / mu,
+            "raw_bias_pixel_rel_max": float(np.max(np.abs(c))) / mu,
+            "raw_bias_tile_rel": float(np.mean(c)) / mu,
+            "raw_bias_over_stderr_max": float(np.max(z)),
+            "residual": "fourth order in the vertex spacing; the estimate of the raw mesh's bias is the "
+                        "correction itself (raw = this map - correction)"}
 
 
 def _bias_summary(pr, m: int) -> dict:

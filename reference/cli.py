@@ -26,7 +26,10 @@ def add_arguments(p):
     p.add_argument("--variant", default=None,
                    help="Mitsuba variant (default: cuda_ad_mono on an NVIDIA GPU, else llvm_ad_mono, else scalar_rgb)")
     p.add_argument("--mesh-density", default=None,
-                   help="water-mesh vertices per tile edge (default max(2 x resolution, 32 per shortest wavelength))")
+                   help="water-mesh vertices per tile edge (default max(2 x resolution, 64 per shortest wavelength))")
+    p.add_argument("--no-mesh-extrapolation", action="store_true",
+                   help="do not extrapolate each pass to the continuous surface with a half-density companion "
+                        "mesh (about half the time; leaves the mesh's second-order bias in the map)")
     p.add_argument("--bias-check", action="store_true",
                    help="also render at twice the mesh density (same seeds) and record the difference in the header")
     p.add_argument("--no-cache", action="store_true", help="neither read nor write the reference cache")
@@ -79,7 +82,7 @@ def run(args) -> int:
         ref = get_reference(scene, estimator=args.estimator, spp=spp, seed=seed, target_rel_stderr=target,
                             target_of=args.target_of, passes=passes, mesh_density=density, variant=args.variant,
                             cache=not args.no_cache, progress=(not args.quiet) and sys.stderr.isatty(),
-                            estimate_bias=args.bias_check)
+                            estimate_bias=args.bias_check, mesh_extrapolation=not args.no_mesh_extrapolation)
     finally:
         warnings.showwarning = old
     ref.write(out)

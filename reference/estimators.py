@@ -53,7 +53,7 @@ ESTIMATORS = ("photon", "ptracer")
 LAUNCH_CAP = {"cuda": 2**26, "llvm": 2**23, "scalar": 2**20}
 # Bumped whenever a change to an estimator changes its output for the same seed;
 # it is part of the cache key.
-ALGORITHM_VERSION = {"photon": 3, "ptracer": 1}
+ALGORITHM_VERSION = {"photon": 4, "ptracer": 2}
 _PHI = 0.6180339887498949  # golden-ratio conjugate: the lattice's second coordinate
 
 
@@ -73,11 +73,11 @@ def _cap(variant: str) -> int:
 class Estimator:
     name = "?"
 
-    def __init__(self, scene: Scene, mesh_density: int | None = None, variant: str | None = None):
+    def __init__(self, scene: Scene, mesh_density: int | None = None, variant: str | None = None, **build):
         self.scene = scene
         self.choice = variants.select_variant(variant)
         self.mi = variants.mitsuba(self.choice.variant)
-        self.setup = mitsuba_scene.build(scene, self.name, mesh_density, self.choice.variant)
+        self.setup = mitsuba_scene.build(scene, self.name, mesh_density, self.choice.variant, **build)
         self.mesh_density = self.setup.mesh_density
         self.cap = _cap(self.choice.variant)
         self.lost = {}
@@ -96,10 +96,30 @@ class Estimator:
 
 
 class PtracerEstimator(Estimator):
+    """Mitsuba's ``ptracer``, rendered in two frames and extrapolated to a zero ray offset.
+
+    Mitsuba starts the refracted ray a distance ``~1e-4 (1 + max|p|)`` below the
+    water, so its landing point and the caustic move with that offset (~4% RMS on a
+    10 cm tile, half the peak at worst).  No placement makes the offset vanish, but
+    it can be made uniform and known: frame 0 and frame 1 (:func:`ptracer_frames`)
+    put the scene above every horizontal extent at two heights, so the offset at the
+    water is the same shape with magnitudes ``rho_0 < rho_1``.  The caustic's error is
+    smooth in the offset, so each launch, rendered in both frames with the same seed
+    (the same light paths but for the offset), is extrapolated linearly to zero:
+    ``x = x_0 - (x_1 - x_0) * rho_0 / (rho_1 - rho_0)``.  The residual is of second
+    order in ``rho``; the two renders share their samples, so the difference adds
+    little noise, and the pass-to-pass spread covers what it adds.
+    """
     name = "ptracer"
 
-    def run_pass(self, spp: int, seed: int, pass_index: int) -> np.ndarray:
-        self._ensure_variant()
+    def __init__(self, scene: Scene, mesh_density: int | None = None, variant: str | None = None):
+        super().__init__(scene, mesh_density, variant, frame=0)
+        self.setup_far = mitsuba_scene.build(scene, self.name, self.mesh_density, self.choice.variant, frame=1)
+        r0 = self.setup.frame.relative_offset(scene)
+        r1 = self.setup_far.frame.relative_offset(scene)
+        self.offset_factor = r0 / (r1 - r0)
+
+    def _render(self, setup, spp: int, seed: int, pass_index: int) -> np.ndarray:
         mi = self.mi
         res = self.scene.resolution
         per_launch = max(1, self.cap // (res * res))
@@ -107,13 +127,28 @@ class PtracerEstimator(Estimator):
         done, j = 0, 0
         while done < spp:
             n = min(per_launch, spp - done)
-            img = mi.render(self.setup.mi_scene, spp=n, seed=launch_seed(seed, pass_index, j))
-            a = np.array(img, dtype=np.float64).reshape(res, res)
-            acc += n * a
+            img = mi.render(setup.mi_scene, spp=n, seed=launch_seed(seed, pass_index, j))
+            acc += n * np.array(img, dtype=np.float64).reshape(res, res)
             done += n
             j += 1
         # Film row 0 is the y = size edge; the camera looks down with +y up, +x right.
         return (math.pi / mitsuba_scene.ALBEDO) * acc[::-1, :] / spp
+
+    def run_pass(self, spp: int, seed: int, pass_index: int) -> np.ndarray:
+        self._ensure_variant()
+        near = self._render(self.setup, spp, seed, pass_index)
+        far = self._render(self.setup_far, spp, seed, pass_index)
+        return near - self.offset_factor * (far - near)
+
+    def attributes(self) -> dict:
+        d = super().attributes()
+        d["ray_offset_extrapolation"] = {
+            "frames": [{"scale": f.scale, "lift": f.lift, "relative_offset": f.relative_offset(self.scene)}
+                       for f in (self.setup.frame, self.setup_far.frame)],
+            "factor": self.offset_factor,
+            "note": "each launch rendered in both frames (same seed) and extrapolated linearly to a zero "
+                    "ray-spawn offset"}
+        return d
 
 
 class PhotonEstimator(Estimator):
@@ -177,15 +212,19 @@ class PhotonEstimator(Estimator):
         bsdf = si.bsdf(ray)
         bs, w = bsdf.sample(ctx, si, mi.Float(0.5), mi.Point2f(0.5, 0.5), hit_water)
         ok = hit_water & (bs.pdf > 0)
-        # To the ground plane z = 0; a shadow-ray test against the scene over that
-        # segment tells whether the photon meets the water again first.
-        ray2 = si.spawn_ray(si.to_world(bs.wo))
-        t_ground = -ray2.o.z / ray2.d.z
-        down = ok & (ray2.d.z < 0)
-        ray2.maxt = t_ground * (1.0 - 1e-4)
+        # To the ground plane z = 0, from the exact intersection si.p.  Not from the
+        # spawned ray's origin: Mitsuba moves that along the normal by an absolute
+        # ~(1 + max|p|) * 9e-5, which acts like another depth and lens and biases the
+        # caustic peaks (~4% RMS on a 10 cm tile).  The offset ray only serves the
+        # shadow test of whether the photon meets the water again before the ground.
+        d2 = si.to_world(bs.wo)
+        t_ground = -si.p.z / d2.z
+        down = ok & (d2.z < 0)
+        ray2 = si.spawn_ray(d2)
+        ray2.maxt = (-ray2.o.z / d2.z) * (1.0 - 1e-4)
         ground = down & ~self.setup.mi_scene.ray_test(ray2, down)
-        fx = (ray2.o.x + t_ground * ray2.d.x) / L
-        fy = (ray2.o.y + t_ground * ray2.d.y) / L
+        fx = (si.p.x + t_ground * d2.x) / L
+        fy = (si.p.y + t_ground * d2.y) / L
         ix = mi.UInt32(mi.Int32(dr.floor((fx - dr.floor(fx)) * res))) % res
         iy = mi.UInt32(mi.Int32(dr.floor((fy - dr.floor(fy)) * res))) % res
         idx = iy * res + ix

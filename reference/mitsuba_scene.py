@@ -45,7 +45,10 @@ from caustics.errors import InputError
 from caustics.scene import Scene, surface_grid
 
 ALBEDO = 1.0
-VERTICES_PER_WAVELENGTH = 32
+# 64 vertices per shortest wavelength: measured on a focusing scene (peaks 10x the
+# mean, 64^2) the raw mesh's pixel bias is ~0.1% RMS there (0.4% at 32), which the
+# Richardson extrapolation against the half-density companion then removes.
+VERTICES_PER_WAVELENGTH = 64
 # Where the pinhole's field of view would exceed this, the water is too shallow for
 # the camera: pixels at the border then see the ground at grazing angles, their
 # importance (and the variance) grows like 1/cos^4, and Mitsuba's perspective
@@ -58,6 +61,47 @@ SPECTRUM_THRESHOLD = 1e-4
 
 class ShallowWaterError(InputError):
     """The in-water pinhole would need a field of view near 180 degrees."""
+
+
+# ------------------------------------------------------------------ ptracer frames
+#: Mitsuba's ray-spawn offset: a ray leaving a surface starts ``RAY_EPSILON * (1 + max|p|)``
+#: along the geometric normal (``Interaction::offset_p``, float32 ``RayEpsilon`` =
+#: 1500 * 2^-24).  For ``ptracer`` the refracted ray's landing point, and so the caustic,
+#: moves with it; only the ratio of two offsets enters the extrapolation below.
+RAY_EPSILON = 1500.0 * 2.0 ** -24
+
+
+@dataclass(frozen=True)
+class Frame:
+    """Where ``ptracer``'s scene sits in Mitsuba's coordinates: the tile centred on the
+    z axis, ``scale`` Mitsuba units per tile edge, lifted by ``lift`` tiles.
+
+    Lifted above every horizontal extent, the offset at the water is nearly uniform:
+    relative to the tile it is ``RAY_EPSILON * (1/scale + lift + z/size)`` (z: the
+    surface height above the ground, within the waves' amplitude of ``depth``), so two
+    frames with different lifts give two known offsets of one shape.
+    """
+    scale: float
+    lift: float
+
+    def matrix(self, size: float) -> np.ndarray:
+        k = self.scale / size
+        return np.array([[k, 0, 0, -0.5 * self.scale], [0, k, 0, -0.5 * self.scale],
+                         [0, 0, k, self.lift * self.scale], [0, 0, 0, 1.0]])
+
+    def relative_offset(self, scene: Scene) -> float:
+        """The spawn offset at the mean water surface, in tile edges."""
+        return RAY_EPSILON * (1.0 / self.scale + self.lift + scene.depth / scene.size)
+
+
+def ptracer_frames(scene: Scene, water_extent) -> tuple[Frame, Frame]:
+    """Two frames for the offset extrapolation: lifted above the water's horizontal extent
+    (in tiles, from the tile centre) so the offset is uniform, and 2 tiles higher."""
+    L = scene.size
+    reach = max(abs(water_extent[0] / L - 0.5), abs(water_extent[1] / L - 0.5),
+                abs(water_extent[2] / L - 0.5), abs(water_extent[3] / L - 0.5))
+    base = reach + 0.25
+    return Frame(10.0, base), Frame(10.0, base + 2.0)
 
 
 # ------------------------------------------------------------------ mesh density
@@ -75,23 +119,34 @@ def heightmap_max_cycles(scene: Scene, threshold: float = SPECTRUM_THRESHOLD) ->
 
 
 def default_mesh_density(scene: Scene) -> int:
-    """Vertices per tile edge: max(2 x texel grid, 32 per shortest wavelength), per axis.
+    """Vertices per tile edge: max(2 x texel grid, 64 per shortest wavelength), per axis.
 
     The shortest wavelength of ``waves`` is ``size / max |cycles|``.  For a height
     map it is that of the highest spectral bin whose slope amplitude exceeds
     :data:`SPECTRUM_THRESHOLD` of the strongest (at most the Nyquist wavelength of
-    2 texels); the density is rounded up to a multiple of the resolution, which the
-    FFT interpolation needs.  Flat water needs no more than twice the texel grid.
+    2 texels); the density is rounded up to an even multiple of the resolution (the FFT
+    interpolation needs a multiple, the half-density companion an even one).  Flat water needs no more than twice the texel grid.
     """
     res = scene.resolution
     if scene.heightmap_data is not None:
         kmax = min(heightmap_max_cycles(scene), res / 2)
         m = max(2 * res, math.ceil(VERTICES_PER_WAVELENGTH * kmax))
-        return int(math.ceil(m / res) * res)
+        return int(math.ceil(m / (2 * res)) * 2 * res)  # even multiple: the half-density companion exists
     if not scene.waves:
         return 2 * res
     kmax = max(math.hypot(*w.cycles) for w in scene.waves)
     return int(max(2 * res, math.ceil(VERTICES_PER_WAVELENGTH * kmax)))
+
+
+def companion_density(scene: Scene, m: int) -> int | None:
+    """The coarser mesh the extrapolation pairs with density ``m``: about ``m / 2``
+    (a multiple of the resolution for a height map), or None where there is none."""
+    if scene.heightmap_data is not None:
+        res = scene.resolution
+        c = (m // 2) // res * res
+        return c if c >= res else None
+    c = m // 2
+    return c if c >= 2 else None
 
 
 def check_mesh_density(scene: Scene, m) -> int:
@@ -173,6 +228,7 @@ class MitsubaScene:
     launch_z: float | None = None     # photon loop: height of the launch plane
     camera: dict = field(default_factory=dict)  # ptracer: origin, fov_deg
     emitter_area: float | None = None  # ptracer: area of the sun rectangle (power = area * E_perp)
+    frame: "Frame | None" = None       # ptracer: where the scene sits in Mitsuba's coordinates
 
     def attributes(self) -> dict:
         d = {"mesh_density": str(self.mesh_density), "mesh_vertices": str(self.vertex_count),
@@ -199,13 +255,15 @@ def ptracer_feasible(scene: Scene, mesh_density: int | None = None) -> tuple[boo
     return fov <= MAX_FOV_DEG, fov
 
 
-def _water_mesh(mi, scene: Scene, grid: SurfaceGrid, ext, name="water"):
+def _water_mesh(mi, scene: Scene, grid: SurfaceGrid, ext, name="water", frame: np.ndarray | None = None):
     m, L = grid.m, scene.size
     j0, j1 = _cells(ext[0], ext[1], L, m)
     i0, i1 = _cells(ext[2], ext[3], L, m)
     if (i1 - i0 + 1) * (j1 - j0 + 1) > 2**31 // 3:
         raise InputError(f"--mesh-density: a mesh of {(i1 - i0 + 1) * (j1 - j0 + 1)} vertices is too large")
     pos, nrm, faces = mesh_arrays(scene, grid, i0, i1, j0, j1)
+    if frame is not None:  # a similarity: normals keep their direction
+        pos = pos @ frame[:3, :3].T + frame[:3, 3]
     props = mi.Properties()
     props["bsdf"] = mi.load_dict({"type": "dielectric", "int_ior": float(scene.ior), "ext_ior": 1.0})
     mesh = mi.Mesh(name, len(pos), len(faces), props, has_vertex_normals=True)
@@ -219,10 +277,12 @@ def _water_mesh(mi, scene: Scene, grid: SurfaceGrid, ext, name="water"):
     return mesh, extent, len(pos), len(faces)
 
 
-def _ground(mi, x0, x1, y0, y1):
+def _ground(mi, x0, x1, y0, y1, frame: np.ndarray | None = None):
     T = mi.ScalarTransform4f
-    return {"type": "rectangle",
-            "to_world": T().translate([(x0 + x1) / 2, (y0 + y1) / 2, 0.0]).scale([(x1 - x0) / 2, (y1 - y0) / 2, 1.0]),
+    to_world = T().translate([(x0 + x1) / 2, (y0 + y1) / 2, 0.0]).scale([(x1 - x0) / 2, (y1 - y0) / 2, 1.0])
+    if frame is not None:
+        to_world = T(frame.tolist()) @ to_world
+    return {"type": "rectangle", "to_world": to_world,
             "bsdf": {"type": "diffuse", "reflectance": {"type": "uniform", "value": ALBEDO}}}
 
 
@@ -233,8 +293,13 @@ def _ground_offsets(scene: Scene, grid: SurfaceGrid):
 
 
 def build(scene: Scene, purpose: str, mesh_density: int | None = None, variant: str | None = None,
-          gap: float | None = None) -> MitsubaScene:
-    """The Mitsuba scene for estimator ``purpose`` ('ptracer' or 'photon')."""
+          gap: float | None = None, frame: int | None = None) -> MitsubaScene:
+    """The Mitsuba scene for estimator ``purpose`` ('ptracer' or 'photon').
+
+    ``frame`` (ptracer): 0 or 1, which of :func:`ptracer_frames` the scene sits in
+    in Mitsuba's coordinates; default None: the scene's own metres.  The photon loop computes
+    its landing points from the exact intersections and needs none.
+    """
     from . import variants
     mi = variants.mitsuba(variant)
     m = check_mesh_density(scene, mesh_density) if mesh_density is not None else default_mesh_density(scene)
@@ -294,7 +359,10 @@ def build(scene: Scene, purpose: str, mesh_density: int | None = None, variant: 
     Fc = np.array([amin * a + pmin * p, amax * a + pmin * p, amin * a + pmax * p, amax * a + pmax * p])
     Fc = np.concatenate([Fc, Fc + (z_max - z_min) * tan_th * a])
     ext = (min(Fc[:, 0].min(), S[0]), max(Fc[:, 0].max(), S[1]), min(Fc[:, 1].min(), S[2]), max(Fc[:, 1].max(), S[3]))
-    mesh, wext, nv, nf = _water_mesh(mi, scene, grid, ext)
+    if frame is not None:
+        frame = ptracer_frames(scene, ext)[frame]
+    G = frame.matrix(L) if frame is not None else None
+    mesh, wext, nv, nf = _water_mesh(mi, scene, grid, ext, frame=G)
     l3 = scene.light.direction
     u3 = np.array([math.cos(th) * a[0], math.cos(th) * a[1], math.sin(th)])
     v3 = -np.array([p[0], p[1], 0.0])  # u x v = l: the rectangle's normal is the beam
@@ -304,23 +372,32 @@ def build(scene: Scene, purpose: str, mesh_density: int | None = None, variant: 
     T = mi.ScalarTransform4f
     res = scene.resolution
     gm = 2.0 * depth + 0.5 * L
+    k = 1.0 if G is None else frame.scale / L       # Mitsuba units per metre
+    if G is not None:
+        M = G @ M
+    eye, target = np.array([L / 2, L / 2, z_cam, 1.0]), np.array([L / 2, L / 2, 0.0, 1.0])
+    if G is not None:  # the camera's own transform may not scale: place it in the frame instead
+        eye, target = G @ eye, G @ target
+    cam = T().look_at(origin=eye[:3].tolist(), target=target[:3].tolist(), up=[0.0, 1.0, 0.0])
     d = {
         "type": "scene",
         "integrator": {"type": "ptracer", "max_depth": 3, "hide_emitters": True},
         "sensor": {
             "type": "perspective", "fov": fov, "fov_axis": "x",
-            "near_clip": z_cam * 1e-3, "far_clip": z_cam * 10.0,
-            "to_world": T().look_at(origin=[L / 2, L / 2, z_cam], target=[L / 2, L / 2, 0.0], up=[0.0, 1.0, 0.0]),
+            "near_clip": k * z_cam * 1e-3, "far_clip": k * z_cam * 10.0,
+            "to_world": cam,
             "sampler": {"type": "independent", "sample_count": 1},
             "film": {"type": "hdrfilm", "width": res, "height": res, "rfilter": {"type": "box"},
                      "pixel_format": "luminance", "component_format": "float32", "sample_border": False},
         },
         "water": mesh,
-        "ground": _ground(mi, min(wext[0], 0.0) - gm, max(wext[1], L) + gm, min(wext[2], 0.0) - gm, max(wext[3], L) + gm),
+        "ground": _ground(mi, min(wext[0], 0.0) - gm, max(wext[1], L) + gm, min(wext[2], 0.0) - gm,
+                          max(wext[3], L) + gm, frame=G),
         "sun": {"type": "rectangle", "to_world": T(M.tolist()), "bsdf": {"type": "null"},
                 "emitter": {"type": "directionalarea", "radiance": {"type": "uniform", "value": 1.0}}},
     }
     ms = MitsubaScene(scene, purpose, m, mi.load_dict(d), wext, nv, nf, z_min, z_max,
-                      camera={"origin": [L / 2, L / 2, z_cam], "fov_deg": fov},
-                      emitter_area=4 * half_a * half_p)
+                      camera={"origin": [L / 2, L / 2, z_cam], "fov_deg": fov,
+                              **({"frame": {"scale": frame.scale, "lift": frame.lift}} if frame else {})},
+                      emitter_area=4 * half_a * half_p, frame=frame)
     return ms

@@ -56,6 +56,7 @@ class ProgressiveResult:
     seconds: float               # time spent in passes (this run and resumed ones)
     resumed_passes: int = 0
     paired: dict | None = None   # with a paired estimator: its mean/stderr and the paired difference
+    extrapolation: dict | None = None  # with a companion mesh: the per-pixel correction and its stderr
 
 
 def plan_budget(spp: int, passes: int) -> list[int]:
@@ -136,11 +137,18 @@ def _unpack(prefix: str, st: dict) -> PassAccumulator:
 
 def render(estimator, spp: int, seed: int = 0, passes: int = MIN_PASSES, target: float | None = None,
            target_of: str = "pixels", checkpoint: Path | None = None, key: str = "", progress: bool = True,
-           paired=None) -> ProgressiveResult:
+           paired=None, companion=None) -> ProgressiveResult:
     """Run passes of ``estimator`` until the budget or the target is reached.
 
     ``paired``: a second estimator run with the same seeds in every pass (the
     mesh-density check): its mean and the paired difference are returned too.
+
+    ``companion``: the same estimator on a coarser mesh (``mesh_density`` m_c < m),
+    run with the same seeds in every pass.  The mesh error is of second order in
+    the vertex spacing, so each pass is extrapolated to the continuous surface
+    (Richardson): ``x = x_m + (x_m - x_c) / ((m / m_c)^2 - 1)``.  Extrapolating per
+    pass keeps the passes independent, so the standard error covers the
+    correction's own noise; the mean correction is returned (``extrapolation``).
     """
     validate(spp, passes, target, target_of)
     ck = _Checkpoint(checkpoint, key)
@@ -149,6 +157,7 @@ def render(estimator, spp: int, seed: int = 0, passes: int = MIN_PASSES, target:
         planned = [int(v) for v in st["planned"]]
         acc, tile = _unpack("a_", st), _unpack("t_", st)
         acc2, diff, tdiff = _unpack("p_", st), _unpack("d_", st), _unpack("e_", st)
+        corr = _unpack("c_", st)
         seconds = float(st["seconds"])
         resumed = acc.count
     else:
@@ -160,7 +169,11 @@ def render(estimator, spp: int, seed: int = 0, passes: int = MIN_PASSES, target:
             planned = [size] * passes
         acc, tile = PassAccumulator(), PassAccumulator()
         acc2, diff, tdiff = PassAccumulator(), PassAccumulator(), PassAccumulator()
+        corr = PassAccumulator()
         seconds, resumed = 0.0, 0
+    factor = None
+    if companion is not None:
+        factor = 1.0 / ((estimator.mesh_density / companion.mesh_density) ** 2 - 1.0)
 
     bar = None
     if progress:
@@ -175,19 +188,23 @@ def render(estimator, spp: int, seed: int = 0, passes: int = MIN_PASSES, target:
                 k = acc.count
                 n = planned[k]
                 t0 = time.perf_counter()
-                img = estimator.run_pass(n, seed, k)
+                img = raw = estimator.run_pass(n, seed, k)
                 if paired is not None:
                     img2 = paired.run_pass(n, seed, k)
+                if companion is not None:
+                    c = factor * (img - companion.run_pass(n, seed, k))
+                    corr.add(c, n)
+                    img = img + c
                 seconds += time.perf_counter() - t0
                 acc.add(img, n)
                 tile.add(np.array(float(img.mean())), n)
                 if paired is not None:
                     acc2.add(img2, n)
-                    diff.add(img - img2, n)
-                    tdiff.add(np.array(float(img.mean() - img2.mean())), n)
+                    diff.add(raw - img2, n)
+                    tdiff.add(np.array(float(raw.mean() - img2.mean())), n)
                 ck.save({"planned": np.asarray(planned), "seconds": np.array(seconds),
                          **_pack("a_", acc), **_pack("t_", tile), **_pack("p_", acc2), **_pack("d_", diff),
-                         **_pack("e_", tdiff)})
+                         **_pack("e_", tdiff), **_pack("c_", corr)})
                 if bar is not None:
                     e_t, e_p = rel_errors(acc, tile)
                     bar.update(n)
@@ -219,4 +236,7 @@ def render(estimator, spp: int, seed: int = 0, passes: int = MIN_PASSES, target:
     if paired is not None:
         out.paired = {"mean": acc2.mean, "stderr": acc2.stderr, "diff_mean": diff.mean, "diff_stderr": diff.stderr,
                       "tile_diff": float(tdiff.mean), "tile_diff_stderr": float(tdiff.stderr)}
+    if companion is not None:
+        out.extrapolation = {"correction": corr.mean, "correction_stderr": corr.stderr,
+                             "companion_density": int(companion.mesh_density), "factor": factor}
     return out

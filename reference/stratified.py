@@ -133,6 +133,16 @@ class _Surface:
             return tuple(g[r0:r1] for g in self._grid)
         return surface_points(self.scene, self.centres[None, :], self.centres[r0:r1, None])
 
+    def patch(self, r0: int, r1: int, c0: int, c1: int):
+        """Fine-grid rows [r0, r1) and columns [c0, c1), indices taken periodically: their
+        unwrapped coordinates (x of the columns, y of the rows) and (h, h_x, h_y)."""
+        xs = (np.arange(c0, c1) + 0.5) * self.cell
+        ys = (np.arange(r0, r1) + 0.5) * self.cell
+        if self._grid is not None:
+            ix = np.ix_(np.arange(r0, r1) % self.m, np.arange(c0, c1) % self.m)
+            return xs, ys, tuple(g[ix] for g in self._grid)
+        return xs, ys, surface_points(self.scene, xs[None, :], ys[:, None])
+
     def subgrid(self, idx: np.ndarray):
         """(h, h_x, h_y) at the fine-grid points of rows and columns ``idx``."""
         if self._grid is not None:
@@ -174,7 +184,7 @@ class _Surface:
 
 
 # ---------------------------------------------------------------- the reference
-DEPOSITS = ("area", "point")
+DEPOSITS = ("footprint", "area", "point")
 
 
 def stratified_reference(scene: Scene, supersample: int = 16, *, deposit: str = "area", check: bool = True,
@@ -209,21 +219,34 @@ def stratified_reference(scene: Scene, supersample: int = 16, *, deposit: str = 
     max_up = -math.inf
     a = np.array([math.cos(math.radians(scene.light.azimuth)), math.sin(math.radians(scene.light.azimuth))])
     rows_per_chunk = max(1, CHUNK_ELEMENTS // m)
+    halo = 1 if deposit == "footprint" else 0     # the footprint needs the neighbours' landing points
     for r0 in range(0, m, rows_per_chunk):
         r1 = min(m, r0 + rows_per_chunk)
-        h, hx, hy = surf.rows(r0, r1)
+        xs, ys, (h, hx, hy) = surf.patch(r0 - halo, r1 + halo, -halo, m + halo)
+        ox, oy = optics.ground_offset(l, hx, hy, scene.depth + h, scene.ior)
+        X = (xs[None, :] + ox) / texel     # landing point, pixels (unwrapped: neighbours stay neighbours)
+        Y = (ys[:, None] + oy) / texel
+        if halo:
+            inner = (slice(1, -1), slice(1, -1))
+            # Per fine cell, the landing point's steps along j and i (central differences).
+            dXj, dYj = 0.5 * (X[1:-1, 2:] - X[1:-1, :-2]), 0.5 * (Y[1:-1, 2:] - Y[1:-1, :-2])
+            dXi, dYi = 0.5 * (X[2:, 1:-1] - X[:-2, 1:-1]), 0.5 * (Y[2:, 1:-1] - Y[:-2, 1:-1])
+            X, Y, hx, hy = X[inner], Y[inner], hx[inner], hy[inner]
         w = optics.beam_weight(l, hx, hy, scene.ior)
         facing = optics.refract(l, hx, hy, scene.ior)[3]
         facing_away += int(np.count_nonzero(~facing))
         max_up = max(max_up, float(np.max(-(a[0] * hx + a[1] * hy))))
-        ox, oy = optics.ground_offset(l, hx, hy, scene.depth + h, scene.ior)
-        X = (surf.centres[None, :] + ox) / texel     # landing point, pixels
-        Y = (surf.centres[r0:r1, None] + oy) / texel
         if deposit == "point":
             idx = (np.floor(Y).astype(np.int64) % n) * n + np.floor(X).astype(np.int64) % n
             acc += np.bincount(idx.ravel(), weights=w.ravel(), minlength=n * n)
-        else:
+        elif deposit == "area":
             acc += _area_deposit(X, Y, w, 1.0 / s, n)
+        else:
+            # The cell's image is (to first order) the parallelogram spanned by its two
+            # steps; the box with the same mean and variance along x and along y puts the
+            # same light across every pixel edge to second order, and shrinks with the
+            # beam where it focuses (a fixed square smears a focal line by a whole cell).
+            acc += _box_deposit(X, Y, np.hypot(dXj, dXi), np.hypot(dYj, dYi), w, n)
     mean = acc.reshape(n, n) / (s * s)
 
     flags = _check_validity(scene, surf, l, a, facing_away, max_up, check, max_check_points)
@@ -251,6 +274,36 @@ def _area_deposit(X, Y, w, side: float, n: int) -> np.ndarray:
             idx = ((i0 + di) % n) * n + (j0 + dj) % n
             out += np.bincount(idx.ravel(), weights=(w * wx * wy).ravel(), minlength=n * n)
     return out
+
+
+def _box_deposit(X, Y, wx, wy, w, n: int) -> np.ndarray:
+    """Per-pixel sums of ``w`` times the overlap fraction of the axis-aligned box of widths
+    ``(wx, wy)`` centred at ``(X, Y)`` (all in pixels; any width, zero included)."""
+    fx, jx = _box_fractions(X, wx)
+    fy, iy = _box_fractions(Y, wy)
+    out = np.zeros(n * n)
+    for ty in range(len(fy)):
+        for tx in range(len(fx)):
+            f = fy[ty] * fx[tx]
+            keep = f > 0
+            idx = ((iy[keep] + ty) % n) * n + (jx[keep] + tx) % n
+            out += np.bincount(idx, weights=(w[keep] * f[keep]), minlength=n * n)
+    return out
+
+
+def _box_fractions(c, width):
+    """For boxes ``[c - width/2, c + width/2]`` on the unit pixel grid: the fraction of each
+    box in pixels ``first + t`` for ``t = 0 .. T-1`` (a list of T arrays) and ``first``."""
+    half = 0.5 * np.maximum(width, 1e-12)
+    a, b = c - half, c + half
+    first = np.floor(a)
+    taps = int(np.ceil(float(np.max(b - first)))) if np.size(c) else 1
+    out = []
+    for t in range(max(taps, 1)):
+        lo = np.maximum(a, first + t)
+        hi = np.minimum(b, first + t + 1)
+        out.append(np.maximum(hi - lo, 0.0) / (b - a))
+    return out, first.astype(np.int64)
 
 
 def _check_validity(scene, surf: _Surface, l, a, facing_away, max_up, check, max_check_points) -> ValidityFlags:
