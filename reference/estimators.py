@@ -53,7 +53,7 @@ ESTIMATORS = ("photon", "ptracer")
 LAUNCH_CAP = {"cuda": 2**26, "llvm": 2**23, "scalar": 2**20}
 # Bumped whenever a change to an estimator changes its output for the same seed;
 # it is part of the cache key.
-ALGORITHM_VERSION = {"photon": 4, "ptracer": 2}
+ALGORITHM_VERSION = {"photon": 4, "ptracer": 3}
 _PHI = 0.6180339887498949  # golden-ratio conjugate: the lattice's second coordinate
 
 
@@ -98,6 +98,9 @@ class Estimator:
 class PtracerEstimator(Estimator):
     """Mitsuba's ``ptracer``, rendered in two frames and extrapolated to a zero ray offset.
 
+    Two of Mitsuba's ray-spawn offsets move the light.  The camera connection's, at the
+    ground, is pure geometry and is divided out exactly
+    (:func:`reference.mitsuba_scene.connection_factor`).  The refraction's is not:
     Mitsuba starts the refracted ray a distance ``~1e-4 (1 + max|p|)`` below the
     water, so its landing point and the caustic move with that offset (~4% RMS on a
     10 cm tile, half the peak at worst).  No placement makes the offset vanish, but
@@ -118,6 +121,8 @@ class PtracerEstimator(Estimator):
         r0 = self.setup.frame.relative_offset(scene)
         r1 = self.setup_far.frame.relative_offset(scene)
         self.offset_factor = r0 / (r1 - r0)
+        self.connection = {id(st): mitsuba_scene.connection_factor(scene, st.frame, st.camera["origin"])
+                           for st in (self.setup, self.setup_far)}
 
     def _render(self, setup, spp: int, seed: int, pass_index: int) -> np.ndarray:
         mi = self.mi
@@ -131,8 +136,9 @@ class PtracerEstimator(Estimator):
             acc += n * np.array(img, dtype=np.float64).reshape(res, res)
             done += n
             j += 1
-        # Film row 0 is the y = size edge; the camera looks down with +y up, +x right.
-        return (math.pi / mitsuba_scene.ALBEDO) * acc[::-1, :] / spp
+        # Film row 0 is the y = size edge; the camera looks down with +y up, +x right.  The
+        # ground-to-camera connection's own offset bias is known exactly: divide it out.
+        return (math.pi / mitsuba_scene.ALBEDO) * acc[::-1, :] / spp / self.connection[id(setup)]
 
     def run_pass(self, spp: int, seed: int, pass_index: int) -> np.ndarray:
         self._ensure_variant()
@@ -146,6 +152,7 @@ class PtracerEstimator(Estimator):
             "frames": [{"scale": f.scale, "lift": f.lift, "relative_offset": f.relative_offset(self.scene)}
                        for f in (self.setup.frame, self.setup_far.frame)],
             "factor": self.offset_factor,
+            "connection_factor_tile_mean": float(np.mean(self.connection[id(self.setup)])),
             "note": "each launch rendered in both frames (same seed) and extrapolated linearly to a zero "
                     "ray-spawn offset"}
         return d

@@ -94,6 +94,38 @@ class Frame:
         return RAY_EPSILON * (1.0 / self.scale + self.lift + scene.depth / scene.size)
 
 
+def connection_factor(scene: Scene, frame: "Frame | None", camera_origin, quadrature: int = 8) -> np.ndarray:
+    """Per pixel [i, j], the factor by which ``ptracer`` weighs a uniformly lit ground low.
+
+    ``connect_sensor`` takes the ground's cos(theta_o) along ``spawn_ray_to(camera)``,
+    whose origin is the ground point raised by the spawn offset ``m``, while the
+    pinhole's importance uses the true point: the ratio of the two cosines is
+    ``k = [(z_c - m) / sqrt(r^2 + (z_c - m)^2)] / [z_c / sqrt(r^2 + z_c^2)]``
+    (``r``: horizontal distance to the camera, ``z_c`` its height), ~``1 - (m / z_c)
+    sin^2(theta)``.  A pinhole parallel to the ground weighs ground area uniformly, so a
+    pixel's value is scaled by the mean of ``k`` over its square (Gauss-Legendre,
+    ``quadrature``^2 points): on a 1 m tile in metres -3.9e-4 on the tile mean, what
+    had been measured as ptracer's low flat-water mean.  It depends on the ground and
+    the camera only, not on the light, so the map is divided by it whatever the waves.
+    """
+    L, n = scene.size, scene.resolution
+    cx, cy, zc = camera_origin
+    g, gw = np.polynomial.legendre.leggauss(quadrature)
+    c = (np.arange(n)[:, None] + 0.5 + 0.5 * g[None, :]) * (L / n)
+    X, Y = np.broadcast_arrays(c[None, :, None, :], c[:, None, :, None])     # [i, j, qy, qx]
+    if frame is None:
+        reach, per_metre = np.maximum(np.abs(X), np.abs(Y)), 1.0
+    else:
+        G = frame.matrix(L)
+        per_metre = G[0, 0]
+        reach = np.maximum(np.maximum(np.abs(per_metre * X + G[0, 3]), np.abs(per_metre * Y + G[1, 3])), abs(G[2, 3]))
+    m = RAY_EPSILON * (1.0 + reach) / per_metre                                # metres
+    r2 = (X - cx) ** 2 + (Y - cy) ** 2
+    k = ((zc - m) / np.sqrt(r2 + (zc - m) ** 2)) / (zc / np.sqrt(r2 + zc * zc))
+    w = np.outer(gw, gw)
+    return np.einsum("ijab,ab->ij", k, w) / w.sum()
+
+
 def ptracer_frames(scene: Scene, water_extent) -> tuple[Frame, Frame]:
     """Two frames for the offset extrapolation: lifted above the water's horizontal extent
     (in tiles, from the tile centre) so the offset is uniform, and 2 tiles higher."""

@@ -107,14 +107,18 @@ class NoiseFreeReference:
     mean: np.ndarray                       # ground irradiance [i, j], units of E_perp, float64
     flags: ValidityFlags
     attributes: dict = field(default_factory=dict)   # EXR header attributes (method, scene identity, validity)
+    error: np.ndarray | None = None        # per-pixel estimate of |mean - converged value| (converged_reference)
+    converged: bool | None = None          # whether it met its tolerance (converged_reference)
 
     @property
     def valid(self) -> bool:
         return self.flags.valid
 
     def write(self, path) -> None:
-        """Write as a caustic map (channel ``Y`` only: a deterministic map has no ``Y_stderr``)."""
-        write_exr(path, {"Y": self.mean}, self.attributes)
+        """Write as a caustic map: channel ``Y`` (a deterministic map has no ``Y_stderr``), and
+        ``Y_error``, its estimated discretisation error, where one was estimated."""
+        chans = {"Y": self.mean} if self.error is None else {"Y": self.mean, "Y_error": self.error}
+        write_exr(path, chans, self.attributes)
 
 
 # ---------------------------------------------------------------- the surface
@@ -187,7 +191,7 @@ class _Surface:
 DEPOSITS = ("footprint", "area", "point")
 
 
-def stratified_reference(scene: Scene, supersample: int = 16, *, deposit: str = "area", check: bool = True,
+def stratified_reference(scene: Scene, supersample: int = 16, *, deposit: str = "footprint", check: bool = True,
                          max_check_points: int = DEFAULT_MAX_CHECK_POINTS) -> NoiseFreeReference:
     """The noise-free caustic map of ``scene`` with ``supersample^2`` sub-beams per texel.
 
@@ -200,6 +204,14 @@ def stratified_reference(scene: Scene, supersample: int = 16, *, deposit: str = 
     edge, ``O(|dX/dx - 1| / s)``: measured against the closed form it is 10-20 times
     smaller than ``"point"`` at the same ``s`` (``s = 16``: ~0.1% relative L1 vs
     ~2%).  Both conserve the tile's energy exactly.
+
+    ``"footprint"`` (default): the sub-beam is the axis-aligned box with the mean and
+    the variance, along x and along y, of its cell's image on the ground (the
+    parallelogram spanned by the landing point's steps to the neighbouring sub-beams,
+    by central differences): focusing sub-beams land narrow and diverging ones wide,
+    so a focal line is not smeared by a whole cell.  Measured on three crossing waves
+    under an oblique sun (64^2, peaks 2.8x the mean) against s = 128: 5.9e-5 RMS of
+    the mean at s = 16 (area: 2.7e-3), 1.7e-5 at 32, converging at about second order.
 
     ``check=False`` skips the shadow and re-hit marches (facing-away sub-beams are
     always counted); the flags then report 0 points checked for them.
@@ -259,6 +271,54 @@ def stratified_reference(scene: Scene, supersample: int = 16, *, deposit: str = 
         "validity": flags.to_dict(),
     })
     return NoiseFreeReference(mean=mean, flags=flags, attributes=attrs)
+
+
+#: Sub-beams beyond which :func:`converged_reference` stops doubling (about 40 s at 64^2).
+MAX_SUB_BEAMS = 1 << 28
+
+
+def converged_reference(scene: Scene, tolerance, *, start: int = 16, max_sub_beams: int = MAX_SUB_BEAMS,
+                        quantile: float = 0.995) -> NoiseFreeReference:
+    """The footprint reference with its supersampling doubled until it has converged.
+
+    ``tolerance``: the per-pixel error allowed (a scalar or a map, e.g. a fraction of
+    a Mitsuba reference's ``Y_stderr``).  The error of the map at ``s`` is estimated
+    per pixel by its change from ``s / 2``, ``|M_s - M_{s/2}|``: an upper bound for any
+    order of convergence of at least one (the footprint deposit's is about two, where
+    this overestimates the error about threefold).  The doubling stops once the
+    estimate is within ``tolerance`` at all but ``1 - quantile`` of the pixels (and
+    nowhere above 4x it), or before the sub-beams would exceed ``max_sub_beams``; the
+    result carries the estimate (``error``, channel ``Y_error`` when written) and
+    whether it ``converged``, so a check against it can add its error in quadrature.
+    """
+    n = scene.resolution
+    s = max(1, int(start))
+    prev = stratified_reference(scene, s, check=True)
+    flags = prev.flags
+    tol = np.broadcast_to(np.asarray(tolerance, dtype=np.float64), prev.mean.shape)
+    history = []
+    cur, err, ok = prev, None, False
+    while (2 * s * n) ** 2 <= max_sub_beams:
+        s *= 2
+        cur = stratified_reference(scene, s, check=False)
+        err = np.abs(cur.mean - prev.mean)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            ratio = np.where(tol > 0, err / np.where(tol > 0, tol, 1.0), np.where(err > 0, np.inf, 0.0))
+        q = float(np.quantile(ratio, quantile))
+        history.append({"supersample": s, "ratio_quantile": q, "ratio_max": float(ratio.max()),
+                        "error_rel_rms": float(np.sqrt(np.mean(err * err)) / max(float(cur.mean.mean()), 1e-300))})
+        ok = q <= 1.0 and float(ratio.max()) <= 4.0
+        if ok:
+            break
+        prev = cur
+    if err is None:  # not even one doubling fits: no estimate, not converged
+        err = np.full(cur.mean.shape, np.inf)
+    attrs = dict(cur.attributes)
+    attrs["validity"] = flags.to_dict()
+    attrs["valid"] = "true" if flags.valid else "false"
+    attrs["convergence"] = {"converged": ok, "quantile": quantile, "steps": history,
+                            "error": "|M_s - M_(s/2)| per pixel, an upper bound for convergence of order >= 1"}
+    return NoiseFreeReference(mean=cur.mean, flags=flags, attributes=attrs, error=err, converged=ok)
 
 
 def _area_deposit(X, Y, w, side: float, n: int) -> np.ndarray:
