@@ -49,17 +49,56 @@ def captured_fraction(scene: Scene, beams: Beams, radii) -> np.ndarray:
     return (mx * my) @ w[lit] / total
 
 
-def auto_radius(scene: Scene, fraction: float = 0.99, weight: str = "physical", heights=None) -> dict:
-    """The smallest R capturing at least ``fraction`` of the light, with the numbers behind it."""
-    if not 0 < fraction <= 1:
-        raise InputError(f"energy fraction: must be in (0, 1], got {fraction}")
+# float64 arrays of n^2 the beams and one radius's window masses hold at once (heights, slopes,
+# refraction, offsets, weights and their temporaries), counted generously.
+ARRAYS_PER_TEXEL = 32
+
+
+def memory_needed(resolution: int) -> int:
+    """Host bytes :func:`auto_radius` allocates at this resolution."""
+    return ARRAYS_PER_TEXEL * 8 * resolution * resolution
+
+
+def auto_radius(scene: Scene, fraction: float = 0.99, weight: str = "physical", heights=None,
+                memory_budget: int | None = None) -> dict:
+    """The smallest R capturing at least ``fraction`` of the light, with the numbers behind it.
+
+    The captured fraction never decreases with R (every beam's window mass grows with
+    the window, and floating-point addition is monotone), so the smallest R is found
+    by bisection over ``[0, ceil(D) + 2]``, one radius at a time: memory stays
+    ``O(n^2)`` however far the beams land, and is checked against ``memory_budget``
+    (default: the methods' budget) before anything is allocated.
+    """
+    from .methods import DEFAULT_MEMORY_BUDGET
+    from .methods.base import _size
+    if isinstance(fraction, bool) or not isinstance(fraction, (int, float)) or not 0 < fraction <= 1:
+        raise InputError(f"energy fraction: must be a number in (0, 1], got {fraction!r}")
+    budget = DEFAULT_MEMORY_BUDGET if memory_budget is None else memory_budget
+    need = memory_needed(scene.resolution)
+    if need > budget:
+        raise InputError(f"--radius auto at {scene.resolution}^2 needs {_size(need)} of memory, over the budget "
+                         f"of {_size(budget)} (--memory-budget raises it)")
     h = scene.heights() if heights is None else heights
     beams = beams_from_heights(scene, np.asarray(h, dtype=np.float32), weight)
     D = largest_displacement(scene, beams)
     r_max = int(math.ceil(D)) + 2  # R >= D + 1 captures everything (see the energy test)
-    radii = np.arange(0, r_max + 1)
-    frac = captured_fraction(scene, beams, radii)
-    ok = np.nonzero(frac >= fraction - 1e-12)[0]
-    r = int(radii[ok[0]]) if ok.size else r_max
-    return {"radius": r, "fraction_requested": fraction, "fraction_predicted": float(frac[r]),
+    known: dict[int, float] = {}
+
+    def frac(r: int) -> float:
+        if r not in known:
+            known[r] = float(captured_fraction(scene, beams, [r])[0])
+        return known[r]
+
+    lo, hi = 0, r_max
+    if frac(hi) < fraction - 1e-12:
+        r = r_max
+    else:
+        while lo < hi:  # invariant: frac(hi) reaches the fraction
+            mid = (lo + hi) // 2
+            if frac(mid) >= fraction - 1e-12:
+                hi = mid
+            else:
+                lo = mid + 1
+        r = hi
+    return {"radius": r, "fraction_requested": fraction, "fraction_predicted": frac(r),
             "largest_displacement_px": D, "radius_over_displacement": (r / D) if D > 0 else None}

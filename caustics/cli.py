@@ -2,13 +2,16 @@
 
 Every subcommand lives in the module that owns its job and exposes
 ``add_arguments(parser)`` and ``run(args) -> int``.  Bad input raises
-:class:`caustics.errors.InputError` (or one of its subclasses); here it becomes
-one line on stderr and exit status 2, with nothing written at ``--out``.
+:class:`caustics.errors.InputError` (or one of its subclasses); :func:`main` is
+the one place that turns it into one line on stderr and exit status 2 (each
+subcommand checks its outputs with :mod:`caustics.outputs` before any work, so
+nothing is written at ``--out``), and every other ending into its own status.
 """
 from __future__ import annotations
 
 import argparse
 import importlib
+import os
 import sys
 
 from .errors import InputError
@@ -44,17 +47,84 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
-def main(argv=None) -> int:
-    args = build_parser().parse_args(argv)
+def _one_line(text: str) -> str:
+    return " ".join(str(text).split())
+
+
+def save_traceback(command: str) -> str:
+    """Write the current exception's traceback to a file under $TMPDIR; returns its path (or why not)."""
+    import tempfile
+    import traceback
     try:
-        return int(args._run(args) or 0)
+        fd, path = tempfile.mkstemp(prefix=f"caustics-{command}-", suffix=".traceback.txt")
+        with os.fdopen(fd, "w") as f:
+            f.write(f"caustics {' '.join(sys.argv[1:])}\n\n")
+            f.write(traceback.format_exc())
+        return path
+    except OSError as e:
+        return f"not saved: {e.strerror or e}"
+
+
+def _quiet_stdout() -> None:
+    """After a closed pipe (``| head``), point stdout at /dev/null so the interpreter's final flush is silent."""
+    try:
+        devnull = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(devnull, sys.stdout.fileno())
+        os.close(devnull)
+    except (OSError, ValueError, AttributeError):
+        pass
+
+
+def _one_line_warnings(command: str):
+    """Warnings (a damaged cache entry is rebuilt, ...) as one line each, not Python's two."""
+    def show(message, category, filename, lineno, file=None, line=None):
+        kind = "warning" if issubclass(category, UserWarning) else category.__name__
+        try:
+            print(f"caustics {command}: {kind}: {_one_line(message)}", file=file or sys.stderr)
+        except (OSError, ValueError):
+            pass
+    return show
+
+
+def main(argv=None) -> int:
+    """Run one subcommand; every way it can end becomes an exit status and at most one line on stderr.
+
+    0 done; 2 bad input (InputError: the message names the problem, nothing is written
+    at --out); 130 interrupted (Ctrl-C); 141 stdout closed early (``| head``: quiet);
+    1 an internal error: one line with the exception and the path of the saved
+    traceback (``CAUSTICS_DEBUG=1`` re-raises it instead).
+    """
+    import warnings
+    command = "?"
+    old_show = warnings.showwarning
+    try:
+        try:
+            args = build_parser().parse_args(argv)
+        except SystemExit as e:  # --help, or argparse's own one-line error (status 2)
+            return e.code if isinstance(e.code, int) else (0 if e.code is None else 2)
+        command = args.command
+        warnings.showwarning = _one_line_warnings(command)
+        status = int(args._run(args) or 0)
+        sys.stdout.flush()  # a closed pipe shows here, inside the handlers, not at the interpreter's exit
+        return status
     except InputError as e:
-        msg = " ".join(str(e).split())
-        print(f"caustics {args.command}: error: {msg}", file=sys.stderr)
+        print(f"caustics {command}: error: {_one_line(e)}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
-        print(f"caustics {args.command}: interrupted", file=sys.stderr)
+        print(f"caustics {command}: interrupted", file=sys.stderr)
         return 130
+    except BrokenPipeError:
+        _quiet_stdout()
+        return 141
+    except Exception as e:
+        if os.environ.get("CAUSTICS_DEBUG"):
+            raise
+        where = save_traceback(command)
+        what = "out of memory" if isinstance(e, MemoryError) else f"{type(e).__name__}: {_one_line(e)}"
+        print(f"caustics {command}: internal error: {what[:400]} (traceback: {where})", file=sys.stderr)
+        return 1
+    finally:
+        warnings.showwarning = old_show
 
 
 if __name__ == "__main__":

@@ -11,7 +11,6 @@ import contextlib
 import json
 import os
 import sys
-import tempfile
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -41,16 +40,9 @@ def write_exr(path: str | Path, channels: dict[str, np.ndarray], attributes: dic
     for k, v in (attributes or {}).items():
         header[k] = v if isinstance(v, str) else json.dumps(v, sort_keys=True)
     data = {k: np.ascontiguousarray(np.asarray(v, dtype=np.float32)[::-1, :]) for k, v in channels.items()}
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=".tmp-", suffix=".exr", dir=path.parent)
-    os.close(fd)
-    try:
-        with OpenEXR.File(header, data) as f:
-            f.write(tmp)
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
+    from .outputs import atomic_path
+    with atomic_path(path, suffix=".exr") as tmp, OpenEXR.File(header, data) as f:
+        f.write(str(tmp))
 
 
 _STD_KEYS = {"channels", "compression", "dataWindow", "displayWindow", "lineOrder",
@@ -87,7 +79,9 @@ def _quiet_native_output():
 def read_exr(path: str | Path) -> CausticMap:
     path = Path(path)
     if not path.is_file():
-        raise ExrError(f"cannot read '{path}': no such file")
+        from .outputs import file_kind
+        kind = file_kind(path)
+        raise ExrError(f"cannot read '{path}': " + (f"it is {kind}, not a file" if kind else "no such file"))
     try:
         with _quiet_native_output(), OpenEXR.File(str(path)) as f:
             header = dict(f.header())  # a copy: OpenEXR 3.5 empties the File's header dict on close

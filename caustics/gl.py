@@ -22,6 +22,17 @@ class GLUnavailable(RuntimeError):
     """No usable EGL/OpenGL 3.3 context (the message says what to install)."""
 
 
+def egl_device_from_env() -> int | None:
+    """``CAUSTICS_EGL_DEVICE`` as an EGL device index (None when unset); anything else is bad input."""
+    from .errors import InputError
+    text = os.environ.get("CAUSTICS_EGL_DEVICE", "").strip()
+    if not text:
+        return None
+    if not text.isdigit():
+        raise InputError(f"CAUSTICS_EGL_DEVICE='{text}': expected an EGL device index (0, 1, ...) or unset")
+    return int(text)
+
+
 def get_context(require: int = 330):
     """The process's shared standalone EGL context (created on first use)."""
     global _CTX
@@ -37,9 +48,10 @@ def get_context(require: int = 330):
         idx = egl_index_for_visible_gpu()
         if idx is not None:
             os.environ["CAUSTICS_EGL_DEVICE"] = str(idx)
-    if os.environ.get("CAUSTICS_EGL_DEVICE"):
+    device = egl_device_from_env()
+    if device is not None:
         # EGL ignores CUDA_VISIBLE_DEVICES: bind the GL context to the worker's own GPU.
-        kwargs["device_index"] = int(os.environ["CAUSTICS_EGL_DEVICE"])
+        kwargs["device_index"] = device
     ctx = None
     if require < PREFERRED_GL:
         # Ask for 4.3 first where the driver has it (an NVIDIA EGL context is 3.3 unless asked), so

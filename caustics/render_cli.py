@@ -1,8 +1,7 @@
 """``caustics render SCENE.toml --radius R --out MAP.exr``."""
 from __future__ import annotations
 
-import json
-import sys
+import math
 
 from .errors import InputError
 from .exr import write_exr
@@ -13,9 +12,11 @@ from .render import render
 from .scene import load_scene
 
 
-def parse_bytes(text: str) -> int:
-    """'4GiB', '512MiB', '1e9' -> bytes."""
-    t = text.strip()
+def parse_bytes(text, label: str = "--memory-budget") -> int:
+    """'4GiB', '512MiB', '1e9' -> bytes; anything else (a word, inf, nan, <= 0) is InputError."""
+    if isinstance(text, bool) or not isinstance(text, (str, int, float)):
+        raise InputError(f"{label}: expected a size such as '4GiB', got {text!r}")
+    t = str(text).strip()
     units = {"kib": 2**10, "mib": 2**20, "gib": 2**30, "tib": 2**40, "kb": 1e3, "mb": 1e6, "gb": 1e9, "b": 1}
     for u, f in units.items():
         if t.lower().endswith(u):
@@ -24,11 +25,16 @@ def parse_bytes(text: str) -> int:
     else:
         num, f = t, 1
     try:
-        v = int(float(num) * f)
+        x = float(num) * f
     except ValueError:
-        raise InputError(f"--memory-budget: cannot read '{text}' (examples: 4GiB, 512MiB)")
+        raise InputError(f"{label}: cannot read '{text}' (examples: 4GiB, 512MiB)")
+    if not math.isfinite(x):
+        raise InputError(f"{label}: must be a finite size, got '{text}'")
+    if x > 2**60:
+        raise InputError(f"{label}: '{text}' is more memory than any machine has (at most 1 EiB)")
+    v = int(x)
     if v <= 0:
-        raise InputError(f"--memory-budget: must be > 0, got '{text}'")
+        raise InputError(f"{label}: must be > 0, got '{text}'")
     return v
 
 
@@ -65,15 +71,27 @@ def add_arguments(p):
 
 
 def run(args) -> int:
-    scene = load_scene(args.scene)
+    from .gl import egl_device_from_env
+    from .methods import MethodParams
+    from .outputs import check_output_file
+
+    check_output_file(args.out, [("scene file", args.scene)])
     radius = parse_radius(args.radius)
     budget = parse_bytes(args.memory_budget)
     if args.repeats < 1:
         raise InputError(f"--repeats: must be >= 1, got {args.repeats}")
+    if not 0 < args.energy_fraction <= 1:
+        raise InputError(f"--energy-fraction: must be in (0, 1], got {args.energy_fraction}")
+    MethodParams(radius=0 if radius == "auto" else radius, weight=args.weight, memory_budget=budget,
+                 mesh_grid=args.mesh_grid, fold=args.fold, mesh_surface=args.mesh_surface).validate()
+    egl_device_from_env()
+    scene = load_scene(args.scene)
+    if scene.heightmap is not None:
+        check_output_file(args.out, [("scene's height map", scene.heightmap_path)])
     auto = None
     if radius == "auto":
         from .auto_radius import auto_radius
-        auto = auto_radius(scene, fraction=args.energy_fraction, weight=args.weight)
+        auto = auto_radius(scene, fraction=args.energy_fraction, weight=args.weight, memory_budget=budget)
         radius = auto["radius"]
     try:
         res = render(scene, method=args.method, radius=radius, weight=args.weight,

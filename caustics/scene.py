@@ -27,6 +27,15 @@ from .errors import InputError, load_toml
 
 G = 9.81  # m/s^2, for the dispersion relation of animated waves
 
+# Limits beyond which a value is a mistake, not an experiment (each message says why).
+MAX_RESOLUTION = 32768     # the largest GL_MAX_TEXTURE_SIZE of any driver (NVIDIA); llvmpipe has 16384
+MAX_IOR = 5.0              # no transparent material has a refractive index near this (diamond 2.42)
+SIZE_RANGE = (1e-6, 1e6)   # metres: a micrometre to a thousand kilometres
+MAX_DEPTH_TEXELS = 2**20   # float32 GPU arithmetic cannot place a beam within a pixel from further away
+MAX_SPECTRUM_CYCLES = 512  # the spectrum enumerates every wave vector up to max_cycles
+MAX_SPECTRUM_COUNT = 4096
+LOWEST_GRID_LIMIT = 4096   # largest grid (per edge) sampled for the lowest point of a wave surface
+
 
 class SceneError(InputError):
     """Bad scene input. The CLI prints the message on one line and exits 2."""
@@ -101,6 +110,7 @@ class Scene:
     heightmap: str | None = None          # path as written in the file
     spectrum: Spectrum | None = None      # provenance only: already expanded into waves
     heightmap_data: np.ndarray | None = field(default=None, compare=False, repr=False)
+    heightmap_source: str | None = field(default=None, compare=False, repr=False)  # the file read, resolved
 
     # ---------------------------------------------------------------- geometry
     @property
@@ -318,6 +328,12 @@ def scene_from_dict(d: dict, base_dir: Path | None = None) -> Scene:
         )
         if spectrum.rms_height < 0 or spectrum.max_cycles < 1 or spectrum.count < 1:
             raise SceneError("surface.spectrum: rms_height must be >= 0, max_cycles and count >= 1")
+        if spectrum.max_cycles > min(MAX_SPECTRUM_CYCLES, resolution // 2):
+            raise SceneError(f"surface.spectrum.max_cycles: {spectrum.max_cycles} is above "
+                             f"{min(MAX_SPECTRUM_CYCLES, resolution // 2)} (the resolution's Nyquist limit "
+                             f"{resolution // 2} and at most {MAX_SPECTRUM_CYCLES})")
+        if spectrum.count > MAX_SPECTRUM_COUNT:
+            raise SceneError(f"surface.spectrum.count: at most {MAX_SPECTRUM_COUNT} components, got {spectrum.count}")
         waves = list(spectrum.expand())
     light = Light()
     if "light" in d:
@@ -333,54 +349,112 @@ def scene_from_dict(d: dict, base_dir: Path | None = None) -> Scene:
         if not isinstance(hm_path, str):
             raise SceneError("surface.heightmap: expected a file name")
         # Size checks come first so a bad resolution is named before the file is read.
-        if resolution < 2:
-            raise SceneError(f"surface.resolution: must be >= 2, got {resolution}")
-        hm = load_heightmap((base_dir or Path.cwd()) / hm_path, resolution)
+        _check_resolution(resolution)
+        hm_file = (base_dir or Path.cwd()) / hm_path
+        hm = load_heightmap(hm_file, resolution)
     scene = Scene(size=size, resolution=resolution, depth=depth, ior=ior, waves=tuple(waves),
-                  light=light, time=time, heightmap=hm_path, spectrum=spectrum, heightmap_data=hm)
+                  light=light, time=time, heightmap=hm_path, spectrum=spectrum, heightmap_data=hm,
+                  heightmap_source=None if hm is None else str(hm_file))
     validate(scene)
     return scene
+
+
+def _check_resolution(resolution: int) -> None:
+    if resolution < 2:
+        raise SceneError(f"surface.resolution: must be >= 2, got {resolution}")
+    if resolution > MAX_RESOLUTION:
+        raise SceneError(f"surface.resolution: {resolution} is above {MAX_RESOLUTION}, the largest texture "
+                         "any OpenGL driver allows")
 
 
 def validate(sc: Scene) -> None:
     if not sc.size > 0:
         raise SceneError(f"surface.size: must be > 0, got {sc.size}")
-    if sc.resolution < 2:
-        raise SceneError(f"surface.resolution: must be >= 2, got {sc.resolution}")
+    if not SIZE_RANGE[0] <= sc.size <= SIZE_RANGE[1]:
+        raise SceneError(f"surface.size: {sc.size:g} m is outside [{SIZE_RANGE[0]:g}, {SIZE_RANGE[1]:g}] m "
+                         "(a micrometre to a thousand kilometres)")
+    _check_resolution(sc.resolution)
     if not sc.depth > 0:
         raise SceneError(f"surface.depth: must be > 0, got {sc.depth}")
+    if sc.depth / sc.texel > MAX_DEPTH_TEXELS:
+        raise SceneError(f"surface.depth: {sc.depth:g} m is {sc.depth / sc.texel:.3g} texels, above "
+                         f"{MAX_DEPTH_TEXELS} (float32 arithmetic on the GPU cannot place a beam within a pixel "
+                         "from that far)")
     if not sc.ior > 1:
         raise SceneError(f"surface.ior: must be > 1 (water is denser than air), got {sc.ior}")
+    if sc.ior > MAX_IOR:
+        raise SceneError(f"surface.ior: {sc.ior:g} is above {MAX_IOR:g}; no transparent material refracts that "
+                         "strongly (water 1.333, diamond 2.42)")
     if not 0 <= sc.light.zenith < 90:
         raise SceneError(f"light.zenith: must be in [0, 90) degrees (sun above the horizon), got {sc.light.zenith}")
+    nyquist = sc.resolution // 2
     for i, w in enumerate(sc.waves):
         if w.cycles == (0, 0):
             raise SceneError(f"surface.waves[{i}].cycles: [0, 0] is not a wave")
+        if max(abs(c) for c in w.cycles) > nyquist:
+            raise SceneError(f"surface.waves[{i}].cycles: {list(w.cycles)} is above {nyquist} cycles per tile, "
+                             f"the Nyquist limit of {sc.resolution} texels (a wave shorter than two texels "
+                             "aliases)")
     if sc.heightmap_data is not None:
         lowest = float(np.min(sc.heightmap_data))
         if sc.depth + lowest < 0.25 * sc.depth:
             # Close to the ground: the references' band-limited surface between the
             # samples can dip below them, so check it on a twice finer grid too.
+            if sc.resolution > LOWEST_GRID_LIMIT // 2:
+                raise SceneError(f"surface.heightmap: dips to within 25% of the ground (lowest {lowest:.6g} m), "
+                                 f"too close to check between the samples at {sc.resolution}^2; use more depth")
             lowest = min(lowest, float(np.min(surface_grid(sc, 2 * sc.resolution, 0.25)[0])))
     else:
-        # Conservative bound on the lowest point: the sum of amplitudes, refined
-        # by the sampled minimum of a fine grid when the bound is inconclusive.
-        bound = sum(abs(w.amplitude) for w in sc.waves)
-        lowest = -bound
-        if sc.depth - bound <= 0:
-            m = max(256, 16 * max([max(abs(c) for c in w.cycles) for w in sc.waves] + [1]))
-            lowest = float(np.min(surface_grid(sc, m, 0.0)[0]))
+        lowest = _lowest_wave_height(sc)
     if sc.depth + lowest <= 0:
         raise SceneError(f"surface: reaches the ground (depth {sc.depth} + lowest height {lowest:.6g} <= 0)")
+
+
+def _lowest_wave_height(sc: Scene) -> float:
+    """The lowest point of a wave surface, or a lower bound on it that decides ``depth + h > 0``.
+
+    The sum of amplitudes bounds it; when that is inconclusive the surface is sampled
+    on a fine grid (``16`` samples per shortest wave, at most ``LOWEST_GRID_LIMIT``
+    per edge, a block of rows at a time).  Where the grid had to be capped, the sampled
+    minimum is widened by the largest slope times half a grid diagonal (any point lies
+    that close to a sample), and a surface that bound cannot decide is refused.
+    """
+    bound = sum(abs(w.amplitude) for w in sc.waves)
+    if sc.depth - bound > 0:
+        return -bound
+    need = max(256, 16 * max([max(abs(c) for c in w.cycles) for w in sc.waves] + [1]))
+    m = min(need, LOWEST_GRID_LIMIT)
+    L = sc.size
+    c = np.arange(m) * (L / m)
+    lowest = math.inf
+    for r0 in range(0, m, 256):
+        y = c[r0:r0 + 256, None]
+        h = np.zeros((y.shape[0], m))
+        for w in sc.waves:
+            kx, ky = 2 * math.pi * w.cycles[0] / L, 2 * math.pi * w.cycles[1] / L
+            h += w.amplitude * np.sin(kx * c[None, :] + ky * y + (w.phase - sc.wave_omega(w) * sc.time))
+        lowest = min(lowest, float(h.min()))
+    if m == need or sc.depth + lowest <= 0:
+        return lowest
+    slope = sum(abs(w.amplitude) * 2 * math.pi * math.hypot(*w.cycles) / L for w in sc.waves)
+    margin = slope * (L / m) * math.sqrt(0.5)
+    if sc.depth + lowest - margin <= 0:
+        raise SceneError(f"surface: cannot tell whether it stays above the ground (sampled lowest height "
+                         f"{lowest:.6g} m, uncertain by {margin:.3g} m at depth {sc.depth}); use more depth")
+    return lowest - margin
 
 
 def load_heightmap(path: Path, resolution: int) -> np.ndarray:
     """Heights as array ``[i, j]`` (i = y index) from a file stored as seen from above."""
     if not path.is_file():
-        raise SceneError(f"surface.heightmap: cannot read '{path}': no such file")
+        from .outputs import file_kind
+        kind = file_kind(path)
+        raise SceneError(f"surface.heightmap: cannot read '{path}': "
+                         + (f"it is {kind}, not a file" if kind else "no such file"))
     try:
         if path.suffix.lower() == ".npy":
-            data = np.load(path, allow_pickle=False)
+            # Memory-mapped first: the shape and type are checked before the data is read.
+            data = np.load(path, allow_pickle=False, mmap_mode="r")
         elif path.suffix.lower() == ".exr":
             from .exr import read_exr
             data = read_exr(path).channels["Y"][::-1, :]  # back to file order, like .npy
@@ -395,7 +469,9 @@ def load_heightmap(path: Path, resolution: int) -> np.ndarray:
         raise SceneError(f"surface.heightmap: shape {data.shape} does not match resolution {resolution}x{resolution}")
     if not np.issubdtype(data.dtype, np.number):
         raise SceneError(f"surface.heightmap: expected numbers, got dtype {data.dtype}")
-    data = data.astype(np.float64)
+    if np.issubdtype(data.dtype, np.complexfloating):
+        raise SceneError(f"surface.heightmap: heights must be real numbers, got complex dtype {data.dtype}")
+    data = np.array(data, dtype=np.float64)
     if not np.all(np.isfinite(data)):
         bad = int(np.count_nonzero(~np.isfinite(data)))
         raise SceneError(f"surface.heightmap: {bad} heights are NaN or infinite")
