@@ -11,8 +11,6 @@ input exits 2 with one line, before anything is written.
 from __future__ import annotations
 
 import json
-import os
-import tempfile
 from pathlib import Path
 
 import numpy as np
@@ -50,20 +48,18 @@ def write_diff_png(path: Path, d: np.ndarray) -> None:
     scale = float(np.max(np.abs(d))) or 1.0
     cmap = matplotlib.colormaps[PNG_COLORMAP]
     rgba = cmap(0.5 + 0.5 * d[::-1, :] / scale)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=".tmp-", suffix=".png", dir=path.parent)
-    os.close(fd)
-    try:
+    from .outputs import atomic_path
+    with atomic_path(path, suffix=".png") as tmp:
         matplotlib.image.imsave(tmp, rgba, format="png",
                                 metadata={"Description": f"map - reference, {PNG_COLORMAP} at +-{scale:.6g} (E_perp)"})
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
 
 
 def run(args) -> int:
     diff_path = Path(args.diff) if args.diff else None
+    if args.diff is not None:
+        from .outputs import check_output_file
+        check_output_file(args.diff, [("map", args.map), ("reference", args.reference),
+                                      ("--mask-from map", args.mask_from)], label="--diff")
     if diff_path is not None and diff_path.suffix.lower() not in DIFF_SUFFIXES:
         raise InputError(f"--diff: '{args.diff}' must end in .exr or .png")
     mp = read_exr(args.map)

@@ -105,8 +105,11 @@ def check_output_file(path, inputs=(), label: str = "--out") -> Path:
     return path
 
 
-def check_output_dir(path, inputs=(), label: str = "--out") -> Path:
-    """Refuse (InputError) an output folder that is a file, a device, an input, or not writable."""
+def check_output_dir(path, inputs=(), label: str = "--out", replaced_whole: bool = False) -> Path:
+    """Refuse (InputError) an output folder that is a file, a device, an input, or not writable.
+
+    ``replaced_whole``: the folder is swapped in by a rename, so its parent must be writable too.
+    """
     if path is None or str(path).strip() == "":
         raise InputError(f"{label}: empty path")
     path = Path(path)
@@ -117,8 +120,8 @@ def check_output_dir(path, inputs=(), label: str = "--out") -> Path:
             raise InputError(f"{label}: '{path}' is the {what} '{p}'; choose another output folder")
     if path.is_dir():
         _check_writable_folder(path, label, path)
-    else:
-        _check_writable_folder(path.parent, label, path)
+    if replaced_whole or not path.is_dir():
+        _check_writable_folder(Path(os.path.abspath(path)).parent, label, path)
     return path
 
 

@@ -86,8 +86,8 @@ def run(args) -> int:
                  mesh_grid=args.mesh_grid, fold=args.fold, mesh_surface=args.mesh_surface).validate()
     egl_device_from_env()
     scene = load_scene(args.scene)
-    if scene.heightmap is not None:
-        check_output_file(args.out, [("scene's height map", scene.heightmap_path)])
+    if scene.heightmap_source is not None:
+        check_output_file(args.out, [("scene's height map", scene.heightmap_source)])
     auto = None
     if radius == "auto":
         from .auto_radius import auto_radius

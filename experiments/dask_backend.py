@@ -37,8 +37,8 @@ class DaskEngine:
         if scheduler:
             try:
                 self.client = Client(scheduler, timeout=timeout_s)
-            except OSError as e:
-                raise InputError(f"--scheduler: cannot connect to '{scheduler}': {e}")
+            except (OSError, ValueError, TypeError) as e:  # unreachable, refused, or not an address
+                raise InputError(f"--scheduler: cannot connect to '{scheduler}': {' '.join(str(e).split())}")
             return
         gpus = devices.list_gpus()
         if gpus:

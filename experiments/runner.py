@@ -44,10 +44,8 @@ PROVENANCE_COLUMNS = ["frame_ms", "frame_ms_min", "frame_ms_max", "prepass_ms", 
 
 
 def atomic_write_text(path: Path, text: str) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".tmp-{os.getpid()}-{path.name}")
-    tmp.write_text(text)
-    os.replace(tmp, path)
+    from caustics.outputs import atomic_write_text as write
+    write(path, text)
 
 
 def software_versions() -> dict:
@@ -83,16 +81,18 @@ def build_reference(sweep_dict: dict, values: dict, run_dir: str) -> dict:
     key = cell.reference_key(sweep.reference)
     t0 = time.perf_counter()
     out = reference_path(run_dir, key)
-    if not _readable(out):
+    if not _intact(out):
         ref = reference_for(cell.scene, sweep.reference)
         chans = {"Y": ref["mean"]}
         if ref.get("stderr") is not None:
             chans["Y_stderr"] = ref["stderr"]
-        write_exr(out, chans, {**scene_attributes(cell.scene), **ref["attributes"]})
+        write_exr(out, chans, {**scene_attributes(cell.scene), **ref["attributes"],
+                               RUN_DIGEST: channels_digest(chans)})
     mp = mask_path(run_dir, key)
-    if sweep.reference.estimator != "stratified" and not _readable(mp):
+    if sweep.reference.estimator != "stratified" and not _intact(mp):
         nf = noise_free_reference(cell.scene, sweep.reference.supersample)
-        write_exr(mp, {"Y": nf["mean"]}, {**scene_attributes(cell.scene), **nf["attributes"]})
+        chans = {"Y": nf["mean"]}
+        write_exr(mp, chans, {**scene_attributes(cell.scene), **nf["attributes"], RUN_DIGEST: channels_digest(chans)})
     info = {"key": key, "wall_s": time.perf_counter() - t0, "estimator": sweep.reference.estimator}
     side = out.with_suffix(".json")
     if not side.exists():  # the first build's time is the reference's cost; cache hits don't overwrite it
@@ -100,18 +100,49 @@ def build_reference(sweep_dict: dict, values: dict, run_dir: str) -> dict:
     return info
 
 
-def _readable(path: Path) -> bool:
+RUN_DIGEST = "run_data_sha256"   # header attribute: SHA-256 of the channels as stored (float32)
+
+
+def channels_digest(channels: dict) -> str:
+    import hashlib
+    h = hashlib.sha256()
+    for name in sorted(channels):
+        h.update(name.encode())
+        h.update(np.ascontiguousarray(np.asarray(channels[name], dtype=np.float32)).tobytes())
+    return h.hexdigest()
+
+
+def _intact(path: Path) -> bool:
+    """Whether a run folder's reference can be reused: readable, finite and matching its checksum.
+
+    A damaged one is reported (a warning), removed and so rebuilt; files written before
+    checksums were recorded are trusted when they read back.
+    """
     if not path.exists():
         return False
     from caustics.exr import read_exr
-    try:
-        read_exr(path)
+    from caustics.outputs import file_kind
+    problem = None
+    if file_kind(path) is not None:
+        problem = f"it is {file_kind(path)}"
+    else:
+        try:
+            cm = read_exr(path)
+            digest = cm.attributes.get(RUN_DIGEST)
+            if not all(np.all(np.isfinite(a)) for a in cm.channels.values()):
+                problem = "non-finite values"
+            elif digest is not None and digest != channels_digest(cm.channels):
+                problem = "its data does not match its checksum"
+        except Exception as e:
+            problem = " ".join(str(e).split()) or type(e).__name__
+    if problem is None:
         return True
-    except Exception:
-        import warnings
-        warnings.warn(f"damaged run file {path} is rebuilt")
-        path.unlink(missing_ok=True)
-        return False
+    import warnings
+    warnings.warn(f"damaged run file {path} ({problem}) is rebuilt")
+    if path.is_dir():
+        raise InputError(f"run folder file '{path}' is a folder; remove it")
+    path.unlink(missing_ok=True)
+    return False
 
 
 # --------------------------------------------------------------------------- cells
@@ -132,7 +163,9 @@ def run_cell(sweep_dict: dict, values: dict, run_dir: str) -> dict:
         radius = cell.radius
         if radius == "auto":
             from caustics.auto_radius import auto_radius
-            a = auto_radius(cell.scene, fraction=cell.energy_fraction, weight=cell.weight)
+            from caustics.render_cli import parse_bytes as _bytes
+            a = auto_radius(cell.scene, fraction=cell.energy_fraction, weight=cell.weight,
+                            memory_budget=_bytes(sweep.memory_budget))
             radius = a["radius"]
             row["auto_fraction_predicted"] = a["fraction_predicted"]
         row["radius_used"] = int(radius)
@@ -146,7 +179,7 @@ def run_cell(sweep_dict: dict, values: dict, run_dir: str) -> dict:
         key = cell.reference_key(sweep.reference)
         t1 = time.perf_counter()
         ref_file = reference_path(run_dir, key)
-        if not _readable(ref_file):
+        if not _intact(ref_file):
             build_reference(sweep_dict, values, str(run_dir))
         ref = read_exr(ref_file)
         mask = read_exr(mask_path(run_dir, key)).Y if mask_path(run_dir, key).exists() else None
@@ -287,17 +320,26 @@ def finished_rows(run_dir: Path, cells: list[Cell], retry_failed: bool) -> dict:
     return done
 
 
-def write_run_json(run_dir: Path, sweep: Sweep, cells: list[Cell], backend: str, workers: int) -> None:
-    from caustics.provenance import code_revision
+def previous_run(run_dir: Path, sweep: Sweep) -> dict:
+    """The run folder's run.json ({} for a new folder); a folder of another sweep is InputError."""
     path = run_dir / "run.json"
     prev = {}
     if path.exists():
         try:
             prev = json.loads(path.read_text())
-        except json.JSONDecodeError:
+        except (json.JSONDecodeError, UnicodeDecodeError, OSError):
             prev = {}
+    if not isinstance(prev, dict):
+        prev = {}
     if prev and prev.get("sweep") != json.loads(json.dumps(sweep.to_dict(), default=str)):
         raise InputError(f"run folder '{run_dir}' holds a different sweep; choose another --out")
+    return prev
+
+
+def write_run_json(run_dir: Path, sweep: Sweep, cells: list[Cell], backend: str, workers: int) -> None:
+    from caustics.provenance import code_revision
+    path = run_dir / "run.json"
+    prev = previous_run(run_dir, sweep)
     info = {"sweep": sweep.to_dict(), "source": sweep.source, "cells": [c.cell_id for c in cells],
             "axes_order": list(sweep.axes), "software": software_versions(), "code_revision": code_revision(),
             "host": socket.gethostname(), "platform": platform.platform(), "backend": backend, "workers": workers,
@@ -321,13 +363,12 @@ def assemble_table(run_dir: Path, cells: list[Cell]) -> pd.DataFrame:
         order = {c.cell_id: i for i, c in enumerate(cells)}
         df = df.sort_values("cell_id", key=lambda s: s.map(order)).reset_index(drop=True)
         df = _uniform_object_columns(df)
+    from caustics.outputs import atomic_path
     write_flicker(run_dir, df)
-    tmp = run_dir / ".tmp-results.parquet"
-    df.to_parquet(tmp, index=False)
-    os.replace(tmp, run_dir / "results.parquet")
-    tmp = run_dir / ".tmp-results.csv"
-    df.to_csv(tmp, index=False)
-    os.replace(tmp, run_dir / "results.csv")
+    with atomic_path(run_dir / "results.parquet") as tmp:
+        df.to_parquet(tmp, index=False)
+    with atomic_path(run_dir / "results.csv") as tmp:
+        df.to_csv(tmp, index=False)
     return df
 
 
@@ -376,52 +417,156 @@ def flicker_table(df: pd.DataFrame) -> pd.DataFrame:
 def write_flicker(run_dir: Path, df: pd.DataFrame) -> None:
     fl = flicker_table(df) if len(df) else pd.DataFrame()
     if len(fl):
-        tmp = run_dir / ".tmp-flicker.csv"
-        fl.to_csv(tmp, index=False)
-        os.replace(tmp, run_dir / "flicker.csv")
+        from caustics.outputs import atomic_path
+        with atomic_path(run_dir / "flicker.csv") as tmp:
+            fl.to_csv(tmp, index=False)
+
+
+def check_run_options(workers, backend: str, scheduler: str | None) -> None:
+    """The engine's options, before anything is written."""
+    if backend not in ("local", "dask"):
+        raise InputError(f"--backend: expected 'local' or 'dask', got '{backend}'")
+    if isinstance(workers, bool) or not isinstance(workers, int) or workers < 1:
+        raise InputError(f"--workers: must be an integer >= 1, got {workers!r}")
+    if scheduler is not None and backend != "dask":
+        raise InputError("--scheduler: only with --backend dask (the local backend starts its own processes)")
+    if scheduler is not None and not str(scheduler).strip():
+        raise InputError("--scheduler: empty address")
+
+
+def check_environment(sweep: Sweep) -> None:
+    """Environment overrides the cells would hand to EGL and Dr.Jit, checked once before any cell."""
+    import warnings
+    from caustics.gl import egl_device_from_env
+    egl_device_from_env()
+    if sweep.reference.estimator != "stratified":
+        from reference.cache import check_cache_dir
+        from reference.variants import check_libllvm_env
+        check_libllvm_env()
+        with warnings.catch_warnings():  # a read-only cache is the reference's own warning
+            warnings.simplefilter("ignore")
+            check_cache_dir()
+
+
+def _remove_stale_temporaries(run_dir: Path) -> None:
+    """Temporary files of writers that died (only the lock holder writes, so any left are theirs)."""
+    for folder in [run_dir, run_dir / "references", *(run_dir / "cells").glob("*")]:
+        if folder.is_dir():
+            for p in folder.glob(".tmp-*"):
+                if p.is_file():
+                    p.unlink(missing_ok=True)
+
+
+def references_to_build(run_dir: Path, sweep: Sweep, cells: list[Cell], todo: list[Cell]) -> list[Cell]:
+    """One cell per distinct reference that a cell still to run needs, or that a finished cell's
+    reference needs rebuilt (missing or damaged: a resumed run re-verifies what it reuses)."""
+    todo_ids = {c.cell_id for c in todo}
+    jobs, seen = [], set()
+    for c in cells:
+        k = c.reference_key(sweep.reference)
+        if k in seen:
+            continue
+        needed = c.cell_id in todo_ids
+        if not needed:
+            files = [reference_path(run_dir, k)]
+            if sweep.reference.estimator != "stratified":
+                files.append(mask_path(run_dir, k))
+            needed = not all(_intact(f) for f in files)
+        if needed:
+            seen.add(k)
+            jobs.append(c)
+    # Keep the references of cells still to run first, in cell order.
+    return sorted(jobs, key=lambda c: c.cell_id not in todo_ids)
 
 
 def run_sweep(sweep: Sweep, run_dir: str | Path, workers: int = 1, backend: str = "local",
               scheduler: str | None = None, retry_failed: bool = False, progress: bool = True,
-              validate: bool = True) -> pd.DataFrame:
+              validate: bool = True, scheduler_timeout: float = 60.0) -> pd.DataFrame:
+    """Run (or resume) ``sweep`` into ``run_dir``, holding the folder's lock throughout.
+
+    Everything that can be refused is refused before anything is written: the engine
+    options, the environment, the folder itself (another sweep's, or held by another
+    writer) and the engine's start (an unreachable scheduler).  A folder this call
+    created is removed again when that happens.
+    """
+    from caustics.outputs import RunLock, check_output_dir
+    check_run_options(workers, backend, scheduler)
     run_dir = Path(run_dir)
-    run_dir.mkdir(parents=True, exist_ok=True)
+    check_output_dir(run_dir, [("sweep file", sweep.source or None)])
     cells = sweep.expand()
-    write_run_json(run_dir, sweep, cells, backend, workers)
-    done = finished_rows(run_dir, cells, retry_failed)
-    todo = [c for c in cells if c.cell_id not in done]
-    sweep_dict = sweep.to_dict()
-    # References first, one per distinct scene, so cells that share one never race to build it.
-    ref_jobs, seen = [], set()
-    for c in todo:
-        k = c.reference_key(sweep.reference)
-        if k not in seen:
-            seen.add(k)
-            ref_jobs.append(c)
-    engine = _engine(backend, workers, scheduler)
+    check_environment(sweep)
+    created = not run_dir.exists()
+    run_dir.mkdir(parents=True, exist_ok=True)
+    lock = RunLock(run_dir)
+    engine = None
     try:
-        with tqdm(total=len(ref_jobs), desc=f"{sweep.name}: references", unit="ref", disable=not progress,
-                  dynamic_ncols=True) as bar:
-            for _ in engine.map(build_reference_safe, [(sweep_dict, c.values, str(run_dir)) for c in ref_jobs]):
-                bar.update(1)
-        with tqdm(total=len(cells), initial=len(done), desc=f"{sweep.name}: cells", unit="cell",
-                  disable=not progress, dynamic_ncols=True) as bar:
-            for row in engine.map(run_cell_packed, [(sweep_dict, c.values, str(run_dir)) for c in todo]):
-                bar.update(1)
-                if row.get("status") == "failed":
-                    bar.write(f"cell {row['cell_id']} failed: {row.get('error')}")
-    finally:
-        engine.close()
-    if validate:
-        from .validation import write_validation
+        lock.acquire()
+        previous_run(run_dir, sweep)
+        engine = _engine(backend, workers, scheduler, scheduler_timeout)
+    except BaseException:
+        if engine is not None:
+            engine.close()
+        lock.release()
+        if created:  # nothing of this run may stay behind: only the lock file was made
+            (run_dir / RunLock.NAME).unlink(missing_ok=True)
+            try:
+                run_dir.rmdir()
+            except OSError:
+                pass
+        raise
+    try:
+        _remove_stale_temporaries(run_dir)
+        write_run_json(run_dir, sweep, cells, backend, workers)
+        done = finished_rows(run_dir, cells, retry_failed)
+        todo = [c for c in cells if c.cell_id not in done]
+        sweep_dict = sweep.to_dict()
+        # References first, one per distinct scene, so cells that share one never race to build it.
+        ref_jobs = references_to_build(run_dir, sweep, cells, todo)
         try:
-            write_validation(run_dir, sweep, cells)
-        except Exception as e:  # a failed check is data; a crash here must not lose the table
-            atomic_write_text(run_dir / "validation.json", json.dumps(
-                [{"check": "validation", "passed": False, "detail": f"{type(e).__name__}: {e}"}]))
-    df = assemble_table(run_dir, cells)
-    record_devices(run_dir, df)
-    return df
+            with tqdm(total=len(ref_jobs), desc=f"{sweep.name}: references", unit="ref", disable=not progress,
+                      dynamic_ncols=True) as bar:
+                for _ in engine.map(build_reference_safe, [(sweep_dict, c.values, str(run_dir)) for c in ref_jobs]):
+                    bar.update(1)
+            with tqdm(total=len(cells), initial=len(done), desc=f"{sweep.name}: cells", unit="cell",
+                      disable=not progress, dynamic_ncols=True) as bar:
+                for row in engine.map(run_cell_packed, [(sweep_dict, c.values, str(run_dir)) for c in todo]):
+                    bar.update(1)
+                    if row.get("status") == "failed":
+                        bar.write(f"cell {row['cell_id']} failed: {row.get('error')}")
+        finally:
+            engine.close()
+        if validate:
+            run_validation(run_dir, sweep, cells)
+        df = assemble_table(run_dir, cells)
+        record_devices(run_dir, df)
+        return df
+    finally:
+        lock.release()
+
+
+def run_validation(run_dir: Path, sweep: Sweep, cells: list[Cell]) -> None:
+    """Write validation.json; if the checks themselves crash, keep the previous entries and add the failure."""
+    from .validation import write_validation
+    try:
+        write_validation(run_dir, sweep, cells)
+    except Exception as e:  # a failed check is data; a crash here must not lose the table
+        import warnings
+        path = run_dir / "validation.json"
+        previous = []
+        try:
+            previous = json.loads(path.read_text()) if path.exists() else []
+        except (OSError, ValueError):
+            previous = []
+        if not isinstance(previous, list):
+            previous = []
+        previous = [p for p in previous if not (isinstance(p, dict) and p.get("check") == "validation")]
+        detail = " ".join(f"{type(e).__name__}: {e}".split())[:500]
+        warnings.warn(f"validating the run's references failed ({detail}); validation.json keeps the "
+                      f"{len(previous)} earlier entries")
+        atomic_write_text(path, json.dumps(previous + [
+            {"check": "validation", "scope": "this run", "passed": False,
+             "detail": detail + (" (entries above are from an earlier pass over the same references)"
+                                 if previous else "")}], indent=2, default=float))
 
 
 def record_devices(run_dir: Path, df: pd.DataFrame) -> None:
@@ -460,7 +605,8 @@ class _LocalPool:
     """Worker processes started with spawn, each with its own GL context (created on first use)."""
 
     def __init__(self, workers: int):
-        self.ex = ProcessPoolExecutor(max_workers=workers, mp_context=get_context("spawn"))
+        self.ex = ProcessPoolExecutor(max_workers=workers, mp_context=get_context("spawn"),
+                                      initializer=die_with_parent, initargs=(os.getpid(),))
 
     def map(self, fn, items):
         futs = [self.ex.submit(fn, it) for it in items]
@@ -471,10 +617,38 @@ class _LocalPool:
         self.ex.shutdown(wait=True, cancel_futures=True)
 
 
-def _engine(backend: str, workers: int, scheduler: str | None):
+def die_with_parent(parent_pid: int, poll_s: float = 0.5) -> None:
+    """Worker start-up: end this process when the sweep's main process ends, however it ends.
+
+    On Linux the kernel sends SIGKILL when the parent dies (``PR_SET_PDEATHSIG``); a
+    thread watching the parent's pid covers other systems and the moment before the
+    prctl.  Otherwise a worker of a killed sweep would go on writing rows and then idle.
+    """
+    import threading
+    try:
+        import ctypes
+        import signal
+        libc = ctypes.CDLL(None, use_errno=True)
+        PR_SET_PDEATHSIG = 1
+        libc.prctl(PR_SET_PDEATHSIG, int(signal.SIGKILL), 0, 0, 0)
+    except (OSError, AttributeError):
+        pass
+    if os.getppid() != parent_pid:
+        os._exit(1)
+
+    def watch():
+        while True:
+            time.sleep(poll_s)
+            if os.getppid() != parent_pid:
+                os._exit(1)
+
+    threading.Thread(target=watch, name="parent-watch", daemon=True).start()
+
+
+def _engine(backend: str, workers: int, scheduler: str | None, scheduler_timeout: float = 60.0):
     if backend == "dask":
         from .dask_backend import DaskEngine
-        return DaskEngine(workers=workers, scheduler=scheduler)
+        return DaskEngine(workers=workers, scheduler=scheduler, timeout_s=scheduler_timeout)
     if backend != "local":
         raise InputError(f"--backend: expected 'local' or 'dask', got '{backend}'")
     if workers < 1:

@@ -39,6 +39,7 @@ import copy
 import hashlib
 import itertools
 import json
+import math
 from dataclasses import dataclass, field
 from importlib import resources
 from pathlib import Path
@@ -55,6 +56,78 @@ SCENE_AXES = {"resolution": ("surface", "resolution"), "depth": ("surface", "dep
 DERIVED_AXES = {"frequency", "amplitude"}
 REFERENCE_KEYS = {"estimator", "spp", "seed", "supersample", "target_error", "mesh_density", "passes", "variant"}
 ESTIMATORS = ("photon", "ptracer", "stratified")
+MAX_SUPERSAMPLE = 64      # sub-beams per texel edge of the noise-free reference (its cost grows as s^2)
+
+
+def _is_int(v) -> bool:
+    return isinstance(v, int) and not isinstance(v, bool)
+
+
+def _is_number(v) -> bool:
+    return isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
+
+
+def check_axis_value(name: str, v) -> None:
+    """One method-side or derived axis value (scene fields are checked by the scene itself)."""
+    from caustics.methods import METHOD_NAMES
+    where = f"axis '{name}' = {v!r}"
+    if name == "method":
+        if v not in METHOD_NAMES:
+            raise InputError(f"{where}: unknown method (known: {', '.join(METHOD_NAMES)})")
+    elif name == "radius":
+        if not (v == "auto" or (_is_int(v) and v >= 0)):
+            raise InputError(f"{where}: expected an integer >= 0 or \"auto\"")
+    elif name == "weight":
+        if v not in ("physical", "unit"):
+            raise InputError(f"{where}: expected \"physical\" or \"unit\"")
+    elif name == "energy_fraction":
+        if not (_is_number(v) and 0 < v <= 1):
+            raise InputError(f"{where}: expected a number in (0, 1]")
+    elif name == "frequency":
+        if not (_is_int(v) and v != 0):
+            raise InputError(f"{where}: expected a non-zero integer (a factor on every base wave's cycles)")
+    elif name == "amplitude":
+        if not _is_number(v):
+            raise InputError(f"{where}: expected a finite number (metres)")
+
+
+def _check_reference(spec: "ReferenceSpec") -> None:
+    """Every field of [reference], by type and range, before any cell runs."""
+    if spec.estimator not in ESTIMATORS:
+        raise InputError(f"reference.estimator: expected one of {ESTIMATORS}, got {spec.estimator!r}")
+    for key in ("spp", "seed", "supersample", "passes"):
+        if not _is_int(getattr(spec, key)):
+            raise InputError(f"reference.{key}: expected an integer, got {getattr(spec, key)!r}")
+    if spec.seed < 0:
+        raise InputError(f"reference.seed: must be >= 0, got {spec.seed}")
+    if not 1 <= spec.supersample <= MAX_SUPERSAMPLE:
+        raise InputError(f"reference.supersample: must be in [1, {MAX_SUPERSAMPLE}] sub-beams per texel edge, "
+                         f"got {spec.supersample}")
+    if spec.spp <= 0:
+        raise InputError(f"reference.spp: must be > 0, got {spec.spp}")
+    if spec.target_error is not None and not _is_number(spec.target_error):
+        raise InputError(f"reference.target_error: expected a number, got {spec.target_error!r}")
+    if spec.mesh_density is not None and not (_is_int(spec.mesh_density) and 2 <= spec.mesh_density <= 16384):
+        raise InputError(f"reference.mesh_density: expected an integer in [2, 16384], got {spec.mesh_density!r}")
+    if spec.variant is not None:
+        from reference.variants import ALLOWED
+        if spec.variant not in ALLOWED:
+            raise InputError(f"reference.variant: unknown {spec.variant!r} (known: {', '.join(ALLOWED)})")
+    if spec.estimator != "stratified":
+        from reference.progressive import validate
+        try:
+            validate(spec.spp, spec.passes, spec.target_error, "pixels")
+        except InputError as e:
+            raise InputError(f"reference ({spec.estimator}): {str(e).replace('--', '')}")
+
+
+def _check_name(name) -> str:
+    """The run's name is a folder under runs/: one plain path component."""
+    if (not isinstance(name, str) or not name.strip() or name in (".", "..") or "/" in name or "\\" in name
+            or "\0" in name):
+        raise InputError(f"sweep.name: {name!r} must be a plain folder name (no '/', not '.' or '..'): "
+                         "the run folder is runs/<name>")
+    return name
 
 
 @dataclass(frozen=True)
@@ -135,6 +208,7 @@ class Sweep:
         method, radius, weight, frac = "two-pass", 7, "physical", 0.99
         options = {}
         for name, v in values.items():
+            check_axis_value(name, v)
             if name == "method":
                 method = v
             elif name == "radius":
@@ -149,16 +223,20 @@ class Sweep:
                 _set_path(scene_dict, SCENE_AXES[name], v)
             elif name == "frequency":
                 for w in scene_dict["surface"].get("waves", []):
-                    w["cycles"] = [int(c) * int(v) for c in w["cycles"]]
+                    if isinstance(w, dict) and isinstance(w.get("cycles"), list):
+                        w["cycles"] = [c * v if _is_int(c) else c for c in w["cycles"]]
             elif name == "amplitude":
                 waves = scene_dict["surface"].get("waves", [])
                 if not waves:
                     raise InputError("axis 'amplitude' needs base waves in [scene]")
-                a0 = float(waves[0]["amplitude"])
+                amps = [w.get("amplitude") if isinstance(w, dict) else None for w in waves]
+                if not all(_is_number(a) for a in amps):
+                    raise InputError("axis 'amplitude': every base wave in [scene] needs a numeric amplitude")
+                a0 = float(amps[0])
                 for w in waves:
                     w["amplitude"] = float(v) * (float(w["amplitude"]) / a0 if a0 else 1.0)
             elif "." in name:
-                _set_path(scene_dict, tuple(int(p) if p.isdigit() else p for p in name.split(".")), v)
+                _set_path(scene_dict, tuple(int(p) if p.isdigit() else p for p in name.split(".")), v, name)
             else:
                 raise InputError(f"axes: unknown axis '{name}'")
         if options:
@@ -176,14 +254,28 @@ class Sweep:
         return Cell(cell_id, dict(values), scene, method, radius, weight, frac, options)
 
 
-def _set_path(d: dict, path: tuple, value):
+def _set_path(d: dict, path: tuple, value, axis: str | None = None):
+    """Set ``d[path...] = value``; a path through a missing wave or a non-table is InputError."""
     cur = d
-    for p in path[:-1]:
+    done = []
+    for p in path:
+        where = ".".join(str(x) for x in done) or "the scene"
+        last = len(done) == len(path) - 1
         if isinstance(p, int):
-            cur = cur[p]
-        else:
-            cur = cur.setdefault(p, {})
-    cur[path[-1]] = value
+            if not isinstance(cur, list):
+                raise InputError(f"axis '{axis or '.'.join(map(str, path))}': '{where}' is not an array, "
+                                 f"cannot index it with {p}")
+            if not p < len(cur):
+                raise InputError(f"axis '{axis or '.'.join(map(str, path))}': the base scene has {len(cur)} "
+                                 f"entr{'y' if len(cur) == 1 else 'ies'} in '{where}' (indices 0..{len(cur) - 1}), "
+                                 f"not {p}")
+        elif not isinstance(cur, dict):
+            raise InputError(f"axis '{axis or '.'.join(map(str, path))}': '{where}' is not a table")
+        if last:
+            cur[p] = value
+            return
+        cur = cur[p] if isinstance(p, int) else cur.setdefault(p, {})
+        done.append(p)
 
 
 def preset_path(name: str) -> Path:
@@ -211,21 +303,26 @@ def sweep_from_dict(d: dict, source: str = "") -> Sweep:
     if extra:
         raise InputError(f"sweep: unknown table '{sorted(extra)[0]}'")
     meta = d.get("sweep", {})
+    if not isinstance(meta, dict):
+        raise InputError("sweep: expected a table [sweep]")
     bad = set(meta) - {"name", "repeats", "memory_budget", "cross_cells"}
     if bad:
         raise InputError(f"sweep: unknown field '{sorted(bad)[0]}'")
     if "scene" not in d:
         raise InputError("sweep: missing table [scene] (the base scene)")
     ref = d.get("reference", {})
+    if not isinstance(ref, dict):
+        raise InputError("reference: expected a table [reference]")
     bad = set(ref) - REFERENCE_KEYS
     if bad:
         raise InputError(f"reference: unknown field '{sorted(bad)[0]}'")
     spec = ReferenceSpec(**ref)
-    if spec.estimator not in ESTIMATORS:
-        raise InputError(f"reference.estimator: expected one of {ESTIMATORS}, got '{spec.estimator}'")
-    if spec.spp <= 0 or spec.supersample < 1:
-        raise InputError("reference: spp and supersample must be positive")
+    _check_reference(spec)
+    if not isinstance(d["scene"], dict):
+        raise InputError("scene: expected a table [scene]")
     axes = d.get("axes", {})
+    if not isinstance(axes, dict):
+        raise InputError("axes: expected a table [axes]")
     for k, v in axes.items():
         if not isinstance(v, list) or not v:
             raise InputError(f"axes.{k}: expected a non-empty list of values")
@@ -234,12 +331,21 @@ def sweep_from_dict(d: dict, source: str = "") -> Sweep:
     cells = d.get("cells", [])
     if not isinstance(cells, list) or not all(isinstance(c, dict) for c in cells):
         raise InputError("cells: expected an array of tables [[cells]]")
+    for i, c in enumerate(cells):
+        for k in c:
+            if k not in METHOD_AXES | set(SCENE_AXES) | DERIVED_AXES and "." not in k:
+                raise InputError(f"cells[{i}]: unknown axis '{k}'")
+    from caustics.render_cli import parse_bytes
+    memory_budget = meta.get("memory_budget", "4GiB")
+    parse_bytes(memory_budget, "sweep.memory_budget")
+    cross = meta.get("cross_cells", False)
+    if not isinstance(cross, bool):
+        raise InputError(f"sweep.cross_cells: expected true or false, got {cross!r}")
     repeats = meta.get("repeats", 5)
-    if not isinstance(repeats, int) or repeats < 1:
+    if not _is_int(repeats) or repeats < 1:
         raise InputError(f"sweep.repeats: must be an integer >= 1, got {repeats!r}")
-    sw = Sweep(name=meta.get("name", Path(source).stem or "sweep"), base_scene=d["scene"], reference=spec,
-               axes=axes, cells=cells, repeats=repeats, memory_budget=meta.get("memory_budget", "4GiB"),
-               cross_cells=bool(meta.get("cross_cells", False)),
-               source=source)
+    sw = Sweep(name=_check_name(meta.get("name", Path(source).stem or "sweep")), base_scene=d["scene"],
+               reference=spec, axes=axes, cells=cells, repeats=repeats, memory_budget=memory_budget,
+               cross_cells=cross, source=source)
     sw.expand()  # validates every cell's scene now, before any work starts
     return sw

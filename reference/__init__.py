@@ -167,6 +167,10 @@ def get_reference(scene: Scene, estimator: str = DEFAULT_ESTIMATOR, spp: int | N
     progressive.validate(spp, passes, target_rel_stderr, target_of)
     if mesh_density is not None:
         mesh_density = mitsuba_scene.check_mesh_density(scene, mesh_density)
+    elif mitsuba_scene.default_mesh_density(scene) > mitsuba_scene.MAX_MESH_DENSITY:
+        raise InputError(f"surface.resolution: {scene.resolution}^2 needs a reference water mesh of "
+                         f"{mitsuba_scene.default_mesh_density(scene)} vertices per edge (2 per texel, 32 per "
+                         f"shortest wave), above the {mitsuba_scene.MAX_MESH_DENSITY} the reference supports")
     if estimator not in estimators.ESTIMATORS:
         raise InputError(f"--estimator: unknown '{estimator}' (known: {', '.join(estimators.ESTIMATORS)})")
     choice = variants.select_variant(variant)
@@ -178,6 +182,7 @@ def get_reference(scene: Scene, estimator: str = DEFAULT_ESTIMATOR, spp: int | N
                                   choice.variant, estimate_bias)
     key = cache_mod.cache_key(fields)
     folder = Path(cache_dir) if cache_dir is not None else None
+    store = cache and cache_mod.check_cache_dir(folder)
     if cache:
         cm = cache_mod.load(key, folder)
         if cm is not None:
@@ -187,7 +192,7 @@ def get_reference(scene: Scene, estimator: str = DEFAULT_ESTIMATOR, spp: int | N
     paired = estimators.make(used, scene, 2 * m, choice.variant) if estimate_bias else None
     t0 = time.perf_counter()
     pr = progressive.render(est, spp, seed, passes, target_rel_stderr, target_of,
-                            checkpoint=cache_mod.checkpoint_path(key, folder) if cache else None, key=key,
+                            checkpoint=cache_mod.checkpoint_path(key, folder) if store else None, key=key,
                             progress=progress, paired=paired)
     wall = time.perf_counter() - t0
     # Stored as float32; return exactly what a later cache hit will return.
@@ -229,7 +234,7 @@ def get_reference(scene: Scene, estimator: str = DEFAULT_ESTIMATOR, spp: int | N
     attrs = {k: (v if isinstance(v, str) else json.dumps(v, sort_keys=True))
              for k, v in map_attributes(scene, extra).items()}
     path = None
-    if cache:
+    if store:
         path = cache_mod.store(key, mean, stderr, attrs, folder)
         attrs["cache_key"] = key
         attrs["data_sha256"] = cache_mod.data_digest(mean, stderr)

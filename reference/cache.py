@@ -43,6 +43,29 @@ def cache_dir() -> Path:
     return Path(__file__).resolve().parent.parent / ".cache" / "references"
 
 
+def check_cache_dir(folder: Path | None = None) -> bool:
+    """Whether references can be stored in the cache folder (it may not exist yet).
+
+    A cache path that is a file (or a device) is bad input (InputError: exit 2); a
+    read-only one is only a warning: references are still read from it, just not stored.
+    """
+    from caustics.outputs import file_kind
+    from_env = folder is None and bool(os.environ.get(ENV))
+    folder = Path(folder) if folder is not None else cache_dir()
+    label = f"{ENV}='{folder}'" if from_env else f"reference cache '{folder}'"
+    p = folder.absolute()
+    while not p.exists() and p.parent != p:
+        p = p.parent
+    if not p.is_dir():
+        raise InputError(f"{label}: '{p}' is {file_kind(p) or 'a file'}, not a folder; "
+                         f"point {ENV} at a folder")
+    if not os.access(p, os.W_OK | os.X_OK):
+        warnings.warn(f"reference cache '{folder}' is not writable: references are not stored", CacheWarning,
+                      stacklevel=2)
+        return False
+    return True
+
+
 def cache_key(fields: dict) -> str:
     """SHA-256 of the fields (JSON, sorted keys): the reference's identity."""
     return hashlib.sha256(json.dumps(fields, sort_keys=True, separators=(",", ":")).encode()).hexdigest()
@@ -85,8 +108,19 @@ def check_reference(cm: CausticMap, where: str, key: str | None = None) -> None:
 
 def load(key: str, folder: Path | None = None) -> CausticMap | None:
     """The stored reference for ``key``, or None if absent or damaged (damaged: warn and remove)."""
+    from caustics.outputs import file_kind
     path = path_for(key, folder)
     if not path.exists():
+        return None
+    kind = file_kind(path)
+    if kind is not None:
+        if path.is_dir() and not any(path.iterdir()):
+            path.rmdir()
+            warnings.warn(f"cache entry '{path}' was an empty folder: removed, rendering the reference again",
+                          CacheWarning, stacklevel=2)
+        else:
+            warnings.warn(f"cache entry '{path}' is {kind}, not a file: left alone, rendering the reference "
+                          "again without storing it", CacheWarning, stacklevel=2)
         return None
     try:
         cm = read_exr(path)
@@ -102,8 +136,12 @@ def load(key: str, folder: Path | None = None) -> CausticMap | None:
     return cm
 
 
-def store(key: str, mean: np.ndarray, stderr: np.ndarray, attributes: dict, folder: Path | None = None) -> Path:
+def store(key: str, mean: np.ndarray, stderr: np.ndarray, attributes: dict, folder: Path | None = None) -> Path | None:
+    """Write the reference under ``key``; None (and nothing written) where a folder or device sits there."""
+    from caustics.outputs import file_kind
     path = path_for(key, folder)
+    if file_kind(path) is not None:
+        return None
     attrs = dict(attributes)
     attrs["cache_key"] = key
     attrs["data_sha256"] = data_digest(mean, stderr)

@@ -57,9 +57,11 @@ def run(args) -> int:
     from . import get_reference
     from .cache import CacheWarning
 
-    out = Path(args.out)
-    if out.is_dir():
-        raise InputError(f"--out: '{out}' is a directory")
+    from caustics.outputs import check_output_file
+    from . import variants
+    from .cache import check_cache_dir
+
+    out = check_output_file(args.out, [("scene file", args.scene)])
     spp = _int(args.spp, "--spp")
     seed = _int(args.seed, "--seed")
     passes = _int(args.passes, "--passes")
@@ -67,7 +69,14 @@ def run(args) -> int:
     density = _int(args.mesh_density, "--mesh-density")
     if spp is not None and spp <= 0:
         raise InputError(f"--spp: must be > 0, got {spp}")
+    variants.check_libllvm_env()
+    if not args.no_cache:
+        with warnings.catch_warnings():  # a read-only cache is get_reference's warning, said once
+            warnings.simplefilter("ignore")
+            check_cache_dir()
     scene = load_scene(args.scene)
+    if scene.heightmap_source is not None:
+        check_output_file(out, [("scene's height map", scene.heightmap_source)])
 
     def show(message, category, filename, lineno, file=None, line=None):
         prefix = "warning" if issubclass(category, CacheWarning) else category.__name__

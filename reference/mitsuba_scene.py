@@ -74,6 +74,9 @@ def heightmap_max_cycles(scene: Scene, threshold: float = SPECTRUM_THRESHOLD) ->
     return float(kk[slope_amp > threshold * top].max())
 
 
+MAX_MESH_DENSITY = 16384   # vertices per tile edge
+
+
 def default_mesh_density(scene: Scene) -> int:
     """Vertices per tile edge: max(2 x texel grid, 32 per shortest wavelength), per axis.
 
@@ -101,8 +104,8 @@ def check_mesh_density(scene: Scene, m) -> int:
     if scene.heightmap_data is not None and m % scene.resolution:
         raise InputError(f"--mesh-density: {m} is not a multiple of the height map's resolution "
                          f"{scene.resolution} (the band-limited interpolation needs one)")
-    if m > 16384:
-        raise InputError(f"--mesh-density: {m} is too large (at most 16384 vertices per tile edge)")
+    if m > MAX_MESH_DENSITY:
+        raise InputError(f"--mesh-density: {m} is too large (at most {MAX_MESH_DENSITY} vertices per tile edge)")
     return m
 
 

@@ -74,13 +74,60 @@ def _llvm_version(path: str) -> int | None:
     return int(m.group(1)) if m else None
 
 
+def _loaded_llvm_version(path: str) -> int:
+    """Major version of the libLLVM at ``path``, asked from the library itself; VariantError if it is none.
+
+    ``LLVMGetVersion`` exists from LLVM 16 on, the version Dr.Jit needs, so a library
+    that has ``LLVMContextCreate`` but not it is an older LLVM.
+    """
+    try:
+        lib = ctypes.CDLL(path, mode=getattr(os, "RTLD_LOCAL", 0))
+    except OSError as e:
+        raise VariantError(f"DRJIT_LIBLLVM_PATH='{path}': not a loadable shared library "
+                           f"({str(e).splitlines()[0]}); unset it or point it at libLLVM >= {MIN_LLVM}")
+    if not hasattr(lib, "LLVMContextCreate"):
+        raise VariantError(f"DRJIT_LIBLLVM_PATH='{path}': not a libLLVM (no LLVMContextCreate); unset it or "
+                           f"point it at libLLVM >= {MIN_LLVM}")
+    if not hasattr(lib, "LLVMGetVersion"):
+        raise VariantError(f"DRJIT_LIBLLVM_PATH='{path}': an LLVM older than 16 (Dr.Jit needs >= {MIN_LLVM} and "
+                           "aborts with older ones); point it at a newer libLLVM")
+    major, minor, patch = ctypes.c_uint(), ctypes.c_uint(), ctypes.c_uint()
+    lib.LLVMGetVersion(ctypes.byref(major), ctypes.byref(minor), ctypes.byref(patch))
+    return int(major.value)
+
+
+def check_libllvm_env(min_version: int = MIN_LLVM) -> str | None:
+    """A user-set ``DRJIT_LIBLLVM_PATH`` checked before Dr.Jit sees it: the path, or None when unset.
+
+    Dr.Jit turns a wrong library into an ImportError or an abort (LLVM 15), so a
+    path that does not exist, is not a regular file, is not libLLVM or is older than
+    ``min_version`` is bad input (VariantError: exit 2).  The version comes from the
+    file name where it has one, else from the library itself.
+    """
+    env = os.environ.get("DRJIT_LIBLLVM_PATH", "").strip()
+    if not env:
+        return None
+    if not os.path.exists(env):
+        raise VariantError(f"DRJIT_LIBLLVM_PATH='{env}': no such file; unset it or point it at libLLVM >= {min_version}")
+    if not os.path.isfile(env):
+        raise VariantError(f"DRJIT_LIBLLVM_PATH='{env}': not a regular file; point it at libLLVM >= {min_version}")
+    v = _llvm_version(os.path.realpath(env)) or _llvm_version(env)
+    if v is None:
+        v = _loaded_llvm_version(env)
+    if v < min_version:
+        raise VariantError(f"DRJIT_LIBLLVM_PATH='{env}': LLVM {v}, but Dr.Jit needs >= {min_version} (it aborts "
+                           "with older ones); point it at a newer libLLVM")
+    return env
+
+
 def find_libllvm(min_version: int = MIN_LLVM) -> str | None:
-    """Path of the newest libLLVM >= ``min_version`` on this machine, or None."""
-    env = os.environ.get("DRJIT_LIBLLVM_PATH")
-    if env and os.path.isfile(env):
-        v = _llvm_version(os.path.realpath(env)) or _llvm_version(env)
-        if v is None or v >= min_version:
-            return env
+    """Path of the newest libLLVM >= ``min_version`` on this machine, or None.
+
+    A user-set ``DRJIT_LIBLLVM_PATH`` wins, and must be usable (:func:`check_libllvm_env`).
+    """
+    env = check_libllvm_env(min_version)
+    if env:
+        return env
     found = []
     for pattern in _LLVM_GLOBS:
         for p in glob.glob(pattern):

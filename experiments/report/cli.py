@@ -9,7 +9,11 @@ def add_arguments(p):
 
 
 def run(args) -> int:
+    from pathlib import Path
+    from caustics.outputs import check_output_dir
     from . import build_report
+    check_output_dir(args.out if args.out is not None else Path("reports"), [("run folder", args.run_dir)],
+                     replaced_whole=args.out is not None)
     index = build_report(args.run_dir, args.out)
     print(index)
     return 0
