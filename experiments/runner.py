@@ -324,7 +324,13 @@ def previous_run(run_dir: Path, sweep: Sweep) -> dict:
     """The run folder's run.json ({} for a new folder); a folder of another sweep is InputError."""
     path = run_dir / "run.json"
     prev = {}
-    if path.exists():
+    if not path.exists():
+        from caustics.outputs import RunLock
+        other = sorted(p.name for p in run_dir.iterdir() if p.name != RunLock.NAME)
+        if other:
+            raise InputError(f"--out '{run_dir}': a non-empty folder that is not a run folder (holds "
+                             f"'{other[0]}'{' and more' if len(other) > 1 else ''}); choose another")
+    else:
         try:
             prev = json.loads(path.read_text())
         except (json.JSONDecodeError, UnicodeDecodeError, OSError):
@@ -496,23 +502,33 @@ def run_sweep(sweep: Sweep, run_dir: str | Path, workers: int = 1, backend: str 
     cells = sweep.expand()
     check_environment(sweep)
     created = not run_dir.exists()
-    run_dir.mkdir(parents=True, exist_ok=True)
+    new_dirs = []  # folders this call creates, deepest first (removed again if it is refused)
+    p = run_dir.absolute()
+    while not p.exists():
+        new_dirs.append(p)
+        p = p.parent
+    if not created:
+        previous_run(run_dir, sweep)  # refused before even the lock file is made
     lock = RunLock(run_dir)
+    had_lock_file = lock.path.exists()
+    run_dir.mkdir(parents=True, exist_ok=True)
     engine = None
     try:
         lock.acquire()
-        previous_run(run_dir, sweep)
+        previous_run(run_dir, sweep)  # again, now that no one else can change it
         engine = _engine(backend, workers, scheduler, scheduler_timeout)
     except BaseException:
         if engine is not None:
             engine.close()
+        held = lock.fd is not None
         lock.release()
-        if created:  # nothing of this run may stay behind: only the lock file was made
-            (run_dir / RunLock.NAME).unlink(missing_ok=True)
+        if held and not had_lock_file:  # nothing of this run may stay behind: only the lock file was made
+            lock.path.unlink(missing_ok=True)
+        for d in new_dirs:
             try:
-                run_dir.rmdir()
+                d.rmdir()
             except OSError:
-                pass
+                break
         raise
     try:
         _remove_stale_temporaries(run_dir)

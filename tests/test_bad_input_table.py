@@ -175,6 +175,8 @@ ROWS = {
     "render --out empty": (["render", "{w}/s.toml", "--out", ""], "empty path", {}),
     "reference --out DIR": (["reference", "{w}/s.toml", "--out", "{w}/outdir"], "is a folder", {}),
     "sweep --out FILE": (["sweep", "{w}/sw.toml", "--out", "{w}/m.exr", "--no-progress"], "not a folder", {}),
+    "sweep --out a folder of other files": (["sweep", "{w}/sw.toml", "--out", "{w}", "--no-progress"],
+                                            "not a run folder", {}),
     "sweep --out the sweep file": (["sweep", "{w}/sw.toml", "--out", "{w}/sw.toml", "--no-progress"], "not a folder", {}),
     "report --out the run folder": (["report", "{w}/run", "--out", "{w}/run"], "is the run folder", {}),
     "report --out FILE": (["report", "{w}/run", "--out", "{w}/m.exr"], "not a folder", {}),

@@ -195,5 +195,5 @@ def test_unreachable_scheduler_and_bad_options_leave_no_folder(tmp_path):
                            ({"backend": "dask", "scheduler": "tcp://127.0.0.1:1", "scheduler_timeout": 1.0},
                             "cannot connect")):
         with pytest.raises(InputError, match=needle):
-            run_sweep(spec, tmp_path / "run", progress=False, **kwargs)
-        assert not (tmp_path / "run").exists()
+            run_sweep(spec, tmp_path / "new" / "run", progress=False, **kwargs)
+        assert not (tmp_path / "new").exists()
