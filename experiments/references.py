@@ -6,10 +6,25 @@ from caustics.scene import Scene
 from .sweep import ReferenceSpec
 
 
-def noise_free_reference(scene: Scene, supersample: int) -> dict:
-    from reference.stratified import stratified_reference
-    r = stratified_reference(scene, supersample=supersample)
-    return {"mean": r.mean, "stderr": None, "attributes": dict(r.attributes)}
+#: A noise-free reference (``estimator = "stratified"``) is refined until its per-pixel
+#: error estimate is below this fraction of the tile mean.
+NOISE_FREE_TOLERANCE = 1e-3
+#: The noise-free check of a Mitsuba reference is refined until its error estimate is
+#: below this fraction of the Mitsuba reference's own standard error.
+NOISE_FREE_FRACTION_OF_STDERR = 0.25
+#: Sub-beams at which the refinement stops (s = 64 at 128^2, ~1 minute on 2 cores).
+MAX_SUB_BEAMS = 1 << 26
+
+
+def noise_free_reference(scene: Scene, supersample: int, tolerance=None) -> dict:
+    """The converged footprint reference, from ``supersample`` up; ``tolerance`` (absolute,
+    scalar or per pixel) defaults to :data:`NOISE_FREE_TOLERANCE` of the tile mean."""
+    from caustics import optics
+    from reference.stratified import converged_reference
+    if tolerance is None:
+        tolerance = NOISE_FREE_TOLERANCE * optics.surface_tile_mean(scene)
+    r = converged_reference(scene, tolerance, start=supersample, max_sub_beams=MAX_SUB_BEAMS)
+    return {"mean": r.mean, "stderr": None, "error": r.error, "attributes": dict(r.attributes)}
 
 
 def reference_for(scene: Scene, spec: ReferenceSpec) -> dict:

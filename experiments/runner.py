@@ -86,12 +86,20 @@ def build_reference(sweep_dict: dict, values: dict, run_dir: str) -> dict:
         chans = {"Y": ref["mean"]}
         if ref.get("stderr") is not None:
             chans["Y_stderr"] = ref["stderr"]
+        if ref.get("error") is not None:
+            chans["Y_error"] = ref["error"]
         write_exr(out, chans, {**scene_attributes(cell.scene), **ref["attributes"],
                                RUN_DIGEST: channels_digest(chans)})
     mp = mask_path(run_dir, key)
     if sweep.reference.estimator != "stratified" and not _intact(mp):
-        nf = noise_free_reference(cell.scene, sweep.reference.supersample)
-        chans = {"Y": nf["mean"]}
+        # The noise-free map of the continuous surface, converged to a fraction of this
+        # reference's own noise: the check of the reference (validation) and the mask source.
+        from caustics.exr import read_exr
+        from .references import NOISE_FREE_FRACTION_OF_STDERR
+        se = read_exr(out).channels["Y_stderr"]
+        nf = noise_free_reference(cell.scene, sweep.reference.supersample,
+                                  tolerance=NOISE_FREE_FRACTION_OF_STDERR * se)
+        chans = {"Y": nf["mean"], "Y_error": nf["error"]}
         write_exr(mp, chans, {**scene_attributes(cell.scene), **nf["attributes"], RUN_DIGEST: channels_digest(chans)})
     info = {"key": key, "wall_s": time.perf_counter() - t0, "estimator": sweep.reference.estimator}
     side = out.with_suffix(".json")
@@ -369,12 +377,30 @@ def assemble_table(run_dir: Path, cells: list[Cell]) -> pd.DataFrame:
         order = {c.cell_id: i for i, c in enumerate(cells)}
         df = df.sort_values("cell_id", key=lambda s: s.map(order)).reset_index(drop=True)
         df = _uniform_object_columns(df)
+        df = with_reference_status(run_dir, df)
     from caustics.outputs import atomic_path
     write_flicker(run_dir, df)
     with atomic_path(run_dir / "results.parquet") as tmp:
         df.to_parquet(tmp, index=False)
     with atomic_path(run_dir / "results.csv") as tmp:
         df.to_csv(tmp, index=False)
+    return df
+
+
+def with_reference_status(run_dir: Path, df: pd.DataFrame) -> pd.DataFrame:
+    """Columns ``reference_converged`` and ``reference_note`` from ``validation.json``: a
+    cell whose reference failed a check is marked, so its error is not read as the method's."""
+    from .validation import reference_status
+    path = run_dir / "validation.json"
+    if "reference_key" not in df.columns or not path.exists():
+        return df
+    try:
+        failed = reference_status(json.loads(path.read_text()))
+    except (json.JSONDecodeError, TypeError, KeyError):
+        return df
+    df = df.copy()
+    df["reference_converged"] = [k not in failed for k in df["reference_key"]]
+    df["reference_note"] = [failed.get(k, "") for k in df["reference_key"]]
     return df
 
 

@@ -121,7 +121,7 @@ class Interrupted(Exception):
 def test_interrupted_render_resumes_from_checkpoint(scene, tmp_path, monkeypatch):
     whole = get_reference(scene, spp=64, seed=9, cache=False, progress=False)
     real = estimators.PhotonEstimator.run_pass
-    calls, crash_at = [], [6]
+    calls, crash_at = [], [11]   # each pass runs the mesh and its half-density companion: pass 5's first call
 
     def flaky(self, spp, seed, k):
         calls.append(k)
@@ -135,7 +135,7 @@ def test_interrupted_render_resumes_from_checkpoint(scene, tmp_path, monkeypatch
     calls.clear()
     crash_at[0] = None
     resumed = get_reference(scene, spp=64, seed=9, cache_dir=tmp_path, progress=False)
-    assert calls == list(range(5, 16))  # only the passes that had not finished
+    assert calls == [k for k in range(5, 16) for _ in (0, 1)]  # only the passes that had not finished
     assert resumed.passes == 16
     assert_same(resumed, whole)
     assert not list(tmp_path.glob("*.partial.npz"))

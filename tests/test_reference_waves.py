@@ -118,8 +118,8 @@ def test_heightmap_of_sampled_waves_renders_as_the_waves(tmp_path):
     del d["surface"]["waves"], d["surface"]["time"]
     d["surface"]["heightmap"] = "h.npy"
     hm = scene_from_dict(d, tmp_path)
-    a = get_reference(hm, spp=64, seed=11, cache=False, progress=False)
-    b = get_reference(sc, spp=64, seed=11, cache=False, progress=False)
+    a = get_reference(hm, spp=64, seed=11, cache=False, progress=False, mesh_density=128)
+    b = get_reference(sc, spp=64, seed=11, cache=False, progress=False, mesh_density=128)
     assert a.mesh_density == b.mesh_density == 128
     assert a.attributes["heightmap_sha256"] and a.attributes["scene_id"] != b.attributes["scene_id"]
     diff = np.abs(a.mean - b.mean)
