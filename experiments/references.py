@@ -9,9 +9,10 @@ from .sweep import ReferenceSpec
 #: A noise-free reference (``estimator = "stratified"``) is refined until its per-pixel
 #: error estimate is below this fraction of the tile mean.
 NOISE_FREE_TOLERANCE = 1e-3
-#: The noise-free check of a Mitsuba reference is refined until its error estimate is
-#: below this fraction of the Mitsuba reference's own standard error.
-NOISE_FREE_FRACTION_OF_STDERR = 0.25
+#: The noise-free check of a Mitsuba reference is refined until its error bound is
+#: below this fraction of the Mitsuba reference's own standard error (the bound is
+#: ~10x above the true error in RMS, so the true error is typically ~5% of it).
+NOISE_FREE_FRACTION_OF_STDERR = 0.5
 #: Sub-beams at which the refinement stops (s = 64 at 128^2, ~1 minute on 2 cores).
 MAX_SUB_BEAMS = 1 << 26
 

@@ -33,7 +33,7 @@ def _weight_1d(scene):
 
 # ---------------------------------------------------------------- exact cases
 @pytest.mark.parametrize("zenith, azimuth", [(0, 0), (30, 20), (60, 200), (75, 90)])
-@pytest.mark.parametrize("deposit", ["area", "point"])
+@pytest.mark.parametrize("deposit", ["footprint", "area", "point"])
 def test_flat_water_is_exact(zenith, azimuth, deposit):
     """Flat water: every pixel is cos(zenith) * T(zenith), to float rounding (1e-12), and nothing is flagged."""
     scene = make_scene(16, zenith=zenith, azimuth=azimuth)
@@ -135,6 +135,47 @@ def test_area_deposit_converges_towards_the_closed_form():
     assert all(b < a for a, b in zip(errors, errors[1:])), errors
     assert errors[-1] < errors[0] / 5 and errors[2] < 0.003, errors
     assert errors[2] < rel_l1(16, "point") / 4
+
+
+def test_footprint_deposit_converges_faster_than_the_area_deposit():
+    """Footprint deposit (a box with the mean and variance of each sub-beam's image along x and y), relative L1
+    to the closed form on the same sinusoid: at every s at least 5x below the area deposit, below 1e-4 at
+    s = 16, and falling by at least 2.5x per doubling (second order: measured ~4x)."""
+    scene = _sinusoid(A=0.003, c=6, n=64)
+    cf = closed_form_sinusoid(scene)
+
+    def rel_l1(s, deposit):
+        return float(np.abs(stratified_reference(scene, s, deposit=deposit, check=False).mean - cf).sum() / cf.sum())
+    errors = [rel_l1(s, "footprint") for s in (4, 8, 16)]
+    assert all(b < a / 2.5 for a, b in zip(errors, errors[1:])), errors
+    assert errors[2] < 1e-4, errors
+    assert all(e < rel_l1(s, "area") / 5 for e, s in zip(errors, (4, 8, 16))), errors
+
+
+def test_footprint_deposit_conserves_energy_on_focusing_waves():
+    """Each box's fractions sum to one: the tile mean is the midpoint surface sum to float rounding, for any s."""
+    scene = make_scene(32, waves=[(0.012, (3, 1), 0.0), (0.008, (-1, 4), 0.7)], zenith=35, azimuth=20)
+    _, hx, hy = surface_grid(scene, 8 * 32)
+    want = float(np.mean(optics.beam_weight(scene.light.direction, hx, hy, scene.ior)))
+    assert stratified_reference(scene, 8, check=False).mean.mean() == pytest.approx(want, rel=1e-12)
+
+
+def test_converged_reference_bounds_its_own_error():
+    """converged_reference doubles s until its per-pixel error bound (the largest change |M_s - M_(s/2)| over the
+    pixel and its neighbours) is within the tolerance; against a map four times finer the true error is within
+    that bound at >= 99% of the pixels (measured 99.8-100%), and the tolerance is met where it says so."""
+    from reference.stratified import converged_reference
+    scene = make_scene(32, waves=[(0.012, (3, 1), 0.0), (0.008, (-1, 4), 0.7), (0.006, (5, -2), 2.1)],
+                       zenith=35, azimuth=20)
+    tol = 2e-3
+    r = converged_reference(scene, tol, start=4, max_sub_beams=1 << 22)
+    assert r.converged and r.error is not None
+    s = r.attributes["method_parameters"]["supersample"]
+    assert s >= 8
+    finer = stratified_reference(scene, 4 * s, check=False).mean
+    true_err = np.abs(r.mean - finer)
+    assert float(np.mean(true_err <= r.error + 1e-12)) >= 0.99
+    assert float(np.quantile(r.error, 0.995)) <= tol
 
 
 # ---------------------------------------------------------------- validity flags
