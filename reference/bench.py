@@ -11,8 +11,9 @@ stderr / tile mean, the ``pixels`` criterion of ``--target-of``), and the time a
 1% error needs, extrapolated with error ~ 1/sqrt(samples) from the measured
 variance and rate (plus the scene build) -- right for ``ptracer``, whose error
 falls as 1/sqrt(samples).  The photon loop's stratified passes converge faster,
-so for it the time to 1% is measured: 16 passes of 1, 2, 3, 4, 6, 8, ... photons
-per pixel until the error is below 1%.
+so for it the time to 1% is measured: ``get_reference`` as shipped (with the
+half-density companion mesh of the per-pass extrapolation) with 16 passes of 1, 2, 3,
+4, 6, 8, ... photons per pixel until the error is below 1%.
 """
 from __future__ import annotations
 
@@ -58,29 +59,23 @@ def bench_one(scene, name, variant, samples_per_pass, passes=16):
 def photon_to_target(scene, variant, target=0.01, passes=16, max_spp_per_pass=4096):
     """Smallest pass size (1, 2, 3, 4, 6, 8, 11, ...) whose 16 passes reach ``target`` (pixels), measured, not
     extrapolated: the photon loop's lattice converges faster than 1/sqrt(samples), so an
-    extrapolation from a long run would be optimistic."""
-    import numpy as np
-    from caustics.stats import PassAccumulator
-    from reference import estimators
-    t0 = time.perf_counter()
-    est = estimators.make("photon", scene, None, variant)
-    build = time.perf_counter() - t0
-    est.run_pass(1, 12345, 0)  # JIT warm-up
+    extrapolation from a long run would be optimistic.  Each try is a whole ``get_reference``
+    as shipped (the mesh and its half-density companion, extrapolated per pass, scenes built
+    anew), timed from the call to the result."""
+    from reference import get_reference
+    get_reference(scene, spp=passes, passes=passes, variant=variant, cache=False, progress=False)  # JIT warm-up
     s, tried = 1, []
     while s <= max_spp_per_pass:
-        acc, tile = PassAccumulator(), PassAccumulator()
         t0 = time.perf_counter()
-        for k in range(passes):
-            img = est.run_pass(s, 0, k)
-            acc.add(img, s)
-            tile.add(img.mean(), s)
+        r = get_reference(scene, spp=s * passes, passes=passes, variant=variant, cache=False, progress=False)
         secs = time.perf_counter() - t0
-        e = float(np.sqrt(np.mean(acc.stderr ** 2))) / float(tile.mean)
-        tried.append({"spp": s * passes, "seconds": round(secs, 3), "rel_stderr_pixels": e})
+        e = float(r.attributes["rel_stderr_pixels"])
+        tried.append({"spp": s * passes, "seconds": round(secs, 3), "render_seconds": round(r.seconds, 3),
+                      "rel_stderr_pixels": e})
         if e <= target:
             break
         s = max(s + 1, round(s * 1.41))
-    return {"estimator": "photon", "resolution": scene.resolution, "build_s": round(build, 3),
+    return {"estimator": "photon", "resolution": scene.resolution, "mesh_density": r.mesh_density,
             "to_target": tried[-1], "tried": tried}
 
 
@@ -112,8 +107,9 @@ def main(argv=None):
                 r = photon_to_target(sc, choice.variant)
                 rows.append(r)
                 t = r["to_target"]
-                print(f"photon   {res:5d}^2  measured to 1%: {t['spp']} spp (16 passes) in {t['seconds']:.2f} s "
-                      f"+ build {r['build_s']:.2f} s (reached {t['rel_stderr_pixels']:.4f})", flush=True)
+                print(f"photon   {res:5d}^2  measured to 1% as shipped (mesh {r['mesh_density']} + companion): "
+                      f"{t['spp']} spp (16 passes) in {t['seconds']:.2f} s, scenes built included "
+                      f"(reached {t['rel_stderr_pixels']:.4f})", flush=True)
     load = os.getloadavg() if hasattr(os, "getloadavg") else None
     print(f"variant {choice.variant} on {choice.device}; load average at the end {load}", flush=True)
     if a.json:
