@@ -1,0 +1,212 @@
+"""The two-pass gather with each beam landing as its refracted footprint (``two-pass-footprint``).
+
+Same structure as ``two-pass`` (pre-pass, Pass 1 over x, Pass 2 over y, the same
+``N = 2R+1`` window, the same intermediates and the same Pass 2 shaders), with the
+one-texel square each beam lands as replaced by a box the size of its refracted
+image.  ``two-pass-footprint-compute`` is the same arithmetic as compute shaders.
+Float64 mirror: :mod:`caustics.footprint`.
+
+Derivation
+----------
+*What the two-pass gets wrong.*  Texel ``t`` is a beam of weight ``w_t`` whose hit is
+``H(t) = t + 1/2 + d_t`` (pixels).  The two-pass adds to pixel ``p`` the overlap of a
+unit square at the hit with the pixel, ``tent(H_x - p_x) tent(H_y - p_y)``: every beam
+is the texel's own square, undistorted.  The light of the texel really lands on the
+image of its cell, to first order the parallelogram spanned by the hit's steps to
+its neighbours, ``a = dH/dj`` and ``b = dH/di`` (area ``|det|``, irradiance
+``w / |det|``).  Where the surface focuses, that parallelogram is a sliver and the
+square smears it over a pixel; where it diverges, the square concentrates it.  A
+focal line narrower than a pixel cannot come out right, whatever R.
+
+*The box.*  The pixel is separable, so what it first sees of a beam are the
+marginals of its image along x and along y.  The x-marginal of the uniform
+parallelogram ``u a + v b`` (``u, v`` uniform on ``[-1/2, 1/2]``) has mean ``H_x`` and
+variance ``(a_x^2 + b_x^2) / 12``; a box of width ``W`` has ``W^2 / 12``.  So the beam
+lands as the axis-aligned box of widths ::
+
+    wx = hypot(dX/dj, dX/di),    wy = hypot(dY/dj, dY/di)
+
+centred at its hit, and pixel ``p`` receives ``w * fx * fy`` with
+``f = box_overlap(H - p, W) / W``, ``box_overlap(e, W) = clamp((1 + W)/2 - |e|, 0,
+min(1, W))`` (the overlap of ``[e - W/2, e + W/2]`` with ``[-1/2, 1/2]``).  This is the
+deposit that made the noise-free reference converge ~45x faster than a fixed square
+(``reference.stratified``, ``deposit="footprint"``).  It is exact where the box lies
+inside one pixel column (row) or the marginal is itself a box (flat water, a beam
+stretched or focused along one axis); what it drops is the parallelogram's shear
+(the x-y covariance), seen only by beams straddling a pixel corner.
+
+*Where the widths come from.*  The pre-pass's first draw refracts every texel
+(:file:`optics.glsl`) with the slope by the five-point central difference
+``(8 (h[+1] - h[-1]) - (h[+2] - h[-2])) / 12``: at 8 texels per wavelength (16 cycles
+on 128^2) the three-point difference underestimates the slope by ``sin(kh)/kh`` =
+10%, which moves every focal line; the five-point one by 1.2%.  (Measured on the
+default preset at 16 cycles, boxes on three-point slopes have 0.73 of the
+two-pass's error, on five-point slopes 0.21.)  Its second draw takes
+``dH/dj = (1 + D_j dx, D_j dy)`` and ``dH/di = (D_i dx, 1 + D_i dy)`` by the same
+five-point difference of the neighbours' hits (periodic wrap, hits relative to their
+own texels, so the differences are unwrapped) and stores ``(wx, wy)``, at least
+``MIN_WIDTH = 1/16`` px: a focal line has width 0, and a box that narrow lands it
+in the same pixel unless it straddles an edge, while the float32 rounding of the
+fraction, ``~ulp(e) / W``, stays within 1e-5.
+
+*Still separable.*  ``fx`` depends only on the x-distance ``k - cx + dx`` and ``wx``,
+``fy`` only on ``dy - jo`` and ``wy``.  Pass 1 (pixel column x, texel row r) walks the
+row's N texels exactly as the two-pass does, and for each receiving-row offset
+``jo`` adds ``w * fx * fy(jo)``: both factors per beam, as the two-pass applies
+``ax * ay_j``, so the widths never need to reach Pass 2 and the intermediate is the
+same ``N`` sums per pixel.  Pass 2 is the two-pass's own shader.  Together they are
+the ``N x N`` gather :func:`caustics.footprint.gather_oracle`.
+
+*Energy and flat water.*  A box's fractions over all pixels sum to 1 for any width,
+so once the window holds every box (``R >= |d - c| + W/2 - 1/2`` per axis,
+:func:`caustics.footprint.reach`) each beam's weight lands whole, and ``--radius
+auto`` counts the part of each box inside the window
+(:func:`caustics.footprint.captured_fraction`).  On flat water every difference is
+exactly 0, so ``wx = wy = 1`` and ``f`` is the tent: the two-pass's exact answer.
+
+*Why one beam per texel, not S x S sub-beams.*  ``S x S`` sub-beams on the
+interpolated surface multiply Pass 1's work by ``S^2`` (``S N`` sub-beams in each of
+``S`` sub-rows per texel row).  Measured with the reference's own footprint deposit
+on the analytic surface, S = 2 cuts the error a further ~4x at 8-16 cycles, for ~4x
+the Pass 1 time; S = 1 already meets the accuracy goal at about the two-pass's cost,
+so S = 1 it is.
+
+*Cost.*  Pass 1 reads 24 bytes per beam (the beam and its two widths) instead of
+16, and its inner loop is one ``clamp`` per receiving row where the tent had a
+``max``; the pre-pass reads 8 heights per texel instead of 4 and adds a draw that
+reads 8 neighbouring beams.
+"""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from .. import footprint
+from ..errors import InputError
+from .base import GLMethod, MethodParams, register, shader_source
+from .two_pass import TwoPass, slices
+from .two_pass_compute import MIN_SHARED_BYTES, TX, TY, TwoPassCompute
+
+BEAM_BYTES = 16 + 8   # (dx, dy, weight, facing_away) RGBA32F + (wx, wy) RG32F
+
+
+class _Footprint:
+    """What both forms add to their two-pass: the widths texture, its read-back and the window model."""
+    window_model = footprint   # --radius auto: how this method's window captures light
+
+    def read_footprint_beams(self) -> footprint.FootprintBeams:
+        """The pre-pass output with the box widths (for tests and statistics, outside timed frames)."""
+        b = self.read_beams()
+        wd = np.frombuffer(self.widths_tex.read(), dtype=np.float32).reshape(self.n, self.n, 2).astype(np.float64)
+        return footprint.FootprintBeams(b.dx, b.dy, b.weight, b.facing_away, wd[..., 0], wd[..., 1])
+
+    def _widths_texture(self):
+        t = self.ctx.texture((self.n, self.n), 2, dtype="f4")
+        t.filter = (self.ctx.NEAREST, self.ctx.NEAREST)
+        return t
+
+
+@register("two-pass-footprint")
+class TwoPassFootprint(_Footprint, TwoPass):
+    @classmethod
+    def intermediate_bytes(cls, resolution, params):
+        return super().intermediate_bytes(resolution, params) + resolution * resolution * 8
+
+    def __init__(self, ctx, resolution, params: MethodParams):
+        GLMethod.__init__(self, ctx, resolution, params)
+        n, R = resolution, params.radius
+        # The base compiled the two-pass pre-pass; this method's refracts with the five-point slope.
+        self.vao.release()
+        self.prepass_prog.release()
+        self.prepass_prog, self.vao = self.program("footprint_prepass.frag.glsl", self._prepass_defines())
+        self.widths_prog, self.widths_vao = self.program("footprint_widths.frag.glsl")
+        self.widths_prog["u_beams"].value = 0
+        self.widths_tex = self._widths_texture()
+        self.widths_fbo = ctx.framebuffer(color_attachments=[self.widths_tex])
+        self.slices = []
+        for j0, nj in slices(R, self.targets_per_draw(ctx)):
+            nt = math.ceil(nj / 4)
+            defines = {"R": R, "J0": j0, "NJ": nj, "NT": nt}
+            targets = [ctx.texture((n, n), 4, dtype="f4") for _ in range(nt)]
+            for t in targets:
+                t.filter = (ctx.NEAREST, ctx.NEAREST)
+            p1, vao1 = self.program("footprint_pass1.frag.glsl", defines)
+            p2, vao2 = self.program("pass2.frag.glsl", defines)
+            p1["u_beams"].value, p1["u_widths"].value = 0, 1
+            p2["u_rows"].value = list(range(nt)) if nt > 1 else 0
+            self.slices.append({"targets": targets, "fbo": ctx.framebuffer(color_attachments=targets),
+                                "p1": p1, "vao1": vao1, "p2": p2, "vao2": vao2})
+        self.map_tex = ctx.texture((n, n), 1, dtype="f4")
+        self.map_tex.filter = (ctx.NEAREST, ctx.NEAREST)
+        self.map_fbo = ctx.framebuffer(color_attachments=[self.map_tex])
+
+    def run_prepass(self):
+        super().run_prepass()          # hits and weights into beam_tex
+        self.widths_fbo.use()
+        self.beam_tex.use(0)
+        self.widths_vao.render(vertices=3)
+
+    def pass1(self):
+        self.widths_tex.use(1)
+        super().pass1()
+
+    def traffic(self):
+        n2 = self.n * self.n
+        (_, r0, w0), (_, r1, w1), pass2 = super().traffic()
+        return [("prepass", r0 + 16 * n2, w0 + 8 * n2), ("pass1", r1 + 8 * n2, w1), pass2]
+
+    def gl_objects(self):
+        return [self.widths_fbo, self.widths_vao, self.widths_prog, self.widths_tex] + super().gl_objects()
+
+
+def footprint_tile_rows(radius: int) -> int:
+    """Rows per Pass 1 tile that keep its shared beams and widths within 32 KiB (0: none fit)."""
+    return min(TY, MIN_SHARED_BYTES // ((TX + 2 * radius) * BEAM_BYTES))
+
+
+@register("two-pass-footprint-compute")
+class TwoPassFootprintCompute(_Footprint, TwoPassCompute):
+    @classmethod
+    def intermediate_bytes(cls, resolution, params):
+        return super().intermediate_bytes(resolution, params) + resolution * resolution * 8
+
+    @classmethod
+    def check_fits(cls, ctx, resolution, params):
+        super().check_fits(ctx, resolution, params)
+        if footprint_tile_rows(params.radius) < 1:
+            raise InputError(f"{cls.name}: R={params.radius} needs {(TX + 2 * params.radius) * BEAM_BYTES} bytes of "
+                             f"shared memory per tile row, over the {MIN_SHARED_BYTES} every GL 4.3 context has")
+
+    def __init__(self, ctx, resolution, params: MethodParams):
+        GLMethod.__init__(self, ctx, resolution, params)
+        n, R = resolution, params.radius
+        self.ty = footprint_tile_rows(R)
+        self.prepass_cs = ctx.compute_shader(shader_source("footprint_prepass.comp.glsl", self._prepass_defines()))
+        self.widths_cs = ctx.compute_shader(shader_source("footprint_widths.comp.glsl"))
+        self.pass1_cs = ctx.compute_shader(shader_source("footprint_pass1.comp.glsl", {"R": R, "TX": TX, "TY": self.ty}))
+        self.pass2_cs = ctx.compute_shader(shader_source("pass2.comp.glsl", {"R": R, "TX": TX, "TY": TY}))
+        self.widths_tex = self._widths_texture()
+        self.rows_tex = ctx.texture_array((n, n, 2 * R + 1), 1, dtype="f4")
+        self.map_tex = ctx.texture((n, n), 1, dtype="f4")
+        for t in (self.rows_tex, self.map_tex):
+            t.filter = (ctx.NEAREST, ctx.NEAREST)
+
+    def run_prepass(self):
+        super().run_prepass()          # hits and weights into beam_tex, then a barrier
+        self.beam_tex.use(0)
+        self.widths_tex.bind_to_image(0, read=False, write=True)
+        self.widths_cs.run(*self._groups(16, 16))
+        self.ctx.memory_barrier()
+
+    def pass1(self):
+        self.widths_tex.use(1)
+        super().pass1()
+
+    def traffic(self):
+        n2 = self.n * self.n
+        (_, r0, w0), (_, r1, w1), pass2 = super().traffic()
+        return [("prepass", r0 + 16 * n2, w0 + 8 * n2), ("pass1", r1 + 8 * n2, w1), pass2]
+
+    def gl_objects(self):
+        return [self.widths_cs, self.widths_tex] + super().gl_objects()
