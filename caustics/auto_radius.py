@@ -60,8 +60,13 @@ def memory_needed(resolution: int) -> int:
 
 
 def auto_radius(scene: Scene, fraction: float = 0.99, weight: str = "physical", heights=None,
-                memory_budget: int | None = None) -> dict:
+                memory_budget: int | None = None, method: str = "two-pass") -> dict:
     """The smallest R capturing at least ``fraction`` of the light, with the numbers behind it.
+
+    A method whose beams are not one-texel tents names, as ``window_model``, a module
+    with its own ``beams_from_heights``, ``captured_fraction`` and ``reach`` (the
+    smallest R keeping all its light): ``two-pass-footprint``'s boxes
+    (:mod:`caustics.footprint`) need the window to hold the box, not just its centre.
 
     The captured fraction never decreases with R (every beam's window mass grows with
     the window, and floating-point addition is monotone), so the smallest R is found
@@ -69,7 +74,7 @@ def auto_radius(scene: Scene, fraction: float = 0.99, weight: str = "physical", 
     ``O(n^2)`` however far the beams land, and is checked against ``memory_budget``
     (default: the methods' budget) before anything is allocated.
     """
-    from .methods import DEFAULT_MEMORY_BUDGET
+    from .methods import DEFAULT_MEMORY_BUDGET, REGISTRY
     from .methods.base import _size
     if isinstance(fraction, bool) or not isinstance(fraction, (int, float)) or not 0 < fraction <= 1:
         raise InputError(f"energy fraction: must be a number in (0, 1], got {fraction!r}")
@@ -78,15 +83,23 @@ def auto_radius(scene: Scene, fraction: float = 0.99, weight: str = "physical", 
     if need > budget:
         raise InputError(f"--radius auto at {scene.resolution}^2 needs {_size(need)} of memory, over the budget "
                          f"of {_size(budget)} (--memory-budget raises it)")
-    h = scene.heights() if heights is None else heights
-    beams = beams_from_heights(scene, np.asarray(h, dtype=np.float32), weight)
-    D = largest_displacement(scene, beams)
-    r_max = int(math.ceil(D)) + 2  # R >= D + 1 captures everything (see the energy test)
+    h = np.asarray(scene.heights() if heights is None else heights, dtype=np.float32)
+    model = getattr(REGISTRY.get(method), "window_model", None)
+    if model is None:
+        beams = beams_from_heights(scene, h, weight)
+        D = largest_displacement(scene, beams)
+        r_max = int(math.ceil(D)) + 2  # R >= D + 1 captures everything (see the energy test)
+        fraction_at = captured_fraction
+    else:
+        beams = model.beams_from_heights(scene, h, weight)
+        D = largest_displacement(scene, beams)
+        r_max = model.reach(scene, beams)
+        fraction_at = model.captured_fraction
     known: dict[int, float] = {}
 
     def frac(r: int) -> float:
         if r not in known:
-            known[r] = float(captured_fraction(scene, beams, [r])[0])
+            known[r] = float(fraction_at(scene, beams, [r])[0])
         return known[r]
 
     lo, hi = 0, r_max

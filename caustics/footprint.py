@@ -10,7 +10,7 @@ arithmetic plainly, for the tests to prove the GLSL against and for
   difference (periodic wrap);
 * :func:`beams_from_heights`: the pre-pass: hits and weights from those slopes
   (:mod:`caustics.optics`), and the widths from the neighbours' hits
-  (:func:`footprint_widths`), rounded as Pass 1 reads them (:func:`rounded_widths`);
+  (:func:`footprint_widths`);
 * :func:`box_fraction`: the part of a box in a pixel, the factor that replaces the tent;
 * :func:`gather_oracle`: the ``N x N`` gather with those factors;
 * :func:`captured_fraction` and :func:`reach`: the light a window of radius R keeps,
@@ -27,17 +27,10 @@ from . import optics
 from .beams import Beams, search_centre
 from .scene import Scene
 
-#: Widths reach Pass 1 as fixed point, this many steps per pixel, 12 bits each, packed into
-#: one float32 channel as the integer ``qx * 4096 + qy`` (below 2^24, so exact): Pass 1 then
-#: reads 16 bytes per beam, as the two-pass's does.  Rounding a width by 1/128 px at most
-#: changes the box's variance by ``W / 768`` px^2, against the pixel's own 1/12.
-WIDTH_STEPS = 64
-#: Narrowest box, pixels (4 steps).  A focal line has width 0; a box this narrow lands it in
-#: the pixel its centre lands in, as a narrower one would, unless it straddles a pixel
+#: Narrowest box, pixels.  A focal line has width 0; a box this narrow deposits it in the
+#: pixel its centre lands in exactly as a narrower one would unless it straddles a pixel
 #: edge, and it bounds the float32 rounding of the fraction (~ ulp(distance) / width).
-MIN_WIDTH = 4 / WIDTH_STEPS
-#: Widest box, pixels (4095 steps).  Any width keeps the beam's light: the fractions of a box sum to 1.
-MAX_WIDTH = 4095 / WIDTH_STEPS
+MIN_WIDTH = 1.0 / 16.0
 
 
 @dataclass
@@ -64,24 +57,11 @@ def footprint_widths(dx: np.ndarray, dy: np.ndarray):
     to the neighbouring texels' hits are ``dX/dj = 1 + d(dx)/dj``, ``dX/di = d(dx)/di``
     (and the same for Y), by the five-point difference.  The cell's image is the
     parallelogram those steps span; the box with its variance along x has width
-    ``hypot(dX/dj, dX/di)``, along y ``hypot(dY/dj, dY/di)`` (unrounded: see :func:`rounded_widths`).
+    ``hypot(dX/dj, dX/di)``, along y ``hypot(dY/dj, dY/di)``; at least :data:`MIN_WIDTH`.
     """
     dXj, dXi = 1.0 + _five_point(dx, 1), _five_point(dx, 0)
     dYj, dYi = _five_point(dy, 1), 1.0 + _five_point(dy, 0)
-    return np.hypot(dXj, dXi), np.hypot(dYj, dYi)
-
-
-def rounded_widths(width: np.ndarray) -> np.ndarray:
-    """Widths as Pass 1 reads them: to the nearest 1/:data:`WIDTH_STEPS` px within [MIN_WIDTH, MAX_WIDTH]."""
-    return np.clip(np.floor(np.asarray(width) * WIDTH_STEPS + 0.5), MIN_WIDTH * WIDTH_STEPS,
-                   MAX_WIDTH * WIDTH_STEPS) / WIDTH_STEPS
-
-
-def unpack_widths(packed: np.ndarray):
-    """The pre-pass's packed channel ``qx * 4096 + qy`` back to widths (wx, wy), pixels."""
-    q = np.asarray(packed, dtype=np.float64)
-    qx = np.floor(q / 4096.0)
-    return qx / WIDTH_STEPS, (q - 4096.0 * qx) / WIDTH_STEPS
+    return np.maximum(np.hypot(dXj, dXi), MIN_WIDTH), np.maximum(np.hypot(dYj, dYi), MIN_WIDTH)
 
 
 def beams_from_heights(scene: Scene, h: np.ndarray, weight: str = "physical") -> FootprintBeams:
@@ -93,7 +73,7 @@ def beams_from_heights(scene: Scene, h: np.ndarray, weight: str = "physical") ->
     facing = optics.refract(l, hx, hy, scene.ior)[3]
     w = optics.beam_weight(l, hx, hy, scene.ior, weight, scene.light.zenith)
     dx, dy = ox / scene.texel, oy / scene.texel
-    wx, wy = (rounded_widths(v) for v in footprint_widths(dx, dy))
+    wx, wy = footprint_widths(dx, dy)
     return FootprintBeams(dx, dy, w, int(np.count_nonzero(~facing)), wx, wy)
 
 

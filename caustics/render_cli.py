@@ -91,7 +91,8 @@ def run(args) -> int:
     auto = None
     if radius == "auto":
         from .auto_radius import auto_radius
-        auto = auto_radius(scene, fraction=args.energy_fraction, weight=args.weight, memory_budget=budget)
+        auto = auto_radius(scene, fraction=args.energy_fraction, weight=args.weight, memory_budget=budget,
+                           method=args.method)
         radius = auto["radius"]
     try:
         res = render(scene, method=args.method, radius=radius, weight=args.weight,

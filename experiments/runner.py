@@ -165,7 +165,7 @@ def run_cell(sweep_dict: dict, values: dict, run_dir: str) -> dict:
             from caustics.auto_radius import auto_radius
             from caustics.render_cli import parse_bytes as _bytes
             a = auto_radius(cell.scene, fraction=cell.energy_fraction, weight=cell.weight,
-                            memory_budget=_bytes(sweep.memory_budget))
+                            memory_budget=_bytes(sweep.memory_budget), method=cell.method)
             radius = a["radius"]
             row["auto_fraction_predicted"] = a["fraction_predicted"]
         row["radius_used"] = int(radius)

@@ -44,12 +44,10 @@ default preset at 16 cycles, boxes on three-point slopes have 0.73 of the
 two-pass's error, on five-point slopes 0.21.)  Its second draw takes
 ``dH/dj = (1 + D_j dx, D_j dy)`` and ``dH/di = (D_i dx, 1 + D_i dy)`` by the same
 five-point difference of the neighbours' hits (periodic wrap, hits relative to their
-own texels, so the differences are unwrapped) and writes, per texel, the beam as
-Pass 1 reads it: ``(dx, dy, weight, widths)``, the two widths as 12-bit fixed point
-(1/64 px steps, from ``MIN_WIDTH = 1/16`` to 64 px) packed exactly into one float, so
-Pass 1 reads 16 bytes per beam as the two-pass's does.  A focal line has width 0; a
-box 1/16 px wide lands it in the same pixel unless it straddles an edge, and keeps
-the float32 rounding of the fraction, ``~ulp(e) / W``, small.
+own texels, so the differences are unwrapped) and stores ``(wx, wy)``, at least
+``MIN_WIDTH = 1/16`` px: a focal line has width 0, and a box that narrow lands it
+in the same pixel unless it straddles an edge, while the float32 rounding of the
+fraction, ``~ulp(e) / W``, stays within 1e-5.
 
 *Still separable.*  ``fx`` depends only on the x-distance ``k - cx + dx`` and ``wx``,
 ``fy`` only on ``dy - jo`` and ``wy``.  Pass 1 (pixel column x, texel row r) walks the
@@ -73,10 +71,10 @@ on the analytic surface, S = 2 cuts the error a further ~4x at 8-16 cycles, for 
 the Pass 1 time; S = 1 already meets the accuracy goal at about the two-pass's cost,
 so S = 1 it is.
 
-*Cost.*  Pass 1 reads the same 16 bytes per beam and unpacks the widths once per
-beam; its inner loop is one ``clamp`` per receiving row where the tent had a
-``max``.  The pre-pass reads 8 heights per texel instead of 4 and adds a draw that
-reads 9 beams and writes one.
+*Cost.*  Pass 1 reads 24 bytes per beam (the beam and its two widths) instead of
+16, and its inner loop is one ``clamp`` per receiving row where the tent had a
+``max``; the pre-pass reads 8 heights per texel instead of 4 and adds a draw that
+reads 8 neighbouring beams.
 """
 from __future__ import annotations
 
@@ -85,23 +83,26 @@ import math
 import numpy as np
 
 from .. import footprint
+from ..errors import InputError
 from .base import GLMethod, MethodParams, register, shader_source
 from .two_pass import TwoPass, slices
-from .two_pass_compute import TX, TY, TwoPassCompute, tile_rows
+from .two_pass_compute import MIN_SHARED_BYTES, TX, TY, TwoPassCompute
+
+BEAM_BYTES = 16 + 8   # (dx, dy, weight, facing_away) RGBA32F + (wx, wy) RG32F
+
 
 class _Footprint:
-    """What both forms add to their two-pass: the box texture, its read-back and the window model."""
+    """What both forms add to their two-pass: the widths texture, its read-back and the window model."""
     window_model = footprint   # --radius auto: how this method's window captures light
 
     def read_footprint_beams(self) -> footprint.FootprintBeams:
-        """The beams as Pass 1 reads them, widths unpacked (for tests and statistics, outside timed frames)."""
+        """The pre-pass output with the box widths (for tests and statistics, outside timed frames)."""
         b = self.read_beams()
-        box = np.frombuffer(self.box_tex.read(), dtype=np.float32).reshape(self.n, self.n, 4).astype(np.float64)
-        wx, wy = footprint.unpack_widths(box[..., 3])
-        return footprint.FootprintBeams(box[..., 0], box[..., 1], box[..., 2], b.facing_away, wx, wy)
+        wd = np.frombuffer(self.widths_tex.read(), dtype=np.float32).reshape(self.n, self.n, 2).astype(np.float64)
+        return footprint.FootprintBeams(b.dx, b.dy, b.weight, b.facing_away, wd[..., 0], wd[..., 1])
 
-    def _box_texture(self):
-        t = self.ctx.texture((self.n, self.n), 4, dtype="f4")
+    def _widths_texture(self):
+        t = self.ctx.texture((self.n, self.n), 2, dtype="f4")
         t.filter = (self.ctx.NEAREST, self.ctx.NEAREST)
         return t
 
@@ -110,7 +111,7 @@ class _Footprint:
 class TwoPassFootprint(_Footprint, TwoPass):
     @classmethod
     def intermediate_bytes(cls, resolution, params):
-        return super().intermediate_bytes(resolution, params) + resolution * resolution * 16
+        return super().intermediate_bytes(resolution, params) + resolution * resolution * 8
 
     def __init__(self, ctx, resolution, params: MethodParams):
         GLMethod.__init__(self, ctx, resolution, params)
@@ -119,10 +120,10 @@ class TwoPassFootprint(_Footprint, TwoPass):
         self.vao.release()
         self.prepass_prog.release()
         self.prepass_prog, self.vao = self.program("footprint_prepass.frag.glsl", self._prepass_defines())
-        self.box_prog, self.box_vao = self.program("footprint_box.frag.glsl")
-        self.box_prog["u_beams"].value = 0
-        self.box_tex = self._box_texture()
-        self.box_fbo = ctx.framebuffer(color_attachments=[self.box_tex])
+        self.widths_prog, self.widths_vao = self.program("footprint_widths.frag.glsl")
+        self.widths_prog["u_beams"].value = 0
+        self.widths_tex = self._widths_texture()
+        self.widths_fbo = ctx.framebuffer(color_attachments=[self.widths_tex])
         self.slices = []
         for j0, nj in slices(R, self.targets_per_draw(ctx)):
             nt = math.ceil(nj / 4)
@@ -132,7 +133,7 @@ class TwoPassFootprint(_Footprint, TwoPass):
                 t.filter = (ctx.NEAREST, ctx.NEAREST)
             p1, vao1 = self.program("footprint_pass1.frag.glsl", defines)
             p2, vao2 = self.program("pass2.frag.glsl", defines)
-            p1["u_boxes"].value = 0
+            p1["u_beams"].value, p1["u_widths"].value = 0, 1
             p2["u_rows"].value = list(range(nt)) if nt > 1 else 0
             self.slices.append({"targets": targets, "fbo": ctx.framebuffer(color_attachments=targets),
                                 "p1": p1, "vao1": vao1, "p2": p2, "vao2": vao2})
@@ -142,41 +143,50 @@ class TwoPassFootprint(_Footprint, TwoPass):
 
     def run_prepass(self):
         super().run_prepass()          # hits and weights into beam_tex
-        self.box_fbo.use()
+        self.widths_fbo.use()
         self.beam_tex.use(0)
-        self.box_vao.render(vertices=3)
+        self.widths_vao.render(vertices=3)
 
     def pass1(self):
-        self.ctx.viewport = (0, 0, self.n, self.n)
-        self.box_tex.use(0)
-        for s in self.slices:
-            s["fbo"].use()
-            s["vao1"].render(vertices=3)
+        self.widths_tex.use(1)
+        super().pass1()
 
     def traffic(self):
         n2 = self.n * self.n
-        (_, r0, w0), pass1, pass2 = super().traffic()
-        return [("prepass", r0 + 16 * n2, w0 + 16 * n2), pass1, pass2]
+        (_, r0, w0), (_, r1, w1), pass2 = super().traffic()
+        return [("prepass", r0 + 16 * n2, w0 + 8 * n2), ("pass1", r1 + 8 * n2, w1), pass2]
 
     def gl_objects(self):
-        return [self.box_fbo, self.box_vao, self.box_prog, self.box_tex] + super().gl_objects()
+        return [self.widths_fbo, self.widths_vao, self.widths_prog, self.widths_tex] + super().gl_objects()
+
+
+def footprint_tile_rows(radius: int) -> int:
+    """Rows per Pass 1 tile that keep its shared beams and widths within 32 KiB (0: none fit)."""
+    return min(TY, MIN_SHARED_BYTES // ((TX + 2 * radius) * BEAM_BYTES))
 
 
 @register("two-pass-footprint-compute")
 class TwoPassFootprintCompute(_Footprint, TwoPassCompute):
     @classmethod
     def intermediate_bytes(cls, resolution, params):
-        return super().intermediate_bytes(resolution, params) + resolution * resolution * 16
+        return super().intermediate_bytes(resolution, params) + resolution * resolution * 8
+
+    @classmethod
+    def check_fits(cls, ctx, resolution, params):
+        super().check_fits(ctx, resolution, params)
+        if footprint_tile_rows(params.radius) < 1:
+            raise InputError(f"{cls.name}: R={params.radius} needs {(TX + 2 * params.radius) * BEAM_BYTES} bytes of "
+                             f"shared memory per tile row, over the {MIN_SHARED_BYTES} every GL 4.3 context has")
 
     def __init__(self, ctx, resolution, params: MethodParams):
         GLMethod.__init__(self, ctx, resolution, params)
         n, R = resolution, params.radius
-        self.ty = tile_rows(R)            # shared boxes are 16 bytes, as the two-pass-compute's beams
+        self.ty = footprint_tile_rows(R)
         self.prepass_cs = ctx.compute_shader(shader_source("footprint_prepass.comp.glsl", self._prepass_defines()))
-        self.box_cs = ctx.compute_shader(shader_source("footprint_box.comp.glsl"))
+        self.widths_cs = ctx.compute_shader(shader_source("footprint_widths.comp.glsl"))
         self.pass1_cs = ctx.compute_shader(shader_source("footprint_pass1.comp.glsl", {"R": R, "TX": TX, "TY": self.ty}))
         self.pass2_cs = ctx.compute_shader(shader_source("pass2.comp.glsl", {"R": R, "TX": TX, "TY": TY}))
-        self.box_tex = self._box_texture()
+        self.widths_tex = self._widths_texture()
         self.rows_tex = ctx.texture_array((n, n, 2 * R + 1), 1, dtype="f4")
         self.map_tex = ctx.texture((n, n), 1, dtype="f4")
         for t in (self.rows_tex, self.map_tex):
@@ -185,20 +195,18 @@ class TwoPassFootprintCompute(_Footprint, TwoPassCompute):
     def run_prepass(self):
         super().run_prepass()          # hits and weights into beam_tex, then a barrier
         self.beam_tex.use(0)
-        self.box_tex.bind_to_image(0, read=False, write=True)
-        self.box_cs.run(*self._groups(16, 16))
+        self.widths_tex.bind_to_image(0, read=False, write=True)
+        self.widths_cs.run(*self._groups(16, 16))
         self.ctx.memory_barrier()
 
     def pass1(self):
-        self.box_tex.use(0)
-        self.rows_tex.bind_to_image(0, read=False, write=True)
-        self.pass1_cs.run(*self._groups(TX, self.ty))
-        self.ctx.memory_barrier()
+        self.widths_tex.use(1)
+        super().pass1()
 
     def traffic(self):
         n2 = self.n * self.n
-        (_, r0, w0), pass1, pass2 = super().traffic()
-        return [("prepass", r0 + 16 * n2, w0 + 16 * n2), pass1, pass2]
+        (_, r0, w0), (_, r1, w1), pass2 = super().traffic()
+        return [("prepass", r0 + 16 * n2, w0 + 8 * n2), ("pass1", r1 + 8 * n2, w1), pass2]
 
     def gl_objects(self):
-        return [self.box_cs, self.box_tex] + super().gl_objects()
+        return [self.widths_cs, self.widths_tex] + super().gl_objects()

@@ -1,30 +1,35 @@
 #version 430
 // two-pass-footprint-compute's Pass 1 (x direction): pass1.comp.glsl with each beam's
 // box in place of the one-texel square (the arithmetic of footprint_pass1.frag.glsl).
-// A work group is a tile of TX x TY pixels: it first copies the TX + 2R beams each
-// of its TY texel rows needs into shared memory, then pixel (x, r) walks
+// A work group is a tile of TX x TY pixels: it first copies the TX + 2R beams and
+// widths each of its TY texel rows needs into shared memory, then pixel (x, r) walks
 // the N = 2R+1 texels of its row around its search centre and accumulates, for every
 // receiving-row offset jo in [-R, R],  w * fx * fy(jo), stored in layer jo + R of an
 // R32F array (read by pass2.comp.glsl).
 // Defines: R, TX, TY.
 layout(local_size_x = TX, local_size_y = TY) in;
 #include "footprint.glsl"
-layout(binding = 0) uniform sampler2D u_boxes;            // pre-pass output: (dx, dy, weight, pack_widths(wx, wy))
+layout(binding = 0) uniform sampler2D u_beams;            // pre-pass output: (dx, dy, weight, facing_away)
+layout(binding = 1) uniform sampler2D u_widths;           // pre-pass output: box widths (wx, wy), pixels
 layout(r32f, binding = 0) writeonly uniform image2DArray u_rows;
 uniform ivec2 u_centre;                                    // floor(o + 0.5): the flat-water shift, pixels
 #define N (2 * R + 1)
 #define SPAN (TX + 2 * R)
-shared vec4 s_boxes[TY][SPAN];
+shared vec4 s_beams[TY][SPAN];
+shared vec2 s_widths[TY][SPAN];
 
 void main() {
-    int n = textureSize(u_boxes, 0).x;
+    int n = textureSize(u_beams, 0).x;
     ivec2 g = ivec2(gl_WorkGroupID.xy) * ivec2(TX, TY);
     int lx = int(gl_LocalInvocationID.x), ly = int(gl_LocalInvocationID.y);
     int row = g.y + ly;
     if (row < n) {
         // Column of shared slot i: g.x - cx - R + i (unwrapped), i in [0, SPAN).
-        for (int i = lx; i < SPAN; i += TX)
-            s_boxes[ly][i] = texelFetch(u_boxes, ivec2(wrap(g.x - u_centre.x - R + i, n), row), 0);
+        for (int i = lx; i < SPAN; i += TX) {
+            ivec2 t = ivec2(wrap(g.x - u_centre.x - R + i, n), row);
+            s_beams[ly][i] = texelFetch(u_beams, t, 0);
+            s_widths[ly][i] = texelFetch(u_widths, t, 0).xy;
+        }
     }
     barrier();
     int x = g.x + lx;
@@ -32,8 +37,8 @@ void main() {
     float acc[N];
     for (int j = 0; j < N; ++j) acc[j] = 0.0;
     for (int k = -R; k <= R; ++k) {
-        vec4 b = s_boxes[ly][lx + k + R];
-        vec2 wd = unpack_widths(b.w);
+        vec4 b = s_beams[ly][lx + k + R];
+        vec2 wd = s_widths[ly][lx + k + R];
         float w = b.z * box_overlap(float(k - u_centre.x) + b.x, wd.x) / (wd.x * wd.y);
         if (w > 0.0) {
             float half_span = 0.5 + 0.5 * wd.y, most = min(1.0, wd.y);   // box_overlap's constants in y

@@ -7,7 +7,8 @@
 //   fy = box_overlap(hit_y - pixel (r + cy + jo), wy) / wy   (... in the receiving row).
 // Defines: R, J0 (first offset index of this draw), NJ (offsets in it), NT = ceil(NJ/4).
 #include "footprint.glsl"
-uniform sampler2D u_boxes;    // pre-pass output: (dx, dy, weight, pack_widths(wx, wy))
+uniform sampler2D u_beams;    // pre-pass output: (dx, dy, weight, facing_away)
+uniform sampler2D u_widths;   // pre-pass output: box widths (wx, wy), pixels
 uniform ivec2 u_centre;       // floor(o + 0.5): the flat-water shift, pixels
 layout(location = 0) out vec4 o_0;
 #if NT > 1
@@ -34,12 +35,13 @@ layout(location = 7) out vec4 o_7;
 
 void main() {
     ivec2 p = ivec2(gl_FragCoord.xy);
-    int n = textureSize(u_boxes, 0).x;
+    int n = textureSize(u_beams, 0).x;
     float acc[NT * 4];
     for (int j = 0; j < NT * 4; ++j) acc[j] = 0.0;
     for (int k = -R; k <= R; ++k) {
-        vec4 b = texelFetch(u_boxes, ivec2(wrap(p.x - u_centre.x + k, n), p.y), 0);
-        vec2 wd = unpack_widths(b.w);
+        ivec2 t = ivec2(wrap(p.x - u_centre.x + k, n), p.y);
+        vec4 b = texelFetch(u_beams, t, 0);
+        vec2 wd = texelFetch(u_widths, t, 0).xy;
         // Texel column (unwrapped) is p.x - cx + k, so hit - pixel = k - cx + dx.
         float w = b.z * box_overlap(float(k - u_centre.x) + b.x, wd.x) / (wd.x * wd.y);
         if (w > 0.0) {

@@ -1,0 +1,140 @@
+"""two-pass-footprint against the two-pass with everything captured (``python -m experiments.footprint_accuracy``).
+
+For every distinct scene of the presets (default: the default preset's frequencies x
+amplitudes and the ocean preset's random spectra) both methods render at one R that
+holds every beam's footprint (:func:`caustics.footprint.reach`, which for the
+two-pass's unit squares is at most the footprint's, or one more), so the window
+loses nothing and what is left is each method's own error against the noise-free
+reference (``reference.stratified``, footprint deposit, ``--supersample`` 32 by
+default).  Writes one CSV row per scene: the scene, its frequency and amplitude (or
+spectrum seed and RMS height), R, the captured energy and the relative L1 of each
+method, and the ratio footprint / two-pass.
+
+``--flicker`` adds the stability preset's animated sequence (frames differing only
+in ``time``, at its own R): per method the spread over frames of the captured energy
+and of the relative L1, written to a second CSV (``--flicker-out``).
+"""
+from __future__ import annotations
+
+import argparse
+import csv
+import math
+import sys
+
+import numpy as np
+
+from caustics import footprint
+from caustics.outputs import atomic_path, check_output_file
+from caustics.render import MethodPool, render
+
+METHODS = ("two-pass", "two-pass-footprint")
+
+
+def rel_l1(m, r) -> float:
+    return float(np.sum(np.abs(m - r)) / np.sum(np.abs(r)))
+
+
+def preset_scenes(preset: str):
+    """(axis values, scene) of each distinct scene of a preset (the radius and method axes dropped)."""
+    from experiments.sweep import load_sweep, preset_path
+    seen = {}
+    for c in load_sweep(preset_path(preset)).expand():
+        seen.setdefault(c.scene.identity(), ({k: v for k, v in c.values.items() if k not in ("radius", "method")},
+                                             c.scene, c.radius))
+    return list(seen.values())
+
+
+def everything_radius(scene) -> int:
+    """An R at which neither method's window loses light: the footprint's reach, or the unit squares' if larger."""
+    h = scene.heights().astype(np.float32)
+    fb = footprint.beams_from_heights(scene, h)
+    unit = footprint.FootprintBeams(fb.dx, fb.dy, fb.weight, fb.facing_away, np.ones_like(fb.wx), np.ones_like(fb.wy))
+    return max(footprint.reach(scene, fb), footprint.reach(scene, unit))
+
+
+def accuracy_rows(presets, supersample: int, pool: MethodPool, log=sys.stderr):
+    from reference.stratified import stratified_reference
+    rows = []
+    for preset in presets:
+        for values, scene, _ in preset_scenes(preset):
+            ref = stratified_reference(scene, supersample, check=False).mean
+            R = everything_radius(scene)
+            row = {"preset": preset, "scene": "_".join(f"{k}={v}" for k, v in values.items()),
+                   "frequency": values.get("frequency", ""), "amplitude": values.get("amplitude", ""),
+                   "spectrum_seed": values.get("spectrum_seed", ""), "rms_height": values.get("rms_height", ""),
+                   "resolution": scene.resolution, "radius": R}
+            for method, key in zip(METHODS, ("two_pass", "footprint")):
+                m = render(scene, method=method, radius=R, repeats=1, pool=pool).map
+                row[f"captured_{key}"] = float(np.sum(m) / np.sum(ref))
+                row[f"rel_l1_{key}"] = rel_l1(m, ref)
+            row["ratio"] = row["rel_l1_footprint"] / row["rel_l1_two_pass"]
+            print(f"{preset:8s} {row['scene']:40s} R={R:3d} two-pass {row['rel_l1_two_pass']:.5f} "
+                  f"footprint {row['rel_l1_footprint']:.5f} ratio {row['ratio']:.3f}", file=log, flush=True)
+            rows.append(row)
+    return rows
+
+
+def flicker_rows(pool: MethodPool, log=sys.stderr):
+    """The stability preset's animated frames under both methods: spread of captured energy and rel. L1 over time."""
+    from experiments.sweep import load_sweep, preset_path
+    from experiments.references import reference_for
+    sw = load_sweep(preset_path("stability"))
+    frames = sorted({(c.values["time"], c.radius): c.scene for c in sw.expand() if "time" in c.values}.items())
+    out = []
+    for method in METHODS:
+        ce, l1 = [], []
+        for (_, radius), scene in frames:
+            ref = reference_for(scene, sw.reference)["mean"]
+            m = render(scene, method=method, radius=radius, repeats=1, pool=pool).map
+            ce.append(float(np.sum(m) / np.sum(ref)))
+            l1.append(rel_l1(m, ref))
+        row = {"method": method, "frames": len(frames), "radius": frames[0][0][1],
+               "captured_energy_mean": float(np.mean(ce)), "captured_energy_spread": float(np.std(ce, ddof=1)),
+               "captured_energy_mean_jump": float(np.mean(np.abs(np.diff(ce)))),
+               "rel_l1_mean": float(np.mean(l1)), "rel_l1_spread": float(np.std(l1, ddof=1))}
+        print(f"flicker {method:20s} " + " ".join(f"{k}={v:.5g}" for k, v in row.items() if isinstance(v, float)),
+              file=log, flush=True)
+        out.append(row)
+    return out
+
+
+def write_csv(path, rows) -> None:
+    fields = []
+    for r in rows:
+        fields += [k for k in r if k not in fields]
+    with atomic_path(path) as tmp, open(tmp, "w", newline="") as f:
+        w = csv.DictWriter(f, fieldnames=fields)
+        w.writeheader()
+        w.writerows(rows)
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--presets", default="default,ocean", help="comma-separated presets (default: default,ocean)")
+    p.add_argument("--supersample", type=int, default=32, help="noise-free reference's sub-beams per texel edge (default 32)")
+    p.add_argument("--out", default="reports/benchmarks/footprint-accuracy.csv")
+    p.add_argument("--flicker", action="store_true", help="also the stability preset's animated sequence")
+    p.add_argument("--flicker-out", default="reports/benchmarks/footprint-flicker.csv")
+    a = p.parse_args(argv)
+    if a.supersample < 1:
+        p.error(f"--supersample: must be >= 1, got {a.supersample}")
+    check_output_file(a.out)
+    if a.flicker:
+        check_output_file(a.flicker_out, label="--flicker-out")
+    pool = MethodPool()
+    rows = accuracy_rows([s for s in a.presets.split(",") if s], a.supersample, pool)
+    write_csv(a.out, rows)
+    for preset in sorted({r["preset"] for r in rows}):
+        rs = [r for r in rows if r["preset"] == preset]
+        keys = sorted({r["frequency"] for r in rs if r["frequency"] != ""}) or [""]
+        for f in keys:
+            sel = [r["ratio"] for r in rs if r["frequency"] == f]
+            print(f"{preset} {'frequency ' + str(f) if f != '' else 'all'}: ratio footprint / two-pass "
+                  f"{min(sel):.3f} .. {max(sel):.3f} (geometric mean {math.exp(np.mean(np.log(sel))):.3f})")
+    if a.flicker:
+        write_csv(a.flicker_out, flicker_rows(pool))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
