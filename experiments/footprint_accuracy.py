@@ -12,12 +12,16 @@ method, and the ratio footprint / two-pass.
 
 ``--flicker`` adds the stability preset's animated sequence (frames differing only
 in ``time``, at its own R): per method the spread over frames of the captured energy
-and of the relative L1, written to a second CSV (``--flicker-out``).
+and of the relative L1, written to a second CSV (``--flicker-out``).  ``--stability``
+adds every other stress case of that preset at its own R (focal lines above the
+ground, grazing sun, aliasing, R = 0, shallow and deep water): both methods' relative
+L1 and captured energy against its reference (``--stability-out``).
 """
 from __future__ import annotations
 
 import argparse
 import csv
+import json
 import math
 import sys
 
@@ -98,6 +102,33 @@ def flicker_rows(pool: MethodPool, log=sys.stderr):
     return out
 
 
+def stability_rows(pool: MethodPool, log=sys.stderr):
+    """The stability preset's stress cells (the animated frames but the first left out), both methods at the cell's R."""
+    from experiments.sweep import load_sweep, preset_path
+    from experiments.references import reference_for
+    sw = load_sweep(preset_path("stability"))
+    cells = {}
+    for c in sw.expand():
+        if c.values.get("time", 0.0) != 0.0:
+            continue
+        values = {k: v for k, v in c.values.items() if k != "method"}
+        cells.setdefault(json.dumps(values, sort_keys=True, default=str), (values, c.scene, c.radius))
+    out = []
+    for values, scene, radius in cells.values():
+        ref = reference_for(scene, sw.reference)
+        row = {"case": " ".join(f"{k}={v}" for k, v in values.items()), "radius": radius,
+               "reference_valid": ref["attributes"].get("valid", "")}
+        for method, key in zip(METHODS, ("two_pass", "footprint")):
+            m = render(scene, method=method, radius=radius, repeats=1, pool=pool).map
+            row[f"captured_{key}"] = float(np.sum(m) / np.sum(ref["mean"]))
+            row[f"rel_l1_{key}"] = rel_l1(m, ref["mean"])
+        row["ratio"] = row["rel_l1_footprint"] / row["rel_l1_two_pass"]
+        print(f"stability {row['case']:60s} two-pass {row['rel_l1_two_pass']:.4f} footprint "
+              f"{row['rel_l1_footprint']:.4f} ratio {row['ratio']:.3f}", file=log, flush=True)
+        out.append(row)
+    return out
+
+
 def write_csv(path, rows) -> None:
     fields = []
     for r in rows:
@@ -115,15 +146,20 @@ def main(argv=None) -> int:
     p.add_argument("--out", default="reports/benchmarks/footprint-accuracy.csv")
     p.add_argument("--flicker", action="store_true", help="also the stability preset's animated sequence")
     p.add_argument("--flicker-out", default="reports/benchmarks/footprint-flicker.csv")
+    p.add_argument("--stability", action="store_true", help="also the stability preset's stress cases")
+    p.add_argument("--stability-out", default="reports/benchmarks/footprint-stability.csv")
     a = p.parse_args(argv)
     if a.supersample < 1:
         p.error(f"--supersample: must be >= 1, got {a.supersample}")
     check_output_file(a.out)
     if a.flicker:
         check_output_file(a.flicker_out, label="--flicker-out")
+    if a.stability:
+        check_output_file(a.stability_out, label="--stability-out")
     pool = MethodPool()
     rows = accuracy_rows([s for s in a.presets.split(",") if s], a.supersample, pool)
-    write_csv(a.out, rows)
+    if rows:
+        write_csv(a.out, rows)
     for preset in sorted({r["preset"] for r in rows}):
         rs = [r for r in rows if r["preset"] == preset]
         keys = sorted({r["frequency"] for r in rs if r["frequency"] != ""}) or [""]
@@ -133,6 +169,8 @@ def main(argv=None) -> int:
                   f"{min(sel):.3f} .. {max(sel):.3f} (geometric mean {math.exp(np.mean(np.log(sel))):.3f})")
     if a.flicker:
         write_csv(a.flicker_out, flicker_rows(pool))
+    if a.stability:
+        write_csv(a.stability_out, stability_rows(pool))
     return 0
 
 
