@@ -71,10 +71,24 @@ on the analytic surface, S = 2 cuts the error a further ~4x at 8-16 cycles, for 
 the Pass 1 time; S = 1 already meets the accuracy goal at about the two-pass's cost,
 so S = 1 it is.
 
+*Why the widths have their own float texture.*  Packing both into the beam's fourth
+channel as 12-bit fixed point (so Pass 1 would read 16 bytes) was tried and
+measured: at low frequencies the caustic is carried by ``W - 1 ~ 1e-3``, which 1/64 px
+steps erase (relative L1 at 1 cycle 2e-4, worse than the two-pass; 1/1024 px
+steps still 1e-4).  So the widths are a float32 RG texture.
+
 *Cost.*  Pass 1 reads 24 bytes per beam (the beam and its two widths) instead of
 16, and its inner loop is one ``clamp`` per receiving row where the tent had a
 ``max``; the pre-pass reads 8 heights per texel instead of 4 and adds a draw that
-reads 8 neighbouring beams.
+reads 8 neighbouring beams.  Measured on llvmpipe at 512^2, R = 7: 1.1-1.2x the
+fragment two-pass's frame.
+
+*Measured* (``experiments/footprint_accuracy.py``, noise-free reference s = 32,
+everything captured): relative L1 against the two-pass's 0.005-0.034 at 1-4 cycles
+per tile, 0.09 at 8, 0.21-0.22 at 16 on the default preset; 0.035-0.059 on the
+``ocean`` spectra.  Least gain where focal lines cross above the ground (the stability
+preset's folds: 0.32) or the waves near Nyquist (4 texels per period: 0.35; at 2
+both are the same), and no gain at R = 0, where the window, not the deposit, sets the error.
 """
 from __future__ import annotations
 
