@@ -30,10 +30,11 @@ centred at its hit, and pixel ``p`` receives ``w * fx * fy`` with
 ``f = box_overlap(H - p, W) / W``, ``box_overlap(e, W) = clamp((1 + W)/2 - |e|, 0,
 min(1, W))`` (the overlap of ``[e - W/2, e + W/2]`` with ``[-1/2, 1/2]``).  This is the
 deposit that made the noise-free reference converge ~45x faster than a fixed square
-(``reference.stratified``, ``deposit="footprint"``).  It is exact where the box lies
-inside one pixel column (row) or the marginal is itself a box (flat water, a beam
-stretched or focused along one axis); what it drops is the parallelogram's shear
-(the x-y covariance), seen only by beams straddling a pixel corner.
+(``reference.stratified``, ``deposit="footprint"``).  Against the first-order image it
+loses nothing where that image is an axis-aligned rectangle (flat water, a beam
+focused or stretched along x or y only); otherwise it drops the marginals' shape
+beyond their variance (a trapezoid, not a box) and the parallelogram's shear (its
+x-y covariance), which only beams straddling a pixel edge (a corner, for the shear) see.
 
 *Where the widths come from.*  The pre-pass's first draw refracts every texel
 (:file:`optics.glsl`) with the slope by the five-point central difference
@@ -46,8 +47,8 @@ two-pass's error, on five-point slopes 0.21.)  Its second draw takes
 five-point difference of the neighbours' hits (periodic wrap, hits relative to their
 own texels, so the differences are unwrapped) and stores ``(wx, wy)``, at least
 ``MIN_WIDTH = 1/16`` px: a focal line has width 0, and a box that narrow lands it
-in the same pixel unless it straddles an edge, while the float32 rounding of the
-fraction, ``~ulp(e) / W``, stays within 1e-5.
+in the same pixel unless it straddles an edge, and it bounds the float32 rounding of
+the fraction, ``~ulp(e) / W`` (the GL passes match the float64 gather to 1e-5 of the max).
 
 *Still separable.*  ``fx`` depends only on the x-distance ``k - cx + dx`` and ``wx``,
 ``fy`` only on ``dy - jo`` and ``wy``.  Pass 1 (pixel column x, texel row r) walks the
