@@ -16,6 +16,13 @@ and of the relative L1, written to a second CSV (``--flicker-out``).  ``--stabil
 adds every other stress case of that preset at its own R (focal lines above the
 ground, grazing sun, aliasing, R = 0, shallow and deep water): both methods' relative
 L1 and captured energy against its reference (``--stability-out``).
+
+``--timing`` times the fragment and compute forms of both methods with their frames
+interleaved (one frame of each in turn, ``--frames`` rounds, the first dropped) on the
+benchmark's scene (:func:`experiments.benchmark.bench_scene`), so load from other
+processes on a shared machine falls on all of them alike; median frame and passes
+per method and the ratio to its two-pass (``--timing-out``).  ``python -m
+experiments.benchmark`` times them one after the other, as for every method.
 """
 from __future__ import annotations
 
@@ -129,6 +136,42 @@ def stability_rows(pool: MethodPool, log=sys.stderr):
     return out
 
 
+TIMED = (("two-pass", "two-pass"), ("two-pass-footprint", "two-pass"),
+         ("two-pass-compute", "two-pass-compute"), ("two-pass-footprint-compute", "two-pass-compute"))
+
+
+def timing_rows(resolution: int, radius: int, frames: int, pool: MethodPool, log=sys.stderr):
+    """Median frame time of each method of :data:`TIMED`, frames interleaved across the methods."""
+    from caustics.gl import PassTimer, renderer_info
+    from caustics.methods import MethodParams
+    from experiments.benchmark import bench_scene
+    scene = bench_scene(resolution)
+    h = scene.heights()
+    timers, methods = {}, {}
+    for name, _ in TIMED:
+        m = pool.get(name, resolution, MethodParams(radius=radius))
+        m.set_scene(scene)
+        methods[name], timers[name] = m, PassTimer(m.ctx)
+    for _ in range(frames + 1):
+        for name, m in methods.items():
+            m.upload(h)
+            m.frame(timers[name])
+    rows = []
+    info = renderer_info(pool.ctx)
+    for name, base in TIMED:
+        t = timers[name].summary(drop_first=True)
+        frame = sum(v["median_ms"] for v in t.values())
+        rows.append({"method": name, "resolution": resolution, "radius": radius, "frames": frames,
+                     "frame_ms": frame, **{f"{k}_median_ms": v["median_ms"] for k, v in t.items()},
+                     "baseline": base, "clock": timers[name].clock,
+                     **{k: info.get(k, "") for k in ("renderer", "gl_version", "cpu", "lp_num_threads")}})
+    for r in rows:
+        r["ratio_to_baseline"] = r["frame_ms"] / next(x["frame_ms"] for x in rows if x["method"] == r["baseline"])
+        print(f"timing {r['method']:28s} {r['frame_ms']:9.2f} ms  x{r['ratio_to_baseline']:.2f} of {r['baseline']}",
+              file=log, flush=True)
+    return rows
+
+
 def write_csv(path, rows) -> None:
     fields = []
     for r in rows:
@@ -148,6 +191,11 @@ def main(argv=None) -> int:
     p.add_argument("--flicker-out", default="reports/benchmarks/footprint-flicker.csv")
     p.add_argument("--stability", action="store_true", help="also the stability preset's stress cases")
     p.add_argument("--stability-out", default="reports/benchmarks/footprint-stability.csv")
+    p.add_argument("--timing", action="store_true", help="also time both methods, frames interleaved")
+    p.add_argument("--timing-resolution", type=int, default=512)
+    p.add_argument("--timing-radius", type=int, default=7)
+    p.add_argument("--frames", type=int, default=30, help="timed frames per method (default 30)")
+    p.add_argument("--timing-out", default="reports/benchmarks/footprint-llvmpipe.csv")
     a = p.parse_args(argv)
     if a.supersample < 1:
         p.error(f"--supersample: must be >= 1, got {a.supersample}")
@@ -156,6 +204,10 @@ def main(argv=None) -> int:
         check_output_file(a.flicker_out, label="--flicker-out")
     if a.stability:
         check_output_file(a.stability_out, label="--stability-out")
+    if a.timing:
+        check_output_file(a.timing_out, label="--timing-out")
+        if a.frames < 1 or a.timing_resolution < 2 or a.timing_radius < 0:
+            p.error("--frames must be >= 1, --timing-resolution >= 2, --timing-radius >= 0")
     pool = MethodPool()
     rows = accuracy_rows([s for s in a.presets.split(",") if s], a.supersample, pool)
     if rows:
@@ -171,6 +223,8 @@ def main(argv=None) -> int:
         write_csv(a.flicker_out, flicker_rows(pool))
     if a.stability:
         write_csv(a.stability_out, stability_rows(pool))
+    if a.timing:
+        write_csv(a.timing_out, timing_rows(a.timing_resolution, a.timing_radius, a.frames, pool))
     return 0
 
 

@@ -81,7 +81,7 @@ steps still 1e-4).  So the widths are a float32 RG texture.
 *Cost.*  Pass 1 reads 24 bytes per beam (the beam and its two widths) instead of
 16, and its inner loop is one ``clamp`` per receiving row where the tent had a
 ``max``; the pre-pass reads 8 heights per texel instead of 4 and adds a draw that
-reads 8 neighbouring beams.  Measured on llvmpipe at 512^2, R = 7: 1.1-1.2x the
+reads 8 neighbouring beams.  Measured on llvmpipe at 512^2, R = 7: 1.2-1.3x the
 fragment two-pass's frame.
 
 *Measured* (``experiments/footprint_accuracy.py``, noise-free reference s = 32,
