@@ -28,7 +28,7 @@ from caustics import devices; print("gpus", devices.list_gpus(), "egl->cuda", de
 PY
       ;;
     bench)
-      python3 -m experiments.benchmark --methods "${METHODS:-two-pass,two-pass-compute,naive-gather,scatter,mesh-warp,two-pass-footprint,two-pass-footprint-compute}" --resolutions 512,1024,2048 --radii 3,7,15 --repeats 20 --budget-s 5 --out "$OUT/methods-gpu.csv"
+      python3 -m experiments.benchmark --methods "${METHODS:-two-pass,two-pass-compute,naive-gather,scatter,mesh-warp,two-pass-footprint,two-pass-footprint-compute}" --resolutions "${RESOLUTIONS:-512,1024,2048}" --radii "${RADII:-3,7,15}" --repeats 20 --budget-s 5 --out "$OUT/methods-gpu.csv"
       ;;
     refbench)
       python3 -m reference.bench --res 128 256 --samples-per-pass 33554432 --json "$OUT/reference-gpu.json" || true
