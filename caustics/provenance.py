@@ -9,16 +9,40 @@ from . import __version__
 from .scene import Scene
 
 
+REVISION_FILE = Path(__file__).resolve().parent / "_revision.txt"
+
+
 def code_revision() -> str:
+    """The git commit of this code (``-dirty+<hash of the diff>`` when tracked files changed).
+
+    A copy without ``.git`` (a device machine's) reads ``caustics/_revision.txt``, which
+    ``python -m caustics.provenance`` writes from git before the copy is made."""
     root = Path(__file__).resolve().parent.parent
     try:
         rev = subprocess.run(["git", "-C", str(root), "rev-parse", "--short=12", "HEAD"],
                              capture_output=True, text=True, timeout=5).stdout.strip()
-        dirty = subprocess.run(["git", "-C", str(root), "status", "--porcelain", "--untracked-files=no"],
-                               capture_output=True, text=True, timeout=5).stdout.strip()
-        return (rev + ("-dirty" if dirty else "")) if rev else "unknown"
+        if rev:
+            diff = subprocess.run(["git", "-C", str(root), "diff", "HEAD"], capture_output=True,
+                                  timeout=10).stdout
+            if diff.strip():  # the diff's hash tells two dirty trees apart
+                import hashlib
+                rev += "-dirty+" + hashlib.sha256(diff).hexdigest()[:8]
+            return rev
     except (OSError, subprocess.SubprocessError):
+        pass
+    try:
+        recorded = REVISION_FILE.read_text().strip()
+    except OSError:
         return "unknown"
+    return f"{recorded} (from caustics/_revision.txt, no .git)" if recorded else "unknown"
+
+
+def write_revision_file() -> str:
+    """Record the git revision beside the package, for copies of the tree that have no ``.git``."""
+    rev = code_revision()
+    if rev != "unknown" and "_revision.txt" not in rev:
+        REVISION_FILE.write_text(rev + "\n")
+    return rev
 
 
 def scene_attributes(scene: Scene) -> dict:
@@ -36,3 +60,7 @@ def map_attributes(scene: Scene, extra: dict) -> dict:
     d["code_revision"] = code_revision()
     d["created"] = datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds")
     return d
+
+
+if __name__ == "__main__":  # python -m caustics.provenance: write caustics/_revision.txt, print the revision
+    print(write_revision_file())

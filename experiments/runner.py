@@ -177,7 +177,9 @@ def run_cell(sweep_dict: dict, values: dict, run_dir: str) -> dict:
         row["map_mean"] = float(np.mean(res.map))
         row["finite"] = bool(np.all(np.isfinite(res.map)))
         row["min_value"] = float(np.min(res.map))
-        row["overestimate"] = row.get("captured_energy", 1.0) > 1.0
+        # The same limit the report states: 1 + max(0.1 %, 3 standard errors of the tile sum).
+        from .thresholds import THRESHOLDS
+        row["overestimate"] = THRESHOLDS.overestimates(row.get("captured_energy"), row.get("captured_energy_stderr"))
         row["status"] = "ok"
     except Exception as e:
         row["status"] = "failed"
@@ -236,6 +238,7 @@ def method_columns(res) -> dict:
          "beam_sum": res.beam_sum}
     for name, t in res.timings.items():
         d[f"{name}_ms"] = t["median_ms"]
+    d["timed_frames"] = min((int(t.get("repeats", 0)) for t in res.timings.values()), default=0)
     D = res.largest_displacement
     d["radius_over_displacement"] = (int(res.params["radius"]) / D) if D > 0 else float("inf")
     return d

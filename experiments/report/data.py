@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import json
 import math
+import re
 from dataclasses import dataclass, field
 from functools import cached_property
 from pathlib import Path
@@ -18,6 +19,8 @@ import pandas as pd
 
 from caustics.errors import InputError
 
+from ..thresholds import THRESHOLDS
+
 # Columns the report treats as numbers (a CSV or row.json table may hold them as text or None).
 NUMERIC_COLUMNS = [
     "radius_used", "resolution", "depth", "zenith", "azimuth", "time", "amplitude", "cycles_x", "cycles_y",
@@ -26,14 +29,15 @@ NUMERIC_COLUMNS = [
     "captured_energy", "captured_energy_bright", "captured_energy_dark", "rel_l1", "rel_rmse", "max_abs_error",
     "mean_signed_error", "psnr", "ssim", "delta_e_mean", "delta_e_p95", "noise_rel_rmse", "pixels_within_noise",
     "captured_energy_stderr", "auto_fraction_predicted", "reference_spp", "axis_frequency", "axis_amplitude",
+    "over_fraction", "under_fraction", "worst_pixel_i", "worst_pixel_j", "timed_frames", "firefly_peak_ratio",
+    "firefly_light_fraction",
 ]
 
 CORE_COLUMNS = ["radius_used", "resolution", "zenith", "captured_energy", "rel_l1", "frame_ms",
                 "largest_displacement", "facing_away"]
 
-# Tolerance above 1 before a captured energy counts as an overestimate: float32 rounding of the
-# two maps' sums reaches ~1e-5, so 0.1 % (or 3 standard errors of a Monte Carlo reference).
-OVERESTIMATE_TOLERANCE = 1e-3
+# The method under test first, then its peers (any other method after them, alphabetically).
+METHOD_ORDER = ["two-pass", "two-pass-compute", "naive-gather", "scatter", "mesh-warp"]
 
 
 @dataclass
@@ -43,6 +47,7 @@ class Run:
     table: pd.DataFrame
     table_source: str
     notes: list[str] = field(default_factory=list)
+    firefly_source: str = ""
 
     # ------------------------------------------------------------------ identity
     @property
@@ -251,7 +256,9 @@ def load_run(run_dir) -> Run:
     if len(table) and "cell_id" not in table.columns:
         raise InputError(f"run folder '{run_dir}': results table has no 'cell_id' column")
     table = _normalise(table, info)
-    return Run(run_dir, info, table, source, notes)
+    run = Run(run_dir, info, table, source, notes)
+    derive_columns(run)
+    return run
 
 
 def _normalise(df: pd.DataFrame, info: dict) -> pd.DataFrame:
@@ -300,40 +307,336 @@ def finite(x) -> bool:
         return False
 
 
-def failure_cases(run: Run) -> pd.DataFrame:
-    """Cells where the method breaks: failed, overestimating, texels facing away, non-finite, or a stability sweep's.
+def truthy(v) -> bool | None:
+    """A boolean column's value from Parquet, CSV or JSON (True/False, 'true', 1.0 ...); None if unknown."""
+    if v is None or (isinstance(v, float) and math.isnan(v)):
+        return None
+    if isinstance(v, (bool, np.bool_)):
+        return bool(v)
+    s = str(v).strip().lower()
+    if s in ("true", "1", "1.0", "yes"):
+        return True
+    if s in ("false", "0", "0.0", "no"):
+        return False
+    return None
 
-    Returns the rows of ``run.table`` concerned with a column ``reasons`` (a list of strings)."""
+
+# --------------------------------------------------------------------------- methods
+def method_order(methods) -> list[str]:
+    """The run's methods, the method under test (two-pass) first, its peers in METHOD_ORDER, then the rest."""
+    ms = sorted({str(m) for m in methods if str(m)})
+    known = [m for m in METHOD_ORDER if m in ms]
+    return known + [m for m in ms if m not in known]
+
+
+def uses_radius(method: str) -> bool:
+    """False for methods that R does not affect (scatter, mesh-warp); unknown methods are assumed windowed."""
+    try:
+        from caustics.methods import REGISTRY
+        return bool(getattr(REGISTRY.get(method), "uses_radius", True))
+    except Exception:
+        return True
+
+
+def renderer_kind(renderer: str) -> str:
+    """'CPU rasteriser' for Mesa's software renderers (llvmpipe, softpipe, swrast), else 'GPU'."""
+    r = str(renderer).lower()
+    return "CPU rasteriser" if any(k in r for k in ("llvmpipe", "softpipe", "swrast", "lavapipe")) else "GPU"
+
+
+def renderer_label(renderer: str) -> str:
+    r = str(renderer) or "unknown renderer"
+    return f"{r} (a CPU rasteriser)" if renderer_kind(r) == "CPU rasteriser" else f"{r} (GPU)"
+
+
+def repo_root() -> Path:
+    return Path(__file__).resolve().parents[2]
+
+
+def display_path(path: Path) -> str:
+    """The run folder relative to the repository when it lies inside it, else as given (absolute)."""
+    p = Path(path).resolve()
+    try:
+        return str(p.relative_to(repo_root()))
+    except ValueError:
+        return f"{p} (outside the repository)"
+
+
+# --------------------------------------------------------------------------- derived columns
+_SCOPE_KEY = re.compile(r"reference ([0-9a-f]{8,})")
+
+
+def derive_columns(run: "Run") -> None:
+    """Columns the report adds where the runner did not record them.
+
+    * ``reference_converged`` / ``reference_note``: the runner's where present; else False for
+      cells whose reference key is named in the scope of a failed check of validation.json.
+    * ``rel_l1_noise_dominated``: the metrics' ``noise_dominated`` list holds ``rel_l1``.
+    * ``firefly_peak_ratio`` / ``firefly_light_fraction``: computed from the maps where the
+      row lacks them and both maps are in the run folder.
+    """
     df = run.table
     if not len(df):
-        return df.assign(reasons=[])
-    stability = "stability" in run.sweep_name.lower()
-    reasons = []
-    for _, r in df.iterrows():
-        why = []
-        if r["status"] != "ok":
-            why.append(f"failed: {r.get('error', '') or 'no error recorded'}")
+        for c in ("reference_converged", "reference_note", "rel_l1_noise_dominated"):
+            df[c] = pd.Series(dtype=object)
+        return
+    failed: dict[str, list[str]] = {}
+    for x in run.validation or []:
+        if x.get("passed") is False:
+            m = _SCOPE_KEY.search(str(x.get("scope", "")))
+            if m:
+                detail = str(x.get("detail", "")).split(" -> ")[0].split("; worst")[0]
+                failed.setdefault(m.group(1), []).append(f"{x.get('check', 'check')} failed: {detail}")
+    have = df["reference_converged"].map(truthy) if "reference_converged" in df.columns else pd.Series(
+        [None] * len(df), index=df.index)
+    notes = df["reference_note"].fillna("").astype(str) if "reference_note" in df.columns else pd.Series(
+        [""] * len(df), index=df.index)
+    conv, note = [], []
+    for i, r in df.iterrows():
+        key = str(r.get("reference_key", ""))
+        if have[i] is not None:
+            conv.append(have[i])
+            note.append(notes[i] or ("" if have[i] else "the runner marked the reference not converged"))
+        elif r["status"] != "ok":
+            conv.append(None)
+            note.append("")
         else:
-            ce = r.get("captured_energy")
-            se = r.get("captured_energy_stderr")
-            tol = max(OVERESTIMATE_TOLERANCE, 3 * float(se) if finite(se) else 0.0)
-            if finite(ce) and float(ce) > 1 + tol:
-                why.append(f"overestimates: captured energy {float(ce):.4f} > 1 + {tol:.2g}")
-            mv = r.get("model_valid") if "model_valid" in df.columns else None
-            if mv is not None and str(mv).lower() in ("false", "0", "0.0"):
-                why.append("outside the model: " + (str(r.get("model_problems") or "") or
-                                                     "flagged by the noise-free reference's validity checks"))
-            fa = r.get("facing_away")
-            if finite(fa) and float(fa) > 0:
-                why.append(f"{int(fa)} texel(s) face away from the sun (weight clamped to 0)")
-            bad = [c for c in ("captured_energy", "rel_l1") if c in df.columns and not finite(r.get(c))]
-            if ("finite" in df.columns and r.get("finite") is not None and r.get("finite") is not np.nan
-                    and str(r.get("finite")).lower() == "false"):
-                bad.insert(0, "map")
-            if bad:
-                why.append("non-finite: " + ", ".join(bad))
-        if stability and not why:
-            why.append("stability sweep cell")
-        reasons.append(why)
-    out = df.assign(reasons=reasons)
-    return out[out["reasons"].map(len) > 0]
+            conv.append(key not in failed)
+            note.append("; ".join(failed.get(key, [])))
+    df["reference_converged"] = pd.Series(conv, index=df.index, dtype=object)
+    df["reference_note"] = note
+    nd = df["noise_dominated"] if "noise_dominated" in df.columns else pd.Series([None] * len(df), index=df.index)
+    df["rel_l1_noise_dominated"] = [("rel_l1" in _as_list(v)) for v in nd]
+    for c in ("firefly_peak_ratio", "firefly_light_fraction"):
+        if c not in df.columns:
+            df[c] = np.nan
+    todo = df.index[(df["status"] == "ok") & df["firefly_peak_ratio"].isna()]
+    run.firefly_source = "the runner's metrics" if len(todo) < (df["status"] == "ok").sum() else ""
+    computed = 0
+    for i in todo:
+        m = run.read_map(str(df.at[i, "cell_id"]))
+        ref, _ = run.read_reference(df.at[i, "reference_key"])
+        if m is None or ref is None or m.shape != ref.shape or not np.max(ref) > 0:
+            continue
+        peak = float(np.max(ref))
+        df.at[i, "firefly_peak_ratio"] = float(np.max(m)) / peak
+        hot = m > THRESHOLDS.firefly_peak_ratio * peak
+        df.at[i, "firefly_light_fraction"] = float(np.sum(m[hot]) / np.sum(m)) if np.sum(m) > 0 else 0.0
+        computed += 1
+    if computed:
+        run.firefly_source = (run.firefly_source + " and " if run.firefly_source else "") + \
+            f"the maps in the run folder ({computed} cell(s), computed by the report)"
+    missing = int(((df["status"] == "ok") & df["firefly_peak_ratio"].isna()).sum())
+    if missing:
+        run.notes.append(f"fireflies not assessed for {missing} cell(s): their rows lack firefly_peak_ratio and "
+                         "their maps are not in the run folder")
+
+
+def _as_list(v) -> list:
+    if isinstance(v, (list, tuple, np.ndarray)):
+        return list(v)
+    if isinstance(v, str) and v.startswith("["):
+        try:
+            return list(json.loads(v))
+        except json.JSONDecodeError:
+            return []
+    return []
+
+
+def scene_column(df: pd.DataFrame) -> str:
+    return "reference_key" if "reference_key" in df.columns and df["reference_key"].astype(str).str.len().gt(0).any() \
+        else "scene_id"
+
+
+def n_scenes(df: pd.DataFrame) -> int:
+    return int(df[scene_column(df)].nunique()) if len(df) else 0
+
+
+def _setting_cols(df: pd.DataFrame) -> list[str]:
+    """What makes a (scene, method) setting apart from R: the scene, method, weight and the other axes."""
+    cols = [scene_column(df), "method"] + [c for c in ("weight",) if c in df.columns]
+    cols += [c for c in df.columns if c.startswith("axis_") and c not in ("axis_radius", "axis_method")
+             and c not in cols]
+    return cols
+
+
+def final_cells(run: "Run") -> pd.DataFrame:
+    """The cells where the user is done choosing R: per setting, the largest fixed R swept, and every 'auto' cell."""
+    ok = run.ok
+    if not len(ok):
+        return ok
+    auto = ok[run.is_auto(ok)]
+    fixed = ok[~run.is_auto(ok) & ok["radius_used"].notna()]
+    keys = _setting_cols(ok)
+    idx = []
+    if len(fixed):
+        filled = fixed[keys].astype(str)
+        idx = list(fixed.groupby([filled[c] for c in keys], sort=False)["radius_used"].idxmax())
+    return pd.concat([ok.loc[idx], auto]).sort_index()
+
+
+# --------------------------------------------------------------------------- failure cases
+FAILURE_KINDS = ["failed", "non-finite", "underestimation", "distribution error", "overestimation", "fireflies",
+                 "outside the model", "reference not converged"]
+# Verdicts on accuracy rest on the reference; where it did not converge they are listed but not counted.
+ACCURACY_KINDS = ("underestimation", "distribution error", "overestimation", "fireflies")
+
+
+def failure_cases(run: Run) -> pd.DataFrame:
+    """Cells where the method breaks, by kind (``FAILURE_KINDS``), against ``THRESHOLDS``.
+
+    Returns the rows of ``run.table`` concerned with columns ``kinds`` (the kinds counted),
+    ``unconfirmed`` (accuracy kinds a cell would have but its reference did not converge) and
+    ``reasons`` (one sentence per kind, with the numbers)."""
+    df = run.table
+    if not len(df):
+        return df.assign(kinds=[], unconfirmed=[], reasons=[])
+    T = THRESHOLDS
+    final = set(final_cells(run).index)
+    kinds, unconf, reasons = [], [], []
+    for i, r in df.iterrows():
+        k, why = [], []
+        if r["status"] != "ok":
+            k.append("failed")
+            why.append(f"failed: {r.get('error', '') or 'no error recorded'}")
+            kinds.append(k), unconf.append([]), reasons.append(why)
+            continue
+        bad = [c for c in ("captured_energy", "rel_l1") if c in df.columns and not finite(r.get(c))]
+        if truthy(r.get("finite")) is False:
+            bad.insert(0, "map")
+        if bad:
+            k.append("non-finite")
+            why.append("non-finite: " + ", ".join(bad))
+        acc = []
+        ce, l1 = r.get("captured_energy"), r.get("rel_l1")
+        R = r.get("radius_used")
+        at = (f"at R = auto → {fmt_int(R)}" if str(r["radius"]) == "auto" else f"at R = {fmt_int(R)}, the largest "
+              "swept") if uses_radius(str(r.get("method", ""))) else "(R does not apply)"
+        if i in final and finite(ce) and float(ce) < T.capture_fraction:
+            acc.append(("underestimation", f"underestimation: captured energy {float(ce):.4f} < "
+                                           f"{T.capture_fraction:g} {at}"))
+        if (i in final and finite(ce) and float(ce) >= T.capture_fraction and finite(l1)
+                and float(l1) > T.distribution_rel_l1 and not bool(r.get("rel_l1_noise_dominated"))):
+            acc.append(("distribution error", f"distribution error: rel L1 {float(l1):.3g} > "
+                                              f"{T.distribution_rel_l1:g} with {float(ce):.4f} of the light {at}"))
+        se = r.get("captured_energy_stderr")
+        if T.overestimates(ce, se if finite(se) else None):
+            acc.append(("overestimation", f"overestimation: captured energy {float(ce):.4f} > "
+                                          f"{T.overestimate_limit(se if finite(se) else None):.4g} "
+                                          f"(1 + max({T.overestimate_tolerance:g}, {T.overestimate_sigmas:g} s.e.))"))
+        fp = r.get("firefly_peak_ratio")
+        if finite(fp) and float(fp) > T.firefly_peak_ratio:
+            lf = r.get("firefly_light_fraction")
+            acc.append(("fireflies", f"fireflies: brightest pixel {float(fp):.3g}x the reference's brightest"
+                                     + (f", {float(lf):.2%} of the light above {T.firefly_peak_ratio:g}x it"
+                                        if finite(lf) else "")))
+        converged = r.get("reference_converged") is not False
+        u = []
+        for kind, text in acc:
+            if converged:
+                k.append(kind)
+                why.append(text)
+            else:
+                u.append(kind)
+                why.append(f"unconfirmed {text}")
+        if truthy(r.get("model_valid")) is False:
+            k.append("outside the model")
+            why.append("outside the model: " + (str(r.get("model_problems") or "") or
+                                                 "flagged by the noise-free reference's validity checks"))
+        fa = r.get("facing_away")
+        if finite(fa) and float(fa) > 0:
+            if "outside the model" not in k:
+                k.append("outside the model")
+            why.append(f"{int(fa)} texel(s) face away from the sun (weight clamped to 0)")
+        if not converged:
+            k.append("reference not converged")
+            why.append("reference not converged: " + (str(r.get("reference_note", "")) or "validation failed"))
+        kinds.append(k), unconf.append(u), reasons.append(why)
+    out = df.assign(kinds=kinds, unconfirmed=unconf, reasons=reasons)
+    return out[out["kinds"].map(len) > 0]
+
+
+def fmt_int(v) -> str:
+    return str(int(v)) if finite(v) else "?"
+
+
+def kind_counts(run: Run, cases: pd.DataFrame) -> dict[str, tuple[int, int]]:
+    """kind -> (cells, scenes) over the failure cases."""
+    out = {}
+    col = scene_column(run.table) if len(run.table) else "reference_key"
+    for kind in FAILURE_KINDS:
+        g = cases[cases["kinds"].map(lambda ks: kind in ks)] if len(cases) else cases
+        out[kind] = (len(g), int(g[col].nunique()) if len(g) and col in g.columns else 0)
+    return out
+
+
+# --------------------------------------------------------------------------- R needed, per scene
+def radius_table(run: Run) -> pd.DataFrame:
+    """Per scene and windowed method: R for 99 % of the light, rel L1 there and with all the light captured."""
+    ok = run.ok
+    if not len(ok):
+        return pd.DataFrame()
+    fixed = ok[~run.is_auto(ok) & ok["radius_used"].notna() & ok["captured_energy"].notna()]
+    fixed = fixed[[uses_radius(m) for m in fixed["method"]]]
+    if not len(fixed):
+        return pd.DataFrame()
+    keys = _setting_cols(fixed)
+    rows = []
+    T = THRESHOLDS
+    order = {m: i for i, m in enumerate(method_order(fixed["method"]))}
+    for _, g in fixed.groupby([fixed[c].astype(str) for c in keys], sort=False):
+        g = g.sort_values("radius_used")
+        r0 = g.iloc[0]
+        hit = g[g["captured_energy"] >= T.capture_fraction]
+        allin = g[g["captured_energy"] >= 1 - T.overestimate_tolerance]
+        row = {"scene": r0[scene_column(g)], "method": r0["method"], "cells": len(g),
+               "radii_swept": f"{int(g['radius_used'].min())}–{int(g['radius_used'].max())}",
+               "r99": float(hit["radius_used"].iloc[0]) if len(hit) else np.nan,
+               "rel_l1_at_r99": float(hit["rel_l1"].iloc[0]) if len(hit) else np.nan,
+               "cell_at_r99": hit["cell_id"].iloc[0] if len(hit) else "",
+               "r_all": float(allin["radius_used"].iloc[0]) if len(allin) else np.nan,
+               "rel_l1_all_captured": float(allin["rel_l1"].iloc[0]) if len(allin) else np.nan,
+               "cell_all_captured": allin["cell_id"].iloc[0] if len(allin) else "",
+               "largest_displacement": float(g["largest_displacement"].max()),
+               "wavelength_texels": float(r0.get("wavelength_texels", np.nan)) if finite(r0.get("wavelength_texels"))
+               else np.nan,
+               "reference_converged": r0.get("reference_converged"),
+               "_order": order.get(r0["method"], 99)}
+        for c in keys[2:]:
+            row[c] = r0[c]
+        rows.append(row)
+    return pd.DataFrame(rows).sort_values(["_order", "largest_displacement"], kind="stable").drop(columns="_order")
+
+
+# --------------------------------------------------------------------------- timing spread
+def timing_groups(run: Run) -> pd.DataFrame:
+    """Per method x R x resolution x renderer: cells, frames, the median and spread of the cells' frame times."""
+    ok = run.ok
+    if not len(ok) or not ok["frame_ms"].notna().any():
+        return pd.DataFrame()
+    df = ok[ok["frame_ms"].notna()].copy()
+    df["R"] = np.where([uses_radius(m) for m in df["method"]], df["radius_used"], np.nan)
+    keys = ["method", "R", "resolution", "renderer"]
+    for c in keys:
+        if c not in df.columns:
+            df[c] = ""
+    rows = []
+    for key, g in df.groupby(keys, dropna=False, sort=False):
+        f = g["frame_ms"].astype(float)
+        frames = g["timed_frames"].min() if "timed_frames" in g.columns and g["timed_frames"].notna().any() else np.nan
+        med = float(f.median())
+        spread = float((f.max() - f.min()) / med) if med > 0 else np.nan
+        lo = g["frame_ms_min"].min() if "frame_ms_min" in g.columns else np.nan
+        hi = g["frame_ms_max"].max() if "frame_ms_max" in g.columns else np.nan
+        warn = []
+        if finite(frames) and frames < THRESHOLDS.min_timed_frames:
+            warn.append(f"{int(frames)} timed frames per cell (< {THRESHOLDS.min_timed_frames})")
+        if len(g) > 1 and finite(spread) and spread > THRESHOLDS.timing_spread:
+            warn.append(f"cells of this workload spread {spread:.0%} of their median ({f.min():.3g}–{f.max():.3g} ms)")
+        rows.append(dict(zip(keys, key), cells=len(g), frames=frames, frame_ms=med, frame_ms_lo=float(f.min()),
+                         frame_ms_hi=float(f.max()), frame_ms_min=lo, frame_ms_max=hi, spread=spread,
+                         warning="; ".join(warn)))
+    out = pd.DataFrame(rows)
+    order = {m: i for i, m in enumerate(method_order(out["method"]))}
+    return out.sort_values(["renderer", "method", "resolution", "R"], key=lambda s: s.map(order) if s.name == "method"
+                           else s).reset_index(drop=True)

@@ -4,6 +4,11 @@ Every function takes the :class:`~experiments.report.data.Run` and the folder to
 write into and returns a :class:`FigureOut`; a figure that does not apply to the
 run (no frequency axis, a single radius, no timings...) comes back with
 ``skipped`` set to the reason instead of a file, so the page can say why.
+
+Every figure about the run has a panel (or a colour) for every method of the run, the
+method under test (two-pass) first; every CSV has a ``method`` column.  Cells whose
+reference did not converge are drawn hollow (curves, charts) or hatched (heat maps), and
+errors the reference's noise dominates are dotted: never silently as method error.
 """
 from __future__ import annotations
 
@@ -17,15 +22,19 @@ from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.colors import LogNorm, Normalize
 from matplotlib.figure import Figure
 from matplotlib.lines import Line2D
+from matplotlib.patches import Patch, Rectangle
 
-from .data import Run, failure_cases, finite
+from ..thresholds import THRESHOLDS
+from .data import (Run, failure_cases, final_cells, finite, method_order, renderer_kind, repo_root, scene_column,
+                   uses_radius)
 
 DPI = 110
 LINESTYLES = ["-", "--", ":", "-."]
 MARKERS = ["o", "s", "^", "D", "v", "P", "X", "<", ">"]
-MAX_PANEL_CELLS = 4
 MAX_STABILITY_PANELS = 24
-MAX_HEATMAP_PANELS = 9
+MAX_GALLERY_ROWS = 24
+GALLERY_ROWS_PER_FIGURE = 8
+UNDER_FLOOR = 1e-6      # 1 - captured energy below this is drawn at it (log axis)
 
 
 @dataclass
@@ -39,6 +48,7 @@ class FigureOut:
     data: pd.DataFrame | None = None
     cell_id: str | None = None     # image panels: the cell shown
     extra: dict = field(default_factory=dict)
+    about_run: bool = True         # False: drawn from committed files, not from this run
 
 
 # --------------------------------------------------------------------------- helpers
@@ -64,6 +74,8 @@ def fmt_value(v, unit: str = "", sig: int = 4) -> str:
         return v
     if v is None or (isinstance(v, float) and math.isnan(v)):
         return "n/a"
+    if isinstance(v, (bool, np.bool_)):
+        return "yes" if v else "no"
     if isinstance(v, (int, np.integer)) or (float(v).is_integer() and abs(v) < 1e6):
         return f"{int(v)}{unit}"
     return f"{float(v):.{sig}g}{unit}"
@@ -89,16 +101,41 @@ def _axis_name(col: str) -> str:
     return col[5:] if col.startswith("axis_") else col
 
 
+def _given(v) -> bool:
+    return v is not None and not (isinstance(v, float) and math.isnan(v)) and str(v) not in ("nan", "None", "")
+
+
+def _others(run: Run) -> list[str]:
+    """Varying axes besides frequency, amplitude, radius and method (markers, facets)."""
+    return run.other_axes(exclude=("axis_method",))
+
+
 def _group_cols(run: Run) -> list[str]:
-    cols = [c for c in (run.frequency_column, run.amplitude_column) if c]
-    return cols + run.other_axes()
+    return [c for c in (run.frequency_column, run.amplitude_column) if c] + _others(run)
+
+
+def _methods(run: Run, df: pd.DataFrame | None = None) -> list[str]:
+    return method_order((run.ok if df is None else df)["method"])
+
+
+def method_title(m: str) -> str:
+    return m + ("" if uses_radius(m) else " (R has no effect)")
+
+
+def _method_styles(methods: list[str]) -> dict:
+    """Colour and marker per method, both unique (markers never repeat across methods)."""
+    return {m: (f"C{i % 10}", MARKERS[i % len(MARKERS)]) for i, m in enumerate(methods)}
+
+
+def _converged(df: pd.DataFrame) -> np.ndarray:
+    return np.array([v is not False for v in df.get("reference_converged", pd.Series([True] * len(df)))], bool)
 
 
 def _styles(run: Run, df: pd.DataFrame):
     """Colour by frequency, line style by amplitude, marker by the other varying axes."""
     import matplotlib
     cmap = matplotlib.colormaps["tab10"]
-    fc, ac, others = run.frequency_column, run.amplitude_column, run.other_axes()
+    fc, ac, others = run.frequency_column, run.amplitude_column, _others(run)
     freqs = sorted(df[fc].dropna().unique()) if fc else []
     amps = sorted(df[ac].dropna().unique()) if ac else []
     other_keys = sorted({tuple(str(r[c]) for c in others) for _, r in df.iterrows()}) if others else [()]
@@ -110,59 +147,23 @@ def _styles(run: Run, df: pd.DataFrame):
         marker = MARKERS[other_keys.index(key) % len(MARKERS)] if key in other_keys else "o"
         return color, ls, marker
 
-    def label(row):
-        parts = []
-        if fc:
-            parts.append(freq_label(run, row[fc]))
-        if ac:
-            parts.append(amp_label(row[ac]))
-        parts += [f"{_axis_name(c)} = {row[c]}" for c in others if _given(row[c])]
-        return ", ".join(parts) or "all cells"
-
     def legend_proxies():
-        """A factored legend (one entry per colour, line style and marker) for runs with many curves."""
+        """A factored legend: one entry per colour, line style and marker."""
         out = [(Line2D([], [], color=cmap(i % 10), lw=2), freq_label(run, f)) for i, f in enumerate(freqs)]
         out += [(Line2D([], [], color="black", ls=LINESTYLES[i % len(LINESTYLES)]), amp_label(a))
                 for i, a in enumerate(amps)]
-        if others:
+        if others and len(other_keys) > 1:
             out += [(Line2D([], [], color="black", ls="", marker=MARKERS[i % len(MARKERS)]),
                      ", ".join(f"{_axis_name(c)} = {v}" for c, v in zip(others, k) if v not in ("nan", "None")) or
                      "base scene")
                     for i, k in enumerate(other_keys)]
         return out
 
-    return style, label, legend_proxies
-
-
-def _given(v) -> bool:
-    return v is not None and not (isinstance(v, float) and math.isnan(v)) and str(v) not in ("nan", "None", "")
-
-
-def _draw_curves(ax, run: Run, df: pd.DataFrame, x: str, has_err: bool, styles):
-    """Curves of captured energy against ``x``; groups of a single cell are drawn as grey points.
-
-    Returns (curves drawn, single cells drawn, extra legend handles)."""
-    style, label, proxies = styles
-    groups = list(_curves(run, df)) if len(df) else []
-    multi = [(r, g) for r, g in groups if len(g) >= 2]
-    single = [g for _, g in groups if len(g) < 2]
-    factored = len(multi) > 10
-    for row, g in multi:
-        g = g.sort_values(x)
-        color, ls, marker = style(row)
-        yerr = g["captured_energy_stderr"].to_numpy(float) if has_err else None
-        ax.errorbar(g[x], g["captured_energy"], yerr=yerr, color=color, ls=ls, marker=marker, ms=4, lw=1.3,
-                    capsize=2.5, label=None if factored else label(row))
-    if single:
-        s = pd.concat(single)
-        yerr = s["captured_energy_stderr"].to_numpy(float) if has_err else None
-        ax.errorbar(s[x], s["captured_energy"], yerr=yerr, ls="", marker="o", ms=4, color="0.55", capsize=2.5,
-                    label=f"single cells, not part of a curve ({len(s)})")
-    return len(multi), sum(len(g) for g in single), (proxies() if factored else [])
+    return style, legend_proxies
 
 
 def _curves(run: Run, df: pd.DataFrame):
-    """(representative row, group frame) per curve: every varying axis but the radius."""
+    """(representative row, group frame) per curve: every varying axis but the radius and the method."""
     cols = _group_cols(run)
     if not cols:
         yield df.iloc[0], df
@@ -200,15 +201,94 @@ def _errbar_note(run: Run, df: pd.DataFrame) -> tuple[bool, str]:
                    "(noise-free), so captured_energy_stderr is absent.")
 
 
-def _legend(ax, extra_handles=()):
-    h, l = ax.get_legend_handles_labels()
-    h, l = list(h) + [e[0] for e in extra_handles], list(l) + [e[1] for e in extra_handles]
-    if h:
-        ax.legend(h, l, fontsize=7, loc="upper left", bbox_to_anchor=(1.01, 1.0), borderaxespad=0.0,
-                  frameon=False)
+def _unconverged_note(df: pd.DataFrame, how: str = "hollow markers") -> str:
+    n = int((~_converged(df)).sum())
+    return (f"{how.capitalize()}: {n} cell(s) whose reference did not converge (validation failed), so their "
+            "errors are the reference's as much as the method's. ") if n else ""
+
+
+def _bottom_legend(fig: Figure, handles: list, ncol: int = 4):
+    if handles:
+        fig.legend([h for h, _ in handles], [lab for _, lab in handles], loc="outside lower center",
+                   ncol=min(ncol, len(handles)), fontsize=7.5, frameon=False)
+
+
+def _panel_grid(fig: Figure, n: int, max_cols: int = 3, sharey=True):
+    ncols = min(n, max_cols)
+    nrows = math.ceil(n / ncols)
+    axs = fig.subplots(nrows, ncols, squeeze=False, sharey=sharey)
+    flat = [axs[k // ncols][k % ncols] for k in range(nrows * ncols)]
+    for ax in flat[n:]:
+        ax.set_visible(False)
+    return flat[:n], nrows, ncols
+
+
+def _plot_curve(ax, g: pd.DataFrame, x: str, y: str, color, ls, marker, yerr=None):
+    """One curve; points whose reference did not converge are hollow."""
+    g = g.sort_values(x)
+    ax.errorbar(g[x], g[y], yerr=yerr, color=color, ls=ls, lw=1.2, marker="none", capsize=2)
+    conv = _converged(g)
+    ax.scatter(g[x][conv], g[y][conv], color=color, marker=marker, s=18, zorder=3)
+    if (~conv).any():
+        ax.scatter(g[x][~conv], g[y][~conv], facecolor="white", edgecolor=color, marker=marker, s=26, zorder=3,
+                   linewidth=1.1)
 
 
 # --------------------------------------------------------------------------- captured energy vs R
+def _energy_panels(run: Run, out: Path, key: str, title: str, df: pd.DataFrame, x: str, xlabel: str, cap: str,
+                   symlog: bool = False) -> FigureOut:
+    has_err, err_note = _errbar_note(run, df)
+    style, proxies = _styles(run, df)
+    methods = _methods(run, df)
+    fig = _figure(min(3.9 * min(len(methods), 3), 12.5) + 0.6, 3.3 * math.ceil(len(methods) / 3) + 0.9)
+    axs, _, _ = _panel_grid(fig, len(methods))
+    single_total = 0
+    for ax, m in zip(axs, methods):
+        g_m = df[df["method"] == m]
+        num = g_m[~run.is_auto(g_m)]
+        for row, g in (_curves(run, num) if len(num) else []):
+            color, ls, marker = style(row)
+            yerr = g.sort_values(x)["captured_energy_stderr"].to_numpy(float) if has_err else None
+            if len(g) < 2:
+                single_total += len(g)
+                ls = ""
+            _plot_curve(ax, g, x, "captured_energy", color, ls, marker, yerr)
+        for _, r in g_m[run.is_auto(g_m)].iterrows():
+            color, _, _ = style(r)
+            ax.scatter([r[x]], [r["captured_energy"]], marker="*", s=140, color=color, edgecolor="black",
+                       linewidth=0.8, zorder=5)
+        ax.axhline(1.0, color="0.5", lw=0.8, ls="--")
+        ax.axhline(THRESHOLDS.capture_fraction, color="0.6", lw=0.7, ls=":")
+        if symlog:
+            ax.set_xscale("symlog", linthresh=1.0, linscale=1.0)
+            ax.set_xticks([0, 0.25, 0.5, 0.75, 1, 2, 5, 10, 20, 50][: 5 + sum(df[x].max() >= t for t in (2, 5, 10, 20, 50))])
+            ax.set_xticklabels([fmt_value(t) for t in ax.get_xticks()], fontsize=7)
+            ax.axvline(1.0, color="0.4", lw=0.8, ls=":")
+        ax.set_title(method_title(m), fontsize=9)
+        ax.set_xlabel(xlabel, fontsize=8)
+        ax.grid(alpha=0.3, which="both")
+    axs[0].set_ylabel("captured energy Σmap / Σreference")
+    handles = proxies()
+    if run.is_auto(df).any():
+        handles.append((Line2D([], [], marker="*", ls="", ms=10, color="white", markeredgecolor="black"),
+                        "radius 'auto' (at the R it chose)"))
+    if (~_converged(df)).any():
+        handles.append((Line2D([], [], marker="o", ls="", color="white", markeredgecolor="black"),
+                        "reference not converged"))
+    handles.append((Line2D([], [], color="0.6", ls=":"), f"{THRESHOLDS.capture_fraction:g} of the light"))
+    _bottom_legend(fig, handles)
+    fig.suptitle(f"{run.sweep_name}: {title.lower()}", fontsize=10)
+    cols = ["cell_id", "method", "radius", "radius_used", "largest_displacement", x] + _group_cols(run) + \
+        ["captured_energy", "captured_energy_stderr", "reference_converged"]
+    data = df[[c for c in dict.fromkeys(cols) if c in df.columns]].copy()
+    data["auto"] = run.is_auto(df).to_numpy()
+    png, csv = _save(fig, out, key, data)
+    cap += (" " + err_note + " " + _unconverged_note(df)
+            + (f"{single_total} cell(s) whose setting is run at one R only are drawn as unconnected points. "
+               if single_total else "") + _not_drawn_note(run, len(df)))
+    return FigureOut(key, title, cap, png, csv, data=data)
+
+
 def energy_vs_radius(run: Run, out: Path) -> FigureOut:
     key, title = "energy_vs_radius", "Captured energy against the search radius R"
     df = _usable(run, "captured_energy", "radius_used")
@@ -216,50 +296,16 @@ def energy_vs_radius(run: Run, out: Path) -> FigureOut:
     if num["radius_used"].nunique() < 2:
         return FigureOut(key, title, skipped=f"needs finished cells at two or more fixed radii "
                                              f"(this run has {num['radius_used'].nunique()})")
-    if not any(len(g) >= 2 for _, g in _curves(run, num)):
-        return FigureOut(key, title, skipped="no scene of this run is run at two or more fixed radii (each "
-                                             "cell is its own scene), so there is no curve against R")
-    has_err, err_note = _errbar_note(run, df)
-    styles = _styles(run, df)
-    style = styles[0]
-    fig = _figure(8.6, 4.6)
-    ax = fig.add_subplot()
-    n_curves, n_single, extra = _draw_curves(ax, run, num, "radius_used", has_err, styles)
-    auto = df[run.is_auto(df)]
-    if len(auto):
-        for _, r in auto.iterrows():
-            color, _, _ = style(r)
-            ax.scatter([r["radius_used"]], [r["captured_energy"]], marker="*", s=150, color=color,
-                       edgecolor="black", linewidth=0.8, zorder=5)
-        extra.append((Line2D([], [], marker="*", ls="", ms=11, color="white", markeredgecolor="black"),
-                      "radius 'auto' (at the R it chose)"))
-    ax.axhline(1.0, color="0.5", lw=0.8, ls="--")
-    ax.set_xlabel("search radius R (pixels; window N = 2R+1)")
-    ax.set_ylabel("captured energy Σmap / Σreference (1 = all light)")
-    ax.set_title(f"{run.sweep_name}: captured energy vs R")
-    ax.grid(alpha=0.3)
-    _legend(ax, extra)
-    cols = ["cell_id", "radius", "radius_used"] + _group_cols(run) + ["captured_energy"]
-    if has_err:
-        cols.append("captured_energy_stderr")
-    data = df[[c for c in cols if c in df.columns]].copy()
-    data["auto"] = run.is_auto(df).to_numpy()
-    png, csv = _save(fig, out, key, data)
-    curves = "one curve per wave frequency (colour)"
-    if run.amplitude_column:
-        curves += " and amplitude (line style)"
-    if run.other_axes():
-        curves += " and " + ", ".join(_axis_name(c) for c in run.other_axes()) + " (marker)"
-    cap = (f"Captured energy (the method's map summed over the reference's; 1 means no light lost) against the "
-           f"search radius R, {curves}. The gather only loses light, so a curve rises towards 1 as the window "
-           f"grows past the beams' displacement. {err_note} "
-           + ("Stars: cells run with radius 'auto', placed at the R the rule chose. " if len(auto) else "")
-           + (f"Grey points: {n_single} cell(s) whose scene is run at one R only. " if n_single else "")
-           + _not_drawn_note(run, len(df)))
-    return FigureOut(key, title, cap, png, csv, data=data)
+    cap = ("Captured energy (the method's map summed over the reference's; 1 means no light lost) against the search "
+           "radius R, one panel per method (the method under test first), one curve per wave frequency (colour) "
+           "and amplitude (line style)" + (" and " + ", ".join(_axis_name(c) for c in _others(run)) + " (marker)"
+                                           if _others(run) else "")
+           + ". The gather only loses light, so a windowed method's curve rises towards 1 as the window grows past "
+             "the beams' displacement; for scatter and mesh-warp R has no effect and their points sit at the R "
+             "the cell was run with. Dotted: the capture fraction of the failure thresholds.")
+    return _energy_panels(run, out, key, title, df, "radius_used", "search radius R (pixels; N = 2R+1)", cap)
 
 
-# --------------------------------------------------------------------------- collapse: vs R / D
 def energy_vs_radius_over_displacement(run: Run, out: Path) -> FigureOut:
     key, title = "energy_collapse", "Captured energy against R / largest displacement (the collapse)"
     df = _usable(run, "captured_energy", "radius_used", "largest_displacement")
@@ -273,47 +319,80 @@ def energy_vs_radius_over_displacement(run: Run, out: Path) -> FigureOut:
     if len(df) < 2:
         return FigureOut(key, title, skipped="needs two or more finished cells with a non-zero largest "
                                              f"displacement ({len(flat)} cell(s) have none: flat water)")
-    has_err, err_note = _errbar_note(run, df)
-    styles = _styles(run, df)
-    style = styles[0]
-    fig = _figure(8.6, 4.6)
-    ax = fig.add_subplot()
-    num = df[~run.is_auto(df)]
-    n_curves, n_single, extra = _draw_curves(ax, run, num, "r_over_d", has_err, styles)
-    auto = df[run.is_auto(df)]
-    for _, r in auto.iterrows():
-        color, _, _ = style(r)
-        ax.scatter([r["r_over_d"]], [r["captured_energy"]], marker="*", s=170, color=color,
-                   edgecolor="black", linewidth=0.8, zorder=5)
-        if len(auto) <= 4:
-            ax.annotate(f"auto R={int(r['radius_used'])}", (r["r_over_d"], r["captured_energy"]),
-                        textcoords="offset points", xytext=(4, -11), fontsize=6.5)
-    if len(auto):
-        extra.append((Line2D([], [], marker="*", ls="", ms=11, color="white", markeredgecolor="black"),
-                      "radius 'auto'"))
-    ax.set_xscale("symlog", linthresh=1.0, linscale=1.0)
-    ax.axvline(1.0, color="0.4", lw=0.8, ls=":")
-    ax.text(1.02, 0.02, "R = D", transform=ax.get_xaxis_transform(), fontsize=7, color="0.3")
-    ax.axhline(1.0, color="0.5", lw=0.8, ls="--")
-    ax.set_xlabel("R / D  (search radius / largest beam displacement, both in pixels; log above 1)")
-    ax.set_ylabel("captured energy Σmap / Σreference")
-    ax.set_title(f"{run.sweep_name}: captured energy vs R / D")
-    ax.grid(alpha=0.3, which="both")
-    _legend(ax, extra)
-    cols = ["cell_id", "radius", "radius_used", "largest_displacement", "r_over_d"] + _group_cols(run) + \
-        ["captured_energy"]
-    data = df[[c for c in cols if c in df.columns]].copy()
-    data["auto"] = run.is_auto(df).to_numpy()
-    png, csv = _save(fig, out, key, data)
-    cap = ("The same captured energies against R / D, D = the largest displacement (pixels, per axis) of a "
-           "beam's ground hit from where flat water puts it. If the loss depends only on how far light moves "
-           "relative to the window, the curves of all frequencies and amplitudes fall onto one (collapse); "
-           "where they fan out, aliasing or focusing also matters. "
-           + ("Stars: radius 'auto' (the R it chose is in the CSV). " if len(auto) else
-              "No cell in this run used radius 'auto'. ")
+    cap = ("The same captured energies against R / D, D = the largest displacement (pixels, per axis) of a beam's "
+           "ground hit from where flat water puts it; linear axis up to 1 (ticks 0–1), logarithmic beyond. If the "
+           "loss depends only on how far light moves relative to the window, the curves of all frequencies and "
+           "amplitudes fall onto one; where they fan out, aliasing or focusing also matters. "
            + (f"{len(flat)} cell(s) with D = 0 (flat water) have no finite R / D and are not drawn. " if len(flat)
-              else "") + (f"Grey points: {n_single} cell(s) whose scene is run at one R only. " if n_single else "")
-           + err_note + " " + _not_drawn_note(run, len(df)))
+              else ""))
+    return _energy_panels(run, out, key, title, df, "r_over_d", "R / D (window radius / largest displacement)",
+                          cap, symlog=True)
+
+
+# --------------------------------------------------------------------------- underestimation per frequency
+def underestimation(run: Run, out: Path) -> FigureOut:
+    key, title = "underestimation", "Underestimation per frequency: light lost and mis-exposed pixels against R"
+    df = _usable(run, "captured_energy", "radius_used")
+    df = df[~run.is_auto(df)].copy()
+    if df["radius_used"].nunique() < 2:
+        return FigureOut(key, title, skipped="needs finished cells at two or more fixed radii")
+    df["lost"] = 1.0 - df["captured_energy"].astype(float)
+    df["lost_drawn"] = df["lost"].clip(lower=UNDER_FLOOR)
+    has_px = "under_fraction" in df.columns and df["under_fraction"].notna().any()
+    style, proxies = _styles(run, df)
+    methods = _methods(run, df)
+    nrows = 2 if has_px else 1
+    fig = _figure(min(3.3 * len(methods), 16.5) + 0.5, 2.9 * nrows + 1.0)
+    axs = fig.subplots(nrows, len(methods), squeeze=False, sharex=False, sharey="row")
+    for j, m in enumerate(methods):
+        g_m = df[df["method"] == m]
+        ax = axs[0][j]
+        for row, g in _curves(run, g_m):
+            color, ls, marker = style(row)
+            _plot_curve(ax, g, "radius_used", "lost_drawn", color, ls if len(g) > 1 else "", marker)
+            low = g[g["lost"] < UNDER_FLOOR]
+            ax.scatter(low["radius_used"], low["lost_drawn"], marker="v", color=color, s=22, zorder=4)
+        ax.set_yscale("log")
+        ax.axhline(1 - THRESHOLDS.capture_fraction, color="0.6", lw=0.7, ls=":")
+        ax.set_title(method_title(m), fontsize=9)
+        ax.grid(alpha=0.3, which="both")
+        if has_px:
+            ax2 = axs[1][j]
+            for row, g in _curves(run, g_m):
+                color, _, marker = style(row)
+                g = g.sort_values("radius_used")
+                ax2.plot(g["radius_used"], g["under_fraction"], color=color, ls="-", marker=marker, ms=3, lw=1.1)
+                ax2.plot(g["radius_used"], g["over_fraction"], color=color, ls="--", marker=marker, ms=3, lw=1.1,
+                         mfc="white")
+            ax2.set_xlabel("search radius R (pixels)", fontsize=8)
+            ax2.grid(alpha=0.3)
+        else:
+            ax.set_xlabel("search radius R (pixels)", fontsize=8)
+    axs[0][0].set_ylabel("1 − captured energy (log)")
+    if has_px:
+        axs[1][0].set_ylabel("fraction of pixels")
+    handles = proxies() + [(Line2D([], [], marker="v", ls="", color="black"), f"lost < {UNDER_FLOOR:g} (drawn at it)"),
+                           (Line2D([], [], color="0.6", ls=":"), f"{1 - THRESHOLDS.capture_fraction:.2g} lost")]
+    if has_px:
+        handles += [(Line2D([], [], color="black", ls="-"), "under-exposed pixels (lower panels)"),
+                    (Line2D([], [], color="black", ls="--", marker="o", mfc="white"), "over-exposed pixels")]
+    if (~_converged(df)).any():
+        handles.append((Line2D([], [], marker="o", ls="", color="white", markeredgecolor="black"),
+                        "reference not converged"))
+    _bottom_legend(fig, handles)
+    fig.suptitle(f"{run.sweep_name}: light lost and mis-exposed pixels against R", fontsize=10)
+    cols = ["cell_id", "method", "radius_used"] + _group_cols(run) + ["captured_energy", "lost", "under_fraction",
+                                                                       "over_fraction", "reference_converged"]
+    data = df[[c for c in dict.fromkeys(cols) if c in df.columns]].copy()
+    png, csv = _save(fig, out, key, data)
+    cap = ("Top: the light the method loses, 1 − captured energy, on a logarithmic axis against R, one curve per "
+           f"frequency (colour) and amplitude (line style), one panel per method; losses below {UNDER_FLOOR:g} (or "
+           "gains) are drawn at that floor as ▽. A linear axis hides everything below 1%: here the loss is seen "
+           "falling by decades as the window passes the displacement, and where it stops falling. "
+           + ("Bottom: the fraction of pixels darker (solid) or brighter (dashed) than the reference by more than "
+              "5% of the tile mean plus 3 standard errors: a method can hold all the light and still put it in the "
+              "wrong pixels. " if has_px else "The run records no under-/over-exposed pixel fractions. ")
+           + _unconverged_note(df) + _not_drawn_note(run, len(df)))
     return FigureOut(key, title, cap, png, csv, data=data)
 
 
@@ -327,76 +406,97 @@ def error_heatmap(run: Run, out: Path, metric: str = "rel_l1") -> FigureOut:
     df = df[~run.is_auto(df)]
     if not len(df):
         return FigureOut(key, title, skipped=f"no finished fixed-radius cell has a finite {metric}")
-    facet_cols = [c for c in (run.amplitude_column,) if c and df[c].nunique() > 1] + run.other_axes()
-    facets = list(df.groupby(facet_cols, dropna=False, sort=True)) if facet_cols else [((), df)]
-    # A lone cell (an explicit [[cells]] entry off the grid) is no map: left out, and said so.
+    facet_cols = ["method"] + [c for c in (run.amplitude_column,) if c and df[c].nunique() > 1] + _others(run)
+    order = {m: i for i, m in enumerate(_methods(run, df))}
+    facets = sorted(df.groupby(facet_cols, dropna=False, sort=True), key=lambda kv: order.get(
+        (kv[0] if isinstance(kv[0], tuple) else (kv[0],))[0], 99))
     lone = sum(len(g) for _, g in facets if len(g) < 2)
     if any(len(g) >= 2 for _, g in facets):
         facets = [(k, g) for k, g in facets if len(g) >= 2]
         df = pd.concat([g for _, g in facets])
     else:
         lone = 0
-    if len(facets) > MAX_HEATMAP_PANELS:
-        lone += sum(len(g) for _, g in facets[MAX_HEATMAP_PANELS:])
-        facets = facets[:MAX_HEATMAP_PANELS]
-        df = pd.concat([g for _, g in facets])
     radii = sorted(df["radius_used"].unique())
     freqs = sorted(df[fc].unique())
     if len(radii) < 2 and len(freqs) < 2:
-        return FigureOut(key, title, skipped="needs two or more radii or frequencies (one cell is no map)")
+        return FigureOut(key, title, skipped="needs two or more radii or frequencies (each cell is its own scene, "
+                                             "so there is no map: the failure-case table lists every cell)")
     vals = df[metric].astype(float)
-    lo, hi = float(vals.min()), float(vals.max())
-    norm = LogNorm(lo, hi) if lo > 0 and hi / lo > 10 else Normalize(min(lo, 0.0), hi if hi > 0 else 1.0)
+    lo, hi = float(vals[vals > 0].min()) if (vals > 0).any() else 0.0, float(vals.max())
+    log = lo > 0 and hi / lo > 10
+    norm = LogNorm(lo, hi) if log else Normalize(0.0, hi if hi > 0 else 1.0)
     n = len(facets)
     ncols = min(n, 3)
     nrows = math.ceil(n / ncols)
-    fig = _figure(min(4.2 * ncols, 13) + 1.0, 0.45 * len(freqs) * nrows + 1.6 * nrows + 0.4)
+    fig = _figure(min(4.3 * ncols, 13) + 1.2, (0.42 * len(freqs) + 1.5) * nrows + 1.0)
     axs = fig.subplots(nrows, ncols, squeeze=False)
     rows, averaged = [], False
     im = None
     for k, (fkey, g) in enumerate(facets):
         ax = axs[k // ncols][k % ncols]
+        fkey = fkey if isinstance(fkey, tuple) else (fkey,)
         grid = np.full((len(freqs), len(radii)), np.nan)
-        agg = g.groupby([fc, "radius_used"])[metric].agg(["mean", "count"]).reset_index()
+        g = g.assign(_conv=_converged(g), _nd=g.get("rel_l1_noise_dominated", False))
+        agg = g.groupby([fc, "radius_used"]).agg(mean=(metric, "mean"), count=(metric, "count"),
+                                                 conv=("_conv", "all"), nd=("_nd", "any")).reset_index()
         averaged |= bool((agg["count"] > 1).any())
         for _, a in agg.iterrows():
             i, j = freqs.index(a[fc]), radii.index(a["radius_used"])
             grid[i, j] = a["mean"]
-            rows.append({**({c: v for c, v in zip(facet_cols, fkey if isinstance(fkey, tuple) else (fkey,))}),
-                         fc: a[fc], "radius_used": a["radius_used"], metric: a["mean"], "cells": int(a["count"])})
+            rows.append({**dict(zip(facet_cols, fkey)), fc: a[fc], "radius_used": a["radius_used"],
+                         metric: a["mean"], "cells": int(a["count"]), "reference_converged": bool(a["conv"]),
+                         "noise_dominated": bool(a["nd"])})
         im = ax.imshow(grid, origin="lower", aspect="auto", cmap="viridis", norm=norm)
-        for i in range(len(freqs)):
-            for j in range(len(radii)):
-                if np.isfinite(grid[i, j]):
-                    v = grid[i, j]
-                    shade = norm(v)
-                    ax.text(j, i, f"{v:.3g}", ha="center", va="center", fontsize=7,
-                            color="black" if shade > 0.55 else "white")
+        for _, a in agg.iterrows():
+            i, j = freqs.index(a[fc]), radii.index(a["radius_used"])
+            v = a["mean"]
+            if not a["conv"]:
+                ax.add_patch(Rectangle((j - 0.5, i - 0.5), 1, 1, fill=False, hatch="////", edgecolor="white",
+                                       lw=0))
+            if a["nd"]:
+                ax.add_patch(Rectangle((j - 0.5, i - 0.5), 1, 1, fill=False, hatch="..", edgecolor="0.85", lw=0))
+            shade = norm(v) if v > 0 or not log else 0
+            ax.text(j, i, f"{v:.3g}", ha="center", va="center", fontsize=7,
+                    color="black" if shade > 0.55 else "white",
+                    bbox=dict(boxstyle="round,pad=0.1", fc="black" if shade <= 0.55 else "white", alpha=0.35,
+                              lw=0) if not a["conv"] else None)
         ax.set_xticks(range(len(radii)), [str(int(r)) for r in radii])
         ax.set_yticks(range(len(freqs)), [fmt_value(f) for f in freqs])
-        ax.set_xlabel("search radius R (pixels)")
-        ax.set_ylabel("wave frequency " + ("f" if fc == "axis_frequency" else "(cycles/tile)"))
-        if facet_cols:
-            parts = []
-            for c, v in zip(facet_cols, fkey if isinstance(fkey, tuple) else (fkey,)):
-                if _given(v):
-                    parts.append(amp_label(v) if c == run.amplitude_column else f"{_axis_name(c)} = {v}")
-            ax.set_title(", ".join(parts), fontsize=9)
+        ax.set_xlabel("search radius R (pixels)", fontsize=8)
+        ax.set_ylabel("frequency " + ("f" if fc == "axis_frequency" else "(cycles/tile)"), fontsize=8)
+        parts = [method_title(str(fkey[0]))]
+        for c, v in zip(facet_cols[1:], fkey[1:]):
+            if _given(v):
+                parts.append(amp_label(v) if c == run.amplitude_column else f"{_axis_name(c)} = {v}")
+        ax.set_title(", ".join(parts), fontsize=8.5)
     for k in range(n, nrows * ncols):
         axs[k // ncols][k % ncols].set_visible(False)
-    fig.colorbar(im, ax=axs, label="relative L1 error Σ|m−r| / Σr", shrink=0.9)
-    fig.suptitle(f"{run.sweep_name}: {metric} over (R, frequency)", fontsize=10)
+    ticks = np.geomspace(lo, hi, 6) if log else np.linspace(0.0, hi if hi > 0 else 1.0, 6)
+    cb = fig.colorbar(im, ax=axs, label="relative L1 error Σ|m−r| / Σr", shrink=0.9, ticks=ticks)
+    cb.ax.set_yticklabels([f"{t:.3g}" for t in ticks])
+    cb.ax.minorticks_off()
     data = pd.DataFrame(rows)
+    handles = []
+    if (~data["reference_converged"]).any():
+        handles.append((Patch(facecolor="0.4", hatch="////", edgecolor="white"), "reference not converged"))
+    if data["noise_dominated"].any():
+        handles.append((Patch(facecolor="0.4", hatch="..", edgecolor="0.85"), "rel L1 dominated by reference noise"))
+    _bottom_legend(fig, handles)
+    fig.suptitle(f"{run.sweep_name}: {metric} over (R, frequency)", fontsize=10)
     png, csv = _save(fig, out, key, data)
-    cap = (f"Relative L1 error (sum of |method − reference| over the sum of the reference; 0 is perfect) for "
-           f"each search radius R (columns) and {freq_axis_label(run)} (rows), numbers printed in the cells"
-           + (", one panel per " + ", ".join("amplitude" if c == run.amplitude_column else _axis_name(c)
-                                           for c in facet_cols) if facet_cols else "")
-           + (f"; colour scale {'logarithmic' if isinstance(norm, LogNorm) else 'linear'}. ")
-           + ("Where several cells share a square (axes not shown here), the mean is drawn. " if averaged else "")
+    cap = (f"Relative L1 error (sum of |method − reference| over the sum of the reference; 0 is perfect) for each "
+           f"search radius R (columns) and {freq_axis_label(run)} (rows), numbers printed in the squares, one panel "
+           "per method (the method under test first)" + ("".join(
+               ", " + ("amplitude" if c == run.amplitude_column else _axis_name(c)) for c in facet_cols[1:]))
+           + f"; colour scale {'logarithmic' if log else 'linear'}. "
+           + (f"Hatched: {int((~data['reference_converged']).sum())} square(s) whose reference did not converge "
+              "(its validation failed): their error is not the method's alone. " if (~data["reference_converged"]).any()
+              else "Every square's reference passed its validation. ")
+           + ("Dotted: the reference's noise dominates the error (at most twice its noise floor), so the number is "
+              "not evidence of method error. " if data["noise_dominated"].any() else "")
+           + ("Where several cells share a square, the mean is drawn. " if averaged else "")
            + "Empty squares: no finished cell. Radius 'auto' cells are not in this map. "
-           + (f"{lone} cell(s) off the grid (explicit cells, or panels beyond {MAX_HEATMAP_PANELS}) are left out. "
-              if lone else "")
+           + (f"{lone} cell(s) off the grid (explicit cells) are left out. " if lone else "")
            + _not_drawn_note(run, len(df)))
     return FigureOut(key, title, cap, png, csv, data=data)
 
@@ -414,57 +514,320 @@ def pareto_front(t: np.ndarray, e: np.ndarray) -> np.ndarray:
     return mask
 
 
-def speed_vs_accuracy(run: Run, out: Path) -> FigureOut:
-    key, title = "speed_vs_accuracy", "Speed against accuracy"
+def speed_points(run: Run) -> pd.DataFrame:
+    """One point per (renderer, resolution, method, R where R applies) over one scene set shared by all points.
+
+    The scene set of a panel (renderer x resolution) is the scenes every point of the panel ran, with
+    converged references where there are any; the error of a point is its mean rel L1 over that set,
+    its time the median over the set's cells, its spread the range of those cells' frame times.  Where
+    no scene is common to every (method, R) (each scene run at its own R), a point is a method over the
+    (scene, R) pairs every method ran."""
     df = _usable(run, "frame_ms", "rel_l1")
-    df = df[df["frame_ms"] > 0]
+    df = df[df["frame_ms"] > 0].copy()
     if not len(df):
-        return FigureOut(key, title, skipped="no finished cell has both a frame time and a rel_l1")
-    t, e = df["frame_ms"].to_numpy(float), df["rel_l1"].to_numpy(float)
-    front = pareto_front(t, e)
-    renderers = sorted({r for r in df.get("renderer", pd.Series(dtype=str)) if r}) or ["unknown renderer"]
-    clocks = sorted({c for c in df.get("clock", pd.Series(dtype=str)) if c}) or ["unknown clock"]
-    methods = sorted(df["method"].unique())
-    res = sorted(df["resolution"].dropna().unique()) if "resolution" in df.columns else []
-    fig = _figure(8.6, 5.0)
-    ax = fig.add_subplot()
-    for mi, m in enumerate(methods):
-        for ri, rs in enumerate(res or [None]):
-            g = df[(df["method"] == m) & ((df["resolution"] == rs) if rs is not None else True)]
-            if not len(g):
+        return pd.DataFrame()
+    sc = scene_column(df)
+    df["R"] = [r if uses_radius(m) else np.nan for m, r in zip(df["method"], df["radius_used"])]
+    df["renderer"] = df.get("renderer", pd.Series([""] * len(df), index=df.index)).replace("", "unknown renderer")
+    df["_conv"] = _converged(df)
+    out = []
+    for (rend, res), p in df.groupby(["renderer", "resolution"], dropna=False, sort=True):
+        for by_radius in (True, False):
+            keys = ["method", "R"] if by_radius else ["method"]
+            item = [sc] if by_radius else [sc, "radius_used"]
+            pts = list(p.groupby(keys, dropna=False, sort=False))
+            sets = [set(map(tuple, g[item].astype(str).to_numpy())) for _, g in pts]
+            common = set.intersection(*sets) if sets else set()
+            if common:
+                break
+        if not common:
+            continue
+        conv_items = {tuple(map(str, k)) for k, g in p.groupby(item) if g["_conv"].all()} & common
+        use, hollow = (conv_items, False) if conv_items else (common, True)
+        for k, g in pts:
+            k = k if isinstance(k, tuple) else (k,)
+            g = g[[tuple(x) in use for x in g[item].astype(str).to_numpy()]]
+            f = g["frame_ms"].astype(float)
+            out.append({"renderer": rend, "resolution": res, "method": k[0],
+                        "R": k[1] if by_radius else np.nan, "cells": len(g), "scenes": len(use),
+                        "scenes_excluded_unconverged": len(common) - len(use) if not hollow else 0,
+                        "frame_ms": float(f.median()), "frame_ms_lo": float(f.min()), "frame_ms_hi": float(f.max()),
+                        "rel_l1_mean": float(g["rel_l1"].mean()), "reference_converged": not hollow,
+                        "aggregated_by": "method, R" if by_radius else "method over (scene, R) pairs",
+                        "renderer_kind": renderer_kind(rend)})
+    pts = pd.DataFrame(out)
+    if len(pts):
+        pts["pareto"] = False
+        for _, g in pts.groupby(["renderer", "resolution"]):
+            pts.loc[g.index, "pareto"] = pareto_front(g["frame_ms"].to_numpy(float), g["rel_l1_mean"].to_numpy(float))
+    return pts
+
+
+def speed_vs_accuracy(run: Run, out: Path) -> FigureOut:
+    key, title = "speed_vs_accuracy", "Speed against accuracy, per renderer and resolution"
+    pts = speed_points(run)
+    if not len(pts):
+        return FigureOut(key, title, skipped="no finished cell has both a frame time and a rel_l1 (or no scene is "
+                                             "run by every method)")
+    methods = method_order(pts["method"])
+    ms = _method_styles(methods)
+    panels = list(pts.groupby(["renderer", "resolution"], sort=True))
+    fig = _figure(min(5.2 * min(len(panels), 3), 15.5), 4.1 * math.ceil(len(panels) / 3) + 1.0)
+    axs, _, _ = _panel_grid(fig, len(panels), sharey=False)
+    budget = THRESHOLDS.frame_budget_ms
+    for ax, ((rend, res), g) in zip(axs, panels):
+        for m in methods:
+            gm = g[g["method"] == m].sort_values("R")
+            if not len(gm):
                 continue
-            ax.scatter(g["frame_ms"], g["rel_l1"], color=f"C{mi % 10}", marker=MARKERS[ri % len(MARKERS)], s=30,
-                       label=f"{m}" + (f", {int(rs)}²" if rs is not None else ""), alpha=0.85,
-                       edgecolor="none")
-    for k, (_, r) in enumerate(df.iterrows()):
-        if len(df) <= 20 or front[k]:
-            ax.annotate(f"R={r['radius']}" if r["radius"] != "auto" else f"auto({int(r['radius_used'])})",
-                        (r["frame_ms"], r["rel_l1"]), textcoords="offset points", xytext=(3, 3), fontsize=6,
-                        color="0.35")
-    ft, fe = t[front], e[front]
-    o = np.argsort(ft)
-    ax.step(ft[o], fe[o], where="post", color="black", lw=1.2, label="Pareto front")
-    ax.scatter(ft, fe, facecolor="none", edgecolor="black", s=70, lw=1.0)
-    pos = (e > 0).all()
-    ax.set_xscale("log")
-    if pos:
+            color, marker = ms[m]
+            x, y = gm["frame_ms"].to_numpy(float), gm["rel_l1_mean"].to_numpy(float)
+            xerr = np.vstack([x - gm["frame_ms_lo"].to_numpy(float), gm["frame_ms_hi"].to_numpy(float) - x])
+            ax.errorbar(x, y, xerr=xerr, color=color, ls="-" if len(gm) > 1 else "", lw=0.8, marker="none",
+                        capsize=2, alpha=0.8)
+            filled = gm["reference_converged"].to_numpy(bool)
+            ax.scatter(x[filled], y[filled], color=color, marker=marker, s=34, zorder=3)
+            ax.scatter(x[~filled], y[~filled], facecolor="white", edgecolor=color, marker=marker, s=34, zorder=3)
+            if uses_radius(m):
+                for xi, yi, R in zip(x, y, gm["R"]):
+                    if finite(R):
+                        ax.annotate(f"R={int(R)}", (xi, yi), textcoords="offset points", xytext=(3, 3), fontsize=6,
+                                    color=color)
+        f = g[g["pareto"]].sort_values("frame_ms")
+        ax.step(f["frame_ms"], f["rel_l1_mean"], where="post", color="black", lw=1.0, zorder=2)
+        ax.scatter(f["frame_ms"], f["rel_l1_mean"], facecolor="none", edgecolor="black", s=90, lw=0.9, zorder=2)
+        ax.axvline(budget, color="crimson", lw=1.0, ls="--")
+        ax.text(budget, 0.98, " 60 Hz", color="crimson", fontsize=7, va="top", transform=ax.get_xaxis_transform())
+        ax.set_xscale("log")
+        if (g["rel_l1_mean"] > 0).all():
+            ax.set_yscale("log")
+        lo, hi = g["frame_ms_lo"].min(), g["frame_ms_hi"].max()
+        ax.set_xlim(min(lo, budget) / 1.6, max(hi, budget) * 1.6)
+        rk = renderer_kind(rend)
+        ax.set_title(f"{rend} ({rk}), {int(res)}²\nmean over {int(g['scenes'].iloc[0])} scene(s)"
+                     + (" — references not converged" if not g["reference_converged"].all() else ""), fontsize=8)
+        ax.set_xlabel("frame time (ms, median; bars: range over cells)", fontsize=8)
+        ax.set_ylabel("mean relative L1 error", fontsize=8)
+        ax.grid(alpha=0.3, which="both")
+    handles = [(Line2D([], [], color=ms[m][0], marker=ms[m][1], ls=""), method_title(m)) for m in methods]
+    handles += [(Line2D([], [], color="black", lw=1.0, marker="o", mfc="none", ms=8), "Pareto front"),
+                (Line2D([], [], color="crimson", ls="--"), f"{budget:.1f} ms budget (60 Hz)")]
+    if (~pts["reference_converged"]).any():
+        handles.append((Line2D([], [], marker="o", ls="", color="white", markeredgecolor="black"),
+                        "references not converged"))
+    _bottom_legend(fig, handles, ncol=4)
+    fig.suptitle(f"{run.sweep_name}: speed against accuracy", fontsize=10)
+    png, csv = _save(fig, out, key, pts)
+    excl = int(pts.drop_duplicates(["renderer", "resolution"])["scenes_excluded_unconverged"].sum())
+    agg = pts["aggregated_by"].iloc[0]
+    cap = ("Frame time against relative L1 error, one panel per renderer and resolution (errors from different "
+           "resolutions are each against that resolution's reference and never share a front). Each point is "
+           + ("a method at one R" if agg == "method, R" else "a method over every (scene, R) pair all methods ran")
+           + ", its error the mean over the same scene set for every method, its time the median over those cells "
+             "with the range over them as the error bar (the same workload timed in different cells: timing "
+             "noise). Labels give R for the windowed methods only. The black line is the Pareto front of the points "
+             f"of its panel ({int(pts['pareto'].sum())} of {len(pts)}). The dashed red line is the 60 Hz budget. "
+           + (f"{excl} scene(s) whose reference did not converge are left out of the means. " if excl else "")
+           + ("Hollow: no scene of the panel has a converged reference, so the means are over unconverged ones. "
+              if (~pts["reference_converged"]).any() else "")
+           + "Renderers: " + "; ".join(f"{r} ({renderer_kind(r)})" for r in sorted(pts["renderer"].unique())) + ".")
+    return FigureOut(key, title, cap, png, csv, data=pts)
+
+
+# --------------------------------------------------------------------------- frame time vs R and resolution
+def _timing_frame(run: Run) -> pd.DataFrame:
+    df = _usable(run, "frame_ms", "radius_used")
+    df = df[df["frame_ms"] > 0].copy()
+    if len(df):
+        df["renderer"] = df.get("renderer", pd.Series([""] * len(df), index=df.index)).replace("", "unknown renderer")
+    return df
+
+
+def _timing_agg(df: pd.DataFrame, keys: list[str]) -> pd.DataFrame:
+    return (df.groupby(keys, dropna=False).agg(frame_ms=("frame_ms", "median"), frame_ms_lo=("frame_ms", "min"),
+                                                frame_ms_hi=("frame_ms", "max"), cells=("frame_ms", "size"))
+            .reset_index())
+
+
+def frame_vs_radius(run: Run, out: Path) -> FigureOut:
+    key, title = "frame_vs_radius", "Frame time against R, per method and renderer"
+    df = _timing_frame(run)
+    df = df[~run.is_auto(df)] if len(df) else df
+    if not len(df) or df["radius_used"].nunique() < 2:
+        return FigureOut(key, title, skipped="needs timed cells at two or more fixed radii")
+    agg = _timing_agg(df, ["renderer", "method", "resolution", "radius_used"])
+    methods = method_order(agg["method"])
+    ms = _method_styles(methods)
+    rends = sorted(agg["renderer"].unique())
+    res_all = sorted(agg["resolution"].unique())
+    fig = _figure(min(6.2 * len(rends), 15), 4.4)
+    axs = fig.subplots(1, len(rends), squeeze=False)[0]
+    for ax, rend in zip(axs, rends):
+        g = agg[agg["renderer"] == rend]
+        for m in methods:
+            for k, res in enumerate(res_all):
+                c = g[(g["method"] == m) & (g["resolution"] == res)].sort_values("radius_used")
+                if not len(c):
+                    continue
+                color, marker = ms[m]
+                x, y = c["radius_used"].to_numpy(float), c["frame_ms"].to_numpy(float)
+                ax.errorbar(x, y, yerr=np.vstack([y - c["frame_ms_lo"], c["frame_ms_hi"] - y]), color=color,
+                            marker=marker, ms=4, lw=1.2, capsize=2, ls=LINESTYLES[k % len(LINESTYLES)]
+                            if uses_radius(m) else ":")
+        # Cost guides through the two-pass and naive-gather curves at their smallest R: N and N^2 reads per pixel.
+        for m, power, lab in (("two-pass", 1, "∝ N = 2R+1"), ("naive-gather", 2, "∝ N²")):
+            c = g[(g["method"] == m) & (g["resolution"] == res_all[-1])].sort_values("radius_used")
+            if len(c) >= 2:
+                R = np.linspace(c["radius_used"].min(), c["radius_used"].max(), 50)
+                N0 = 2 * c["radius_used"].iloc[0] + 1
+                ax.plot(R, c["frame_ms"].iloc[0] * ((2 * R + 1) / N0) ** power, color="0.55", lw=0.8, ls=(0, (1, 2)))
+                ax.text(R[-1], c["frame_ms"].iloc[0] * ((2 * R[-1] + 1) / N0) ** power, " " + lab, fontsize=7,
+                        color="0.4", va="center")
+        ax.axhline(THRESHOLDS.frame_budget_ms, color="crimson", lw=1.0, ls="--")
         ax.set_yscale("log")
-    ax.set_xlabel("frame time (ms; median over timed frames, all passes)")
-    ax.set_ylabel("relative L1 error Σ|m−r| / Σr")
-    ax.set_title(f"renderer: {'; '.join(renderers)}", fontsize=9)
-    ax.text(0.01, 0.01, f"clock: {'; '.join(clocks)}", transform=ax.transAxes, fontsize=7, color="0.3")
-    ax.grid(alpha=0.3, which="both")
-    _legend(ax)
-    data = df[[c for c in ("cell_id", "method", "radius", "radius_used", "resolution", "frame_ms", "rel_l1",
-                           "renderer", "clock") if c in df.columns]].copy()
-    data["pareto"] = front
-    png, csv = _save(fig, out, key, data)
-    cap = (f"Frame time against relative L1 error for every finished cell (every method, R and resolution in the "
-           f"run: colour = method, marker = resolution; labels give R, on the front at least). The black line is the Pareto front: the cells "
-           f"that no other cell beats on both speed and accuracy ({int(front.sum())} of {len(df)}). Renderer: "
-           f"{'; '.join(renderers)}; timed by {'; '.join(clocks)}. Errors from different resolutions are "
-           f"each against that resolution's reference. " + _not_drawn_note(run, len(df)))
-    return FigureOut(key, title, cap, png, csv, data=data)
+        ax.set_xlabel("search radius R (pixels)")
+        ax.set_ylabel("frame time (ms; median over cells, bars: range)")
+        ax.set_title(f"{rend} ({renderer_kind(rend)})", fontsize=8.5)
+        ax.grid(alpha=0.3, which="both")
+    handles = [(Line2D([], [], color=ms[m][0], marker=ms[m][1]), method_title(m)) for m in methods]
+    if len(res_all) > 1:
+        handles += [(Line2D([], [], color="black", ls=LINESTYLES[k % len(LINESTYLES)]), f"{int(r)}²")
+                    for k, r in enumerate(res_all)]
+    handles.append((Line2D([], [], color="crimson", ls="--"), "60 Hz budget"))
+    _bottom_legend(fig, handles, ncol=5)
+    fig.suptitle(f"{run.sweep_name}: frame time against R", fontsize=10)
+    png, csv = _save(fig, out, key, agg)
+    cap = ("Frame time (median over the run's cells of one method, R and resolution; bars: the range over those "
+           "cells) against R, one panel per renderer, log scale. The separable two-pass reads N = 2R+1 texels per "
+           "pixel per pass, the naive gather N²: the grey dotted guides grow as N and N² from each curve's "
+           "smallest R at the largest resolution. Methods that R does not affect are dotted. Dashed red: the "
+           f"{THRESHOLDS.frame_budget_ms:.1f} ms budget of 60 Hz.")
+    return FigureOut(key, title, cap, png, csv, data=agg)
+
+
+def frame_vs_resolution(run: Run, out: Path) -> FigureOut:
+    key, title = "frame_vs_resolution", "Frame time against resolution, per method and renderer"
+    df = _timing_frame(run)
+    if not len(df) or df["resolution"].nunique() < 2:
+        return FigureOut(key, title, skipped="needs timed cells at two or more resolutions")
+    # One R per windowed method: the swept R closest to 7 that every resolution has.
+    rows = []
+    for (rend, m), g in df.groupby(["renderer", "method"]):
+        if uses_radius(m):
+            by_res = [set(x["radius_used"]) for _, x in g.groupby("resolution")]
+            common = sorted(set.intersection(*by_res))
+            if not common:
+                continue
+            R = min(common, key=lambda r: (abs(r - 7), r))
+            g = g[g["radius_used"] == R]
+        a = _timing_agg(g, ["renderer", "method", "resolution"])
+        a["R"] = R if uses_radius(m) else np.nan
+        rows.append(a)
+    if not rows:
+        return FigureOut(key, title, skipped="no method is timed at one R over two or more resolutions")
+    agg = pd.concat(rows, ignore_index=True)
+    methods = method_order(agg["method"])
+    ms = _method_styles(methods)
+    rends = sorted(agg["renderer"].unique())
+    fig = _figure(min(6.2 * len(rends), 15), 4.4)
+    axs = fig.subplots(1, len(rends), squeeze=False)[0]
+    for ax, rend in zip(axs, rends):
+        g = agg[agg["renderer"] == rend]
+        for m in methods:
+            c = g[g["method"] == m].sort_values("resolution")
+            if not len(c):
+                continue
+            x, y = c["resolution"].to_numpy(float), c["frame_ms"].to_numpy(float)
+            ax.errorbar(x, y, yerr=np.vstack([y - c["frame_ms_lo"], c["frame_ms_hi"] - y]), color=ms[m][0],
+                        marker=ms[m][1], ms=4, lw=1.2, capsize=2,
+                        label=m + (f" (R = {int(c['R'].iloc[0])})" if finite(c["R"].iloc[0]) else ""))
+        tp = g[g["method"] == g["method"].iloc[0]].sort_values("resolution")
+        x = tp["resolution"].to_numpy(float)
+        ax.plot(x, tp["frame_ms"].iloc[0] * (x / x[0]) ** 2, color="0.55", lw=0.8, ls=(0, (1, 2)),
+                label="∝ pixels (n²)")
+        ax.axhline(THRESHOLDS.frame_budget_ms, color="crimson", lw=1.0, ls="--", label="60 Hz budget")
+        ax.set_xscale("log", base=2)
+        ax.set_yscale("log")
+        ax.set_xticks(sorted(agg["resolution"].unique()), [f"{int(r)}²" for r in sorted(agg["resolution"].unique())])
+        ax.set_xlabel("resolution (caustic-map pixels)")
+        ax.set_ylabel("frame time (ms; median over cells, bars: range)")
+        ax.set_title(f"{rend} ({renderer_kind(rend)})", fontsize=8.5)
+        ax.grid(alpha=0.3, which="both")
+        ax.legend(fontsize=7, frameon=False)
+    fig.suptitle(f"{run.sweep_name}: frame time against resolution", fontsize=10)
+    png, csv = _save(fig, out, key, agg)
+    cap = ("Frame time against the map's resolution (log-log), each windowed method at the swept R closest to 7 "
+           "that every resolution has (given in the legend), one panel per renderer; bars: the range over the "
+           "cells. The dotted guide grows with the pixel count from the first method's smallest resolution.")
+    return FigureOut(key, title, cap, png, csv, data=agg)
+
+
+# --------------------------------------------------------------------------- committed benchmarks
+def benchmark_figure(out: Path, folder: Path | None = None) -> FigureOut:
+    key, title = "benchmarks", "Committed benchmarks: every method on the GPU and the CPU rasteriser, with bounds"
+    folder = folder or (repo_root() / "reports" / "benchmarks")
+    files = sorted(folder.glob("*.csv")) if folder.is_dir() else []
+    tabs = []
+    for f in files:
+        try:
+            t = pd.read_csv(f)
+        except Exception:
+            continue
+        if {"method", "resolution", "radius", "frame_ms"} <= set(t.columns):
+            t = t[t.get("status", "ok") == "ok"].copy()
+            t["source"] = f.name
+            tabs.append(t)
+    if not tabs:
+        return FigureOut(key, title, skipped=f"no benchmark CSV in {folder}", about_run=False)
+    # GPU files first, then the CPU rasteriser's.
+    tabs.sort(key=lambda t: (renderer_kind(str(t["renderer"].iloc[0])) != "GPU", t["source"].iloc[0]))
+    data = pd.concat(tabs, ignore_index=True)
+    data["variant"] = [m + (f" K={int(k)}" if finite(k) and m == "mesh-warp" else "")
+                       for m, k in zip(data["method"], data.get("mesh_grid", pd.Series([np.nan] * len(data))))]
+    variants = method_order(data["method"])
+    variants = [v for m in variants for v in sorted(data.loc[data["method"] == m, "variant"].unique())]
+    vs = _method_styles(variants)
+    res_all = sorted(data["resolution"].unique())
+    fig = _figure(4.6 * len(tabs) + 0.5, 3.0 * len(res_all) + 1.2)
+    axs = fig.subplots(len(res_all), len(tabs), squeeze=False, sharey="col")
+    for j, t in enumerate(tabs):
+        rend = str(t["renderer"].iloc[0])
+        for i, res in enumerate(res_all):
+            ax = axs[i][j]
+            g = data[(data["source"] == t["source"].iloc[0]) & (data["resolution"] == res)]
+            if not len(g):
+                ax.set_visible(False)
+                continue
+            for v in variants:
+                c = g[g["variant"] == v].sort_values("radius")
+                if not len(c):
+                    continue
+                ax.plot(c["radius"], c["frame_ms"], color=vs[v][0], marker=vs[v][1], ms=4, lw=1.2)
+                if "bound_ms" in c.columns and c["bound_ms"].notna().any():
+                    ax.plot(c["radius"], c["bound_ms"], color=vs[v][0], lw=0.8, ls="--")
+            ax.axhline(THRESHOLDS.frame_budget_ms, color="crimson", lw=0.9, ls=":")
+            ax.set_yscale("log")
+            ax.grid(alpha=0.3, which="both")
+            ax.set_title(f"{t['source'].iloc[0]}: {int(res)}²\n{rend[:48]} ({renderer_kind(rend)})", fontsize=7.5)
+            if i == len(res_all) - 1:
+                ax.set_xlabel("R (pixels)")
+            if j == 0:
+                ax.set_ylabel("ms per frame")
+    handles = [(Line2D([], [], color=vs[v][0], marker=vs[v][1]), v + ("" if uses_radius(v.split(" ")[0])
+                                                                      else " (R has no effect)")) for v in variants]
+    handles += [(Line2D([], [], color="black", ls="--"), "bytes-moving bound (same colour)"),
+                (Line2D([], [], color="crimson", ls=":"), "60 Hz budget")]
+    _bottom_legend(fig, handles, ncol=4)
+    fig.suptitle("reports/benchmarks: frame time and its bytes-moving bound", fontsize=10)
+    png, csv = _save(fig, out, key, data[[c for c in ("source", "method", "variant", "resolution", "radius",
+                                                      "frame_ms", "bound_ms", "x_bound", "repeats", "clock",
+                                                      "renderer") if c in data.columns]])
+    cap = ("The committed per-method benchmarks (python -m experiments.benchmark; not part of this run), side by side: "
+           "one column per file (" + ", ".join(t["source"].iloc[0] for t in tabs) + "), one row per resolution. "
+           "Solid: the median frame time; dashed, same colour: the time of compute passes that only read and write "
+           "each pass's bytes (the bytes-moving bound, same clock). The gap between the two is what the "
+           "implementation leaves on the table; on the CPU rasteriser both are CPU time.")
+    return FigureOut(key, title, cap, png, csv, data=data, about_run=False)
 
 
 # --------------------------------------------------------------------------- image panels
@@ -478,95 +841,128 @@ def exposure(ref: np.ndarray | None, m: np.ndarray | None) -> float:
     return 1.0
 
 
+def _crop_box(shape, i: int, j: int) -> tuple[int, int, int]:
+    """(i0, j0, size) of a square crop around pixel (i, j): an eighth of the map, at least 9 pixels, in bounds."""
+    n = min(shape)
+    size = min(n, max(9, n // 8))
+    i0 = int(min(max(i - size // 2, 0), shape[0] - size))
+    j0 = int(min(max(j - size // 2, 0), shape[1] - size))
+    return i0, j0, size
+
+
 def cell_panel(run: Run, row, out: Path, key: str, why: str = "") -> FigureOut:
-    """reference | method | signed difference for one cell."""
+    """reference | method | signed difference for one cell, and the same zoomed around the worst pixel."""
     cid = str(row["cell_id"])
-    title = f"Cell {cid}"
+    title = f"Cell {cid} ({row.get('method', '')})"
     m = run.read_map(cid)
     ref, _ = run.read_reference(row.get("reference_key"))
     if m is None and ref is None:
-        return FigureOut(key, title, skipped=f"cell {cid}: neither its map nor its reference is in the run folder",
-                         cell_id=cid)
+        return FigureOut(key, title, skipped=f"cell {cid} ({row.get('method', '')}): neither its map nor its reference "
+                                             "is in the run folder", cell_id=cid, extra={"method": row.get("method")})
     white = exposure(ref, m)
-    fig = _figure(11.5, 3.9)
-    axs = fig.subplots(1, 3)
+    both = m is not None and ref is not None and m.shape == ref.shape
+    fig = _figure(11.5, 7.4 if both else 3.9)
+    axs = fig.subplots(2 if both else 1, 3, squeeze=False)
     est = row.get("reference_estimator", run.reference_spec.get("estimator", "?"))
     R = row.get("radius_used")
-    rtxt = f"R={row['radius']}" if row["radius"] != "auto" else f"R=auto→{fmt_value(R)}"
-    panels = [(ref, f"reference ({est})"), (m, f"method ({row.get('method', '')}, {rtxt})")]
-    for ax, (a, name) in zip(axs[:2], panels):
+    rtxt = ("R has no effect" if not uses_radius(str(row.get("method", ""))) else
+            f"R={row['radius']}" if row["radius"] != "auto" else f"R=auto→{fmt_value(R)}")
+    conv = row.get("reference_converged") is not False
+    d = m - ref if both else None
+    lim = 1e-6
+    if d is not None:
+        fin = np.abs(d[np.isfinite(d)])
+        lim = float(np.percentile(fin, 99.5)) if fin.size else 0.0
+        if lim <= 0:
+            lim = float(fin.max()) if fin.size and fin.max() > 0 else 1e-6
+        wi, wj = np.unravel_index(int(np.nanargmax(np.abs(np.where(np.isfinite(d), d, 0)))), d.shape)
+        box = _crop_box(d.shape, int(wi), int(wj))
+    images = [(ref, f"reference ({est})" + ("" if conv else " — NOT CONVERGED"), "inferno", 0, white),
+              (m, f"method ({row.get('method', '')}, {rtxt})", "inferno", 0, white),
+              (d, "signed difference (method − reference)", "RdBu_r", -lim, lim)]
+    for k, (a, name, cmap, vmin, vmax) in enumerate(images):
+        ax = axs[0][k]
         if a is None:
             ax.text(0.5, 0.5, "not available\n(" + (str(row.get("error", ""))[:60] or "no file") + ")",
                     ha="center", va="center", transform=ax.transAxes, fontsize=8, wrap=True)
             ax.set_title(name, fontsize=9)
             ax.set_xticks([]), ax.set_yticks([])
             continue
-        im = ax.imshow(np.where(np.isfinite(a), a, np.nan), origin="lower", cmap="inferno", vmin=0, vmax=white,
+        im = ax.imshow(np.where(np.isfinite(a), a, np.nan), origin="lower", cmap=cmap, vmin=vmin, vmax=vmax,
                        interpolation="nearest")
-        fig.colorbar(im, ax=ax, shrink=0.85, label="irradiance (E / E⊥)", extend="max")
-        ax.set_title(name, fontsize=9)
-        ax.set_xlabel("x (pixels)")
-        ax.set_ylabel("y (pixels)")
-    ax = axs[2]
-    if m is not None and ref is not None and m.shape == ref.shape:
-        d = m - ref
-        fin = d[np.isfinite(d)]
-        lim = float(np.percentile(np.abs(fin), 99.5)) if fin.size else 0.0
-        if lim <= 0:
-            lim = float(np.max(np.abs(fin))) if fin.size and np.max(np.abs(fin)) > 0 else 1e-6
-        im = ax.imshow(d, origin="lower", cmap="RdBu_r", vmin=-lim, vmax=lim, interpolation="nearest")
-        fig.colorbar(im, ax=ax, shrink=0.85, label="method − reference (E / E⊥)", extend="both")
-        ax.set_xlabel("x (pixels)")
-        ax.set_ylabel("y (pixels)")
-        diff_note = f"symmetric scale ±{lim:.3g} (99.5th percentile of |difference|)"
-    else:
-        ax.text(0.5, 0.5, "no difference\n(a map is missing or the sizes differ)", ha="center", va="center",
-                transform=ax.transAxes, fontsize=8)
-        ax.set_xticks([]), ax.set_yticks([])
-        diff_note = "not drawn"
-        d = None
-    ax.set_title("signed difference (method − reference)", fontsize=9)
+        fig.colorbar(im, ax=ax, shrink=0.85, label="irradiance (E / E⊥)" if k < 2 else "method − reference",
+                     extend="max" if k < 2 else "both")
+        ax.set_title(name, fontsize=9, color="black" if conv or k else "crimson")
+        ax.set_xlabel("x (pixels)", fontsize=8)
+        ax.set_ylabel("y (pixels)", fontsize=8)
+        if both:
+            i0, j0, s = box
+            ax.add_patch(Rectangle((j0 - 0.5, i0 - 0.5), s, s, fill=False, edgecolor="cyan", lw=1.0))
+            zx = axs[1][k]
+            crop = a[i0:i0 + s, j0:j0 + s]
+            zx.imshow(np.where(np.isfinite(crop), crop, np.nan), origin="lower", cmap=cmap, vmin=vmin, vmax=vmax,
+                      interpolation="nearest", extent=(j0 - 0.5, j0 + s - 0.5, i0 - 0.5, i0 + s - 0.5))
+            zx.plot([wj], [wi], marker="+", color="cyan", ms=10, mew=1.2)
+            zx.set_title(f"zoom: {s}×{s} pixels around the worst pixel ({wj}, {wi})", fontsize=8)
+            zx.set_xlabel("x (pixels)", fontsize=8)
     axes_txt = ", ".join(f"{_axis_name(c)}={fmt_value(row[c], sig=6)}" for c in run.table.columns
                          if c.startswith("axis_") and pd.notna(row.get(c)))
     nums = (f"captured energy {fmt_value(row.get('captured_energy'), sig=6)}, rel_l1 {fmt_value(row.get('rel_l1'))}"
             if row.get("status") == "ok" else f"FAILED: {str(row.get('error', ''))[:80]}")
-    fig.suptitle(f"cell {cid} ({axes_txt}) — {nums}", fontsize=9)
+    fig.suptitle(f"{row.get('method', '')}: cell {cid} ({axes_txt}) — {nums}", fontsize=9)
     png, _ = _save(fig, out, key, None)
-    cap = (f"Cell {cid} ({axes_txt}){': ' + why if why else ''}. Left: the reference; middle: the method's map; both "
-           f"on one linear scale from 0 to {white:.3g} E⊥ (the reference's 99.5th percentile, brighter pixels "
-           f"clip). Right: method minus reference on a diverging {diff_note}; red = the method is too bright, "
-           f"blue = too dark. Pixel (0, 0) is the tile's corner at x = y = 0, +y up.")
-    return FigureOut(key, title, cap, png, None, cell_id=cid, extra={"white": white})
+    cap = (f"{row.get('method', '')}, cell {cid} ({axes_txt}){': ' + why if why else ''}. Left: the reference; "
+           f"middle: the method's map; both on one linear scale from 0 to {white:.3g} E⊥ (the reference's 99.5th "
+           f"percentile, brighter pixels clip). Right: method minus reference on a diverging symmetric scale ±{lim:.3g} "
+           "(99.5th percentile of |difference|); red = the method is too bright, blue = too dark. "
+           + ("Bottom row: the same three, zoomed on the cyan square around the pixel with the largest |difference| "
+              "(cyan cross). " if both else "")
+           + ("" if conv else "The reference of this cell did not converge (" + str(row.get("reference_note", ""))
+              + "): the difference is not the method's alone. ")
+           + "Pixel (0, 0) is the tile's corner at x = y = 0, +y up.")
+    return FigureOut(key, title, cap, png, None, cell_id=cid, extra={"white": white, "method": row.get("method")})
 
 
 def choose_panel_cells(run: Run) -> list[tuple[str, str]]:
-    """(cell id, why) for the image panels: the hardest scene at its smallest, auto and largest R, and the worst cell."""
+    """(cell id, why) for the image panels, every method of the run, the method under test first.
+
+    The first windowed method: the hardest scene (largest displacement) at its smallest, 'auto' and largest
+    R. Every method: its worst cell by rel L1 among cells with a converged reference (else among all)."""
     df = _usable(run, "captured_energy")
     if not len(df):
         return []
     out: list[tuple[str, str]] = []
-    hard_key = None
-    if "largest_displacement" in df.columns and df["largest_displacement"].notna().any():
-        hard_key = df.loc[df["largest_displacement"].idxmax(), "reference_key"]
-    if hard_key is not None and "reference_key" in df.columns:
-        g = df[df["reference_key"] == hard_key]
-        num = g[~run.is_auto(g)].sort_values("radius_used")
-        if len(num):
-            out.append((num.iloc[0]["cell_id"], "the scene with the largest displacement, at its smallest R"))
-        a = g[run.is_auto(g)]
-        if len(a):
-            out.append((a.iloc[0]["cell_id"], "the same scene with radius 'auto'"))
-        if len(num) > 1:
-            out.append((num.iloc[-1]["cell_id"], "the same scene at its largest R"))
-    if "rel_l1" in df.columns and df["rel_l1"].notna().any():
-        worst = df.loc[df["rel_l1"].idxmax(), "cell_id"]
-        out.append((worst, "the cell with the largest rel_l1 of the run"))
+    methods = _methods(run, df)
+    windowed = [m for m in methods if uses_radius(m)]
+    if windowed and df["largest_displacement"].notna().any():
+        w = df[df["method"] == windowed[0]]
+        if w["largest_displacement"].notna().any():
+            hard_key = w.loc[w["largest_displacement"].idxmax(), "reference_key"]
+            g = w[w["reference_key"] == hard_key]
+            num = g[~run.is_auto(g)].sort_values("radius_used")
+            if len(num):
+                out.append((num.iloc[0]["cell_id"], f"{windowed[0]} on the scene with the largest displacement, at "
+                                                    "its smallest R"))
+            a = g[run.is_auto(g)]
+            if len(a):
+                out.append((a.iloc[0]["cell_id"], "the same scene with radius 'auto'"))
+            if len(num) > 1:
+                out.append((num.iloc[-1]["cell_id"], "the same scene at its largest R"))
+    for m in methods:
+        g = df[(df["method"] == m) & df["rel_l1"].notna()]
+        if not len(g):
+            continue
+        conv = g[_converged(g)]
+        pick = conv if len(conv) else g
+        worst = pick.loc[pick["rel_l1"].idxmax(), "cell_id"]
+        out.append((worst, f"the cell where {m} has its largest rel L1" +
+                    (" among cells with a converged reference" if len(conv) and len(conv) < len(g) else "")))
     seen, uniq = set(), []
     for cid, why in out:
         if cid not in seen:
             seen.add(cid)
             uniq.append((cid, why))
-    return uniq[:MAX_PANEL_CELLS]
+    return uniq
 
 
 def image_panels(run: Run, out: Path) -> list[FigureOut]:
@@ -577,21 +973,105 @@ def image_panels(run: Run, out: Path) -> list[FigureOut]:
     return outs
 
 
-# --------------------------------------------------------------------------- stability
-def stability_panels(run: Run, out: Path) -> tuple[pd.DataFrame, list[FigureOut]]:
-    cases = failure_cases(run)
+# --------------------------------------------------------------------------- gallery: every case x every method
+def method_gallery(run: Run, out: Path) -> list[FigureOut]:
+    """Rows = cases (a scene at one R), columns = the reference and every method's map, for runs of several methods."""
+    df = run.ok
+    methods = _methods(run, df)
+    if len(methods) < 2:
+        return []
+    sc = scene_column(df)
+    df = df.assign(_R=[r if uses_radius(m) else -1 for m, r in zip(df["method"], df["radius_used"])])
+    windowed_r = df[df["_R"] >= 0]
+    cases = list(windowed_r.groupby([sc, "radius"], sort=False)) if len(windowed_r) else []
+    note = ""
+    if len(cases) > MAX_GALLERY_ROWS:
+        fin = set(final_cells(run)["cell_id"])
+        cases = [(k, g) for k, g in cases if g["cell_id"].isin(fin).any()]
+        note = "only each scene's largest R is shown; "
+    if len(cases) > MAX_GALLERY_ROWS:
+        note += f"the first {MAX_GALLERY_ROWS} of {len(cases)} cases; "
+        cases = cases[:MAX_GALLERY_ROWS]
+    if not cases or run.read_map(str(cases[0][1]["cell_id"].iloc[0])) is None:
+        return []
     figs = []
-    for k, (_, row) in enumerate(cases.iterrows()):
-        if k >= MAX_STABILITY_PANELS:
-            break
-        figs.append(cell_panel(run, row, out, f"stability_{k}_{row['cell_id']}", "; ".join(row["reasons"])))
+    for start in range(0, len(cases), GALLERY_ROWS_PER_FIGURE):
+        chunk = cases[start:start + GALLERY_ROWS_PER_FIGURE]
+        fig = _figure(1.75 * (len(methods) + 1) + 0.4, 1.85 * len(chunk) + 0.6)
+        axs = fig.subplots(len(chunk), len(methods) + 1, squeeze=False)
+        rows = []
+        for i, ((skey, radius), g) in enumerate(chunk):
+            ref, _ = run.read_reference(skey)
+            # Methods R does not affect: their cell of the same scene at this R, else any of theirs.
+            same = df[df[sc] == skey]
+            white = exposure(ref, None)
+            conv = g["reference_converged"].iloc[0] is not False
+            ax = axs[i][0]
+            if ref is not None:
+                ax.imshow(ref, origin="lower", cmap="inferno", vmin=0, vmax=white, interpolation="nearest")
+            r0 = g.iloc[0]
+            label = ", ".join(f"{_axis_name(c)}={fmt_value(r0[c], sig=4)}" for c in run.table.columns
+                              if c.startswith("axis_") and c not in ("axis_method",) and pd.notna(r0.get(c)))
+            ax.set_title(("reference" if conv else "reference NOT CONVERGED") + f"\n{label}"[:70], fontsize=6,
+                         color="black" if conv else "crimson")
+            for j, m in enumerate(methods):
+                ax = axs[i][j + 1]
+                c = g[g["method"] == m]
+                if not len(c) and not uses_radius(m):
+                    c = same[(same["method"] == m) & (same["radius"] == radius)]
+                    c = c if len(c) else same[same["method"] == m]
+                a = run.read_map(str(c["cell_id"].iloc[0])) if len(c) else None
+                if a is None:
+                    ax.text(0.5, 0.5, "no cell", ha="center", va="center", transform=ax.transAxes, fontsize=7)
+                else:
+                    ax.imshow(a, origin="lower", cmap="inferno", vmin=0, vmax=white, interpolation="nearest")
+                    cr = c.iloc[0]
+                    ax.set_title(f"{m}\nE {cr['captured_energy']:.3f}, L1 {cr['rel_l1']:.3g}", fontsize=6)
+                    rows.append({"case": f"{skey}@R={radius}", "method": m, "cell_id": cr["cell_id"],
+                                 "captured_energy": cr["captured_energy"], "rel_l1": cr["rel_l1"],
+                                 "reference_converged": conv})
+            for ax in axs[i]:
+                ax.set_xticks([]), ax.set_yticks([])
+        fig.suptitle(f"{run.sweep_name}: every case under every method (cases {start + 1}–{start + len(chunk)} "
+                     f"of {len(cases)})", fontsize=9)
+        key = f"gallery_{start // GALLERY_ROWS_PER_FIGURE}"
+        data = pd.DataFrame(rows)
+        png, csv = _save(fig, out, key, data)
+        cap = ("One row per case (a scene at one R), the reference first and then every method's map on the "
+               "reference's exposure (0 to its 99.5th percentile); titles give the captured energy E and rel L1. "
+               "Methods that R does not affect show their cell of the same scene. " + note.capitalize())
+        figs.append(FigureOut(key, f"Every case under every method ({start + 1}–{start + len(chunk)})", cap, png, csv,
+                              data=data))
+    return figs
+
+
+# --------------------------------------------------------------------------- failure cases
+def stability_panels(run: Run, out: Path) -> tuple[pd.DataFrame, list[FigureOut]]:
+    """The failure cases and images of up to MAX_STABILITY_PANELS of them: each (kind, method) first, then the rest."""
+    cases = failure_cases(run)
+    chosen, seen = [], set()
+    for _, row in cases.iterrows():
+        k = (row["kinds"][0], row.get("method"))
+        if k not in seen:
+            seen.add(k)
+            chosen.append(row)
+    rest = [row for _, row in cases.iterrows() if row["cell_id"] not in {r["cell_id"] for r in chosen}]
+    figs = []
+    for k, row in enumerate((chosen + rest)[:MAX_STABILITY_PANELS]):
+        f = cell_panel(run, row, out, f"stability_{k}_{row['cell_id']}", "; ".join(row["reasons"]))
+        if not f.skipped:
+            figs.append(f)
     return cases, figs
 
 
 def all_figures(run: Run, out: Path) -> dict:
     return {
         "energy_vs_radius": energy_vs_radius(run, out),
+        "underestimation": underestimation(run, out),
         "energy_collapse": energy_vs_radius_over_displacement(run, out),
         "error_heatmap": error_heatmap(run, out),
         "speed_vs_accuracy": speed_vs_accuracy(run, out),
+        "frame_vs_radius": frame_vs_radius(run, out),
+        "frame_vs_resolution": frame_vs_resolution(run, out),
+        "benchmarks": benchmark_figure(out),
     }
