@@ -25,10 +25,11 @@ def build_report(run_dir, out_dir=None) -> Path:
     """Write the report of ``run_dir``; returns the path of its index.html."""
     import matplotlib
     matplotlib.use("Agg", force=False)  # figures use the Agg canvas directly; this keeps pyplot off screens too
-    from .data import load_run
-    from .figures import all_figures, image_panels, stability_panels
-    from .page import (Page, completeness_tables, environment_table, flicker_table, glance, results_table,
-                       stability_table, timings_table, validation_table)
+    from .data import display_path, load_run
+    from .figures import all_figures, image_panels, method_gallery, stability_panels
+    from .page import (Page, aggregate_table, completeness_tables, environment_table, flicker_table, glance,
+                       radius_needed_table, results_table, stability_table, thresholds_table, timings_tables,
+                       validation_table)
 
     run = load_run(run_dir)
     out = Path(out_dir) if out_dir else Path("reports") / run.name
@@ -43,16 +44,18 @@ def build_report(run_dir, out_dir=None) -> Path:
     try:
         figures = all_figures(run, tmp)
         panels = image_panels(run, tmp)
+        gallery = method_gallery(run, tmp)
         cases, stab_figs = stability_panels(run, tmp)
         page = Page(run=run, glance=glance(run, cases), figures=figures, panels=panels,
                     stability=stability_table(run, cases), stability_figs=stab_figs, n_cases=len(cases),
-                    tables={"timings": timings_table(run), "validation": validation_table(run),
+                    tables={"timings": timings_tables(run), "validation": validation_table(run),
                             "results": results_table(run), "environment": environment_table(run),
-                            "flicker": flicker_table(run)},
-                    completeness=completeness_tables(run))
+                            "flicker": flicker_table(run), "thresholds": thresholds_table(),
+                            "radius": radius_needed_table(run), "aggregate": aggregate_table(run)},
+                    completeness=completeness_tables(run), gallery=gallery)
         (tmp / "index.html").write_text(page.html(), encoding="utf-8")
         (tmp / "summary.md").write_text(page.markdown(), encoding="utf-8")
-        (tmp / MARKER).write_text(f"report of {run.path.resolve()}\n")
+        (tmp / MARKER).write_text(f"report of {display_path(run.path)}\n")
         old = None
         if out.exists():
             old = out.parent / f".old-report-{out.name}-{os.getpid()}"

@@ -240,7 +240,7 @@ def _energy_panels(run: Run, out: Path, key: str, title: str, df: pd.DataFrame, 
     has_err, err_note = _errbar_note(run, df)
     style, proxies = _styles(run, df)
     methods = _methods(run, df)
-    fig = _figure(min(3.9 * min(len(methods), 3), 12.5) + 0.6, 3.3 * math.ceil(len(methods) / 3) + 0.9)
+    fig = _figure(max(8.6, min(3.9 * min(len(methods), 3), 12.5) + 0.6), 3.3 * math.ceil(len(methods) / 3) + 1.2)
     axs, _, _ = _panel_grid(fig, len(methods))
     single_total = 0
     for ax, m in zip(axs, methods):
@@ -277,7 +277,7 @@ def _energy_panels(run: Run, out: Path, key: str, title: str, df: pd.DataFrame, 
                         "reference not converged"))
     handles.append((Line2D([], [], color="0.6", ls=":"), f"{THRESHOLDS.capture_fraction:g} of the light"))
     _bottom_legend(fig, handles)
-    fig.suptitle(f"{run.sweep_name}: {title.lower()}", fontsize=10)
+    fig.suptitle(f"{run.sweep_name}: {title[0].lower() + title[1:]}", fontsize=10)
     cols = ["cell_id", "method", "radius", "radius_used", "largest_displacement", x] + _group_cols(run) + \
         ["captured_energy", "captured_energy_stderr", "reference_converged"]
     data = df[[c for c in dict.fromkeys(cols) if c in df.columns]].copy()
@@ -342,7 +342,7 @@ def underestimation(run: Run, out: Path) -> FigureOut:
     style, proxies = _styles(run, df)
     methods = _methods(run, df)
     nrows = 2 if has_px else 1
-    fig = _figure(min(3.3 * len(methods), 16.5) + 0.5, 2.9 * nrows + 1.0)
+    fig = _figure(max(8.6, min(3.3 * len(methods), 16.5) + 0.5), 2.9 * nrows + 1.3)
     axs = fig.subplots(nrows, len(methods), squeeze=False, sharex=False, sharey="row")
     for j, m in enumerate(methods):
         g_m = df[df["method"] == m]
@@ -572,7 +572,7 @@ def speed_vs_accuracy(run: Run, out: Path) -> FigureOut:
     methods = method_order(pts["method"])
     ms = _method_styles(methods)
     panels = list(pts.groupby(["renderer", "resolution"], sort=True))
-    fig = _figure(min(5.2 * min(len(panels), 3), 15.5), 4.1 * math.ceil(len(panels) / 3) + 1.0)
+    fig = _figure(max(8.6, min(5.2 * min(len(panels), 3), 15.5)), 4.3 * math.ceil(len(panels) / 3) + 1.2)
     axs, _, _ = _panel_grid(fig, len(panels), sharey=False)
     budget = THRESHOLDS.frame_budget_ms
     for ax, ((rend, res), g) in zip(axs, panels):
@@ -660,7 +660,7 @@ def frame_vs_radius(run: Run, out: Path) -> FigureOut:
     ms = _method_styles(methods)
     rends = sorted(agg["renderer"].unique())
     res_all = sorted(agg["resolution"].unique())
-    fig = _figure(min(6.2 * len(rends), 15), 4.4)
+    fig = _figure(max(8.6, min(6.2 * len(rends), 15)), 4.8)
     axs = fig.subplots(1, len(rends), squeeze=False)[0]
     for ax, rend in zip(axs, rends):
         g = agg[agg["renderer"] == rend]
@@ -679,10 +679,10 @@ def frame_vs_radius(run: Run, out: Path) -> FigureOut:
             c = g[(g["method"] == m) & (g["resolution"] == res_all[-1])].sort_values("radius_used")
             if len(c) >= 2:
                 R = np.linspace(c["radius_used"].min(), c["radius_used"].max(), 50)
-                N0 = 2 * c["radius_used"].iloc[0] + 1
-                ax.plot(R, c["frame_ms"].iloc[0] * ((2 * R + 1) / N0) ** power, color="0.55", lw=0.8, ls=(0, (1, 2)))
-                ax.text(R[-1], c["frame_ms"].iloc[0] * ((2 * R[-1] + 1) / N0) ** power, " " + lab, fontsize=7,
-                        color="0.4", va="center")
+                N1, t1 = 2 * c["radius_used"].iloc[-1] + 1, c["frame_ms"].iloc[-1]
+                ax.plot(R, t1 * ((2 * R + 1) / N1) ** power, color="0.55", lw=0.8, ls=(0, (1, 2)))
+                ax.text(R[0], t1 * ((2 * R[0] + 1) / N1) ** power, lab + " ", fontsize=7, color="0.4", va="center",
+                        ha="right")
         ax.axhline(THRESHOLDS.frame_budget_ms, color="crimson", lw=1.0, ls="--")
         ax.set_yscale("log")
         ax.set_xlabel("search radius R (pixels)")
@@ -699,8 +699,8 @@ def frame_vs_radius(run: Run, out: Path) -> FigureOut:
     png, csv = _save(fig, out, key, agg)
     cap = ("Frame time (median over the run's cells of one method, R and resolution; bars: the range over those "
            "cells) against R, one panel per renderer, log scale. The separable two-pass reads N = 2R+1 texels per "
-           "pixel per pass, the naive gather N²: the grey dotted guides grow as N and N² from each curve's "
-           "smallest R at the largest resolution. Methods that R does not affect are dotted. Dashed red: the "
+           "pixel per pass, the naive gather N²: the grey dotted guides grow as N and N² through each curve's "
+           "largest R at the largest resolution (fixed per-frame costs flatten the curves at small R). Methods that R does not affect are dotted. Dashed red: the "
            f"{THRESHOLDS.frame_budget_ms:.1f} ms budget of 60 Hz.")
     return FigureOut(key, title, cap, png, csv, data=agg)
 
@@ -729,7 +729,7 @@ def frame_vs_resolution(run: Run, out: Path) -> FigureOut:
     methods = method_order(agg["method"])
     ms = _method_styles(methods)
     rends = sorted(agg["renderer"].unique())
-    fig = _figure(min(6.2 * len(rends), 15), 4.4)
+    fig = _figure(max(8.6, min(6.2 * len(rends), 15)), 4.8)
     axs = fig.subplots(1, len(rends), squeeze=False)[0]
     for ax, rend in zip(axs, rends):
         g = agg[agg["renderer"] == rend]
@@ -1012,8 +1012,10 @@ def method_gallery(run: Run, out: Path) -> list[FigureOut]:
             r0 = g.iloc[0]
             label = ", ".join(f"{_axis_name(c)}={fmt_value(r0[c], sig=4)}" for c in run.table.columns
                               if c.startswith("axis_") and c not in ("axis_method",) and pd.notna(r0.get(c)))
-            ax.set_title(("reference" if conv else "reference NOT CONVERGED") + f"\n{label}"[:70], fontsize=6,
+            import textwrap
+            ax.set_title("reference" if conv else "reference\nNOT CONVERGED", fontsize=6,
                          color="black" if conv else "crimson")
+            ax.set_ylabel(textwrap.fill(label, 26), fontsize=5.5)
             for j, m in enumerate(methods):
                 ax = axs[i][j + 1]
                 c = g[g["method"] == m]
