@@ -9,6 +9,7 @@ from __future__ import annotations
 import html
 import json
 import math
+import re
 import shutil
 import subprocess
 import sys
@@ -43,6 +44,7 @@ supersample = 4
 frequency = [1, 3]
 amplitude = [0.004, 0.008]
 radius = {radii}
+method = {methods}
 {extra}
 """
 # A grazing sun on steep waves: texels face away from the sun (a failure case).
@@ -61,15 +63,23 @@ VALIDATION = [
     {"check": "estimator agreement photon vs stratified", "value": 0.021, "expected": 0.0, "tolerance": 0.01,
      "passed": False, "detail": "rel_l1 between estimators"},
 ]
-FIGURES = ["energy_vs_radius", "energy_collapse", "error_heatmap", "speed_vs_accuracy"]
-TABLES = ["table-timings", "table-validation", "table-environment", "table-results", "table-stability",
-          "table-missing", "table-failed"]
+FIGURES = ["energy_vs_radius", "underestimation", "energy_collapse", "error_heatmap", "speed_vs_accuracy",
+           "frame_vs_radius", "benchmarks"]
+TABLES = ["table-timings", "table-timings-cells", "table-validation", "table-environment", "table-results",
+          "table-stability", "table-missing", "table-failed", "table-thresholds", "table-radius", "table-aggregate"]
+# The method under test, a windowed peer and one that R does not affect.
+METHODS = '["two-pass", "naive-gather", "mesh-warp"]'
 
 
-def _sweep(tmp: Path, name: str, radii='[0, 1, 3, "auto"]', budget="4GiB", extra=GRAZING):
+def _sweep(tmp: Path, name: str, radii='[0, 1, 3, "auto"]', budget="4GiB", extra=GRAZING, methods=METHODS):
     p = tmp / f"{name}.toml"
-    p.write_text(SWEEP.format(radii=radii, budget=budget, extra=extra))
+    p.write_text(SWEEP.format(radii=radii, budget=budget, extra=extra, methods=methods))
     return load_sweep(p)
+
+
+def plain(text: str) -> str:
+    """The page's text without its tags (the headline's numbers sit in tagged spans)."""
+    return html.unescape(re.sub(r"<[^>]+>", "", text))
 
 
 class Page(HTMLParser):
@@ -78,6 +88,7 @@ class Page(HTMLParser):
     def __init__(self, text: str):
         super().__init__()
         self.ids, self.imgs, self.numbers, self.text = [], [], [], []
+        self.counts: dict[str, float] = {}
         self._fig, self._cap, self.captions, self._td = None, False, {}, None
         self.feed(text)
 
@@ -92,7 +103,7 @@ class Page(HTMLParser):
         if tag == "figcaption":
             self._cap = True
             self.captions[self._fig] = ""
-        if tag == "td" and "data-value" in a:
+        if tag in ("td", "span") and "data-value" in a:
             self._td = a
 
     def handle_endtag(self, tag):
@@ -107,6 +118,8 @@ class Page(HTMLParser):
             self.captions[self._fig] += data
         if self._td is not None:
             self.numbers.append({**self._td, "text": data})
+            if "data-count" in self._td:
+                self.counts[self._td["data-count"]] = float(self._td["data-value"])
             self._td = None
 
     def section_text(self, html_text: str, sid: str) -> str:
@@ -121,6 +134,14 @@ def full_run(tmp_path_factory, gl_ctx):
     df = run_sweep(_sweep(tmp, "full"), run, progress=False)
     assert (df["status"] == "ok").all(), df[["cell_id", "error"]]
     assert (run / "validation.json").exists(), "the runner writes the reference's validation"
+    # Noise-free references always agree with themselves, so the failed per-pixel agreement that a Monte
+    # Carlo reference can have is added here: the report must mark that scene's cells everywhere.
+    checks = json.loads((run / "validation.json").read_text())
+    bad = df[(df["axis_frequency"] == 1) & (df["axis_amplitude"] == 0.008)]["reference_key"].iloc[0]
+    checks.append({"check": "estimator agreement (Mitsuba vs noise-free, per pixel)", "scope": f"reference {bad} (x)",
+                   "value": 0.81, "expected": 0.975, "tolerance": "stated pass rate", "passed": False,
+                   "detail": "81.00% of 1024 pixels pass at p > 0.01 (need 97.5%) -> DISAGREE"})
+    (run / "validation.json").write_text(json.dumps(checks))
     index = build_report(run, tmp / "out" / "report")
     return run, index, df
 
@@ -140,10 +161,12 @@ def test_report_has_every_figure_and_table(full_run):
         assert srcs == [f"figures/{f}.png"], (f, srcs)
         assert len(page.captions[f"fig-{f}"].strip()) > 80, f"figure {f} needs a caption"
         assert (out / f"figures/{f}.csv").exists()
+    assert "Not drawn for this run: needs timed cells at two or more resolutions" in text  # one resolution
     for t in TABLES:
         assert t in page.ids, t
     panels = [fig for fig, _ in page.imgs if fig.startswith("fig-panel_")]
-    assert 1 <= len(panels) <= 4
+    assert panels
+    assert [fig for fig, _ in page.imgs if fig.startswith("fig-gallery_")], "several methods: the gallery"
     stability = [fig for fig, _ in page.imgs if fig.startswith("fig-stability_")]
     assert stability, "the grazing-sun cell must appear as a failure case with images"
     for fig, src in page.imgs:
@@ -156,8 +179,125 @@ def test_report_has_every_figure_and_table(full_run):
     md = (out / "summary.md").read_text()
     for f in FIGURES:
         assert f"](figures/{f}.png)" in md
-    for title in ("Per-pass GPU timings per cell", "Validation results", "Environment", "Failure cases"):
+    for title in ("Frame and pass times", "Validation results", "Environment", "Failure cases", "Thresholds",
+                  "R needed per scene"):
         assert title in md
+    # The per-cell tables fold away; the aggregates are open.
+    for t in ("table-results", "table-timings-cells"):
+        assert "<details>" in page.section_text(text, t)
+    assert "<details>" not in page.section_text(text, "table-aggregate")
+
+
+def test_no_method_of_the_run_is_missing_from_any_figure(full_run):
+    run, index, df = full_run
+    methods = set(df["method"])
+    assert methods == {"two-pass", "naive-gather", "mesh-warp"}
+    fig = index.parent / "figures"
+    for f in FIGURES:
+        if f == "benchmarks":  # drawn from reports/benchmarks, not from the run
+            continue
+        got = set(pd.read_csv(fig / f"{f}.csv")["method"])
+        assert got == methods, (f, got)
+    gallery = pd.concat([pd.read_csv(p) for p in fig.glob("gallery_*.csv")])
+    assert set(gallery["method"]) == methods
+    text = index.read_text()
+    page = Page(text)
+    panel_caps = [c for k, c in page.captions.items() if k.startswith("fig-panel_")]
+    for m in methods:
+        assert any(c.startswith(f"{m}, cell") for c in panel_caps), m
+    # The method under test comes first everywhere it is listed.
+    assert panel_caps[0].startswith("two-pass, cell")
+    hm = pd.read_csv(fig / "error_heatmap.csv")
+    assert hm["method"].iloc[0] == "two-pass"
+    # R is labelled only where it applies: mesh-warp's points on the chart carry no R.
+    sp = pd.read_csv(fig / "speed_vs_accuracy.csv")
+    assert sp.loc[sp["method"] == "mesh-warp", "radius"].isna().all()
+    assert set(sp.loc[sp["method"] == "two-pass", "radius"]) == {"0", "1", "3", "auto"}
+    bench = pd.read_csv(fig / "benchmarks.csv")
+    committed = {p.name for p in (Path(__file__).parent.parent / "reports" / "benchmarks").glob("*.csv")}
+    assert set(bench["source"]) == committed and bench["bound_ms"].notna().any()
+
+
+def _final_cells(ok: pd.DataFrame) -> pd.DataFrame:
+    """Per (scene, method, weight): the largest fixed R, and the 'auto' cells (recomputed here, not imported)."""
+    fixed = ok[ok["radius"] != "auto"]
+    idx = fixed.groupby(["reference_key", "method", "weight"])["radius_used"].idxmax()
+    return pd.concat([ok.loc[idx.to_numpy()], ok[ok["radius"] == "auto"]])
+
+
+def test_headline_counts_and_thresholds_are_the_results_table(full_run):
+    from caustics.exr import read_exr
+    from experiments.thresholds import THRESHOLDS
+    run, index, _ = full_run
+    tab = pd.read_parquet(run / "results.parquet")
+    ok = tab[tab["status"] == "ok"]
+    checks = json.loads((run / "validation.json").read_text())
+    bad_refs = {k for k in tab["reference_key"] for c in checks if not c["passed"] and k in c.get("scope", "")}
+    conv = ~ok["reference_key"].isin(bad_refs)
+    text = index.read_text()
+    page = Page(text)
+    c = page.counts
+    info = json.loads((run / "run.json").read_text())
+    assert c["cells"] == len(info["cells"]) and c["finished"] == len(ok) and c["failed"] == 0 and c["missing"] == 0
+    assert c["scenes"] == ok["reference_key"].nunique() == 5 and c["methods"] == 3
+    # Thresholds: printed once, the values the code uses.
+    thr = {n["text"]: None for n in page.numbers}
+    tsec = page.section_text(text, "table-thresholds")
+    for name, value, _ in THRESHOLDS.describe():
+        assert f">{name}<" in tsec and f'data-value="{float(value)!r}"' in tsec, name
+    assert thr is not None
+    # Kinds, recomputed from the table.
+    se = ok["captured_energy_stderr"] if "captured_energy_stderr" in ok.columns else pd.Series(0.0, index=ok.index)
+    limit = 1 + np.maximum(THRESHOLDS.overestimate_tolerance, THRESHOLDS.overestimate_sigmas * se.fillna(0.0))
+    over = ok["captured_energy"] > limit
+    np.testing.assert_array_equal(ok["overestimate"].to_numpy(bool), over.to_numpy(bool))  # the runner's column
+    fin = _final_cells(ok)
+    fin_conv = ~fin["reference_key"].isin(bad_refs)
+    under = fin[(fin["captured_energy"] < THRESHOLDS.capture_fraction) & fin_conv]
+    dist = fin[(fin["captured_energy"] >= THRESHOLDS.capture_fraction) & (fin["rel_l1"] > THRESHOLDS.distribution_rel_l1)
+               & fin_conv]
+    peaks = {}
+    for _, r in ok.iterrows():
+        m = read_exr(run / "cells" / r["cell_id"] / "map.exr").Y
+        ref = read_exr(run / "references" / f"{r['reference_key']}.exr").Y
+        peaks[r["cell_id"]] = m.max() / ref.max()
+    fire = ok[ok["cell_id"].map(peaks) > THRESHOLDS.firefly_peak_ratio]
+    outside = ok[(ok["facing_away"] > 0) | (ok["model_valid"].astype(str).str.lower() == "false")]
+    unconverged = ok[~conv]
+    expect = {"underestimation": under, "distribution error": dist, "overestimation": ok[over & conv],
+              "fireflies": fire[~fire["reference_key"].isin(bad_refs)], "outside the model": outside,
+              "reference not converged": unconverged}
+    # The injected scene at 4 radii under 3 methods, and the grazing sun's scene, whose noise-free tile
+    # mean misses the closed form (texels facing away break its premise): a real failed check.
+    assert len(unconverged) == 13 and unconverged["reference_key"].nunique() == 2
+    for kind, rows in expect.items():
+        assert c.get(f"kind.{kind}", 0) == len(rows), (kind, c.get(f"kind.{kind}"), len(rows))
+        assert c.get(f"kind_scenes.{kind}", 0) == rows["reference_key"].nunique(), kind
+    assert len(outside) == 1 and len(dist) > 0, "the test sweep has failures of more than one kind to count"
+    every = set().union(*(set(r["cell_id"]) for r in expect.values()))
+    assert c["failure_cells"] == len(every) and c["failure_scenes"] == ok[ok["cell_id"].isin(every)]["reference_key"].nunique()
+    assert c["reference_not_converged_cells"] == len(unconverged) and c["reference_not_converged_scenes"] == 2
+    # R for 99 %: the number of scenes per windowed method, scenes counted once.
+    fixed = ok[ok["radius"] != "auto"]
+    for m in ("two-pass", "naive-gather"):
+        g = fixed[fixed["method"] == m]
+        reached = g[g["captured_energy"] >= THRESHOLDS.capture_fraction]["reference_key"].nunique()
+        assert c[f"r99_scenes.{m}"] == reached, m
+    assert "r99_scenes.mesh-warp" not in c and "R does not apply to mesh-warp" in text
+    # The failure table lists every counted cell.
+    stab = page.section_text(text, "table-stability")
+    assert all(f'data-cell="{cid}"' in stab for cid in every)
+    # Cells whose reference did not converge are marked in the tables, the heat map and the chart.
+    agg = page.section_text(text, "table-results")
+    for cid in unconverged["cell_id"]:
+        row = agg[agg.index(f'data-cell="{cid}"'):]
+        row = row[:row.index("</tr>")]
+        assert 'class="unconv"' in row and "reference not converged" in row
+    hm = pd.read_csv(index.parent / "figures" / "error_heatmap.csv")
+    bad_hm = hm[(hm["axis_frequency"] == 1) & (hm["axis_amplitude"] == 0.008)]
+    assert len(bad_hm) and not bad_hm["reference_converged"].any() and hm["reference_converged"].sum() == len(hm) - len(bad_hm)
+    sp = pd.read_csv(index.parent / "figures" / "speed_vs_accuracy.csv")
+    assert (sp["scenes_excluded_unconverged"] == 1).all() and (sp["scenes"] == 3).all()
 
 
 def test_numbers_on_the_page_are_the_results_table(full_run):
@@ -173,7 +313,7 @@ def test_numbers_on_the_page_are_the_results_table(full_run):
         assert (math.isnan(want) and math.isnan(got)) or got == pytest.approx(want, rel=1e-12, abs=1e-15), n
         checked.add(n["data-col"])
     for col in ("captured_energy", "rel_l1", "frame_ms", "pass1_ms", "pass2_ms", "prepass_ms", "radius_used",
-                "largest_displacement", "facing_away"):
+                "largest_displacement", "facing_away", "gather_ms", "mesh_ms"):
         assert col in checked, col
     # Every finished cell is in the results table on the page.
     res = Page(index.read_text()).section_text(index.read_text(), "table-results")
@@ -191,28 +331,44 @@ def test_figure_data_match_the_results_table(full_run):
     co = pd.read_csv(fig / "energy_collapse.csv").set_index("cell_id")
     np.testing.assert_allclose(co["r_over_d"], tab.loc[co.index, "radius_used"] / tab.loc[co.index, "largest_displacement"],
                                rtol=1e-12)
+    un = pd.read_csv(fig / "underestimation.csv").set_index("cell_id")
+    np.testing.assert_allclose(un["lost"], 1 - tab.loc[un.index, "captured_energy"], rtol=1e-12, atol=1e-15)
+    np.testing.assert_allclose(un["under_fraction"], tab.loc[un.index, "under_fraction"], rtol=1e-12)
     hm = pd.read_csv(fig / "error_heatmap.csv")
     fixed = tab[(tab["radius"] != "auto") & (tab["zenith"] == 20.0)]
     for _, r in hm.iterrows():
         g = fixed[(fixed["axis_frequency"] == r["axis_frequency"]) & (fixed["radius_used"] == r["radius_used"])
-                  & (fixed["axis_amplitude"] == r["axis_amplitude"])]
+                  & (fixed["axis_amplitude"] == r["axis_amplitude"]) & (fixed["method"] == r["method"])]
         assert len(g) == r["cells"] == 1 and r["rel_l1"] == pytest.approx(g["rel_l1"].iloc[0], rel=1e-12)
     assert len(hm) == len(fixed)
-    sp = pd.read_csv(fig / "speed_vs_accuracy.csv").set_index("cell_id")
-    np.testing.assert_allclose(sp["frame_ms"], tab.loc[sp.index, "frame_ms"], rtol=1e-12)
-    t, e, front = sp["frame_ms"].to_numpy(), sp["rel_l1"].to_numpy(), sp["pareto"].to_numpy(bool)
+    # Speed: one point per method (and R where R applies), over the scenes every point has; the front is a front.
+    sp = pd.read_csv(fig / "speed_vs_accuracy.csv")
+    t, e, front = sp["frame_ms"].to_numpy(), sp["rel_l1_mean"].to_numpy(), sp["pareto"].to_numpy(bool)
     for i in range(len(t)):  # a front point is beaten by none; every other point is beaten by one
         beaten = ((t <= t[i]) & (e < e[i])) | ((t < t[i]) & (e <= e[i]))
-        assert beaten.any() != front[i], (sp.index[i], t[i], e[i])
+        assert beaten.any() != front[i], (sp.iloc[i], t[i], e[i])
     assert front.sum() >= 1 and pareto_front(np.array([1.0, 2.0, 3.0]), np.array([3.0, 1.0, 2.0])).tolist() == \
         [True, True, False]
+    ok = tab[(tab["status"] == "ok") & (tab["zenith"] == 20.0)]
+    good = ok[~((ok["axis_frequency"] == 1) & (ok["axis_amplitude"] == 0.008))]
+    for _, p in sp.iterrows():
+        g = good[good["method"] == p["method"]]
+        if p["method"] != "mesh-warp":
+            g = g[g["radius"] == p["radius"]]
+        assert p["rel_l1_mean"] == pytest.approx(g["rel_l1"].mean(), rel=1e-12)
+        assert p["frame_ms_lo"] == pytest.approx(g["frame_ms"].min()) and p["frame_ms_hi"] == pytest.approx(g["frame_ms"].max())
+    fr = pd.read_csv(fig / "frame_vs_radius.csv")
+    for _, p in fr.iterrows():
+        g = tab[(tab["status"] == "ok") & (tab["radius"] != "auto") & (tab["method"] == p["method"])
+                & (tab["radius_used"] == p["radius_used"])]
+        assert p["frame_ms"] == pytest.approx(g["frame_ms"].median(), rel=1e-12) and p["cells"] == len(g)
 
 
 def test_timing_validation_environment_and_stability_tables(full_run):
     run, index, df = full_run
     text = index.read_text()
     page = Page(text)
-    tim = page.section_text(text, "table-timings")
+    tim = page.section_text(text, "table-timings-cells")
     for cid in df["cell_id"]:
         assert f'data-cell="{cid}"' in tim
     # Spread from the map's EXR header: min <= median <= max for every pass.
@@ -221,8 +377,13 @@ def test_timing_validation_environment_and_stability_tables(full_run):
     with OpenEXR.File(str(run / "cells" / cid / "map.exr"), header_only=True) as f:
         t = json.loads(f.header()["timings_ms"])
     for p, v in t.items():
-        assert f"{v['min_ms']:.4g}–{v['max_ms']:.4g}" in tim
+        assert f"({v['min_ms']:.4g}–{v['max_ms']:.4g})" in tim
         assert v["min_ms"] <= v["median_ms"] <= v["max_ms"]
+    # Two timed frames per cell: every workload carries the spread warning.
+    agg = page.section_text(text, "table-timings")
+    assert agg.count("2 timed frames per cell (&lt; 20)") == df.groupby(["method", "radius_used"]).ngroups - \
+        (df[df["method"] == "mesh-warp"]["radius_used"].nunique() - 1)
+    assert "a CPU rasteriser" in text and "GPU timings" not in text and "renderer (GPU)" not in text
     val = page.section_text(text, "table-validation")
     checks = json.loads((run / "validation.json").read_text())
     assert checks and all(html.escape(v["check"]) in val and html.escape(v.get("scope", "")) in val for v in checks)
@@ -232,11 +393,58 @@ def test_timing_validation_environment_and_stability_tables(full_run):
     for needle in (info["code_revision"], df["renderer"].iloc[0], df["gl_version"].iloc[0], info["software"]["mitsuba"],
                    info["started"], "report generated"):
         assert needle in env, needle
+    assert info["code_revision"] != "unknown"
+    # Provenance under the title: the sweep's name is the title; revision and renderer are there.
+    assert "<h1>Caustics report: report-test</h1>" in text
+    prov = text[text.index('id="provenance"'):text.index("</p>", text.index('id="provenance"'))]
+    assert info["code_revision"] in prov and "llvmpipe" in prov and "CPU rasteriser" in prov
     stab = page.section_text(text, "table-stability")
     grazing = df[df["zenith"] == 75.0]
     assert len(grazing) == 1 and grazing["facing_away"].iloc[0] > 0
     assert f'data-cell="{grazing["cell_id"].iloc[0]}"' in stab and "face away" in stab
-    assert f"{len(df)} cells in the sweep: {len(df)} finished, 0 failed, 0 missing" in text
+    assert f"{len(df)} cells in the sweep: {len(df)} finished, 0 failed, 0 missing" in plain(text)
+
+
+def test_committed_gpu_run_reports_its_scenes_and_unconverged_references(tmp_path):
+    """reports/gpu/run (no maps: they stayed on the device): scenes are counted once, the 120 cells over
+    failed references are marked, noise-dominated errors dotted, and the headline is the table's."""
+    src = Path(__file__).parent.parent / "reports" / "gpu" / "run"
+    if not (src / "results.parquet").exists():
+        pytest.skip("no committed GPU run data")
+    index = build_report(src, tmp_path / "gpu")
+    text = index.read_text()
+    c = Page(text).counts
+    tab = pd.read_parquet(src / "results.parquet")
+    checks = json.loads((src / "validation.json").read_text())
+    bad = {k for k in tab["reference_key"] for v in checks if not v["passed"] and k in v["scope"]}
+    assert c["scenes"] == tab["reference_key"].nunique() == 6
+    assert c["reference_not_converged_cells"] == tab["reference_key"].isin(bad).sum() == 120
+    assert c["reference_not_converged_scenes"] == len(bad)
+    assert "gpu" in text[text.index("<h1>"):text.index("</h1>")]
+    assert "reports/gpu/run" in text and "NVIDIA H100" in text and "(GPU)" in text
+    hm = pd.read_csv(tmp_path / "gpu" / "figures" / "error_heatmap.csv")
+    nd = tab[tab["noise_dominated"].astype(str).str.contains("rel_l1")]
+    assert hm["noise_dominated"].sum() == len(nd) and (~hm["reference_converged"]).sum() == 120
+    for m in set(tab["method"]):
+        assert m in set(hm["method"])
+    assert "fireflies not assessed for 180 cell(s)" in text
+
+
+def test_code_revision_without_git_reads_the_recorded_file(tmp_path, monkeypatch):
+    import subprocess as sp
+
+    from caustics import provenance
+    rev = provenance.code_revision()
+    assert rev != "unknown"
+    monkeypatch.setattr(provenance, "REVISION_FILE", tmp_path / "_revision.txt")
+    assert provenance.write_revision_file() == rev and (tmp_path / "_revision.txt").read_text().strip() == rev
+
+    def no_git(*a, **k):
+        raise OSError("no git here")
+    monkeypatch.setattr(sp, "run", no_git)
+    assert provenance.code_revision().startswith(rev + " (from caustics/_revision.txt")
+    (tmp_path / "_revision.txt").unlink()
+    assert provenance.code_revision() == "unknown"
 
 
 def test_page_loads_in_headless_chromium(full_run, tmp_path):
@@ -279,7 +487,8 @@ def test_page_loads_in_headless_chromium(full_run, tmp_path):
 def test_run_with_missing_and_failed_cells_still_reports_what_is_missing(tmp_path, gl):
     """R = 3 does not fit a 48 KiB budget (those cells fail); one finished cell's row is then lost."""
     run = tmp_path / "run"
-    df = run_sweep(_sweep(tmp_path, "broken", radii="[0, 3]", budget="48KiB", extra=""), run, progress=False,
+    df = run_sweep(_sweep(tmp_path, "broken", radii="[0, 3]", budget="48KiB", extra="",
+                           methods='["two-pass"]'), run, progress=False,
                    validate=False)
     failed = df[df["status"] == "failed"]
     assert len(failed) == 4
@@ -293,7 +502,7 @@ def test_run_with_missing_and_failed_cells_still_reports_what_is_missing(tmp_pat
     assert proc.stdout.strip() == str(out / "index.html")
     text = (out / "index.html").read_text()
     page = Page(text)
-    assert "8 cells in the sweep: 3 finished, 4 failed, 1 missing" in text
+    assert "8 cells in the sweep: 3 finished, 4 failed, 1 missing" in plain(text)
     miss = page.section_text(text, "table-missing")
     assert f'data-cell="{lost}"' in miss and "Missing cells (1 of 8)" in miss and "radius=0" in miss
     fail = page.section_text(text, "table-failed")
@@ -370,7 +579,8 @@ def test_run_with_no_finished_cell_lists_every_cell_as_missing(tmp_path):
     run.mkdir()
     write_run_json(run, sweep, cells, "local", 1)
     text = build_report(run, tmp_path / "report").read_text()
-    assert f"{len(cells)} cells in the sweep: 0 finished, 0 failed, {len(cells)} missing" in text
+    assert f"{len(cells)} cells in the sweep: 0 finished, 0 failed, {len(cells)} missing" in plain(text)
     miss = Page(text).section_text(text, "table-missing")
     assert all(f'data-cell="{c.cell_id}"' in miss for c in cells)
-    assert text.count("Not drawn for this run") >= 5 and "<img" not in text
+    # Only the committed benchmarks (not the run's) are drawn.
+    assert text.count("Not drawn for this run") >= 5 and [s for _, s in Page(text).imgs] == ["figures/benchmarks.png"]

@@ -48,6 +48,7 @@ class Run:
     table_source: str
     notes: list[str] = field(default_factory=list)
     firefly_source: str = ""
+    derived: set = field(default_factory=set)      # columns the report computed (not in the results table)
 
     # ------------------------------------------------------------------ identity
     @property
@@ -410,6 +411,7 @@ def derive_columns(run: "Run") -> None:
     for c in ("firefly_peak_ratio", "firefly_light_fraction"):
         if c not in df.columns:
             df[c] = np.nan
+            run.derived.add(c)
     todo = df.index[(df["status"] == "ok") & df["firefly_peak_ratio"].isna()]
     run.firefly_source = "the runner's metrics" if len(todo) < (df["status"] == "ok").sum() else ""
     computed = 0

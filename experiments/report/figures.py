@@ -527,7 +527,8 @@ def speed_points(run: Run) -> pd.DataFrame:
     if not len(df):
         return pd.DataFrame()
     sc = scene_column(df)
-    df["R"] = [r if uses_radius(m) else np.nan for m, r in zip(df["method"], df["radius_used"])]
+    # 'auto' cells choose their R per scene: they are a point of their own, not part of a fixed R's.
+    df["R"] = [str(rad) if uses_radius(m) else "" for m, rad in zip(df["method"], df["radius"])]
     df["renderer"] = df.get("renderer", pd.Series([""] * len(df), index=df.index)).replace("", "unknown renderer")
     df["_conv"] = _converged(df)
     out = []
@@ -548,8 +549,9 @@ def speed_points(run: Run) -> pd.DataFrame:
             k = k if isinstance(k, tuple) else (k,)
             g = g[[tuple(x) in use for x in g[item].astype(str).to_numpy()]]
             f = g["frame_ms"].astype(float)
-            out.append({"renderer": rend, "resolution": res, "method": k[0],
-                        "R": k[1] if by_radius else np.nan, "cells": len(g), "scenes": len(use),
+            rk = k[1] if by_radius else ""
+            out.append({"renderer": rend, "resolution": res, "method": k[0], "radius": rk,
+                        "R": float(rk) if rk not in ("", "auto") else np.nan, "cells": len(g), "scenes": len(use),
                         "scenes_excluded_unconverged": len(common) - len(use) if not hollow else 0,
                         "frame_ms": float(f.median()), "frame_ms_lo": float(f.min()), "frame_ms_hi": float(f.max()),
                         "rel_l1_mean": float(g["rel_l1"].mean()), "reference_converged": not hollow,
@@ -577,7 +579,7 @@ def speed_vs_accuracy(run: Run, out: Path) -> FigureOut:
     budget = THRESHOLDS.frame_budget_ms
     for ax, ((rend, res), g) in zip(axs, panels):
         for m in methods:
-            gm = g[g["method"] == m].sort_values("R")
+            gm = g[g["method"] == m].sort_values("R", na_position="last")
             if not len(gm):
                 continue
             color, marker = ms[m]
@@ -589,10 +591,9 @@ def speed_vs_accuracy(run: Run, out: Path) -> FigureOut:
             ax.scatter(x[filled], y[filled], color=color, marker=marker, s=34, zorder=3)
             ax.scatter(x[~filled], y[~filled], facecolor="white", edgecolor=color, marker=marker, s=34, zorder=3)
             if uses_radius(m):
-                for xi, yi, R in zip(x, y, gm["R"]):
-                    if finite(R):
-                        ax.annotate(f"R={int(R)}", (xi, yi), textcoords="offset points", xytext=(3, 3), fontsize=6,
-                                    color=color)
+                for xi, yi, R in zip(x, y, gm["radius"]):
+                    ax.annotate(f"R={R}", (xi, yi), textcoords="offset points", xytext=(3, 3), fontsize=6,
+                                color=color)
         f = g[g["pareto"]].sort_values("frame_ms")
         ax.step(f["frame_ms"], f["rel_l1_mean"], where="post", color="black", lw=1.0, zorder=2)
         ax.scatter(f["frame_ms"], f["rel_l1_mean"], facecolor="none", edgecolor="black", s=90, lw=0.9, zorder=2)

@@ -194,6 +194,8 @@ def results_table(run: Run) -> Table:
         row += [C(fmt_value(r.get(a), sig=6), col=a, cell=cid) for a in axes]
         for c in cols:
             x = num(r, c)
+            if c in run.derived:  # computed by the report: no results-table column to point at
+                x.col = None
             if c in ("rel_l1", "rel_rmse", "ssim", "psnr", "delta_e_mean") and r.get("reference_converged") is False:
                 x.cls = "unconv"
             if c == "rel_l1" and bool(r.get("rel_l1_noise_dominated")):
