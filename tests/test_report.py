@@ -475,6 +475,16 @@ def test_page_loads_in_headless_chromium(full_run, tmp_path):
         assert len(imgs) == n_png >= 6
         bad = [i for i in imgs if not (i[1] and i[2] > 0)]
         assert not bad, f"images that did not load: {bad}"
+        # Tables read on a laptop screen: no open table scrolls sideways at 1280 px.
+        wide = driver.execute_script(
+            "return Array.from(document.querySelectorAll('.scroll')).filter(d => !d.closest('details') && "
+            "d.scrollWidth > d.clientWidth + 2).map(d => d.closest('section').id);")
+        assert not wide, f"tables wider than the page: {wide}"
+        assert driver.execute_script("return document.documentElement.scrollWidth <= window.innerWidth;")
+        # The per-cell tables open with a click and then hold every cell.
+        driver.execute_script("document.querySelectorAll('details').forEach(d => d.open = true);")
+        rows = driver.execute_script("return document.querySelectorAll('#table-results tbody tr').length;")
+        assert rows == len(pd.read_parquet(full_run[0] / "results.parquet"))
         severe = [e for e in driver.get_log("browser") if e.get("level") == "SEVERE"]
         assert not severe, severe
         shot = tmp_path / "report.png"

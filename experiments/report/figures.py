@@ -31,7 +31,7 @@ from .data import (Run, failure_cases, final_cells, finite, method_order, render
 DPI = 110
 LINESTYLES = ["-", "--", ":", "-."]
 MARKERS = ["o", "s", "^", "D", "v", "P", "X", "<", ">"]
-MAX_STABILITY_PANELS = 24
+MAX_STABILITY_PANELS = 12      # each (kind, method) first; the gallery shows every case
 MAX_GALLERY_ROWS = 24
 GALLERY_ROWS_PER_FIGURE = 8
 UNDER_FLOOR = 1e-6      # 1 - captured energy below this is drawn at it (log axis)
@@ -52,8 +52,10 @@ class FigureOut:
 
 
 # --------------------------------------------------------------------------- helpers
-def _figure(w: float, h: float) -> Figure:
-    fig = Figure(figsize=(w, h), dpi=DPI, layout="constrained")
+def _figure(w: float, h: float, layout: str | None = "constrained") -> Figure:
+    """A figure on the Agg canvas; image grids pass ``layout=None`` and place their axes (constrained
+    layout costs a second per image panel)."""
+    fig = Figure(figsize=(w, h), dpi=DPI, layout=layout)
     FigureCanvasAgg(fig)
     return fig
 
@@ -862,8 +864,10 @@ def cell_panel(run: Run, row, out: Path, key: str, why: str = "") -> FigureOut:
                                              "is in the run folder", cell_id=cid, extra={"method": row.get("method")})
     white = exposure(ref, m)
     both = m is not None and ref is not None and m.shape == ref.shape
-    fig = _figure(11.5, 7.4 if both else 3.9)
+    fig = _figure(11.5, 7.4 if both else 3.9, layout=None)
     axs = fig.subplots(2 if both else 1, 3, squeeze=False)
+    fig.subplots_adjust(left=0.05, right=0.97, top=0.88 if both else 0.8, bottom=0.07 if both else 0.13,
+                        wspace=0.42, hspace=0.32)
     est = row.get("reference_estimator", run.reference_spec.get("estimator", "?"))
     R = row.get("radius_used")
     rtxt = ("R has no effect" if not uses_radius(str(row.get("method", ""))) else
@@ -998,8 +1002,10 @@ def method_gallery(run: Run, out: Path) -> list[FigureOut]:
     figs = []
     for start in range(0, len(cases), GALLERY_ROWS_PER_FIGURE):
         chunk = cases[start:start + GALLERY_ROWS_PER_FIGURE]
-        fig = _figure(1.75 * (len(methods) + 1) + 0.4, 1.85 * len(chunk) + 0.6)
+        fig = _figure(1.75 * (len(methods) + 1) + 0.6, 1.85 * len(chunk) + 0.9, layout=None)
         axs = fig.subplots(len(chunk), len(methods) + 1, squeeze=False)
+        fig.subplots_adjust(left=0.1, right=0.98, top=1 - 0.8 / fig.get_figheight(), bottom=0.02, wspace=0.08,
+                            hspace=0.38)
         rows = []
         for i, ((skey, radius), g) in enumerate(chunk):
             ref, _ = run.read_reference(skey)
@@ -1036,7 +1042,7 @@ def method_gallery(run: Run, out: Path) -> list[FigureOut]:
             for ax in axs[i]:
                 ax.set_xticks([]), ax.set_yticks([])
         fig.suptitle(f"{run.sweep_name}: every case under every method (cases {start + 1}–{start + len(chunk)} "
-                     f"of {len(cases)})", fontsize=9)
+                     f"of {len(cases)})", fontsize=9, y=1 - 0.15 / fig.get_figheight())
         key = f"gallery_{start // GALLERY_ROWS_PER_FIGURE}"
         data = pd.DataFrame(rows)
         png, csv = _save(fig, out, key, data)
