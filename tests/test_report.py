@@ -430,6 +430,47 @@ def test_committed_gpu_run_reports_its_scenes_and_unconverged_references(tmp_pat
     assert "fireflies not assessed for 180 cell(s)" in text
 
 
+def test_monte_carlo_reference_noise_is_marked_not_counted_as_method_error(tmp_path, gl):
+    """A photon reference (16^2, 64 photons per pixel) is noisy: rel L1s its noise dominates are dotted on the
+    page and in the heat map and never make a distribution error; overestimation allows 3 standard errors."""
+    from experiments.thresholds import THRESHOLDS
+    p = tmp_path / "photon.toml"
+    p.write_text("""
+[sweep]
+name = "photon-noise"
+repeats = 2
+[scene]
+surface = { size = 1.0, resolution = 16, depth = 0.5, ior = 1.333, waves = [ { amplitude = 0.002, cycles = [1, 0] } ] }
+[reference]
+estimator = "photon"
+spp = 64
+seed = 3
+supersample = 4
+[axes]
+frequency = [1, 2]
+radius = [0, 3]
+""")
+    run = tmp_path / "run"
+    df = run_sweep(load_sweep(p), run, progress=False)
+    assert (df["status"] == "ok").all() and df["captured_energy_stderr"].gt(0).all()
+    limit = 1 + np.maximum(THRESHOLDS.overestimate_tolerance, THRESHOLDS.overestimate_sigmas * df["captured_energy_stderr"])
+    np.testing.assert_array_equal(df["overestimate"].to_numpy(bool), (df["captured_energy"] > limit).to_numpy(bool))
+    index = build_report(run, tmp_path / "report")
+    text = index.read_text()
+    nd = df[df["noise_dominated"].str.contains('"rel_l1"')]
+    assert len(nd), "64 photons per pixel: the noise dominates the error of the cells that capture the light"
+    assert Page(text).counts["noise_dominated"] == len(nd)
+    res = Page(text).section_text(text, "table-results")
+    for cid in df["cell_id"]:
+        td = re.search(f'<td data-col="rel_l1" data-cell="{cid}"[^>]*>', res).group(0)
+        assert ('class="noise"' in td) == (cid in set(nd["cell_id"])), (cid, td)
+    hm = pd.read_csv(index.parent / "figures" / "error_heatmap.csv")
+    assert hm["noise_dominated"].sum() == len(nd) and "Dotted: the reference's noise dominates" in plain(text)
+    ev = pd.read_csv(index.parent / "figures" / "energy_vs_radius.csv")
+    assert ev["captured_energy_stderr"].gt(0).all() and "Error bars: ±1 standard error" in plain(text)
+    assert "llvm_ad_mono" in text[text.index('id="provenance"'):][:2000]
+
+
 def test_code_revision_without_git_reads_the_recorded_file(tmp_path, monkeypatch):
     import subprocess as sp
 

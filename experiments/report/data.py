@@ -60,6 +60,12 @@ class Run:
         return str(self.info.get("sweep", {}).get("sweep", {}).get("name", self.name))
 
     @property
+    def sweep_repeats(self) -> float:
+        """Timed frames per cell as the sweep asked for them (rows before ``timed_frames`` lack the column)."""
+        v = self.info.get("sweep", {}).get("sweep", {}).get("repeats")
+        return float(v) if isinstance(v, (int, float)) else float("nan")
+
+    @property
     def axes(self) -> dict:
         return dict(self.info.get("sweep", {}).get("axes", {}) or {})
 
@@ -625,7 +631,8 @@ def timing_groups(run: Run) -> pd.DataFrame:
     rows = []
     for key, g in df.groupby(keys, dropna=False, sort=False):
         f = g["frame_ms"].astype(float)
-        frames = g["timed_frames"].min() if "timed_frames" in g.columns and g["timed_frames"].notna().any() else np.nan
+        frames = g["timed_frames"].min() if "timed_frames" in g.columns and g["timed_frames"].notna().any() else \
+            run.sweep_repeats
         med = float(f.median())
         spread = float((f.max() - f.min()) / med) if med > 0 else np.nan
         lo = g["frame_ms_min"].min() if "frame_ms_min" in g.columns else np.nan

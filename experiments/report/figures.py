@@ -353,7 +353,7 @@ def underestimation(run: Run, out: Path) -> FigureOut:
             color, ls, marker = style(row)
             _plot_curve(ax, g, "radius_used", "lost_drawn", color, ls if len(g) > 1 else "", marker)
             low = g[g["lost"] < UNDER_FLOOR]
-            ax.scatter(low["radius_used"], low["lost_drawn"], marker="v", color=color, s=22, zorder=4)
+            ax.scatter(low["radius_used"], low["lost_drawn"], marker=7, color=color, s=30, zorder=4)
         ax.set_yscale("log")
         ax.axhline(1 - THRESHOLDS.capture_fraction, color="0.6", lw=0.7, ls=":")
         ax.set_title(method_title(m), fontsize=9)
@@ -361,11 +361,12 @@ def underestimation(run: Run, out: Path) -> FigureOut:
         if has_px:
             ax2 = axs[1][j]
             for row, g in _curves(run, g_m):
-                color, _, marker = style(row)
+                color, ls, _ = style(row)
                 g = g.sort_values("radius_used")
-                ax2.plot(g["radius_used"], g["under_fraction"], color=color, ls="-", marker=marker, ms=3, lw=1.1)
-                ax2.plot(g["radius_used"], g["over_fraction"], color=color, ls="--", marker=marker, ms=3, lw=1.1,
-                         mfc="white")
+                ls = ls if len(g) > 1 else ""
+                ax2.plot(g["radius_used"], g["under_fraction"], color=color, ls=ls, marker="v", ms=4, lw=1.1)
+                ax2.plot(g["radius_used"], g["over_fraction"], color=color, ls=ls, marker="^", ms=4, lw=0.8,
+                         alpha=0.75)
             ax2.set_xlabel("search radius R (pixels)", fontsize=8)
             ax2.grid(alpha=0.3)
         else:
@@ -373,11 +374,11 @@ def underestimation(run: Run, out: Path) -> FigureOut:
     axs[0][0].set_ylabel("1 − captured energy (log)")
     if has_px:
         axs[1][0].set_ylabel("fraction of pixels")
-    handles = proxies() + [(Line2D([], [], marker="v", ls="", color="black"), f"lost < {UNDER_FLOOR:g} (drawn at it)"),
+    handles = proxies() + [(Line2D([], [], marker=7, ls="", color="black"), f"lost < {UNDER_FLOOR:g} (drawn at it)"),
                            (Line2D([], [], color="0.6", ls=":"), f"{1 - THRESHOLDS.capture_fraction:.2g} lost")]
     if has_px:
-        handles += [(Line2D([], [], color="black", ls="-"), "under-exposed pixels (lower panels)"),
-                    (Line2D([], [], color="black", ls="--", marker="o", mfc="white"), "over-exposed pixels")]
+        handles += [(Line2D([], [], color="black", ls="", marker="v"), "under-exposed pixels (lower panels)"),
+                    (Line2D([], [], color="black", ls="", marker="^"), "over-exposed pixels (lower panels)")]
     if (~_converged(df)).any():
         handles.append((Line2D([], [], marker="o", ls="", color="white", markeredgecolor="black"),
                         "reference not converged"))
@@ -389,9 +390,9 @@ def underestimation(run: Run, out: Path) -> FigureOut:
     png, csv = _save(fig, out, key, data)
     cap = ("Top: the light the method loses, 1 − captured energy, on a logarithmic axis against R, one curve per "
            f"frequency (colour) and amplitude (line style), one panel per method; losses below {UNDER_FLOOR:g} (or "
-           "gains) are drawn at that floor as ▽. A linear axis hides everything below 1%: here the loss is seen "
+           "gains) are drawn at that floor as a caret (▼). A linear axis hides everything below 1%: here the loss is seen "
            "falling by decades as the window passes the displacement, and where it stops falling. "
-           + ("Bottom: the fraction of pixels darker (solid) or brighter (dashed) than the reference by more than "
+           + ("Bottom: the fraction of pixels darker (▼) or brighter (▲) than the reference by more than "
               "5% of the tile mean plus 3 standard errors: a method can hold all the light and still put it in the "
               "wrong pixels. " if has_px else "The run records no under-/over-exposed pixel fractions. ")
            + _unconverged_note(df) + _not_drawn_note(run, len(df)))

@@ -506,7 +506,8 @@ def glance(run: Run, cases: pd.DataFrame) -> list[list]:
             bits = []
             for m in method_order(g["method"]):
                 gm = g[g["method"] == m]
-                bits.append(f"{m} {gm['frame_ms'].min():.3g}–{gm['frame_ms'].max():.3g} ms")
+                lo, hi = gm["frame_ms"].min(), gm["frame_ms"].max()
+                bits.append(f"{m} {lo:.3g}–{hi:.3g} ms" if f"{lo:.3g}" != f"{hi:.3g}" else f"{m} {lo:.3g} ms")
             parts.append("; ".join(bits) + " per frame (median of each method, R and resolution); ")
             within = int((g["frame_ms"] <= THRESHOLDS.frame_budget_ms).sum())
             parts += [_count(f"within_budget.{rend}", within), f" of {len(g)} workloads fit the "
@@ -698,7 +699,11 @@ class Page:
         h += [figure_html(self.figures[k]) for k in SPEED_FIGURES]
         h += [t.html() for t in self.tables["timings"]]
         h.append('</section><section id="panels"><h2>Images of chosen cells</h2>')
-        if self.panels:
+        if self.panels and all(f.skipped for f in self.panels):
+            h.append('<p class="skipped">Not drawn for this run: the run folder holds neither the maps nor the '
+                     'references of the chosen cells (' + esc(", ".join(f.cell_id or "?" for f in self.panels))
+                     + "), e.g. a run whose maps stayed on the machine that made them.</p>")
+        elif self.panels:
             h += [figure_html(f) for f in self.panels]
         else:
             h.append('<p class="skipped">Not drawn for this run: no finished cell to show.</p>')
