@@ -23,6 +23,7 @@ from matplotlib.colors import LogNorm, Normalize
 from matplotlib.figure import Figure
 from matplotlib.lines import Line2D
 from matplotlib.patches import Patch, Rectangle
+from matplotlib.ticker import FuncFormatter
 
 from ..thresholds import THRESHOLDS
 from .data import (Run, failure_cases, final_cells, finite, method_order, renderer_kind, repo_root, scene_column,
@@ -595,8 +596,9 @@ def speed_vs_accuracy(run: Run, out: Path) -> FigureOut:
             ax.scatter(x[~filled], y[~filled], facecolor="white", edgecolor=color, marker=marker, s=34, zorder=3)
             if uses_radius(m):
                 for xi, yi, R in zip(x, y, gm["radius"]):
-                    ax.annotate(f"R={R}", (xi, yi), textcoords="offset points", xytext=(3, 3), fontsize=6,
-                                color=color)
+                    if str(R) not in ("", "nan"):  # a point over cases of different R carries no R
+                        ax.annotate(f"R={R}", (xi, yi), textcoords="offset points", xytext=(3, 3), fontsize=6,
+                                    color=color)
         f = g[g["pareto"]].sort_values("frame_ms")
         ax.step(f["frame_ms"], f["rel_l1_mean"], where="post", color="black", lw=1.0, zorder=2)
         ax.scatter(f["frame_ms"], f["rel_l1_mean"], facecolor="none", edgecolor="black", s=90, lw=0.9, zorder=2)
@@ -605,10 +607,13 @@ def speed_vs_accuracy(run: Run, out: Path) -> FigureOut:
         ax.set_xscale("log")
         if (g["rel_l1_mean"] > 0).all():
             ax.set_yscale("log")
+            ax.yaxis.set_major_formatter(FuncFormatter(lambda v, _: f"{v:.3g}"))
+            ax.yaxis.set_minor_formatter(FuncFormatter(lambda v, _: ""))
         lo, hi = g["frame_ms_lo"].min(), g["frame_ms_hi"].max()
         ax.set_xlim(min(lo, budget) / 1.6, max(hi, budget) * 1.6)
         rk = renderer_kind(rend)
-        ax.set_title(f"{rend} ({rk}), {int(res)}²\nmean over {int(g['scenes'].iloc[0])} scene(s)"
+        unit = "scene(s)" if g["aggregated_by"].iloc[0] == "method, R" else "case(s) (scene and R)"
+        ax.set_title(f"{rend} ({rk}), {int(res)}²\nmean over {int(g['scenes'].iloc[0])} {unit}"
                      + (" — references not converged" if not g["reference_converged"].all() else ""), fontsize=8)
         ax.set_xlabel("frame time (ms, median; bars: range over cells)", fontsize=8)
         ax.set_ylabel("mean relative L1 error", fontsize=8)
@@ -628,8 +633,10 @@ def speed_vs_accuracy(run: Run, out: Path) -> FigureOut:
            "resolutions are each against that resolution's reference and never share a front). Each point is "
            + ("a method at one R" if agg == "method, R" else "a method over every (scene, R) pair all methods ran")
            + ", its error the mean over the same scene set for every method, its time the median over those cells "
-             "with the range over them as the error bar (the same workload timed in different cells: timing "
-             "noise). Labels give R for the windowed methods only. The black line is the Pareto front of the points "
+           + ("with the range over them as the error bar (the same workload timed in different cells: timing "
+              "noise). Labels give R for the windowed methods only." if agg == "method, R" else
+              "with the range over them as the error bar (cases of different R and scene: not timing noise alone).")
+           + " The black line is the Pareto front of the points "
              f"of its panel ({int(pts['pareto'].sum())} of {len(pts)}). The dashed red line is the 60 Hz budget. "
            + (f"{excl} scene(s) whose reference did not converge are left out of the means. " if excl else "")
            + ("Hollow: no scene of the panel has a converged reference, so the means are over unconverged ones. "
