@@ -275,7 +275,8 @@ def test_headline_counts_and_thresholds_are_the_results_table(full_run):
         assert c.get(f"kind_scenes.{kind}", 0) == rows["reference_key"].nunique(), kind
     assert len(outside) == 1 and len(dist) > 0, "the test sweep has failures of more than one kind to count"
     every = set().union(*(set(r["cell_id"]) for r in expect.values()))
-    assert c["failure_cells"] == len(every) and c["failure_scenes"] == ok[ok["cell_id"].isin(every)]["reference_key"].nunique()
+    assert c["failure_cells"] == len(every)
+    assert c["failure_scenes"] == ok[ok["cell_id"].isin(every)]["reference_key"].nunique()
     assert c["reference_not_converged_cells"] == len(unconverged) and c["reference_not_converged_scenes"] == 2
     # R for 99 %: the number of scenes per windowed method, scenes counted once.
     fixed = ok[ok["radius"] != "auto"]
@@ -295,7 +296,8 @@ def test_headline_counts_and_thresholds_are_the_results_table(full_run):
         assert 'class="unconv"' in row and "reference not converged" in row
     hm = pd.read_csv(index.parent / "figures" / "error_heatmap.csv")
     bad_hm = hm[(hm["axis_frequency"] == 1) & (hm["axis_amplitude"] == 0.008)]
-    assert len(bad_hm) and not bad_hm["reference_converged"].any() and hm["reference_converged"].sum() == len(hm) - len(bad_hm)
+    assert len(bad_hm) and not bad_hm["reference_converged"].any()
+    assert hm["reference_converged"].sum() == len(hm) - len(bad_hm)
     sp = pd.read_csv(index.parent / "figures" / "speed_vs_accuracy.csv")
     assert (sp["scenes_excluded_unconverged"] == 1).all() and (sp["scenes"] == 3).all()
 
@@ -356,7 +358,8 @@ def test_figure_data_match_the_results_table(full_run):
         if p["method"] != "mesh-warp":
             g = g[g["radius"] == p["radius"]]
         assert p["rel_l1_mean"] == pytest.approx(g["rel_l1"].mean(), rel=1e-12)
-        assert p["frame_ms_lo"] == pytest.approx(g["frame_ms"].min()) and p["frame_ms_hi"] == pytest.approx(g["frame_ms"].max())
+        assert p["frame_ms_lo"] == pytest.approx(g["frame_ms"].min())
+        assert p["frame_ms_hi"] == pytest.approx(g["frame_ms"].max())
     fr = pd.read_csv(fig / "frame_vs_radius.csv")
     for _, p in fr.iterrows():
         g = tab[(tab["status"] == "ok") & (tab["radius"] != "auto") & (tab["method"] == p["method"])

@@ -264,7 +264,8 @@ def _energy_panels(run: Run, out: Path, key: str, title: str, df: pd.DataFrame, 
         ax.axhline(THRESHOLDS.capture_fraction, color="0.6", lw=0.7, ls=":")
         if symlog:
             ax.set_xscale("symlog", linthresh=1.0, linscale=1.0)
-            ax.set_xticks([0, 0.25, 0.5, 0.75, 1, 2, 5, 10, 20, 50][: 5 + sum(df[x].max() >= t for t in (2, 5, 10, 20, 50))])
+            ticks = [0, 0.25, 0.5, 0.75, 1] + [t for t in (2, 5, 10, 20, 50) if df[x].max() >= t]
+            ax.set_xticks(ticks)
             ax.set_xticklabels([fmt_value(t) for t in ax.get_xticks()], fontsize=7)
             ax.axvline(1.0, color="0.4", lw=0.8, ls=":")
         ax.set_title(method_title(m), fontsize=9)
@@ -391,7 +392,8 @@ def underestimation(run: Run, out: Path) -> FigureOut:
     png, csv = _save(fig, out, key, data)
     cap = ("Top: the light the method loses, 1 − captured energy, on a logarithmic axis against R, one curve per "
            f"frequency (colour) and amplitude (line style), one panel per method; losses below {UNDER_FLOOR:g} (or "
-           "gains) are drawn at that floor as a caret (▼). A linear axis hides everything below 1%: here the loss is seen "
+           "gains) are drawn at that floor as a caret (▼). A linear axis hides everything below 1%: here the loss "
+           "is seen "
            "falling by decades as the window passes the displacement, and where it stops falling. "
            + ("Bottom: the fraction of pixels darker (▼) or brighter (▲) than the reference by more than "
               "5% of the tile mean plus 3 standard errors: a method can hold all the light and still put it in the "
@@ -711,7 +713,8 @@ def frame_vs_radius(run: Run, out: Path) -> FigureOut:
     cap = ("Frame time (median over the run's cells of one method, R and resolution; bars: the range over those "
            "cells) against R, one panel per renderer, log scale. The separable two-pass reads N = 2R+1 texels per "
            "pixel per pass, the naive gather N²: the grey dotted guides grow as N and N² through each curve's "
-           "largest R at the largest resolution (fixed per-frame costs flatten the curves at small R). Methods that R does not affect are dotted. Dashed red: the "
+           "largest R at the largest resolution (fixed per-frame costs flatten the curves at small R). Methods "
+           "that R does not affect are dotted. Dashed red: the "
            f"{THRESHOLDS.frame_budget_ms:.1f} ms budget of 60 Hz.")
     return FigureOut(key, title, cap, png, csv, data=agg)
 

@@ -18,7 +18,7 @@ import numpy as np
 import pandas as pd
 
 from ..thresholds import THRESHOLDS
-from .data import (ACCURACY_KINDS, FAILURE_KINDS, Run, display_path, finite, kind_counts, method_order, n_scenes,
+from .data import (ACCURACY_KINDS, Run, display_path, finite, kind_counts, method_order, n_scenes,
                    radius_table, renderer_kind, renderer_label, scene_column, timing_groups, uses_radius)
 from .figures import FigureOut, fmt_value
 
@@ -544,7 +544,8 @@ def glance(run: Run, cases: pd.DataFrame) -> list[list]:
                 got = g["r99"].dropna()
                 b = [f"{m} "]
                 if len(got):
-                    b.append(f"{int(got.min())}–{int(got.max())} px" if got.min() != got.max() else f"{int(got.min())} px")
+                    b.append(f"{int(got.min())}–{int(got.max())} px" if got.min() != got.max()
+                             else f"{int(got.min())} px")
                     b += [" over ", _count(f"r99_scenes.{m}", int(g.loc[g['r99'].notna(), 'scene'].nunique())),
                           f" of {g['scene'].nunique()} scenes"]
                 else:
@@ -610,7 +611,8 @@ th,td{border:1px solid #ddd;padding:2px 6px;text-align:right;vertical-align:top}
 th{background:#f0f0f0;position:sticky;top:0;text-align:left;white-space:normal}
 td{white-space:nowrap} td:first-child,th:first-child{text-align:left}
 td.bad{color:#b00000;font-weight:600;white-space:normal;text-align:left;max-width:18em}
-td.wrap{white-space:normal;text-align:left;max-width:34em;overflow-wrap:anywhere} td.txt{text-align:left;white-space:normal}
+td.wrap{white-space:normal;text-align:left;max-width:34em;overflow-wrap:anywhere}
+td.txt{text-align:left;white-space:normal}
 td.unconv{text-decoration:line-through;color:#8a5a00} td.noise{text-decoration:underline dotted;color:#555}
 td.mark{color:#8a5a00;white-space:normal;text-align:left} td.unconv-count{color:#8a5a00;font-weight:600}
 details summary{cursor:pointer;margin:.6em 0}
