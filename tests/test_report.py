@@ -589,10 +589,18 @@ supersample = 2
 [axes]
 radius = [0, 2]
 """)
-    run_sweep(load_sweep(p), tmp_path / "run", progress=False, validate=False)
+    df = run_sweep(load_sweep(p), tmp_path / "run", progress=False, validate=False)
     (tmp_path / "run" / "validation.json").write_text(json.dumps(VALIDATION))  # the {check, value, ...} format
+    # The runner's own verdict on a reference, where it records one, is what the report shows.
+    df["reference_converged"] = [False, True]
+    df["reference_note"] = ["noise-free agreement failed: 81% of pixels within 2 s.e.", ""]
+    df.to_parquet(tmp_path / "run" / "results.parquet", index=False)
     index = build_report(tmp_path / "run", tmp_path / "report")
     text = index.read_text()
+    stab = Page(text).section_text(text, "table-stability")
+    assert f'data-cell="{df["cell_id"].iloc[0]}"' in stab and "81% of pixels within 2 s.e." in stab
+    assert f'data-cell="{df["cell_id"].iloc[1]}"' not in stab
+    assert Page(text).counts["kind.reference not converged"] == 1
     val = Page(text).section_text(text, "table-validation")
     assert all(v["check"] in val for v in VALIDATION) and "2 of 3 checks passed" in val and "NO" in val
     assert "0.97963" in val and 'data-value="1.0004"' in val

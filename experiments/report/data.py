@@ -301,6 +301,7 @@ def _normalise(df: pd.DataFrame, info: dict) -> pd.DataFrame:
             df[c] = df[c].fillna("").astype(str)
     if "method" not in df.columns:
         df["method"] = ""
+    df["method"] = df["method"].replace("", "method not recorded")
     # Keep run.json's cell order.
     order = {str(c): i for i, c in enumerate(info.get("cells", []))}
     df["_order"] = df["cell_id"].map(order).fillna(len(order)).astype(int)
@@ -402,7 +403,7 @@ def derive_columns(run: "Run") -> None:
     for i, r in df.iterrows():
         key = str(r.get("reference_key", ""))
         if have[i] is not None:
-            conv.append(have[i])
+            conv.append(bool(have[i]))  # a Python bool: the report tests it with 'is False'
             note.append(notes[i] or ("" if have[i] else "the runner marked the reference not converged"))
         elif r["status"] != "ok":
             conv.append(None)
