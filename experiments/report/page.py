@@ -405,14 +405,13 @@ def stability_table(run: Run, cases: pd.DataFrame) -> Table:
         z = r.get("zenith")
         cot = 1 / math.tan(math.radians(float(z))) if finite(z) and float(z) > 0 else float("inf")
         rows.append([C(cid, cell=cid), C(r.get("method", ""), cls="txt"), C(_scene_text(run, r), cls="wrap"),
-                     C(", ".join(r["kinds"]), cls="bad"), C("; ".join(r["reasons"]), cls="wrap"),
-                     num(r, "radius_used"), num(r, "captured_energy"), num(r, "rel_l1"), num(r, "facing_away"),
+                     C(", ".join(r["kinds"]), cls="bad"), C("; ".join(r["reasons"]), cls="why"),
+                     num(r, "radius_used"), num(r, "captured_energy"), num(r, "rel_l1"),
                      num(r, "largest_displacement"), num(r, "max_slope"),
-                     C(fmt_value(cot) if math.isfinite(cot) else "∞", cot if math.isfinite(cot) else None),
-                     num(r, "zenith")])
+                     C(fmt_value(cot) if math.isfinite(cot) else "∞", cot if math.isfinite(cot) else None)])
     return Table("table-stability", f"Failure cases ({len(rows)} cells)",
-                 ["cell", "method", "scene", "kinds", "why", "R used", "captured energy", "rel L1",
-                  "facing away (texels)", "D (px)", "max slope", "cot(zenith)", "zenith (°)"], rows,
+                 ["cell", "method", "scene", "kinds", "why", "R used", "captured energy", "rel L1", "D (px)",
+                  "max slope", "cot(zenith)"], rows,
                  "Every cell with a failure of some kind, against the thresholds above: failed; non-finite; "
                  "underestimation and distribution error at the R where the user is done (the largest R swept for "
                  "the scene, or 'auto'); overestimation and fireflies at any R; outside the model (texels facing "
@@ -613,6 +612,7 @@ td{white-space:nowrap} td:first-child,th:first-child{text-align:left}
 td.bad{color:#b00000;font-weight:600;white-space:normal;text-align:left;max-width:18em}
 td.wrap{white-space:normal;text-align:left;max-width:34em;overflow-wrap:anywhere}
 td.txt{text-align:left;white-space:normal}
+td.why{white-space:normal;text-align:left;min-width:26em;max-width:40em}
 td.unconv{text-decoration:line-through;color:#8a5a00} td.noise{text-decoration:underline dotted;color:#555}
 td.mark{color:#8a5a00;white-space:normal;text-align:left} td.unconv-count{color:#8a5a00;font-weight:600}
 details summary{cursor:pointer;margin:.6em 0}
