@@ -474,6 +474,43 @@ radius = [0, 3]
     assert "llvm_ad_mono" in text[text.index('id="provenance"'):][:2000]
 
 
+def test_resolutions_get_their_own_panels_and_fronts(tmp_path, gl):
+    """Two resolutions: frame time against resolution is drawn, and speed-against-accuracy fronts never mix them."""
+    p = tmp_path / "res.toml"
+    p.write_text("""
+[sweep]
+name = "resolutions"
+repeats = 2
+[scene]
+surface = { size = 1.0, resolution = 16, depth = 0.5, ior = 1.333, waves = [ { amplitude = 0.004, cycles = [2, 0] } ] }
+[reference]
+estimator = "stratified"
+supersample = 2
+[axes]
+resolution = [16, 32]
+radius = [1, 2]
+method = ["two-pass", "scatter"]
+""")
+    run = tmp_path / "run"
+    df = run_sweep(load_sweep(p), run, progress=False, validate=False)
+    index = build_report(run, tmp_path / "report")
+    fig = index.parent / "figures"
+    fr = pd.read_csv(fig / "frame_vs_resolution.csv")
+    assert set(fr["method"]) == {"two-pass", "scatter"} and set(fr["resolution"]) == {16, 32}
+    for _, r in fr.iterrows():
+        g = df[(df["method"] == r["method"]) & (df["resolution"] == r["resolution"])]
+        if r["method"] == "two-pass":  # the swept R closest to 7
+            assert r["R"] == 2
+            g = g[g["radius_used"] == 2]
+        assert r["frame_ms"] == pytest.approx(g["frame_ms"].median(), rel=1e-12)
+    sp = pd.read_csv(fig / "speed_vs_accuracy.csv")
+    assert set(sp["resolution"]) == {16, 32}
+    for _, g in sp.groupby("resolution"):
+        np.testing.assert_array_equal(g["pareto"].to_numpy(bool),
+                                      pareto_front(g["frame_ms"].to_numpy(float), g["rel_l1_mean"].to_numpy(float)))
+    assert "Not drawn for this run: needs timed cells at two or more resolutions" not in index.read_text()
+
+
 def test_code_revision_without_git_reads_the_recorded_file(tmp_path, monkeypatch):
     import subprocess as sp
 

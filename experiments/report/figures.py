@@ -788,12 +788,18 @@ def benchmark_figure(out: Path, folder: Path | None = None) -> FigureOut:
         except Exception:
             continue
         if {"method", "resolution", "radius", "frame_ms"} <= set(t.columns):
-            t = t[t.get("status", "ok") == "ok"].copy()
+            t = (t[t["status"] == "ok"] if "status" in t.columns else t).copy()
             t["source"] = f.name
             tabs.append(t)
     if not tabs:
         return FigureOut(key, title, skipped=f"no benchmark CSV in {folder}", about_run=False)
     # GPU files first, then the CPU rasteriser's.
+    tabs = [t for t in tabs if len(t)]
+    if not tabs:
+        return FigureOut(key, title, skipped=f"no finished benchmark row in {folder}", about_run=False)
+    for t in tabs:
+        if "renderer" not in t.columns:
+            t["renderer"] = "unknown renderer"
     tabs.sort(key=lambda t: (renderer_kind(str(t["renderer"].iloc[0])) != "GPU", t["source"].iloc[0]))
     data = pd.concat(tabs, ignore_index=True)
     data["variant"] = [m + (f" K={int(k)}" if finite(k) and m == "mesh-warp" else "")
