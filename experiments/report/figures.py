@@ -610,7 +610,10 @@ def speed_vs_accuracy(run: Run, out: Path) -> FigureOut:
         if (g["rel_l1_mean"] > 0).all():
             ax.set_yscale("log")
             ax.yaxis.set_major_formatter(FuncFormatter(lambda v, _: f"{v:.3g}"))
-            ax.yaxis.set_minor_formatter(FuncFormatter(lambda v, _: ""))
+            lo_e, hi_e = g["rel_l1_mean"].min() / 1.6, g["rel_l1_mean"].max() * 1.6
+            narrow = hi_e / lo_e < 30  # within about a decade: label the minor ticks too
+            ax.yaxis.set_minor_formatter(FuncFormatter(lambda v, _: f"{v:.2g}" if narrow else ""))
+            ax.set_ylim(lo_e, hi_e)
         lo, hi = g["frame_ms_lo"].min(), g["frame_ms_hi"].max()
         ax.set_xlim(min(lo, budget) / 1.6, max(hi, budget) * 1.6)
         rk = renderer_kind(rend)
