@@ -780,10 +780,29 @@ def frame_vs_resolution(run: Run, out: Path) -> FigureOut:
 
 
 # --------------------------------------------------------------------------- committed benchmarks
+# The benchmark figure depends on the committed CSVs only: drawn once per process and set of files.
+_BENCHMARK_CACHE: dict = {}
+
+
 def benchmark_figure(out: Path, folder: Path | None = None) -> FigureOut:
-    key, title = "benchmarks", "Committed benchmarks: every method on the GPU and the CPU rasteriser, with bounds"
     folder = folder or (repo_root() / "reports" / "benchmarks")
     files = sorted(folder.glob("*.csv")) if folder.is_dir() else []
+    stamp = tuple((f.name, f.stat().st_size, f.stat().st_mtime_ns) for f in files)
+    hit = _BENCHMARK_CACHE.get((str(folder), stamp))
+    if hit is None:
+        fo = _benchmark_figure(out, folder, files)
+        blobs = {p: (out / p).read_bytes() for p in (fo.file, fo.csv) if p}
+        _BENCHMARK_CACHE[(str(folder), stamp)] = hit = (fo, blobs)
+        return fo
+    fo, blobs = hit
+    (out / "figures").mkdir(parents=True, exist_ok=True)
+    for p, b in blobs.items():
+        (out / p).write_bytes(b)
+    return fo
+
+
+def _benchmark_figure(out: Path, folder: Path, files: list[Path]) -> FigureOut:
+    key, title = "benchmarks", "Committed benchmarks: every method on the GPU and the CPU rasteriser, with bounds"
     tabs = []
     for f in files:
         try:
