@@ -1,9 +1,13 @@
 """``caustics report RUN_DIR``: the HTML and Markdown report of a run folder.
 
-    data.py     the run folder, read (run.json, results table, completeness, maps, pass timings)
+    data.py     the run folder, read (run.json, results table, completeness, maps, pass timings), the
+                columns the report derives (reference convergence, noise dominance, fireflies) and the
+                failure cases by kind
     figures.py  matplotlib figures, each a PNG plus a CSV of the numbers it plots
     page.py     the tables and the two pages (index.html, summary.md) built from them
     cli.py      the command
+
+Every threshold the report judges by is in :mod:`experiments.thresholds`, printed on the page.
 
 The report folder (``reports/<run folder name>`` unless ``--out``) holds
 ``index.html`` (opens from disk: no server, no scripts, no network), ``summary.md``
