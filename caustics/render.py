@@ -68,16 +68,17 @@ _DEFAULT_POOL = MethodPool()
 def render(scene: Scene, method: str = "two-pass", radius: int = 7, weight: str = "physical",
            repeats: int = 5, memory_budget: int = DEFAULT_MEMORY_BUDGET, heights: np.ndarray | None = None,
            pool: MethodPool | None = None, mesh_grid: int = 4, fold: str = "add",
-           mesh_surface: str = "spline") -> RenderResult:
+           mesh_surface: str = "spline", coverage: str = "exact", max_gain: float | None = None) -> RenderResult:
     """Render ``scene``; ``repeats`` timed frames follow one warm-up frame (dropped).
 
-    ``mesh_grid``, ``fold`` and ``mesh_surface`` are mesh-warp's (other methods ignore them).
+    ``mesh_grid``, ``fold``, ``mesh_surface``, ``coverage`` and ``max_gain`` are mesh-warp's (other methods
+    ignore them).
     """
     if repeats < 1:
         raise InputError(f"repeats: must be >= 1, got {repeats}")
     pool = pool or _DEFAULT_POOL
     params = MethodParams(radius=radius, weight=weight, memory_budget=memory_budget, mesh_grid=mesh_grid, fold=fold,
-                          mesh_surface=mesh_surface)
+                          mesh_surface=mesh_surface, coverage=coverage, max_gain=max_gain)
     m = pool.get(method, scene.resolution, params)
     h = scene.heights() if heights is None else heights
     if not np.all(np.isfinite(h)):

@@ -62,6 +62,12 @@ def add_arguments(p):
                         "or let the last one drawn overwrite (WebGL Water, HDRP)")
     p.add_argument("--mesh-surface", default="spline", choices=("spline", "catmull-rom"),
                    help="mesh-warp: height field between texels, the C2 bicubic spline (default) or C1 Catmull-Rom")
+    p.add_argument("--coverage", default="exact", choices=("exact", "pixel-centre"),
+                   help="mesh-warp: each triangle adds light x its overlap with a pixel (default; OpenGL 4.3) "
+                        "or the rasteriser's pixel-centre coverage")
+    p.add_argument("--max-gain", type=float, default=None, metavar="G",
+                   help="mesh-warp: clamp the area ratio (area before / after) at G >= 1, as WebGL Water and HDRP "
+                        "do (default: no clamp)")
 
 
 def run(args) -> int:
@@ -78,7 +84,7 @@ def run(args) -> int:
     try:
         res = render(scene, method=args.method, radius=radius, weight=args.weight,
                      repeats=args.repeats, memory_budget=budget, mesh_grid=args.mesh_grid, fold=args.fold,
-                     mesh_surface=args.mesh_surface)
+                     mesh_surface=args.mesh_surface, coverage=args.coverage, max_gain=args.max_gain)
     except GLUnavailable as e:
         raise InputError(str(e))
     attrs = map_attributes(scene, res.attributes())

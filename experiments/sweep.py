@@ -26,7 +26,7 @@ A sweep file::
     [[cells]]                   # or/also: explicit cells, each merged over the axes' first values
 
 Axis names: ``radius`` (int or "auto"), ``weight``, ``method``, ``energy_fraction``,
-``mesh_grid``, ``fold``, ``mesh_surface`` (method side; the last three mesh-warp's);
+``mesh_grid``, ``fold``, ``mesh_surface``, ``coverage``, ``max_gain`` (method side; the last five mesh-warp's);
 ``resolution``, ``depth``, ``ior``, ``size``, ``time``, ``zenith``, ``azimuth`` (scene fields); ``frequency`` (an integer factor multiplying every
 base wave's ``cycles``: with one base wave of cycles [1, 0] it is the cycles per
 tile), ``amplitude`` (the first wave's amplitude, the others keep their ratio to
@@ -46,8 +46,9 @@ from pathlib import Path
 from caustics.errors import InputError, load_toml
 from caustics.scene import Scene, SceneError, scene_from_dict
 
-METHOD_AXES = {"radius", "weight", "method", "energy_fraction", "mesh_grid", "fold", "mesh_surface"}
-METHOD_OPTIONS = ("mesh_grid", "fold", "mesh_surface")   # render() keywords of some methods (mesh-warp)
+METHOD_AXES = {"radius", "weight", "method", "energy_fraction", "mesh_grid", "fold", "mesh_surface", "coverage",
+               "max_gain"}
+METHOD_OPTIONS = ("mesh_grid", "fold", "mesh_surface", "coverage", "max_gain")   # render() keywords of mesh-warp
 SCENE_AXES = {"resolution": ("surface", "resolution"), "depth": ("surface", "depth"), "ior": ("surface", "ior"),
               "size": ("surface", "size"), "time": ("surface", "time"),
               "zenith": ("light", "zenith"), "azimuth": ("light", "azimuth"),

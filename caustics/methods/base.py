@@ -56,6 +56,7 @@ def shader_source(name: str, defines: dict | None = None) -> str:
 MAX_MESH_GRID = 64
 FOLD_MODES = ("add", "overwrite")
 MESH_SURFACES = ("spline", "catmull-rom")
+COVERAGES = ("exact", "pixel-centre")
 
 
 @dataclass
@@ -66,6 +67,8 @@ class MethodParams:
     mesh_grid: int = 4          # mesh-warp: surface grid cells per texel edge (grid = k x the texel grid)
     fold: str = "add"           # mesh-warp: 'add' (blend folded triangles) or 'overwrite' (last one drawn wins)
     mesh_surface: str = "spline"  # mesh-warp: height field between texels, 'spline' (C2) or 'catmull-rom' (C1)
+    coverage: str = "exact"     # mesh-warp: 'exact' (light x overlap area) or 'pixel-centre' (the rasteriser's)
+    max_gain: float | None = None  # mesh-warp: largest area ratio (area before / after) a triangle may have; None: no clamp
 
     def validate(self):
         if isinstance(self.radius, bool) or not isinstance(self.radius, (int, np.integer)):
@@ -84,6 +87,16 @@ class MethodParams:
             raise InputError(f"fold: expected 'add' or 'overwrite', got {self.fold!r}")
         if self.mesh_surface not in MESH_SURFACES:
             raise InputError(f"mesh surface: expected 'spline' or 'catmull-rom', got {self.mesh_surface!r}")
+        if self.coverage not in COVERAGES:
+            raise InputError(f"coverage: expected 'exact' or 'pixel-centre', got {self.coverage!r}")
+        if self.max_gain is not None:
+            if isinstance(self.max_gain, bool) or not isinstance(self.max_gain, (int, float, np.integer, np.floating)):
+                raise InputError(f"max gain: expected a number, got {self.max_gain!r}")
+            if not (math.isfinite(self.max_gain) and self.max_gain >= 1):
+                raise InputError(f"max gain: must be a finite area ratio >= 1, got {self.max_gain}")
+        if self.fold == "overwrite" and self.coverage != "pixel-centre":
+            raise InputError("fold 'overwrite' (the last triangle drawn wins a pixel) needs coverage 'pixel-centre': "
+                             "exact coverage adds every triangle's share of a pixel")
 
 
 def _size(nbytes: int) -> str:

@@ -2,15 +2,40 @@
 
 The surface is a grid of ``K`` cells per texel edge (``--mesh-grid K``): lattice
 vertex ``(J, I)`` sits at ``(J/K + 0.5, I/K + 0.5)`` pixels, so every K-th vertex is
-a texel centre.  Every vertex refracts like a pre-pass beam (``optics.glsl``);
-every grid triangle then carries
+a texel centre.  Every vertex refracts like a pre-pass beam (``optics.glsl``); every
+grid triangle carries the light ``w x a0`` (``w`` the mean of its vertices' beam
+weights, ``a0`` its area before refraction) onto the ground, where its irradiance is
+``w x a0 / a1`` (the area ratio; ``a1`` its area after).
 
-    intensity = (mean of its vertices' beam weights) x area before / area after
+Coverage (``--coverage``):
 
-(the area ratio, clamped at ``MAX_GAIN``) onto the ground, rasterised into an R32F
-map: a pixel gets the intensity of the triangles covering its centre.  The sum over
-a tile is therefore a pixel-centre quadrature of every triangle's light, exact for
-flat water, with an error that shrinks as K grows.
+* ``exact`` (default, OpenGL 4.3 compute shaders): every triangle adds to every
+  pixel it overlaps ``w x a0 x (overlap area) / a1``: the box filter of its
+  irradiance, clipped analytically (mesh_cover.comp.glsl).  However thin a triangle
+  at a fold or large at a divergence, its light lands where it lands, so the light
+  over a tile is the mesh's own light (:func:`mesh_energy`) up to float rounding and
+  the map converges to the box-filtered irradiance of the surface as K grows.
+  Accumulation is in 64-bit fixed point (``frac_bits(n)`` fractional bits per
+  ``E_perp``, integer atomics: deterministic, order-free): each add is rounded to a
+  unit, so the tile's light is off by at most ``adds x 2^-(F+1)`` E_perp pixel^2,
+  ``adds`` = the ``2 K^2 n^2`` triangles x the pixels each overlaps (1-2 from K = 2,
+  up to ~4 at K = 1, fewer triangles per pixel where they are large).  With
+  ``F = 57 - 2 ceil(log2 n)`` and ``K n <= MAX_LATTICE = 2^15`` that is a relative
+  error below ``~6e-8 / (mean irradiance)`` for every allowed K and n (``1.9e-8``
+  at n = 2048, K = 16; ``3e-12`` at 64^2, K = 8), far below float32 rounding of the
+  map.  No pixel's sum can overflow: a tile holds at most ``W_MAX n^2`` (triangle
+  weights are clamped at ``W_MAX``: slopes steeper than ~89 degrees).
+* ``pixel-centre``: the rasteriser's coverage (instanced triangle strips through a
+  geometry shader that also handles the periodic wrap): a pixel gets the irradiance
+  of the triangles covering its centre.  The sum over a tile is then a pixel-centre
+  quadrature of every triangle's light: exact for flat water, with an error that
+  shrinks as K grows where the refracted grid is smooth, and luck where it folds
+  (a sliver of tiny area and huge irradiance lands on a pixel centre or not).
+
+``--max-gain G`` clamps the area ratio at ``G`` (as WebGL Water and HDRP do): the
+irradiance is ``w x a0 / max(a1, a0 / G)``, so a triangle squeezed more than ``G``
+times loses the rest of its light.  Without it the exact path needs no clamp; the
+pixel-centre path keeps ``PIXEL_CENTRE_GUARD_GAIN`` against a division by zero.
 
 The height field between texels (``--mesh-surface``), a bicubic Hermite patch per
 texel cell from per-texel ``(h, h_x, h_y, h_xy)``:
@@ -25,20 +50,26 @@ texel cell from per-texel ``(h, h_x, h_y, h_xy)``:
   K grows (~ +0.4% of the tile's energy on a gentle 32-texel wave); the C2 surface
   has none (tests/test_peer_methods.py).
 
-Fold modes (``--fold``): ``add`` blends (ONE, ONE), so where the refracted grid
-folds over itself every sheet's light adds up, as physics does; ``overwrite``
+Fold modes (``--fold``): ``add`` sums, where the refracted grid folds over itself,
+every sheet's light, as physics does; ``overwrite`` (pixel-centre coverage only)
 draws without blending, the last triangle drawn winning, as WebGL Water and HDRP
-do: light is lost wherever triangles overlap.
+do: light is lost wherever triangles overlap.  Exact coverage has no "last
+triangle" of a pixel (its pieces of many triangles add up), so it refuses
+``overwrite``.
 
-Periodic wrap: the geometry shader shifts each triangle by the multiple of ``n``
-that brings its lowest corner into the tile and emits a copy one tile over where
-it sticks out; raster positions lie on a 1/256-pixel grid (the rasteriser's 8
-subpixel bits), so a copy covers exactly the shifted pixels of the original.
+Periodic wrap: exact coverage takes pixel indices modulo ``n``.  The pixel-centre
+geometry shader shifts each triangle by the multiple of ``n`` that brings its lowest
+corner into the tile and emits a copy one tile over where it sticks out; raster
+positions lie on a 1/256-pixel grid (the rasteriser's 8 subpixel bits), so a copy
+covers exactly the shifted pixels of the original.
 
 Passes: the surface data (``spline_x``, ``spline_y``, or ``surface`` for
-Catmull-Rom) and ``mesh`` (one instanced triangle-strip draw of ``K n`` rows
-through a geometry shader).  The pre-pass's beams are not used, so the pre-pass is
-not part of a frame (it runs, untimed, only when statistics read the beams).
+Catmull-Rom), then ``mesh`` and ``resolve`` (exact: one compute dispatch of
+``TILE x TILE`` cells per work group, refracting its ``(TILE+1)^2`` vertices into
+shared memory, then the fixed-point sums into the R32F map) or ``mesh`` alone
+(pixel-centre: one instanced triangle-strip draw of ``K n`` rows).  The pre-pass's
+beams are not used, so the pre-pass is not part of a frame (it runs, untimed, only
+when statistics read the beams).
 """
 from __future__ import annotations
 
@@ -50,7 +81,9 @@ from .. import optics
 from ..errors import InputError
 from .base import GLMethod, MethodParams, register, shader_source
 
-MAX_GAIN = 1e6           # largest area ratio (area before / after) a triangle may have
+PIXEL_CENTRE_GUARD_GAIN = 1e6   # pixel-centre coverage without --max-gain: the area ratio's guard against a1 = 0
+W_MAX = 64.0             # exact coverage: triangle weights clamped here, so a tile's fixed-point sum cannot overflow
+TILE = 16                # exact coverage: cells per work-group edge
 MAX_LATTICE = 1 << 15    # vertices per edge: positions stay exact on the 1/256-pixel grid below 2^15
 SPLINE_TAPS = 15         # |D_m| < 1e-8 beyond
 
@@ -67,18 +100,32 @@ def spline_derivative_taps(m_max: int = SPLINE_TAPS) -> np.ndarray:
     return np.array([(p(m - 1) - p(m + 1)) / 2.0 for m in range(1, m_max + 1)])
 
 
+def frac_bits(resolution: int) -> int:
+    """Fractional bits F of exact coverage's 64-bit fixed-point sums at this size.
+
+    A tile holds at most ``W_MAX x n^2`` (E_perp x pixel^2); with ``b = ceil(log2 n)``
+    that is below ``2^(6 + 2b)``, so ``F = 57 - 2b`` keeps every sum below ``2^63``.
+    """
+    return 57 - 2 * math.ceil(math.log2(resolution))
+
+
 @register("mesh-warp")
 class MeshWarp(GLMethod):
     uses_radius = False
     uses_prepass = False
-    option_names = ("mesh_grid", "fold", "mesh_surface")
+    option_names = ("mesh_grid", "fold", "mesh_surface", "coverage", "max_gain")
 
     @classmethod
     def intermediate_bytes(cls, resolution, params):
-        return super().intermediate_bytes(resolution, params) + (16 + 8) * resolution * resolution
+        extra = 8 * resolution * resolution if params.coverage == "exact" else 0   # the fixed-point sums
+        return super().intermediate_bytes(resolution, params) + (16 + 8) * resolution * resolution + extra
 
     @classmethod
     def check_fits(cls, ctx, resolution, params):
+        if params.coverage == "exact" and ctx.version_code < 430:
+            raise InputError(f"mesh-warp --coverage exact needs OpenGL 4.3 (compute shaders); this context is "
+                             f"{ctx.version_code // 100}.{ctx.version_code % 100 // 10} ({ctx.info['GL_RENDERER']}); "
+                             "--coverage pixel-centre runs on 3.3")
         m = params.mesh_grid * resolution
         if m > MAX_LATTICE:
             raise InputError(f"mesh-warp: grid of {params.mesh_grid} x {resolution} = {m} vertices per edge exceeds "
@@ -90,6 +137,7 @@ class MeshWarp(GLMethod):
         n, k = resolution, params.mesh_grid
         self.k = k
         self.spline = params.mesh_surface == "spline"
+        self.exact = params.coverage == "exact"
         self.surface_tex = ctx.texture((n, n), 4, dtype="f4")
         self.map_tex = ctx.texture((n, n), 1, dtype="f4")
         self._textures = [self.surface_tex, self.map_tex]
@@ -112,21 +160,44 @@ class MeshWarp(GLMethod):
             t.filter = (ctx.NEAREST, ctx.NEAREST)
         self.surface_fbo = ctx.framebuffer(color_attachments=[self.surface_tex])
         self.map_fbo = ctx.framebuffer(color_attachments=[self.map_tex])
-        defines = {"K": k, "MAX_GAIN": f"{MAX_GAIN:.1f}"}
-        if params.weight == "unit":
-            defines["WEIGHT_UNIT"] = None
-        self.mesh_prog = ctx.program(vertex_shader=shader_source("mesh.vert.glsl", defines),
-                                     geometry_shader=shader_source("mesh.geom.glsl", defines),
-                                     fragment_shader=shader_source("mesh.frag.glsl"))
-        self.mesh_prog["u_surface"].value = 0
-        self.mesh_prog["u_n"].value = n
-        self.mesh_vao = ctx.vertex_array(self.mesh_prog, [])
+        weight = {"WEIGHT_UNIT": None} if params.weight == "unit" else {}
+        defines = {"K": k, **weight}
+        self._compute = []
+        self.mesh_prog = self.mesh_vao = self.acc = None
+        if self.exact:
+            self.frac_bits = f = frac_bits(n)
+            self.cover_cs = ctx.compute_shader(shader_source("mesh_cover.comp.glsl",
+                                                             {"TILE": TILE, "W_MAX": f"{W_MAX:.1f}", **weight}))
+            self.resolve_cs = ctx.compute_shader(shader_source("mesh_resolve.comp.glsl"))
+            self._compute = [self.cover_cs, self.resolve_cs]
+            for cs in self._compute:
+                cs["u_n"].value = n
+            self.cover_cs["u_surface"].value = 0
+            self.cover_cs["K"].value = k
+            self.cover_cs["u_hi_unit"].value = 2.0 ** (f - 32)
+            a0 = 0.5 / (k * k)
+            self.cover_cs["u_least_area"].value = 0.0 if params.max_gain is None else a0 / float(params.max_gain)
+            self.resolve_cs["u_hi_value"].value = 2.0 ** (32 - f)
+            self.resolve_cs["u_lo_value"].value = 2.0 ** -f
+            # Zero once; the resolve pass zeroes the sums it has read, ready for the next frame.
+            self.acc = ctx.buffer(data=np.zeros(2 * n * n, dtype=np.uint32).tobytes())
+        else:
+            gain = PIXEL_CENTRE_GUARD_GAIN if params.max_gain is None else float(params.max_gain)
+            defines["MAX_GAIN"] = f"{gain:.9e}"
+            self.mesh_prog = ctx.program(vertex_shader=shader_source("mesh.vert.glsl", defines),
+                                         geometry_shader=shader_source("mesh.geom.glsl", defines),
+                                         fragment_shader=shader_source("mesh.frag.glsl"))
+            self.mesh_prog["u_surface"].value = 0
+            self.mesh_prog["u_n"].value = n
+            self.mesh_vao = ctx.vertex_array(self.mesh_prog, [])
 
     def set_scene(self, scene):
         super().set_scene(scene)
         for p, _ in self._programs:
             p["u_texel"].value = scene.texel
-        self.set_optics_uniforms(self.mesh_prog, scene)
+        self.set_optics_uniforms(self.cover_cs if self.exact else self.mesh_prog, scene)
+        if self.exact:
+            self.cover_cs["u_shift"].value = tuple(int(c) for c in self.centre)
 
     def _fullscreen(self, fbo, tex, vao):
         fbo.use()
@@ -143,7 +214,21 @@ class MeshWarp(GLMethod):
     def surface(self):
         self._fullscreen(self.surface_fbo, self.height_tex, self.surface_vao)
 
-    def mesh(self):
+    def cover(self):
+        groups = (self.k * self.n + TILE - 1) // TILE
+        self.surface_tex.use(0)
+        self.acc.bind_to_storage_buffer(0)
+        self.cover_cs.run(groups, groups)
+        self.ctx.memory_barrier()
+
+    def resolve(self):
+        groups = (self.n + 15) // 16
+        self.acc.bind_to_storage_buffer(0)
+        self.map_tex.bind_to_image(0, read=False, write=True)
+        self.resolve_cs.run(groups, groups)
+        self.ctx.memory_barrier()
+
+    def rasterise(self):
         ctx, n, m = self.ctx, self.n, self.k * self.n
         self.map_fbo.use()
         ctx.viewport = (0, 0, n, n)
@@ -161,18 +246,21 @@ class MeshWarp(GLMethod):
 
     def passes(self):
         surf = [("spline_x", self.spline_x), ("spline_y", self.spline_y)] if self.spline else [("surface", self.surface)]
-        return surf + [("mesh", self.mesh)]
+        return surf + ([("mesh", self.cover), ("resolve", self.resolve)] if self.exact else [("mesh", self.rasterise)])
 
     def traffic(self):
         n2 = self.n * self.n
         surf = ([("spline_x", 4 * n2, 8 * n2), ("spline_y", 8 * n2, 16 * n2)] if self.spline
                 else [("surface", 4 * n2, 16 * n2)])
+        if self.exact:   # the sums are written (mesh) and read back (resolve) once each, at least
+            return surf + [("mesh", 16 * n2, 8 * n2), ("resolve", 8 * n2, 4 * n2)]
         return surf + [("mesh", 16 * n2, 4 * n2)]
 
     def gl_objects(self):
         fbos = [self.surface_fbo, self.map_fbo] + ([self.hx_fbo] if self.spline else [])
-        return (fbos + [self.mesh_vao] + [v for _, v in self._programs] + [self.mesh_prog]
-                + [p for p, _ in self._programs] + self._textures + super().gl_objects())
+        mesh = [self.mesh_vao, self.mesh_prog] if self.mesh_vao is not None else self._compute + [self.acc]
+        return (fbos + mesh + [v for _, v in self._programs] + [p for p, _ in self._programs]
+                + self._textures + super().gl_objects())
 
     def read_map(self):
         return np.frombuffer(self.map_tex.read(), dtype=np.float32).reshape(self.n, self.n).astype(np.float64)
