@@ -41,6 +41,14 @@ every metric under the JSON key CONTRACT.md fixes; the definitions:
     their error) and compared per pixel by CIEDE2000 (``colour.delta_E``,
     ``method='CIE 2000'``); the mean and the 95th percentile (``numpy.percentile``,
     linear interpolation).
+``firefly_peak_ratio``
+    ``max(m) / max(r)``: the map's brightest pixel over the reference's (1 for a map
+    whose peak is right; a method that puts a fold's light into one pixel reads >> 1).
+``firefly_light_fraction``
+    ``sum(m[m > FIREFLY_FACTOR * max(r)]) / sum(m)`` with ``FIREFLY_FACTOR = 2``: the
+    fraction of the map's light in pixels brighter than twice the reference's brightest
+    pixel, light that no pixel of the truth holds (0 where there are none; ``None``
+    for a map without light).
 ``noise_rel_rmse`` / ``pixels_within_noise`` (when the reference has ``Y_stderr``, else ``None``)
     ``sqrt(mean(stderr^2)) / mean(r)``: the ``rel_rmse`` a perfect method would show
     against this reference, its noise alone; and the fraction of pixels with
@@ -77,6 +85,7 @@ DOMINANCE_FACTOR = 2.0
 NOISE_SIM_SEED = 0
 DELTA_E_PERCENTILE = 95.0
 EXPOSURE_MEAN_LEVEL = 0.5          # the reference's mean maps to this linear level times the albedo
+FIREFLY_FACTOR = 2.0               # a firefly pixel is brighter than this times the reference's brightest
 
 # The pool floor: square tiles in two blues with light grout lines, in map units.
 SUN_RGB = (1.0, 0.97, 0.90)        # linear sRGB, a warm white
@@ -139,6 +148,19 @@ def ssim(m, r, data_range: float) -> float | None:
         return None
     return float(structural_similarity(r, m, win_size=w, data_range=data_range, gaussian_weights=False,
                                        use_sample_covariance=True, K1=SSIM_K1, K2=SSIM_K2))
+
+
+def firefly_peak_ratio(m, r) -> float:
+    """``max(m) / max(r)`` (the reference carries light, so ``max(r) > 0``)."""
+    return float(np.max(m)) / float(np.max(r))
+
+
+def firefly_light_fraction(m, r, factor: float = FIREFLY_FACTOR) -> float | None:
+    """Fraction of the map's light in pixels above ``factor x max(r)``; ``None`` where the map has no light."""
+    total = float(np.sum(m))
+    if not total > 0:
+        return None
+    return float(np.sum(m[m > factor * float(np.max(r))])) / total
 
 
 def psnr(m, r, data_range: float) -> float | None:
@@ -240,6 +262,8 @@ def compare_maps(m, r, *, r_stderr=None, mask=None, mask_source: str | None = No
         "ssim": ssim(m, r, D),
         "delta_e_mean": float(np.mean(dE)),
         "delta_e_p95": float(np.percentile(dE, DELTA_E_PERCENTILE)),
+        "firefly_peak_ratio": firefly_peak_ratio(m, r),
+        "firefly_light_fraction": firefly_light_fraction(m, r),
         "noise_rel_rmse": None,
         "pixels_within_noise": None,
         "noise_floor": None,
@@ -278,6 +302,8 @@ def compare_maps(m, r, *, r_stderr=None, mask=None, mask_source: str | None = No
                                                 "takes tile_rgb[(floor u + floor v) % 2], grout where frac(u) or "
                                                 "frac(v) < grout_fraction"},
                     "white_point_xy": [float(v) for v in _srgb_white()]},
+        "firefly": {"factor": FIREFLY_FACTOR, "peak_ratio": "max(map) / max(reference)",
+                    "light_fraction": f"light of pixels above {FIREFLY_FACTOR:g} x max(reference) / light of the map"},
         "noise": {"within_sigmas": WITHIN_NOISE_SIGMAS, "dominated_when": f"deviation <= {DOMINANCE_FACTOR} x noise floor",
                   "simulation_seed": NOISE_SIM_SEED, "reference_has_stderr": r_stderr is not None},
     }

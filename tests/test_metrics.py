@@ -252,3 +252,19 @@ def test_dark_set_without_light_reads_none():
     r[0, :] = 0.0
     out = compare_maps(r * 0.5, r)
     assert out["captured_energy_dark"] is None and out["captured_energy"] == pytest.approx(0.5)
+
+
+def test_firefly_measures(pattern):
+    """A map with one pixel at 5x the reference's peak: the peak ratio reads 5, the light fraction is that
+    pixel's share of the map's light; nothing above 2x the reference's peak reads 0; a dark map reads None."""
+    r = pattern
+    assert compare_maps(r, r)["firefly_peak_ratio"] == pytest.approx(1.0, abs=1e-12)
+    assert compare_maps(r, r)["firefly_light_fraction"] == 0.0
+    m = r.copy()
+    m[3, 4] = 5 * r.max()
+    m[5, 6] = 1.9 * r.max()          # bright, but below 2x the reference's peak: not a firefly
+    out = compare_maps(m, r)
+    assert out["firefly_peak_ratio"] == pytest.approx(5.0, rel=1e-12)
+    assert out["firefly_light_fraction"] == pytest.approx(m[3, 4] / m.sum(), rel=1e-12)
+    assert out["parameters"]["firefly"]["factor"] == metrics.FIREFLY_FACTOR == 2.0
+    assert compare_maps(np.zeros_like(r), r)["firefly_light_fraction"] is None

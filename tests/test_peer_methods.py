@@ -2,9 +2,11 @@
 
 naive-gather and two-pass-compute are the brute-force gather (float64 oracle) to
 the two-pass tolerance; scatter is two-pass once R covers every displacement;
-mesh-warp is exact on flat water, conserves the tile's energy to 1e-3 from a grid
-of 4x the texel grid, and converges towards the noise-free reference and the
-closed form as its grid is refined.
+mesh-warp is exact on flat water; with exact coverage it is the float64 clipped
+overlap pixel by pixel, keeps the tile's light to 1e-5 at folds for every grid and
+converges towards the noise-free reference and the closed form as its grid is
+refined, while each engine choice (pixel-centre coverage, a clamped area ratio,
+overwritten folds) is measured against the same reference.
 """
 from __future__ import annotations
 
@@ -93,34 +95,109 @@ def test_scatter_equals_two_pass_once_radius_covers_every_displacement(gl, rng, 
 SINUSOID = dict(resolution=64, depth=0.3, waves=[(0.006, (3, 0), 0.3)])          # no focal line on the ground
 WAVES = dict(resolution=64, depth=0.3, zenith=25.0, azimuth=40.0,
              waves=[(0.002, (2, 1), 0.3), (0.0015, (-1, 3), 1.0), (0.001, (3, -2), 2.0)])
+# Focal lines just above the ground: caustic peaks ~19x the mean, ~4% of the refracted grid's triangles
+# folded over (experiments/mesh_convergence.py's 'focusing' scene).
+FOCUS = dict(resolution=64, depth=2.0, zenith=25.0, azimuth=40.0,
+             waves=[(0.004, (2, 1), 0.3), (0.003, (-1, 3), 1.0), (0.002, (3, -2), 2.0)])
+# Triangles larger than a pixel (up to ~4 px at K = 1), crossing the tile's edges: the general coverage path.
+DIVERGING = dict(resolution=16, depth=6.0, zenith=20.0, azimuth=100.0, waves=[(0.03, (1, 0), 0.0), (0.012, (1, 2), 1.0)])
+MESH_OPTIONS = {   # name -> render() keywords: the engines' choices the harness measures
+    "exact": {},
+    "exact max-gain": {"max_gain": 10.0},
+    "pixel-centre": {"coverage": "pixel-centre"},
+    "pixel-centre max-gain": {"coverage": "pixel-centre", "max_gain": 10.0},
+    "pixel-centre overwrite": {"coverage": "pixel-centre", "fold": "overwrite"},
+}
 
 
 def mesh(scene, k, **kw):
     return render(scene, method="mesh-warp", mesh_grid=k, repeats=1, pool=POOL, **kw)
 
 
-@pytest.mark.parametrize("fold", ["add", "overwrite"])
-def test_mesh_warp_flat_water_exact_at_every_grid(gl, fold):
+def folded_fraction(scene, k):
+    """Fraction of the refracted grid's triangles whose orientation flipped (the grid folds over there)."""
+    from caustics.methods.mesh_warp import lattice_ground
+    X, Y, _ = lattice_ground(scene, scene.heights(), k)
+    ex, ey = np.diff(X, axis=1)[:-1], np.diff(Y, axis=1)[:-1]   # along J
+    fx, fy = np.diff(X, axis=0)[:, :-1], np.diff(Y, axis=0)[:, :-1]   # along I
+    return float(np.mean(ex * fy - ey * fx < 0))
+
+
+@pytest.fixture(scope="module")
+def focus_reference():
+    """The converged noise-free caustic of FOCUS (s = 32: ~0.07% relative L1 from s = 64) and its flags."""
+    from reference.stratified import stratified_reference
+    return stratified_reference(make_scene(**FOCUS), supersample=32)
+
+
+@pytest.mark.parametrize("option", list(MESH_OPTIONS))
+def test_mesh_warp_flat_water_exact_at_every_grid(gl, option):
     for zenith, azimuth in ((0.0, 0.0), (30.0, 20.0), (60.0, 135.0)):
         scene = make_scene(32, zenith=zenith, azimuth=azimuth)
         for k in (1, 2, 3, 4):
-            res = mesh(scene, k, fold=fold)
+            res = mesh(scene, k, **MESH_OPTIONS[option])
             np.testing.assert_allclose(res.map, optics.flat_irradiance(zenith, scene.ior), rtol=1e-6,
                                        err_msg=f"K={k} zenith {zenith}")
 
 
-def test_mesh_warp_tile_energy_conserved_from_grid_4(gl, capsys):
-    """Pixel-centre coverage is a quadrature of each triangle's light: its error over the tile, measured
-    against the mesh's own light (float64 mirror), is <= 1e-3 from K = 4; K = 1 and 2 are reported."""
+def test_focus_scene_folds_and_focuses(gl, focus_reference):
+    """What the fold tests below rely on: FOCUS is inside the model, its peaks >= 10x the mean, its grid folded."""
+    ref = focus_reference
+    assert ref.flags.valid
+    assert np.max(ref.mean) >= 10 * np.mean(ref.mean)
+    assert folded_fraction(make_scene(**FOCUS), 4) > 0.01
+
+
+@pytest.mark.parametrize("scene_kw", [DIVERGING, dict(WAVES, resolution=16)], ids=["diverging", "gentle"])
+@pytest.mark.parametrize("k,max_gain", [(1, None), (2, None), (1, 4.0), (3, None)])
+def test_exact_coverage_is_the_clipped_overlap(gl, scene_kw, k, max_gain):
+    """Pixel by pixel, exact coverage is the float64 polygon clipping of every triangle against every pixel
+    (wrapped), to 3e-6 of the largest pixel: float32 positions (~1e-7 px) over slivers and large triangles."""
+    from caustics.methods.mesh_warp import exact_coverage_oracle, lattice_ground
+    scene = make_scene(**scene_kw)
+    h = scene.heights().astype(np.float32)
+    oracle = exact_coverage_oracle(scene, h, k, max_gain=max_gain)
+    got = mesh(scene, k, max_gain=max_gain).map
+    assert np.max(np.abs(got - oracle)) <= 3e-6 * np.max(oracle)
+    if scene_kw is DIVERGING and k == 1:   # the general path (triangles over more than 2 x 2 pixels) was taken
+        X, Y, _ = lattice_ground(scene, h, k)
+        assert max(np.ptp(np.diff(X, axis=1)), np.ptp(np.diff(Y, axis=0))) > 3
+
+
+def test_exact_coverage_keeps_the_tile_light_at_folds(gl, capsys):
+    """Exact coverage: the map's light over the tile is the mesh's own light (which is the continuous surface's)
+    to 1e-5 for every K, on FOCUS's folds too; pixel-centre coverage misses it by more than 1e-3 there."""
+    scene = make_scene(**FOCUS)
+    h = scene.heights().astype(np.float32)
+    tile = optics.surface_tile_mean(scene) * scene.resolution ** 2
+    exact, centre = {}, {}
+    for k in (1, 2, 4, 8):
+        light = mesh_energy(scene, h, k)
+        assert light == pytest.approx(tile, rel=1e-6)
+        exact[k] = float(np.sum(mesh(scene, k).map)) / light - 1
+        centre[k] = float(np.sum(mesh(scene, k, coverage="pixel-centre").map)) / light - 1
+    with capsys.disabled():
+        print("\nmesh-warp tile light error on FOCUS, exact: " + ", ".join(f"K={k}: {e:+.1e}" for k, e in exact.items())
+              + "; pixel-centre: " + ", ".join(f"K={k}: {e:+.1e}" for k, e in centre.items()))
+    assert all(abs(e) <= 1e-5 for e in exact.values()), exact
+    assert max(abs(e) for e in centre.values()) > 1e-3, centre
+
+
+def test_exact_coverage_is_deterministic(gl):
+    """Integer atomics add in any order to the same sums: two frames of a folded scene are bit-identical."""
+    scene = make_scene(**FOCUS)
+    assert np.array_equal(mesh(scene, 4).map, mesh(scene, 4).map)
+
+
+def test_pixel_centre_tile_energy_converges_from_grid_4(gl, capsys):
+    """Pixel-centre coverage is a quadrature of each triangle's light: without folds its error over the tile,
+    measured against the mesh's own light (float64 mirror), is <= 1e-3 from K = 4; K = 1 and 2 are reported."""
     errors = {}
     for name, kw in (("sinusoid", SINUSOID), ("waves", WAVES)):
         scene = make_scene(**kw)
         h = scene.heights().astype(np.float32)
-        tile = optics.surface_tile_mean(scene) * scene.resolution ** 2
         for k in (1, 2, 4, 8):
-            light = mesh_energy(scene, h, k)
-            assert light == pytest.approx(tile, rel=1e-6)   # the spline surface's light is the continuous surface's
-            errors[name, k] = float(np.sum(mesh(scene, k).map)) / light - 1
+            errors[name, k] = float(np.sum(mesh(scene, k, coverage="pixel-centre").map)) / mesh_energy(scene, h, k) - 1
     with capsys.disabled():
         print("\nmesh-warp tile energy error (pixel-centre quadrature): "
               + ", ".join(f"{n} K={k}: {e:+.2e}" for (n, k), e in errors.items()))
@@ -133,53 +210,99 @@ def test_mesh_warp_tile_energy_conserved_from_grid_4(gl, capsys):
 
 def test_catmull_rom_surface_keeps_a_coverage_bias(gl):
     """The C1 surface's curvature (so irradiance) jumps at texel centres, which land near pixel centres:
-    the tile's energy error stays at ~+0.4% however fine the grid, where the C2 spline's vanishes."""
+    pixel-centre coverage keeps a ~+0.4% tile energy error however fine the grid, where the C2 spline's
+    vanishes; exact coverage has no such bias on either surface (1e-5)."""
     scene = make_scene(64, depth=0.3, waves=[(0.004, (2, 0), 0.3)])
     h = scene.heights().astype(np.float32)
     for k in (4, 8):
-        cr = np.sum(mesh(scene, k, mesh_surface="catmull-rom").map) / mesh_energy(scene, h, k, surface="catmull-rom") - 1
-        sp = np.sum(mesh(scene, k).map) / mesh_energy(scene, h, k) - 1
+        light_cr = mesh_energy(scene, h, k, surface="catmull-rom")
+        cr = np.sum(mesh(scene, k, mesh_surface="catmull-rom", coverage="pixel-centre").map) / light_cr - 1
+        sp = np.sum(mesh(scene, k, coverage="pixel-centre").map) / mesh_energy(scene, h, k) - 1
         assert cr > 3e-3 and abs(sp) < 5e-4, (k, cr, sp)
+        assert abs(np.sum(mesh(scene, k, mesh_surface="catmull-rom").map) / light_cr - 1) < 1e-5
 
 
-def test_mesh_warp_converges_to_noise_free_reference(gl):
-    from reference.stratified import stratified_reference
-    scene = make_scene(**WAVES)
-    ref = stratified_reference(scene, supersample=16).mean
-    errs = [rel_l1(mesh(scene, k).map, ref) for k in (1, 2, 4, 8)]
-    assert all(b < a for a, b in zip(errs, errs[1:])), errs
-    assert errs[-1] < 0.3 * errs[0], errs
+def test_exact_coverage_converges_to_noise_free_reference_at_folds(gl, focus_reference):
+    """Relative L1 against FOCUS's converged noise-free caustic falls with every refinement K = 1, 2, 4, 8:
+    by 3x from K = 1 to 2 and 2.5x from 2 to 4, then towards the reference's own error (s = 32: ~7e-4), to
+    below 1.5e-3 at K = 8 (measured: 1.22e-2, 3.27e-3, 1.15e-3, 8.0e-4; against s = 64: 1.2e-2, 3.1e-3,
+    8e-4, 4e-4)."""
+    scene = make_scene(**FOCUS)
+    ref = focus_reference.mean
+    errs = {k: rel_l1(mesh(scene, k).map, ref) for k in (1, 2, 4, 8)}
+    seq = [errs[k] for k in (1, 2, 4, 8)]
+    assert all(b < a for a, b in zip(seq, seq[1:])), errs
+    assert errs[2] < errs[1] / 3 and errs[4] < errs[2] / 2.5, errs
+    assert errs[8] < 1.5e-3, errs
+
+
+def test_every_mesh_option_against_noise_free_reference(gl, focus_reference, capsys):
+    """Each engine choice at K = 4 on FOCUS against its converged noise-free caustic (stated tolerances,
+    measured values in the comments from experiments/mesh_convergence.py against s = 64):
+    exact: rel L1 < 2e-3 (8e-4), light 1 to 1e-5, peak within 5% of the true peak, no fireflies;
+    a clamped area ratio (G = 10) loses light (0.95) and dims the peaks (0.52x): rel L1 > 10x exact's;
+    pixel-centre: rel L1 > 5% (13%), fireflies (peak > 2x the true peak: 4.3x; > 1% of the light above it);
+    pixel-centre with G = 10: fewer fireflies (peak < pixel-centre's) yet still > 10x exact's error;
+    overwrite: below add everywhere, > 3% of the light lost (6%)."""
+    from caustics.metrics import compare_maps
+    scene = make_scene(**FOCUS)
+    ref = focus_reference.mean
+    maps = {name: mesh(scene, 4, **kw).map for name, kw in MESH_OPTIONS.items()}
+    m = {name: compare_maps(v, ref) for name, v in maps.items()}
+    with capsys.disabled():
+        print("\nmesh-warp K=4 on FOCUS: " + "; ".join(
+            f"{n}: rel L1 {v['rel_l1']:.4f}, light {v['captured_energy']:.4f}, peak x{v['firefly_peak_ratio']:.2f}, "
+            f"firefly light {v['firefly_light_fraction']:.3f}" for n, v in m.items()))
+    ex = m["exact"]
+    assert ex["rel_l1"] < 2e-3 and ex["captured_energy"] == pytest.approx(1.0, abs=1e-5)
+    assert ex["firefly_peak_ratio"] == pytest.approx(1.0, abs=0.05) and ex["firefly_light_fraction"] == 0.0
+    g = m["exact max-gain"]
+    assert 0.9 < g["captured_energy"] < 0.99 and g["firefly_peak_ratio"] < 0.9 and g["rel_l1"] > 10 * ex["rel_l1"]
+    pc = m["pixel-centre"]
+    assert pc["rel_l1"] > 0.05 and pc["firefly_peak_ratio"] > 2 and pc["firefly_light_fraction"] > 0.01
+    pg = m["pixel-centre max-gain"]
+    assert pg["firefly_peak_ratio"] < pc["firefly_peak_ratio"] and pg["rel_l1"] > 10 * ex["rel_l1"]
+    ov = m["pixel-centre overwrite"]
+    assert np.all(maps["pixel-centre overwrite"] <= maps["pixel-centre"]) and ov["captured_energy"] < 0.97
 
 
 def test_mesh_warp_converges_to_sinusoid_closed_form(gl):
-    """From K = 2 on the error halves per refinement (it tends to the gap between the irradiance at pixel
-    centres and its box filter, which is smaller still here); K = 1 happens to sit at texel centres ~ pixel
-    centres under a vertical sun and is not in the sequence."""
+    """Exact coverage is the box filter of the mesh's irradiance, as the closed form is of the surface's: from
+    K = 1 the error falls at least 2x per refinement to below 1e-4 at K = 8 (measured 8.2e-4, 3.2e-4, 1.1e-4,
+    4.6e-5); pixel-centre coverage from K = 2 by 0.7x per refinement, towards the gap between the irradiance
+    at pixel centres and its box filter."""
     from reference.stratified import closed_form_sinusoid
     scene = make_scene(**SINUSOID)
     cf = closed_form_sinusoid(scene)
-    errs = {k: rel_l1(mesh(scene, k).map, cf) for k in (1, 2, 4, 8, 16)}
-    seq = [errs[k] for k in (2, 4, 8, 16)]
-    assert all(b < 0.7 * a for a, b in zip(seq, seq[1:])), errs
-    assert errs[16] < 0.5 * errs[1], errs
+    errs = {k: rel_l1(mesh(scene, k).map, cf) for k in (1, 2, 4, 8)}
+    seq = [errs[k] for k in (1, 2, 4, 8)]
+    assert all(b < a / 2 for a, b in zip(seq, seq[1:])), errs
+    assert errs[8] < 1e-4, errs
+    centre = {k: rel_l1(mesh(scene, k, coverage="pixel-centre").map, cf) for k in (2, 4, 8, 16)}
+    seq = [centre[k] for k in (2, 4, 8, 16)]
+    assert all(b < 0.7 * a for a, b in zip(seq, seq[1:])), centre
 
 
 def test_mesh_warp_folds_add_up_or_overwrite(gl):
-    """Without folds the two modes agree exactly. Where the refracted grid folds (focal lines before the
-    ground) adding keeps the tile's light to a few percent (slivers near the focal lines, of tiny area and
-    huge intensity, make pixel-centre coverage noisy) and overwriting (WebGL Water, HDRP) loses much of it;
-    adding is never below overwriting."""
+    """Without folds the two fold modes agree exactly. Where the refracted grid folds (focal lines before the
+    ground) exact coverage keeps the tile's light to 1e-5; pixel-centre adding keeps it to a few percent
+    (slivers of tiny area and huge intensity make pixel-centre coverage noisy) and overwriting (WebGL Water,
+    HDRP) loses much of it; adding is never below overwriting. Exact coverage refuses 'overwrite'."""
     gentle = make_scene(**SINUSOID)
-    assert np.array_equal(mesh(gentle, 2).map, mesh(gentle, 2, fold="overwrite").map)
+    pc = dict(coverage="pixel-centre")
+    assert np.array_equal(mesh(gentle, 2, **pc).map, mesh(gentle, 2, fold="overwrite", **pc).map)
     from reference.stratified import closed_form_sinusoid
     with pytest.raises(ValueError):   # it does fold: the closed form's X(x) stops being monotone
         closed_form_sinusoid(make_scene(64, depth=4.0, waves=[(0.006, (3, 0), 0.3)]))
     folded = make_scene(64, depth=4.0, waves=[(0.006, (3, 0), 0.3), (0.004, (1, 2), 1.0)])
     light = mesh_energy(folded, folded.heights().astype(np.float32), 4)
-    add, over = mesh(folded, 4).map, mesh(folded, 4, fold="overwrite").map
+    add, over = mesh(folded, 4, **pc).map, mesh(folded, 4, fold="overwrite", **pc).map
     assert np.all(over <= add)
     assert np.sum(add) / light == pytest.approx(1.0, abs=0.05)
     assert np.sum(over) / light < 0.6
+    assert np.sum(mesh(folded, 4).map) / light == pytest.approx(1.0, abs=1e-5)
+    with pytest.raises(InputError, match="pixel-centre"):
+        mesh(folded, 4, fold="overwrite")
 
 
 # ------------------------------------------------------------------ refusals and bad parameters
@@ -205,6 +328,13 @@ def test_two_pass_compute_refuses_a_context_without_4_3(gl, tmp_path, monkeypatc
     assert len(err.splitlines()) == 1 and "OpenGL 4.3" in err and not out.exists()
 
 
+def test_exact_coverage_refuses_a_context_without_4_3(gl):
+    """Exact coverage is compute shaders: refused on a 3.3 context, where pixel-centre coverage still runs."""
+    with pytest.raises(InputError, match="4.3"):
+        REGISTRY["mesh-warp"].check_fits(_Context33(gl), 32, MethodParams())
+    REGISTRY["mesh-warp"].check_fits(_Context33(gl), 32, MethodParams(coverage="pixel-centre"))
+
+
 def _scene_file(tmp_path):
     p = tmp_path / "s.toml"
     p.write_text("[surface]\nsize = 1.0\nresolution = 16\ndepth = 0.25\nior = 1.333\n"
@@ -220,6 +350,11 @@ BAD = [
     (["--mesh-grid", "two"], "--mesh-grid"),
     (["--fold", "blend"], "--fold"),
     (["--mesh-surface", "bilinear"], "--mesh-surface"),
+    (["--coverage", "area"], "--coverage"),
+    (["--max-gain", "0.5"], "max gain"),
+    (["--max-gain", "inf"], "max gain"),
+    (["--max-gain", "x"], "--max-gain"),
+    (["--fold", "overwrite"], "pixel-centre"),
     (["--memory-budget", "1KiB"], "budget"),
     (["--weight", "heavy"], "--weight"),
 ]
@@ -246,7 +381,8 @@ def test_sizes_beyond_the_context_are_refused_before_allocating(gl):
     for name in PEERS:
         with pytest.raises(InputError, match="budget"):
             REGISTRY[name].check_fits(gl, 4096, MethodParams(radius=15, memory_budget=2**20))
-    for bad in (dict(mesh_grid=1.5), dict(mesh_grid=True), dict(fold="x"), dict(mesh_surface="x")):
+    for bad in (dict(mesh_grid=1.5), dict(mesh_grid=True), dict(fold="x"), dict(mesh_surface="x"), dict(coverage="x"),
+                dict(max_gain=0.0), dict(max_gain="10"), dict(max_gain=float("nan")), dict(fold="overwrite")):
         with pytest.raises(InputError):
             MethodParams(**bad).validate()
 
@@ -300,6 +436,20 @@ def test_sweep_axes_reach_the_method(gl, tmp_path):
     df = run_sweep(sw, tmp_path / "run", progress=False, validate=False)
     assert (df["status"] == "ok").all() and len(df) == 5
     mw = df[df["method"] == "mesh-warp"].sort_values("axis_mesh_grid")
-    assert mw["map_mean"].nunique() == 2   # K reached the renderer
+    assert mw["rel_l1"].nunique() == 2   # K reached the renderer (exact coverage: the same light at every K)
+    assert mw["firefly_peak_ratio"].notna().all()
     with pytest.raises(InputError, match="mesh grid"):
         sweep_from_dict({**sw.to_dict(), "axes": {"method": ["mesh-warp"], "mesh_grid": [0]}, "cells": []})
+
+
+def test_sweep_takes_coverage_and_max_gain_axes():
+    from experiments.sweep import sweep_from_dict
+    base = {"sweep": {"name": "mesh-options"},
+            "scene": {"surface": {"size": 1.0, "resolution": 16, "depth": 0.3, "ior": 1.333}},
+            "reference": {"estimator": "stratified", "supersample": 2}}
+    cells = sweep_from_dict({**base, "axes": {"method": ["mesh-warp"], "coverage": ["exact", "pixel-centre"],
+                                              "max_gain": [5.0]}}).expand()
+    assert [c.options for c in cells] == [{"coverage": "exact", "max_gain": 5.0},
+                                          {"coverage": "pixel-centre", "max_gain": 5.0}]
+    with pytest.raises(InputError, match="pixel-centre"):   # overwrite with exact coverage (the default)
+        sweep_from_dict({**base, "axes": {"method": ["mesh-warp"], "fold": ["overwrite"]}}).expand()

@@ -322,3 +322,68 @@ def mesh_energy(scene, h: np.ndarray, k: int, weight: str = "physical", surface:
     w = optics.beam_weight(scene.light.direction, hx, hy, scene.ior, weight, scene.light.zenith)
     # Every vertex of the periodic grid is in six triangles with weight 1/3 each; a triangle's area is 1/(2 k^2).
     return float(np.sum(w)) / (k * k)
+
+
+def lattice_ground(scene, h: np.ndarray, k: int, weight: str = "physical", surface: str = "spline"):
+    """Ground hits (pixels, unwrapped) and beam weights of the lattice vertices ``(J, I)``, ``J, I in [0, k n]``
+    (arrays [I, J] of ``k n + 1`` per edge; the last row and column are the first ones one tile over), float64."""
+    n = scene.resolution
+    H, hx, hy = lattice_surface(h, scene.texel, k, surface)
+    idx = np.r_[np.arange(k * n), 0]
+    sel = np.ix_(idx, idx)
+    H, hx, hy = H[sel], hx[sel], hy[sel]
+    ox, oy = optics.ground_offset(scene.light.direction, hx, hy, scene.depth + H, scene.ior)
+    w = optics.beam_weight(scene.light.direction, hx, hy, scene.ior, weight, scene.light.zenith)
+    lat = np.arange(k * n + 1) / k + 0.5
+    return lat[None, :] + ox / scene.texel, lat[:, None] + oy / scene.texel, w
+
+
+def _clip(poly, axis: int, c: float, keep_below: bool):
+    """Sutherland-Hodgman: the part of convex polygon ``poly`` (list of (x, y)) on one side of ``coord[axis] = c``."""
+    out = []
+    for i, a in enumerate(poly):
+        b = poly[(i + 1) % len(poly)]
+        da, db = a[axis] - c, b[axis] - c
+        ina, inb = (da <= 0) if keep_below else (da >= 0), (db <= 0) if keep_below else (db >= 0)
+        if ina:
+            out.append(a)
+        if (da < 0 < db) or (db < 0 < da):
+            t = da / (da - db)
+            out.append((a[0] + t * (b[0] - a[0]), a[1] + t * (b[1] - a[1])))
+    return out
+
+
+def _area(poly) -> float:
+    return 0.5 * abs(sum(a[0] * b[1] - a[1] * b[0] for a, b in zip(poly, poly[1:] + poly[:1])))
+
+
+def exact_coverage_oracle(scene, h: np.ndarray, k: int, weight: str = "physical", surface: str = "spline",
+                          max_gain: float | None = None) -> np.ndarray:
+    """What exact coverage computes, in float64 by polygon clipping: every triangle adds
+    ``light x (overlap with the pixel) / (its ground area)`` to each pixel (wrapped), with the area ratio
+    clamped at ``max_gain`` when given.  For tests at small sizes (a Python loop over triangles)."""
+    n = scene.resolution
+    X, Y, w = lattice_ground(scene, h, k, weight, surface)
+    a0 = 0.5 / (k * k)
+    out = np.zeros((n, n))
+    for I in range(k * n):
+        for J in range(k * n):
+            for tri in (((J, I), (J, I + 1), (J + 1, I)), ((J, I + 1), (J + 1, I), (J + 1, I + 1))):
+                wt = min(sum(w[i, j] for j, i in tri) / 3.0, W_MAX)
+                if not wt > 0:
+                    continue
+                pts = [(X[i, j], Y[i, j]) for j, i in tri]
+                area = _area(pts)
+                light = wt * a0 * (1.0 if max_gain is None else area / max(area, a0 / max_gain))
+                if area == 0:
+                    continue
+                xs, ys = [p[0] for p in pts], [p[1] for p in pts]
+                for px in range(math.floor(min(xs)), math.floor(max(xs)) + 1):
+                    col = _clip(_clip(pts, 0, px, False), 0, px + 1, True)
+                    if len(col) < 3:
+                        continue
+                    for py in range(math.floor(min(ys)), math.floor(max(ys)) + 1):
+                        piece = _clip(_clip(col, 1, py, False), 1, py + 1, True)
+                        if len(piece) >= 3:
+                            out[py % n, px % n] += light * _area(piece) / area
+    return out
