@@ -8,20 +8,27 @@ With an OpenGL 4.3 context it also times each method's bytes-moving bound
 bytes as the method's passes, on the same clock): ``bound_ms`` and ``x_bound`` =
 ``frame_ms / bound_ms``.  Methods on which R has no effect (scatter, mesh-warp)
 are timed once per resolution and listed under every R (``radius_applies`` false).
+mesh-warp's options (``--mesh-grid``, ``--coverage``, ``--fold``, ``--mesh-surface``,
+``--max-gain``) take comma-separated lists, timed over every valid combination.
 A cell a method refuses (memory budget, GL version) is a row with ``status`` saying why.
 """
 from __future__ import annotations
 
 import argparse
 import csv
+import itertools
 import math
 import sys
 
 from caustics.errors import InputError
 from caustics.gl import get_context
 from caustics.methods import METHOD_NAMES, REGISTRY, MethodParams
+from caustics.methods.base import COVERAGES, FOLD_MODES, MESH_SURFACES
 from caustics.render import MethodPool, render
 from caustics.scene import scene_from_dict
+
+
+MESH_COLUMNS = ("mesh_grid", "fold", "mesh_surface", "coverage", "max_gain")
 
 
 def bench_scene(resolution: int):
@@ -52,8 +59,10 @@ def main(argv=None):
     p.add_argument("--radii", default="3,7,15")
     p.add_argument("--repeats", type=int, default=10)
     p.add_argument("--mesh-grid", default="4", help="mesh-warp grid factors K, comma-separated (default 4)")
-    p.add_argument("--fold", default="add", choices=("add", "overwrite"))
-    p.add_argument("--mesh-surface", default="spline", choices=("spline", "catmull-rom"))
+    p.add_argument("--fold", default="add", help="mesh-warp fold modes, comma-separated: add, overwrite")
+    p.add_argument("--mesh-surface", default="spline", help="mesh-warp surfaces, comma-separated: spline, catmull-rom")
+    p.add_argument("--coverage", default="exact", help="mesh-warp coverages, comma-separated: exact, pixel-centre")
+    p.add_argument("--max-gain", default="none", help="mesh-warp clamped area ratios, comma-separated ('none': no clamp)")
     p.add_argument("--budget-s", type=float, default=60.0,
                    help="timed seconds per cell at most: fewer repeats for slow cells (default 60; 0: no limit)")
     p.add_argument("--no-bound", action="store_true", help="skip the bytes-moving bound")
@@ -64,6 +73,25 @@ def main(argv=None):
         if m not in REGISTRY:
             p.error(f"unknown method '{m}' (known: {', '.join(METHOD_NAMES)})")
     radii = _ints(a.radii)
+    mesh_lists = {"fold": a.fold.split(","), "mesh_surface": a.mesh_surface.split(","), "coverage": a.coverage.split(",")}
+    for name, allowed in (("fold", FOLD_MODES), ("mesh_surface", MESH_SURFACES), ("coverage", COVERAGES)):
+        for v in mesh_lists[name]:
+            if v not in allowed:
+                p.error(f"--{name.replace('_', '-')}: unknown '{v}' (known: {', '.join(allowed)})")
+    try:
+        gains = [None if v.strip() == "none" else float(v) for v in a.max_gain.split(",")]
+    except ValueError:
+        p.error(f"--max-gain: expected numbers or 'none', got '{a.max_gain}'")
+    mesh_variants = []
+    for k, cov, fold, surf, gain in itertools.product(_ints(a.mesh_grid), mesh_lists["coverage"], mesh_lists["fold"],
+                                                      mesh_lists["mesh_surface"], gains):
+        opts = {"mesh_grid": k, "coverage": cov, "fold": fold, "mesh_surface": surf, "max_gain": gain}
+        try:
+            MethodParams(**opts).validate()
+        except InputError as e:
+            print(f"skipped mesh-warp {opts}: {e}", file=sys.stderr)
+            continue
+        mesh_variants.append(opts)
     pool = MethodPool(get_context())
     bound = None
     if not a.no_bound:
@@ -75,15 +103,14 @@ def main(argv=None):
     rows = []
     for method in methods:
         cls = REGISTRY[method]
-        variants = [{"mesh_grid": k, "fold": a.fold, "mesh_surface": a.mesh_surface} for k in _ints(a.mesh_grid)] \
-            if cls.option_names else [{}]
+        variants = mesh_variants if cls.option_names else [{}]
         for options in variants:
             for n in _ints(a.resolutions):
                 scene = bench_scene(n)
                 timed = None
                 for R in radii:
                     base = {"method": method, "resolution": n, "radius": R, "radius_applies": cls.uses_radius,
-                            **{k: options.get(k, "") for k in ("mesh_grid", "fold", "mesh_surface")}}
+                            **{k: options.get(k, "") for k in MESH_COLUMNS}}
                     if timed is None or cls.uses_radius:
                         try:
                             res, reps = time_cell(scene, method, R, options, a.repeats, a.budget_s, pool)

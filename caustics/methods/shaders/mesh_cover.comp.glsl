@@ -46,7 +46,7 @@ shared float s_w[V * V];
 
 int wrap(int a, int n) { return a >= 0 ? a % n : (n - 1) - ((-a - 1) % n); }
 
-void deposit(ivec2 pix, float light) {
+void add_to_sums(ivec2 pix, float light) {
     ivec2 p = ivec2(wrap(pix.x, u_n), wrap(pix.y, u_n));
     uint idx = 2u * uint(p.y * u_n + p.x);
     float s = light * u_hi_unit;
@@ -57,6 +57,21 @@ void deposit(ivec2 pix, float light) {
     uint old = atomicAdd(acc[idx], l);
     uint h = uint(hi) + (old > 0xFFFFFFFFu - l ? 1u : 0u);
     if (h != 0u) atomicAdd(acc[idx + 1u], h);
+}
+
+// Consecutive deposits into one pixel (the two triangles of a cell, mostly) are summed
+// before they go to the atomics: half the atomics where the grid is finer than the pixels.
+ivec2 g_pending_pix = ivec2(0);
+float g_pending = 0.0;
+
+void deposit(ivec2 pix, float light) {
+    if (pix == g_pending_pix) {
+        g_pending += light;
+        return;
+    }
+    if (g_pending > 0.0) add_to_sums(g_pending_pix, g_pending);
+    g_pending_pix = pix;
+    g_pending = light;
 }
 
 // Fraction of a triangle's area below v = c, its corners' coordinates along v sorted (v0 <= v1 <= v2).
@@ -160,4 +175,5 @@ void main() {
     int v00 = l.y * V + l.x;
     triangle(v00, v00 + V, v00 + 1);
     triangle(v00 + V, v00 + 1, v00 + V + 1);
+    if (g_pending > 0.0) add_to_sums(g_pending_pix, g_pending);
 }
