@@ -26,8 +26,8 @@ from matplotlib.patches import Patch, Rectangle
 from matplotlib.ticker import FuncFormatter
 
 from ..thresholds import THRESHOLDS
-from .data import (Run, failure_cases, final_cells, finite, method_order, renderer_kind, repo_root, scene_column,
-                   uses_radius)
+from .data import (Run, display_path, failure_cases, final_cells, finite, method_order, renderer_kind, repo_root,
+                   scene_column, uses_radius)
 
 DPI = 110
 LINESTYLES = ["-", "--", ":", "-."]
@@ -872,6 +872,28 @@ def _benchmark_figure(out: Path, folder: Path, files: list[Path]) -> FigureOut:
     return FigureOut(key, title, cap, png, csv, data=data, about_run=False)
 
 
+def reference_convergence_figure(out: Path, folder: Path | None = None) -> FigureOut:
+    """The committed reference-error-against-spp figure (``python -m experiments.reference_convergence``)."""
+    import shutil
+    key, title = "reference_convergence", "How far the reference can be trusted: its error against samples per pixel"
+    folder = folder or (repo_root() / "reports" / "reference")
+    png, csv = folder / "convergence.png", folder / "convergence.csv"
+    if not (png.is_file() and csv.is_file()):
+        return FigureOut(key, title, skipped=f"{display_path(folder)} has no convergence.png / convergence.csv "
+                                              "(python -m experiments.reference_convergence makes them)",
+                         about_run=False)
+    (out / "figures").mkdir(parents=True, exist_ok=True)
+    shutil.copyfile(png, out / "figures" / f"{key}.png")
+    shutil.copyfile(csv, out / "figures" / f"{key}.csv")
+    data = pd.read_csv(csv)
+    cap = ("Not part of this run: the committed measurement on one focusing scene (three crossing waves, oblique sun, "
+           "64^2, peaks 10x the tile mean) against its noise-free map converged far below the noise. Left: the "
+           "stated standard error (noise) and the RMS error it does not explain (bias), relative to the tile mean; "
+           "right: the pixels within 2 and 3 standard errors against the t-law's 93.6% and 99.1%. The raw mesh at "
+           "the old density carries a bias that stops falling with the samples; the shipped references do not.")
+    return FigureOut(key, title, cap, f"figures/{key}.png", f"figures/{key}.csv", data=data, about_run=False)
+
+
 # --------------------------------------------------------------------------- image panels
 def exposure(ref: np.ndarray | None, m: np.ndarray | None) -> float:
     """White point shared by both maps: the 99.5th percentile of the reference (else the map)."""
@@ -1122,4 +1144,5 @@ def all_figures(run: Run, out: Path) -> dict:
         "frame_vs_radius": frame_vs_radius(run, out),
         "frame_vs_resolution": frame_vs_resolution(run, out),
         "benchmarks": benchmark_figure(out),
+        "reference_convergence": reference_convergence_figure(out),
     }

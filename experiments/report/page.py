@@ -719,6 +719,7 @@ class Page:
         h += [figure_html(f) for f in self.stability_figs]
         h.append('</section><section id="reference-validation"><h2>Reference validation</h2>')
         h.append(self.tables["validation"].html())
+        h.append(figure_html(self.figures["reference_convergence"]))
         h.append('</section><section id="tables"><h2>Every cell, and the environment</h2>')
         h.append(self.tables["results"].html())
         h.append(self.tables["environment"].html())
@@ -746,6 +747,7 @@ class Page:
             out += [self._stability_note(), ""]
         out += [figure_md(f) for f in self.stability_figs]
         out += ["## Reference validation", "", self.tables["validation"].markdown(),
+                figure_md(self.figures["reference_convergence"]),
                 "## Environment", "", self.tables["environment"].markdown(),
                 "The per-cell results and timing tables are in index.html and in the run's results.parquet.", ""]
         return "\n".join(out)
