@@ -85,7 +85,7 @@ def main(argv=None):
     p.add_argument("--grids", default=",".join(map(str, GRIDS)))
     p.add_argument("--supersample", type=int, default=64, help="noise-free reference sub-beams per texel edge")
     p.add_argument("--options", default=",".join(OPTIONS), help=f"comma-separated of: {', '.join(OPTIONS)}")
-    p.add_argument("--out", default="reports/benchmarks/mesh-warp-convergence.csv")
+    p.add_argument("--out", default="reports/accuracy/mesh-warp-convergence.csv")
     a = p.parse_args(argv)
     grids = [int(v) for v in a.grids.split(",")]
     options = a.options.split(",")

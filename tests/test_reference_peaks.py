@@ -111,3 +111,37 @@ def test_mesh_extrapolation_is_recorded_in_the_header():
     assert ex["on"] and ex["companion_density"] == ref.mesh_density // 2
     # The correction is the raw mesh's estimated bias: small on the tile, visible at the peaks.
     assert abs(ex["raw_bias_tile_rel"]) < 1e-4 < ex["raw_bias_pixel_rel_max"]
+
+
+def test_project_optics_match_mitsubas_dielectric():
+    """The noise-free reference and the real-time methods share caustics/optics.py; Mitsuba does not.  Its
+    dielectric BSDF, sampled in importance mode with the transmission lobe only (as the photon loop samples it),
+    refracts into the same direction (1e-5) with the same Fresnel transmittance (1e-5) for 200 random slopes
+    and suns up to 80 degrees."""
+    from caustics import optics
+    from reference import variants
+    choice = variants.select_variant(None)
+    mi = variants.mitsuba(choice.variant)
+    if not variants.is_vectorized(choice.variant):
+        pytest.skip("needs a vectorised Mitsuba variant")
+    rng = np.random.default_rng(4)
+    n = 200
+    hx, hy = rng.uniform(-0.5, 0.5, n), rng.uniform(-0.5, 0.5, n)
+    zen, az = np.radians(rng.uniform(0, 80, n)), np.radians(rng.uniform(0, 360, n))
+    l = np.stack([np.sin(zen) * np.cos(az), np.sin(zen) * np.sin(az), -np.cos(zen)], axis=-1)
+    t_ref, cos_i, cos_t, facing = optics.refract(l.T, hx, hy, 1.333)
+    keep = facing
+    normal = np.stack([-hx, -hy, np.ones(n)], axis=-1)
+    normal /= np.linalg.norm(normal, axis=-1, keepdims=True)
+    bsdf = mi.load_dict({"type": "dielectric", "int_ior": 1.333, "ext_ior": 1.0})
+    si = mi.SurfaceInteraction3f()
+    si.sh_frame = mi.Frame3f(mi.Vector3f(*[normal[:, k].astype(np.float32) for k in range(3)]))
+    si.n = si.sh_frame.n
+    si.wi = si.sh_frame.to_local(mi.Vector3f(*[(-l[:, k]).astype(np.float32) for k in range(3)]))
+    ctx = mi.BSDFContext(mi.TransportMode.Importance, mi.BSDFFlags.DeltaTransmission, 1)
+    bs, w = bsdf.sample(ctx, si, mi.Float(np.full(n, 0.5, np.float32)), mi.Point2f(0.5, 0.5))
+    wo = si.sh_frame.to_world(bs.wo)
+    got = np.stack([np.array(wo.x), np.array(wo.y), np.array(wo.z)], axis=-1)
+    T = np.array(w[0])   # mono: the one channel
+    np.testing.assert_allclose(got[keep], t_ref[keep], atol=1e-5)
+    np.testing.assert_allclose(T[keep], optics.fresnel_transmittance(cos_i, cos_t, 1.333)[keep], atol=1e-5)

@@ -267,9 +267,9 @@ def test_headline_counts_and_thresholds_are_the_results_table(full_run):
     expect = {"underestimation": under, "distribution error": dist, "overestimation": ok[over & conv],
               "fireflies": fire[~fire["reference_key"].isin(bad_refs)], "outside the model": outside,
               "reference not converged": unconverged}
-    # The injected scene at 4 radii under 3 methods, and the grazing sun's scene, whose noise-free tile
-    # mean misses the closed form (texels facing away break its premise): a real failed check.
-    assert len(unconverged) == 13 and unconverged["reference_key"].nunique() == 2
+    # The injected scene at 4 radii under 3 methods.  (The grazing sun's noise-free reference, refined until
+    # converged, now meets the closed-form tile mean too: facing-away texels are clamped in both.)
+    assert len(unconverged) == 12 and unconverged["reference_key"].nunique() == 1
     for kind, rows in expect.items():
         assert c.get(f"kind.{kind}", 0) == len(rows), (kind, c.get(f"kind.{kind}"), len(rows))
         assert c.get(f"kind_scenes.{kind}", 0) == rows["reference_key"].nunique(), kind
@@ -277,7 +277,7 @@ def test_headline_counts_and_thresholds_are_the_results_table(full_run):
     every = set().union(*(set(r["cell_id"]) for r in expect.values()))
     assert c["failure_cells"] == len(every)
     assert c["failure_scenes"] == ok[ok["cell_id"].isin(every)]["reference_key"].nunique()
-    assert c["reference_not_converged_cells"] == len(unconverged) and c["reference_not_converged_scenes"] == 2
+    assert c["reference_not_converged_cells"] == len(unconverged) and c["reference_not_converged_scenes"] == 1
     # R for 99 %: the number of scenes per windowed method, scenes counted once.
     fixed = ok[ok["radius"] != "auto"]
     for m in ("two-pass", "naive-gather"):

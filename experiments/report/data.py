@@ -377,8 +377,8 @@ _SCOPE_KEY = re.compile(r"reference ([0-9a-f]{8,})")
 def derive_columns(run: "Run") -> None:
     """Columns the report adds where the runner did not record them.
 
-    * ``reference_converged`` / ``reference_note``: the runner's where present; else False for
-      cells whose reference key is named in the scope of a failed check of validation.json.
+    * ``reference_converged`` / ``reference_note``: False where the runner marked the cell, or
+      where its reference key is named in the scope of a failed check of validation.json.
     * ``rel_l1_noise_dominated``: the metrics' ``noise_dominated`` list holds ``rel_l1``.
     * ``firefly_peak_ratio`` / ``firefly_light_fraction``: computed from the maps where the
       row lacks them and both maps are in the run folder.
@@ -403,8 +403,11 @@ def derive_columns(run: "Run") -> None:
     for i, r in df.iterrows():
         key = str(r.get("reference_key", ""))
         if have[i] is not None:
-            conv.append(bool(have[i]))  # a Python bool: the report tests it with 'is False'
-            note.append(notes[i] or ("" if have[i] else "the runner marked the reference not converged"))
+            # The runner's mark, and any failed check validation.json holds now (it may be newer).
+            ok = bool(have[i]) and key not in failed
+            conv.append(ok)  # a Python bool: the report tests it with 'is False'
+            note.append(notes[i] or "; ".join(failed.get(key, [])) or
+                        ("" if have[i] else "the runner marked the reference not converged"))
         elif r["status"] != "ok":
             conv.append(None)
             note.append("")
