@@ -27,6 +27,8 @@ import numpy as np
 
 
 def focusing_scene(size: float = 1.0):
+    """Three crossing waves under an oblique sun, 64^2: caustic peaks ~10.5x the tile mean, every texel
+    facing the sun (the model holds).  Lengths scale with ``size``, so the map is the same at any size."""
     from caustics.scene import scene_from_dict
     return scene_from_dict({"surface": {
         "size": size, "resolution": 64, "depth": 0.25 * size, "ior": 1.333,

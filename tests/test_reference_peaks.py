@@ -22,22 +22,12 @@ import pytest
 
 from caustics.scene import scene_from_dict
 from caustics.stats import MeanTest, PixelTest
+from experiments.reference_convergence import focusing_scene
 from experiments.validation import COVERAGE_REQUIRED, agreement_entry
 from reference import get_reference
 from reference.stratified import converged_reference
 
 SPP = {"photon": 4096, "ptracer": 1024}
-
-
-def focusing_scene(size: float):
-    """Three crossing waves under an oblique sun, 64^2: caustic peaks ~10.5x the tile mean, every texel
-    facing the sun (the model holds).  Lengths scale with ``size``, so the map is the same at any size."""
-    return scene_from_dict({"surface": {
-        "size": size, "resolution": 64, "depth": 0.25 * size, "ior": 1.333,
-        "waves": [{"amplitude": 0.012 * size, "cycles": [3, 1]},
-                  {"amplitude": 0.008 * size, "cycles": [-1, 4], "phase": 0.7},
-                  {"amplitude": 0.006 * size, "cycles": [5, -2], "phase": 2.1}]},
-        "light": {"zenith": 35.0, "azimuth": 20.0}})
 
 
 @functools.lru_cache(maxsize=None)
