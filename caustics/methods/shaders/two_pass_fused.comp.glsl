@@ -1,0 +1,79 @@
+#version 430
+// two-pass-fused: Pass 1 and Pass 2 in one dispatch; the N = 2R+1 partial sums per
+// pixel live in shared memory only.
+//
+// A work group owns an output tile of TX columns x TY rows.  Output row y takes, for
+// each offset jo in [-R, R], what texel row r = y - cy - jo contributes to it (Pass 2),
+// so the tile needs the HALO = TY + 2R texel rows r = g.y - cy - R + h, h in [0, HALO).
+// The group's TX x S invocations walk them S at a time: slab s stages row h = it*S + s
+// (its TX + 2R beams, once per tile instead of N times), then invocation (x, s) does
+// Pass 1 for (column x, row h): for each of the N texels k of the row, ax and w = weight
+// * ax as in pass1.comp.glsl, and the receiving rows.  The tent max(0, 1 - |dy - jo - cy|)
+// is nonzero for at most two offsets, jo + cy = floor(dy) and floor(dy) + 1 (for every
+// other integer |dy - (jo + cy)| >= 1 holds in float too), so only those two are
+// evaluated, with pass1.comp.glsl's expression.  Offset jo of row h lands on tile row
+// yl = h + jo - R; the product goes straight into s_acc[s][yl][x], which only
+// invocation (x, s) ever writes (no atomics, no barrier until the end).  Pass 2 is then
+// the sum over the S slabs' accumulators.
+// Defines: R, TX, TY, S.
+layout(local_size_x = TX, local_size_y = S) in;
+layout(binding = 0) uniform sampler2D u_beams;            // pre-pass output: (dx, dy, weight, facing_away)
+layout(r32f, binding = 0) writeonly uniform image2D u_map;
+uniform ivec2 u_centre;                                    // floor(o + 0.5): the flat-water shift, pixels
+#define N (2 * R + 1)
+#define SPAN (TX + 2 * R)
+#define HALO (TY + 2 * R)
+#define ITERATIONS ((HALO + S - 1) / S)
+// Two buffers of staged rows: iteration it writes buffer it & 1 while no invocation can
+// still be reading it (all passed the barrier of iteration it - 1), so one barrier per row.
+shared vec4 s_beams[2][S][SPAN];
+shared float s_acc[S][TY][TX];
+
+int wrap(int a, int n) { return a >= 0 ? a % n : (n - 1) - ((-a - 1) % n); }
+
+void main() {
+    int n = textureSize(u_beams, 0).x;
+    ivec2 g = ivec2(gl_WorkGroupID.xy) * ivec2(TX, TY);
+    int lx = int(gl_LocalInvocationID.x), s = int(gl_LocalInvocationID.y);
+    for (int yl = 0; yl < TY; ++yl) s_acc[s][yl][lx] = 0.0;
+    for (int it = 0; it < ITERATIONS; ++it) {
+        int h = it * S + s;
+        int buf = it & 1;
+        if (h < HALO) {
+            int row = wrap(g.y - u_centre.y - R + h, n);
+            // Column of staged slot i: g.x - cx - R + i (unwrapped), i in [0, SPAN).
+            for (int i = lx; i < SPAN; i += TX)
+                s_beams[buf][s][i] = texelFetch(u_beams, ivec2(wrap(g.x - u_centre.x - R + i, n), row), 0);
+        }
+        barrier();
+        if (h < HALO) {
+            for (int k = -R; k <= R; ++k) {
+                vec4 b = s_beams[buf][s][lx + k + R];
+                float ax = max(0.0, 1.0 - abs(float(k - u_centre.x) + b.x));
+                float w = b.z * ax;
+                if (w > 0.0) {
+                    // Offset index j = jo + R of the first nonzero tap (dy clamped only so int() stays defined).
+                    int j0 = int(floor(clamp(b.y, -1.0e9, 1.0e9))) - u_centre.y + R;
+                    for (int t = 0; t < 2; ++t) {
+                        int j = j0 + t;
+                        int yl = h + j - 2 * R;
+                        if (j >= 0 && j < N && yl >= 0 && yl < TY) {
+                            float jo = float(j - R + u_centre.y);
+                            s_acc[s][yl][lx] += w * max(0.0, 1.0 - abs(b.y - jo));
+                        }
+                    }
+                }
+            }
+        }
+    }
+    barrier();
+    int x = g.x + lx;
+    if (x >= n) return;
+    for (int yl = s; yl < TY; yl += S) {
+        int y = g.y + yl;
+        if (y >= n) break;
+        float sum = 0.0;
+        for (int q = 0; q < S; ++q) sum += s_acc[q][yl][lx];
+        imageStore(u_map, ivec2(x, y), vec4(sum));
+    }
+}

@@ -1,0 +1,184 @@
+"""The two passes fused into one compute dispatch (``two-pass-fused``): no intermediate in memory.
+
+``two-pass-compute`` writes ``N = 2R+1`` partial sums per pixel (Pass 1) and reads
+them back (Pass 2): ``8 N`` bytes per pixel through memory, 84 MB a frame at
+1024^2, R = 7, where the frame needs only the heights in and the map out.  Here a
+work group owns a tile of ``TX x TY`` output pixels, runs Pass 1 for the
+``TY + 2R`` texel rows that reach it (the tile's rows plus a halo of ``R`` above and
+below) with their beams staged in shared memory, and adds every partial sum straight
+into a shared accumulator of the output row it belongs to; Pass 2 is the sum of
+``S`` such accumulators (one per slab of invocations, so none is ever written by two
+invocations).  The arithmetic of each product is Pass 1's, so the map is the same
+``N x N`` gather (:func:`caustics.beams.gather_oracle`) up to float rounding; only
+the order of the sums differs.
+
+Pass 1's tent in y, ``max(0, 1 - |dy - jo - cy|)``, is nonzero for at most two
+offsets ``jo``; ``two-pass-compute`` evaluates all ``N`` (``N^2`` per pixel), this
+shader only those two (``~N`` per pixel).  The price of fusing is the halo: each
+tile redoes Pass 1 for ``2R`` rows its neighbours also do, ``(TY + 2R) / TY`` times
+the Pass 1 work, so tiles are as tall as shared memory allows
+(:func:`choose_tile`); where no tile fits, the method refuses with the limit.
+
+Shared memory per group: ``2 S (TX + 2R) 16`` bytes of staged beams (two buffers, so
+one barrier per row) and ``4 S TY TX`` of accumulators, against
+``GL_MAX_COMPUTE_SHARED_MEMORY_SIZE`` (queried; 32 KiB, the GL 4.3 minimum, where the
+query is unavailable).  ``CAUSTICS_FUSED_TILE=TXxTYxS`` forces a tile (tile sweeps on
+a GPU).
+"""
+from __future__ import annotations
+
+import ctypes
+import os
+from dataclasses import dataclass
+
+import numpy as np
+
+from ..errors import InputError
+from ..gl import is_software
+from .base import GLMethod, MethodParams, register, shader_source
+
+GL_MAX_COMPUTE_SHARED_MEMORY_SIZE = 0x8262
+GL43_MIN_SHARED_BYTES = 32768
+TILE_ENV = "CAUSTICS_FUSED_TILE"
+
+
+@dataclass(frozen=True)
+class Tile:
+    tx: int        # output columns per group (invocations along x)
+    ty: int        # output rows per group
+    s: int         # slabs of invocations along y (texel rows processed at once, one accumulator each)
+
+    def shared_bytes(self, radius: int) -> int:
+        return 2 * self.s * (self.tx + 2 * radius) * 16 + 4 * self.s * self.ty * self.tx
+
+    def halo_factor(self, radius: int) -> float:
+        """Pass 1 work per output pixel relative to computing each texel row once."""
+        return (self.ty + 2 * radius) / self.ty
+
+    def __str__(self):
+        return f"{self.tx}x{self.ty}x{self.s}"
+
+
+def max_shared_bytes(ctx) -> int:
+    """GL_MAX_COMPUTE_SHARED_MEMORY_SIZE of the current context (moderngl does not report it)."""
+    cached = getattr(ctx, "_caustics_max_shared", None)
+    if cached is not None:
+        return cached
+    value = GL43_MIN_SHARED_BYTES
+    for lib in ("libOpenGL.so.0", "libGL.so.1"):
+        try:
+            gl = ctypes.CDLL(lib)
+            v = ctypes.c_int(-1)
+            gl.glGetIntegerv(GL_MAX_COMPUTE_SHARED_MEMORY_SIZE, ctypes.byref(v))
+            if v.value >= GL43_MIN_SHARED_BYTES:
+                value = v.value
+                break
+        except (OSError, AttributeError):
+            continue
+    try:
+        ctx._caustics_max_shared = value
+    except AttributeError:
+        pass
+    return value
+
+
+CANDIDATES = tuple(Tile(tx, ty, s) for tx in (32, 16, 8) for s in (8, 4, 2, 1) for ty in (64, 32, 16, 8, 4, 2, 1)
+                   if ty >= s or ty == 1 and s == 1)
+
+
+def choose_tile(radius: int, shared_limit: int, min_threads: int, max_threads: int = 1024) -> Tile | None:
+    """The tile with the least halo work that fits ``shared_limit`` bytes with >= ``min_threads`` invocations.
+
+    Ties go to more invocations, then to wider tiles.  If no tile has ``min_threads``
+    invocations, the same choice among those that fit at all; None if none fits.
+    """
+    fits = [t for t in CANDIDATES if t.shared_bytes(radius) <= shared_limit and t.tx * t.s <= max_threads]
+    for pool in ([t for t in fits if t.tx * t.s >= min_threads], fits):
+        if pool:
+            return min(pool, key=lambda t: (t.halo_factor(radius), -t.tx * t.s, -t.tx))
+    return None
+
+
+def parse_tile(text: str) -> Tile:
+    try:
+        tx, ty, s = (int(v) for v in text.lower().split("x"))
+    except ValueError:
+        raise InputError(f"{TILE_ENV}='{text}': expected TXxTYxS, e.g. 32x32x4") from None
+    if min(tx, ty, s) < 1:
+        raise InputError(f"{TILE_ENV}='{text}': every size must be >= 1")
+    return Tile(tx, ty, s)
+
+
+def min_threads_for(ctx) -> int:
+    """A GPU hides shared-memory latency with many invocations per group; llvmpipe runs a group on one core."""
+    return 32 if is_software(ctx) else 128
+
+
+@register("two-pass-fused")
+class TwoPassFused(GLMethod):
+    gl_require = 430
+
+    @classmethod
+    def tile_for(cls, ctx, radius: int) -> Tile:
+        limit = max_shared_bytes(ctx)
+        max_threads = int(ctx.info.get("GL_MAX_COMPUTE_WORK_GROUP_INVOCATIONS", 1024))
+        forced = os.environ.get(TILE_ENV, "").strip()
+        if forced:
+            tile = parse_tile(forced)
+            if tile.shared_bytes(radius) > limit or tile.tx * tile.s > max_threads:
+                raise InputError(f"{TILE_ENV}={tile}: needs {tile.shared_bytes(radius)} bytes of shared memory and "
+                                 f"{tile.tx * tile.s} invocations; this context allows {limit} "
+                                 f"(GL_MAX_COMPUTE_SHARED_MEMORY_SIZE) and {max_threads}")
+            return tile
+        tile = choose_tile(radius, limit, min_threads_for(ctx), max_threads)
+        if tile is None:
+            smallest = min(CANDIDATES, key=lambda t: t.shared_bytes(radius))
+            raise InputError(f"two-pass-fused: R={radius} needs at least {smallest.shared_bytes(radius)} bytes of shared "
+                             f"memory per work group, over this context's GL_MAX_COMPUTE_SHARED_MEMORY_SIZE {limit}")
+        return tile
+
+    @classmethod
+    def check_fits(cls, ctx, resolution, params):
+        super().check_fits(ctx, resolution, params)   # the GL version, texture size and budget first
+        cls.tile_for(ctx, params.radius)
+
+    def __init__(self, ctx, resolution, params: MethodParams):
+        super().__init__(ctx, resolution, params)
+        n, R = resolution, params.radius
+        self.tile = self.tile_for(ctx, R)
+        t = self.tile
+        self.prepass_cs = ctx.compute_shader(shader_source("prepass.comp.glsl", self._prepass_defines()))
+        self.fused_cs = ctx.compute_shader(shader_source("two_pass_fused.comp.glsl",
+                                                         {"R": R, "TX": t.tx, "TY": t.ty, "S": t.s}))
+        self.map_tex = ctx.texture((n, n), 1, dtype="f4")
+        self.map_tex.filter = (ctx.NEAREST, ctx.NEAREST)
+
+    def set_scene(self, scene):
+        super().set_scene(scene)
+        self.set_optics_uniforms(self.prepass_cs, scene)
+        self.fused_cs["u_centre"].value = self.centre
+
+    def run_prepass(self):
+        self.height_tex.use(0)
+        self.beam_tex.bind_to_image(0, read=False, write=True)
+        self.prepass_cs.run((self.n + 15) // 16, (self.n + 15) // 16)
+        self.ctx.memory_barrier()
+
+    def fused(self):
+        self.beam_tex.use(0)
+        self.map_tex.bind_to_image(0, read=False, write=True)
+        self.fused_cs.run((self.n + self.tile.tx - 1) // self.tile.tx, (self.n + self.tile.ty - 1) // self.tile.ty)
+        self.ctx.memory_barrier()
+
+    def passes(self):
+        return [("fused", self.fused)]
+
+    def traffic(self):
+        n2 = self.n * self.n
+        return super().traffic() + [("fused", 16 * n2, 4 * n2)]
+
+    def gl_objects(self):
+        return [self.prepass_cs, self.fused_cs, self.map_tex] + super().gl_objects()
+
+    def read_map(self):
+        return np.frombuffer(self.map_tex.read(), dtype=np.float32).reshape(self.n, self.n).astype(np.float64)
