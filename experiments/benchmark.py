@@ -1,27 +1,97 @@
-"""GPU time per frame for methods x resolutions x radii (``python -m experiments.benchmark``).
+"""GPU time per frame for methods x resolutions x radii, each beside its roofline (``python -m experiments.benchmark``).
 
-Writes a CSV with the median and spread of every pass, the clock used, the
-renderer and its version, and for llvmpipe the CPU and LP_NUM_THREADS.
+Writes a CSV, one row per method and cell (resolution, R).
+
+Timing.  Within a cell the methods' frames are interleaved (one frame of each in
+turn, after one untimed warm-up frame each), so load from other processes on a
+shared machine, and a GPU's clock changes, fall on all of them alike; the roofline
+kernels (:mod:`caustics.methods.roofline`) take their turn in the same rounds.  At
+least ``--min-frames`` rounds; then rounds go on, for the methods not yet stable,
+until the 95% interval of each one's median frame time (``1.58 IQR / sqrt(n)``, the
+notch of a box plot) is within ``--target-spread`` of the median, or until the cell
+has run ``--budget-s`` seconds or ``--max-frames`` rounds (``converged`` says which).
+``frame_ms`` is the median over frames of the frame's total; ``frame_iqr_ms``,
+``frame_min_ms`` and ``frame_median_ci`` (relative half-width) its spread;
+``<pass>_median_ms`` / ``<pass>_iqr_ms`` per pass.  Clocks: ``clock`` (the timer:
+``GL_TIME_ELAPSED`` query on a GPU driver, wall clock around ``ctx.finish()`` on
+llvmpipe), the 1-minute load average at the start and end of the cell, the CPU's
+mean MHz, and on an NVIDIA GPU its SM and memory clocks, temperature, power and
+throttle reasons (``nvidia-smi``) at both ends.  Methods on which R has no effect
+(scatter, mesh-warp) are timed in the first R of a resolution and listed under
+every R (``radius_applies`` false).  A cell a method refuses (memory budget, GL
+version, shared memory) is a row with ``status`` saying why.
+
+Roofline.  ``bytes_min`` is what a frame must move: the height texture in and the
+map out, ``8 n^2`` bytes for every method (beams, partial sums and other
+intermediates are the method's choice, not a need).  ``flops`` is the method's own
+arithmetic (:func:`arithmetic_slots`): every FP32 arithmetic instruction (add, mul,
+fma, min/max, floor, conversion) costs one multiply-add issue slot and counts as
+2 flops, so ``flops / fma_gflops`` is the time to issue them at the measured FMA
+rate; integer index arithmetic, texture fetches and loop control are not counted.
+``bandwidth_gbs`` and ``fma_gflops`` are the device's, measured in the same rounds
+(copy and FMA kernels of our own, same clock), and ::
+
+    roofline_ms = max(bytes_min / bandwidth, flops / fma rate)
+    x_roofline  = frame_ms / roofline_ms           (roofline_limit: which term is larger)
+
+FP32 instruction slots per pixel (``N = 2R + 1``; ``P = 60``, the pre-pass's
+refraction: central slope 4, normalise 7, Snell 19, hit 8, Fresnel 13, weight 6,
+selects 3; hand count of ``optics.glsl``):
+
+==============================  ==================================================
+method                          slots per pixel
+==============================  ==================================================
+two-pass, two-pass-compute      ``P + 13 N + N``.  Pass 1: per window texel ax
+                                (3), weight x ax (1), test (1); the receiving-row
+                                loop (4 per row: sub, 1 -, max, fma) runs only for
+                                texels whose x-tent reaches the pixel, 2 per row on
+                                average (each beam's tent covers 2 columns), so
+                                ``5 N + 2 * 4 N``.  Pass 2: N adds.
+two-pass-fused                  ``P + 7 N + 20 + S``: per window texel ax, w, test
+                                (5) and floor + conversion (2); 2 taps of 5 for the
+                                ~2 texels per row that reach the pixel; Pass 2 the
+                                sum of S slab accumulators.  The tile's halo
+                                (Pass 1 redone for 2R rows per tile) is overhead,
+                                not need: not counted.
+naive-gather                    ``P + 8 N^2 + N``: per window texel ax (3), w (1),
+                                ay (3), fma (1), no early out.
+two-pass-footprint(-compute)    ``P + 30 + 30 N``: five-point slopes and the widths
+                                pass (~30); Pass 1 per texel the x box (11), per
+                                receiving row the y box (9) for ~2 texels per row;
+                                Pass 2 N adds.
+scatter                         ``P + 57``: vertex 12, 4 fragments x 10, 4 blend
+                                adds, resolve 1.
+mesh-warp (grid K)              ``~124 + 150 K^2``: spline or Catmull-Rom surface
+                                data ~124 per texel; per lattice vertex (K^2 per
+                                texel) bicubic Hermite ~70, refraction ~56, two
+                                triangles' area ratio and weight ~24.  Approximate.
+==============================  ==================================================
 
 With an OpenGL 4.3 context it also times each method's bytes-moving bound
 (:mod:`caustics.methods.bound`: compute passes that only read and write as many
 bytes as the method's passes, on the same clock): ``bound_ms`` and ``x_bound`` =
-``frame_ms / bound_ms``.  Methods on which R has no effect (scatter, mesh-warp)
-are timed once per resolution and listed under every R (``radius_applies`` false).
-A cell a method refuses (memory budget, GL version) is a row with ``status`` saying why.
+``frame_ms / bound_ms``.  ``reference_implementation`` marks the paper's own form
+(the fragment-shader two-pass).
 """
 from __future__ import annotations
 
 import argparse
 import csv
 import math
+import os
+import shutil
+import subprocess
 import sys
+import time
+
+import numpy as np
 
 from caustics.errors import InputError
-from caustics.gl import get_context
+from caustics.gl import PassTimer, get_context, renderer_info
 from caustics.methods import METHOD_NAMES, REGISTRY, MethodParams
-from caustics.render import MethodPool, render
 from caustics.scene import scene_from_dict
+
+PREPASS_SLOTS = 60
 
 
 def bench_scene(resolution: int):
@@ -35,14 +105,128 @@ def _ints(text):
     return [int(v) for v in text.split(",") if v.strip()]
 
 
-def time_cell(scene, method, radius, options, repeats, budget_s, pool):
-    """render() with ``repeats`` timed frames, fewer where one frame would overrun ``budget_s``."""
-    probe = render(scene, method=method, radius=radius, repeats=1, pool=pool, **options)
-    r = repeats
-    if budget_s and probe.frame_ms > 0:
-        r = max(1, min(repeats, int(budget_s * 1e3 / probe.frame_ms)))
-    res = probe if r == 1 else render(scene, method=method, radius=radius, repeats=r, pool=pool, **options)
-    return res, r
+# ------------------------------------------------------------------ roofline accounting
+def bytes_min(resolution: int) -> int:
+    """Bytes a frame must move: the R32F heights in and the R32F map out."""
+    return 8 * resolution * resolution
+
+
+def arithmetic_slots(method: str, resolution: int, radius: int, mesh_grid: int = 4, slabs: int = 1) -> float:
+    """FP32 instruction slots per frame of ``method`` (the module docstring's table)."""
+    N, P = 2 * radius + 1, PREPASS_SLOTS
+    per_pixel = {
+        "two-pass": P + 14 * N,
+        "two-pass-compute": P + 14 * N,
+        "two-pass-fused": P + 7 * N + 20 + slabs,
+        "naive-gather": P + 8 * N * N + N,
+        "two-pass-footprint": P + 30 + 30 * N,
+        "two-pass-footprint-compute": P + 30 + 30 * N,
+        "scatter": P + 57,
+        "mesh-warp": 124 + 150 * mesh_grid ** 2,
+    }
+    if method not in per_pixel:
+        raise KeyError(f"no arithmetic count for method '{method}': add it to experiments/benchmark.py's table")
+    return float(per_pixel[method]) * resolution * resolution
+
+
+def method_flops(m) -> float:
+    """``flops`` of an allocated method (2 per instruction slot)."""
+    tile = getattr(m, "tile", None)
+    return 2.0 * arithmetic_slots(m.name, m.n, m.params.radius, mesh_grid=m.params.mesh_grid,
+                                  slabs=tile.s if tile is not None else 1)
+
+
+def roofline(frame_ms: float, nbytes: float, flops: float, bandwidth_gbs: float, fma_gflops: float) -> dict:
+    """``roofline_ms = max(bytes / bandwidth, flops / fma rate)`` and ``x_roofline = frame_ms / roofline_ms``."""
+    t_bytes = nbytes / (bandwidth_gbs * 1e9) * 1e3
+    t_flops = flops / (fma_gflops * 1e9) * 1e3
+    r = max(t_bytes, t_flops)
+    return {"roofline_ms": r, "x_roofline": frame_ms / r if r > 0 else math.nan,
+            "roofline_bytes_ms": t_bytes, "roofline_flops_ms": t_flops,
+            "roofline_limit": "bandwidth" if t_bytes >= t_flops else "arithmetic"}
+
+
+# ------------------------------------------------------------------ clocks and load
+def machine_state() -> dict:
+    """Load average, CPU MHz, and an NVIDIA GPU's clocks where nvidia-smi answers."""
+    d = {"load_avg_1m": round(os.getloadavg()[0], 2)}
+    try:
+        with open("/proc/cpuinfo") as f:
+            mhz = [float(line.split(":")[1]) for line in f if line.startswith("cpu MHz")]
+        if mhz:
+            d["cpu_mhz"] = round(float(np.mean(mhz)), 0)
+    except OSError:
+        pass
+    if shutil.which("nvidia-smi"):
+        q = "clocks.sm,clocks.mem,clocks.max.sm,temperature.gpu,power.draw,clocks_throttle_reasons.active"
+        gpu = os.environ.get("CUDA_VISIBLE_DEVICES", "0").split(",")[0] or "0"
+        try:
+            out = subprocess.run(["nvidia-smi", f"--query-gpu={q}", "--format=csv,noheader,nounits", "-i", gpu],
+                                 capture_output=True, text=True, timeout=10).stdout.strip().splitlines()
+            if out:
+                vals = [v.strip() for v in out[0].split(",")]
+                for k, v in zip(("gpu_sm_mhz", "gpu_mem_mhz", "gpu_max_sm_mhz", "gpu_temp_c", "gpu_power_w",
+                                 "gpu_throttle"), vals):
+                    d[k] = v
+        except (OSError, subprocess.SubprocessError):
+            pass
+    return d
+
+
+# ------------------------------------------------------------------ timing
+def median_ci(samples) -> float:
+    """Relative half-width of the ~95% interval of the median (box-plot notch, 1.58 IQR / sqrt(n))."""
+    a = np.asarray(samples, dtype=float)
+    if a.size < 2:
+        return math.inf
+    q1, med, q3 = np.percentile(a, [25, 50, 75])
+    return float(1.58 * (q3 - q1) / math.sqrt(a.size) / med) if med > 0 else math.inf
+
+
+class Timed:
+    """One method (or the roofline kernels) in an interleaved cell: its timer and per-frame totals."""
+
+    def __init__(self, name, frame_fn, ctx):
+        self.name, self.frame_fn = name, frame_fn
+        self.timer = PassTimer(ctx)
+        self.totals: list[float] = []
+
+    def run(self):
+        before = {k: len(v) for k, v in self.timer.samples.items()}
+        self.frame_fn(self.timer)
+        self.totals.append(sum(v[-1] for k, v in self.timer.samples.items() if len(v) > before.get(k, 0)))
+
+    def summary(self) -> dict:
+        return self.timer.summary(drop_first=False)
+
+
+def interleave(entries: list[Timed], min_frames: int, max_frames: int, target: float, budget_s: float, log=None):
+    """Rounds of one frame each until every entry is stable (see the module docstring) or the cap is hit."""
+    t0 = time.perf_counter()
+    rounds = 0
+    active = list(entries)
+    while active:
+        for e in active:
+            e.run()
+        rounds += 1
+        elapsed = time.perf_counter() - t0
+        if rounds < min_frames:
+            if budget_s and elapsed > budget_s and rounds >= 3:
+                break
+            continue
+        active = [e for e in active if median_ci(e.totals) > target and len(e.totals) < max_frames]
+        if budget_s and elapsed > budget_s:
+            break
+    if log:
+        print(f"  {rounds} rounds in {time.perf_counter() - t0:.1f} s", file=log, flush=True)
+    return {e.name: median_ci(e.totals) <= target for e in entries}
+
+
+def method_frame(m, heights):
+    def frame(timer):
+        m.upload(heights)
+        m.frame(timer)
+    return frame
 
 
 def main(argv=None):
@@ -50,75 +234,116 @@ def main(argv=None):
     p.add_argument("--methods", default="two-pass", help=f"comma-separated, or 'all' ({', '.join(METHOD_NAMES)})")
     p.add_argument("--resolutions", default="256,512")
     p.add_argument("--radii", default="3,7,15")
-    p.add_argument("--repeats", type=int, default=10)
+    p.add_argument("--min-frames", type=int, default=20, help="timed frames per method at least (default 20)")
+    p.add_argument("--max-frames", type=int, default=200, help="timed frames per method at most (default 200)")
+    p.add_argument("--repeats", type=int, default=None, help="same as --min-frames (older scripts)")
+    p.add_argument("--target-spread", type=float, default=0.03,
+                   help="stop adding frames once the median's 95%% interval is within this fraction (default 0.03)")
     p.add_argument("--mesh-grid", default="4", help="mesh-warp grid factors K, comma-separated (default 4)")
     p.add_argument("--fold", default="add", choices=("add", "overwrite"))
     p.add_argument("--mesh-surface", default="spline", choices=("spline", "catmull-rom"))
-    p.add_argument("--budget-s", type=float, default=60.0,
-                   help="timed seconds per cell at most: fewer repeats for slow cells (default 60; 0: no limit)")
+    p.add_argument("--budget-s", type=float, default=120.0,
+                   help="seconds of interleaved rounds per cell at most (default 120; 0: no limit)")
     p.add_argument("--no-bound", action="store_true", help="skip the bytes-moving bound")
+    p.add_argument("--no-roofline", action="store_true", help="skip the roofline kernels")
     p.add_argument("--out", default="-")
     a = p.parse_args(argv)
+    if a.repeats is not None:
+        a.min_frames = a.repeats
+    if a.min_frames < 1 or a.max_frames < a.min_frames or not a.target_spread > 0:
+        p.error("--min-frames must be >= 1, --max-frames >= --min-frames, --target-spread > 0")
     methods = list(METHOD_NAMES) if a.methods == "all" else a.methods.split(",")
     for m in methods:
         if m not in REGISTRY:
             p.error(f"unknown method '{m}' (known: {', '.join(METHOD_NAMES)})")
     radii = _ints(a.radii)
-    pool = MethodPool(get_context())
-    bound = None
+    ctx = get_context()
+    info = renderer_info(ctx)
+    bound = roof = None
     if not a.no_bound:
         from caustics.methods.bound import BytesBound
         try:
-            bound = BytesBound(pool.ctx)
+            bound = BytesBound(ctx)
         except InputError as e:
             print(f"no bytes-moving bound: {e}", file=sys.stderr)
-    rows = []
+    if not a.no_roofline:
+        from caustics.methods.roofline import Roofline
+        try:
+            roof = Roofline(ctx)
+        except InputError as e:
+            print(f"no roofline: {e}", file=sys.stderr)
+    variants = {}
     for method in methods:
         cls = REGISTRY[method]
-        variants = [{"mesh_grid": k, "fold": a.fold, "mesh_surface": a.mesh_surface} for k in _ints(a.mesh_grid)] \
-            if cls.option_names else [{}]
-        for options in variants:
-            for n in _ints(a.resolutions):
-                scene = bench_scene(n)
-                timed = None
-                for R in radii:
+        variants[method] = ([{"mesh_grid": k, "fold": a.fold, "mesh_surface": a.mesh_surface} for k in _ints(a.mesh_grid)]
+                            if cls.option_names else [{}])
+    rows = []
+    for n in _ints(a.resolutions):
+        scene = bench_scene(n)
+        h = scene.heights()
+        once: dict = {}          # R-independent methods: (method, options) -> row timed at the first R
+        for R in radii:
+            cell, allocated = [], []
+            for method in methods:
+                cls = REGISTRY[method]
+                for options in variants[method]:
+                    key = (method, tuple(sorted(options.items())))
                     base = {"method": method, "resolution": n, "radius": R, "radius_applies": cls.uses_radius,
-                            **{k: options.get(k, "") for k in ("mesh_grid", "fold", "mesh_surface")}}
-                    if timed is None or cls.uses_radius:
-                        try:
-                            res, reps = time_cell(scene, method, R, options, a.repeats, a.budget_s, pool)
-                        except InputError as e:
-                            msg = " ".join(str(e).split())
-                            rows.append({**base, "status": f"refused: {msg}"})
-                            print(f"{method:16s} {n:5d}^2 R={R:3d}: refused: {msg}", file=sys.stderr)
-                            timed = None
-                            continue
-                        row = {"status": "ok", "frame_ms": round(res.frame_ms, 4), "repeats": reps,
-                               "clock": res.clock, "renderer": res.renderer["renderer"],
-                               "gl_version": res.renderer["gl_version"], "cpu": res.renderer.get("cpu", ""),
-                               "lp_num_threads": res.renderer.get("lp_num_threads", "")}
-                        for name, t in res.timings.items():
-                            row[f"{name}_median_ms"] = round(t["median_ms"], 4)
-                            row[f"{name}_iqr_ms"] = round(t["iqr_ms"], 4)
-                        m = pool.get(method, n, MethodParams(radius=R, **options))
-                        traffic = m.traffic()
-                        row["read_mb"] = round(sum(t[1] for t in traffic) / 1e6, 3)
-                        row["write_mb"] = round(sum(t[2] for t in traffic) / 1e6, 3)
-                        if bound is not None:
-                            b = bound.time(traffic, repeats=max(3, min(reps, 10)))
-                            bms = sum(b["passes"].values())
-                            row["bound_ms"] = round(bms, 4)
-                            row["x_bound"] = round(res.frame_ms / bms, 3) if bms > 0 else math.nan
-                            row["bound_clock"] = b["clock"]
-                            for name, v in b["passes"].items():
-                                row[f"bound_{name}_ms"] = round(v, 4)
-                        timed = row
-                        print(f"{method:16s} {n:5d}^2 R={R:3d}{''.join(f' {k}={v}' for k, v in options.items())}: "
-                              f"frame {res.frame_ms:9.3f} ms (n={reps}) "
-                              + " ".join(f"{k}={v['median_ms']:.3f}" for k, v in res.timings.items())
-                              + (f" | bound {row['bound_ms']:.3f} ms, x{row['x_bound']:.1f}" if "bound_ms" in row else ""),
-                              file=sys.stderr)
-                    rows.append({**base, **timed})
+                            **{k: options.get(k, "") for k in ("mesh_grid", "fold", "mesh_surface")},
+                            "reference_implementation": bool(getattr(cls, "reference_implementation", False))}
+                    if not cls.uses_radius and key in once:
+                        cell.append((base, None, key))
+                        continue
+                    try:
+                        m = cls(ctx, n, MethodParams(radius=R, **options))
+                    except InputError as e:
+                        msg = " ".join(str(e).split())
+                        print(f"{method:28s} {n:5d}^2 R={R:3d}: refused: {msg}", file=sys.stderr)
+                        cell.append(({**base, "status": f"refused: {msg}"}, None, None))
+                        continue
+                    m.set_scene(scene)
+                    m.upload(h)
+                    m.frame()           # warm-up: shader compilation / JIT, first-touch allocation
+                    allocated.append(m)
+                    cell.append((base, Timed(f"{method}{options}", method_frame(m, h), ctx), key))
+            entries = [t for _, t, _ in cell if t is not None]
+            if roof is not None and entries:
+                roof.reset()
+                roof.frame()            # warm-up
+                roof.reset()
+                entries.append(Timed("roofline", lambda timer: roof.frame(timer), ctx))
+            state0 = machine_state()
+            print(f"cell {n}^2 R={R}: {len(entries)} interleaved | {state0}", file=sys.stderr, flush=True)
+            converged = interleave(entries, a.min_frames, a.max_frames, a.target_spread, a.budget_s, log=sys.stderr)
+            state1 = machine_state()
+            rates = {}
+            if roof is not None and entries:
+                rt = next(e for e in entries if e.name == "roofline").summary()
+                copy_ms, fma_ms = rt["copy"]["median_ms"], rt["fma"]["median_ms"]
+                rates = {"bandwidth_gbs": roof.bytes_moved / (copy_ms * 1e-3) / 1e9,
+                         "fma_gflops": roof.fma_flops / (fma_ms * 1e-3) / 1e9,
+                         "copy_ms": copy_ms, "copy_iqr_ms": rt["copy"]["iqr_ms"],
+                         "fma_ms": fma_ms, "fma_iqr_ms": rt["fma"]["iqr_ms"]}
+            for m, (base, timed, key) in zip_allocated(cell, allocated):
+                if timed is None:
+                    if key is not None:      # timed at the first R
+                        rows.append({**once[key], **{k: base[k] for k in ("radius",)}})
+                    else:
+                        rows.append(base)
+                    continue
+                row = {**base, **cell_row(m, timed, converged[timed.name], info, rates, bound, a.min_frames),
+                       **{f"{k}_start": v for k, v in state0.items()}, **{f"{k}_end": v for k, v in state1.items()},
+                       "interleaved_with": len(entries) - 1}
+                if not REGISTRY[base["method"]].uses_radius:
+                    once[key] = row
+                rows.append(row)
+                print(f"{base['method']:28s} {n:5d}^2 R={R:3d}: frame {row['frame_ms']:9.3f} ms "
+                      f"(n={row['repeats']}, IQR {row['frame_iqr_ms']:.3f}, ci {row['frame_median_ci']:.3f})"
+                      + (f" | roofline {row['roofline_ms']:.3f} ms x{row['x_roofline']:.1f} ({row['roofline_limit']})"
+                         if "roofline_ms" in row else "")
+                      + (f" | bound x{row['x_bound']:.1f}" if "x_bound" in row else ""), file=sys.stderr, flush=True)
+            for m in allocated:
+                m.release()
     fields = []
     for r in rows:
         fields += [k for k in r if k not in fields]
@@ -128,8 +353,52 @@ def main(argv=None):
     w.writerows(rows)
     if f is not sys.stdout:
         f.close()
+    for obj in (bound, roof):
+        if obj is not None:
+            obj.release()
+
+
+def zip_allocated(cell, allocated):
+    """Pair each cell entry with its allocated method (None for refusals and rows reused from the first R)."""
+    it = iter(allocated)
+    for entry in cell:
+        yield (next(it) if entry[1] is not None else None), entry
+
+
+def cell_row(m, timed: Timed, converged: bool, info: dict, rates: dict, bound, min_frames: int) -> dict:
+    s = timed.summary()
+    tot = np.asarray(timed.totals)
+    q1, med, q3 = np.percentile(tot, [25, 50, 75])
+    row = {"status": "ok", "frame_ms": round(float(med), 4), "frame_iqr_ms": round(float(q3 - q1), 4),
+           "frame_min_ms": round(float(tot.min()), 4), "frame_median_ci": round(median_ci(tot), 4),
+           "repeats": int(tot.size), "converged": converged, "clock": timed.timer.clock,
+           "renderer": info["renderer"], "gl_version": info["gl_version"], "cpu": info.get("cpu", ""),
+           "lp_num_threads": info.get("lp_num_threads", ""),
+           "method_config": str(getattr(m, "tile", "")) and f"tile {m.tile}"}
+    for name, t in s.items():
+        row[f"{name}_median_ms"] = round(t["median_ms"], 4)
+        row[f"{name}_iqr_ms"] = round(t["iqr_ms"], 4)
+    traffic = m.traffic()
+    row["read_mb"] = round(sum(t[1] for t in traffic) / 1e6, 3)
+    row["write_mb"] = round(sum(t[2] for t in traffic) / 1e6, 3)
+    row["bytes_min"] = bytes_min(m.n)
+    row["flops"] = method_flops(m)
+    if rates:
+        row["bandwidth_gbs"] = round(rates["bandwidth_gbs"], 3)
+        row["fma_gflops"] = round(rates["fma_gflops"], 3)
+        for k in ("copy_ms", "copy_iqr_ms", "fma_ms", "fma_iqr_ms"):
+            row[f"roofline_{k}"] = round(rates[k], 4)
+        rl = roofline(float(med), row["bytes_min"], row["flops"], rates["bandwidth_gbs"], rates["fma_gflops"])
+        row.update({k: (round(v, 5) if isinstance(v, float) else v) for k, v in rl.items()})
     if bound is not None:
-        bound.release()
+        b = bound.time(traffic, repeats=max(3, min(min_frames, 10)))
+        bms = sum(b["passes"].values())
+        row["bound_ms"] = round(bms, 4)
+        row["x_bound"] = round(float(med) / bms, 3) if bms > 0 else math.nan
+        row["bound_clock"] = b["clock"]
+        for name, v in b["passes"].items():
+            row[f"bound_{name}_ms"] = round(v, 4)
+    return row
 
 
 if __name__ == "__main__":

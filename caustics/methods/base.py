@@ -110,6 +110,7 @@ class GLMethod:
     uses_radius = True               # False: R has no effect (scatter, mesh-warp)
     uses_prepass = True              # False: the frame does not run the pre-pass (mesh-warp refracts its own grid)
     option_names: tuple = ()         # MethodParams fields beyond radius/weight it records (mesh_grid, fold)
+    reference_implementation = False  # True: the paper's own form of the method (marked on the speed chart)
 
     def __init__(self, ctx, resolution: int, params: MethodParams):
         params.validate()

@@ -25,7 +25,9 @@ def slices(radius: int, per_draw: int = 8):
 
 @register("two-pass")
 class TwoPass(GLMethod):
+    """The paper's reference implementation: its two passes as fragment shaders into colour targets."""
     TARGETS_PER_DRAW = 8
+    reference_implementation = True
 
     @classmethod
     def intermediate_bytes(cls, resolution, params):

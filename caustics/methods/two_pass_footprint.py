@@ -124,6 +124,7 @@ class _Footprint:
 
 @register("two-pass-footprint")
 class TwoPassFootprint(_Footprint, TwoPass):
+    reference_implementation = False   # the paper's structure with another deposit: not the paper's method
     @classmethod
     def intermediate_bytes(cls, resolution, params):
         return super().intermediate_bytes(resolution, params) + resolution * resolution * 8

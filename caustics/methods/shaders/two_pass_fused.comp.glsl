@@ -51,18 +51,13 @@ void main() {
                 vec4 b = s_beams[buf][s][lx + k + R];
                 float ax = max(0.0, 1.0 - abs(float(k - u_centre.x) + b.x));
                 float w = b.z * ax;
-                if (w > 0.0) {
-                    // Offset index j = jo + R of the first nonzero tap (dy clamped only so int() stays defined).
-                    int j0 = int(floor(clamp(b.y, -1.0e9, 1.0e9))) - u_centre.y + R;
-                    for (int t = 0; t < 2; ++t) {
-                        int j = j0 + t;
-                        int yl = h + j - 2 * R;
-                        if (j >= 0 && j < N && yl >= 0 && yl < TY) {
-                            float jo = float(j - R + u_centre.y);
-                            s_acc[s][yl][lx] += w * max(0.0, 1.0 - abs(b.y - jo));
-                        }
-                    }
-                }
+                // Offset index j = jo + R of the first nonzero tap (dy clamped only so int() stays defined).
+                int j0 = int(floor(clamp(b.y, -1.0e9, 1.0e9))) - u_centre.y + R;
+                int yl0 = h + j0 - 2 * R;
+                if (w > 0.0 && j0 >= 0 && j0 < N && yl0 >= 0 && yl0 < TY)
+                    s_acc[s][yl0][lx] += w * max(0.0, 1.0 - abs(b.y - float(j0 - R + u_centre.y)));
+                if (w > 0.0 && j0 + 1 >= 0 && j0 + 1 < N && yl0 + 1 >= 0 && yl0 + 1 < TY)
+                    s_acc[s][yl0 + 1][lx] += w * max(0.0, 1.0 - abs(b.y - float(j0 + 1 - R + u_centre.y)));
             }
         }
     }
