@@ -236,7 +236,7 @@ def main(argv=None):
     p.add_argument("--radii", default="3,7,15")
     p.add_argument("--min-frames", type=int, default=20, help="timed frames per method at least (default 20)")
     p.add_argument("--max-frames", type=int, default=200, help="timed frames per method at most (default 200)")
-    p.add_argument("--repeats", type=int, default=None, help="same as --min-frames (older scripts)")
+    p.add_argument("--repeats", type=int, default=None, help="exactly this many timed frames per method (no adaptive stop)")
     p.add_argument("--target-spread", type=float, default=0.03,
                    help="stop adding frames once the median's 95%% interval is within this fraction (default 0.03)")
     p.add_argument("--mesh-grid", default="4", help="mesh-warp grid factors K, comma-separated (default 4)")
@@ -249,7 +249,7 @@ def main(argv=None):
     p.add_argument("--out", default="-")
     a = p.parse_args(argv)
     if a.repeats is not None:
-        a.min_frames = a.repeats
+        a.min_frames = a.max_frames = a.repeats
     if a.min_frames < 1 or a.max_frames < a.min_frames or not a.target_spread > 0:
         p.error("--min-frames must be >= 1, --max-frames >= --min-frames, --target-spread > 0")
     methods = list(METHOD_NAMES) if a.methods == "all" else a.methods.split(",")

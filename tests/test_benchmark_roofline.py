@@ -1,0 +1,100 @@
+"""The benchmark's roofline accounting: bytes and flops per method against hand counts, the roofline
+formula, the calibration kernels' arithmetic, and every row of a tiny run carrying its roofline."""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from caustics.methods import REGISTRY
+from experiments import benchmark as bench
+
+
+def test_bytes_min_is_heights_in_and_map_out():
+    for n in (2, 32, 1000):
+        assert bench.bytes_min(n) == 4 * n * n + 4 * n * n
+
+
+def test_naive_gather_flops_against_a_hand_count():
+    """naive.frag.glsl at R = 2 (N = 5) on 32^2: per window texel ax (add, 1 -, max), w (mul), ay (add, 1 -, max),
+    the accumulate (fma): 8 slots, 25 texels; the row offset oy, one conversion per row: 5; the pre-pass 60."""
+    per_pixel = 60 + 25 * 8 + 5
+    assert bench.arithmetic_slots("naive-gather", 32, 2) == 32 * 32 * per_pixel
+    # Two-pass at the same R: Pass 1 5 slots per texel, 4 per receiving row for the ~2 texels whose tent
+    # reaches the pixel, Pass 2 one add per offset: 5*5 + 2*4*5 + 5 = 70.
+    assert bench.arithmetic_slots("two-pass", 32, 2) == 32 * 32 * (60 + 70)
+    # Separable methods grow linearly in N, the naive gather quadratically.
+    grow = {m: bench.arithmetic_slots(m, 64, 31) / bench.arithmetic_slots(m, 64, 15) for m in ("naive-gather", "two-pass-fused")}
+    assert grow["naive-gather"] > 3.5 and grow["two-pass-fused"] < 2.0
+
+
+def test_every_registered_method_has_an_arithmetic_count():
+    for name in REGISTRY:
+        assert bench.arithmetic_slots(name, 16, 3) > 0
+
+
+def test_roofline_is_the_larger_of_the_two_times():
+    r = bench.roofline(frame_ms=0.5, nbytes=8e6, flops=1e9, bandwidth_gbs=1000.0, fma_gflops=1e4)
+    assert r["roofline_bytes_ms"] == pytest.approx(0.008) and r["roofline_flops_ms"] == pytest.approx(0.1)
+    assert r["roofline_ms"] == pytest.approx(0.1) and r["roofline_limit"] == "arithmetic"
+    assert r["x_roofline"] == pytest.approx(5.0)
+    r = bench.roofline(frame_ms=0.5, nbytes=8e9, flops=1e9, bandwidth_gbs=1000.0, fma_gflops=1e4)
+    assert r["roofline_ms"] == pytest.approx(8.0) and r["roofline_limit"] == "bandwidth"
+
+
+def test_median_interval_width():
+    assert bench.median_ci([2.0] * 20) == 0.0
+    a = np.array([1.0, 2.0, 3.0, 4.0, 5.0] * 4)     # IQR 2 around a median of 3 over 20 samples
+    q1, q3 = np.percentile(a, [25, 75])
+    assert bench.median_ci(a) == pytest.approx(1.58 * (q3 - q1) / math.sqrt(20) / 3.0)
+    assert bench.median_ci([1.0]) == math.inf
+
+
+def test_roofline_kernels_copy_and_count(gl):
+    from caustics.methods.roofline import Roofline
+    r = Roofline(gl, copy_bytes=1 << 20, fma_invocations=512, fma_iterations=8)
+    try:
+        r.dst.write(np.zeros(r.copy_bytes // 4, dtype=np.float32).tobytes())
+        r.frame()
+        r.frame()
+        src = np.frombuffer(r.src.read(), dtype=np.float32)
+        assert np.array_equal(np.frombuffer(r.dst.read(), dtype=np.float32), src)   # every byte copied
+        # Invocation 1, component 0: chain c starts at 1e-7 + c and runs x <- a x + b 8 times; out = sum over c.
+        a, b = 0.999999, 1e-6
+        want = 0.0
+        for c in range(8):
+            x = 1e-7 + c
+            for _ in range(8):
+                x = a * x + b
+            want += x
+        got = np.frombuffer(r.out.read(32), dtype=np.float32).reshape(2, 4)[1, 0]
+        assert got == pytest.approx(want, rel=1e-5)
+        assert r.bytes_moved == 2 * r.copy_bytes and r.fma_flops == 2 * 32 * 8 * 512
+        rates = r.rates(drop_first=False)
+        assert rates["bandwidth_gbs"] > 0 and rates["fma_gflops"] > 0
+    finally:
+        r.release()
+
+
+def test_benchmark_rows_carry_their_roofline(gl, tmp_path):
+    import pandas as pd
+    out = tmp_path / "b.csv"
+    bench.main(["--methods", "two-pass,two-pass-fused,scatter", "--resolutions", "32", "--radii", "1,2",
+                "--min-frames", "2", "--max-frames", "3", "--no-bound", "--out", str(out)])
+    df = pd.read_csv(out)
+    assert len(df) == 6 and (df["status"] == "ok").all()
+    for col in ("x_roofline", "roofline_ms", "bytes_min", "flops", "bandwidth_gbs", "fma_gflops", "renderer"):
+        assert df[col].notna().all(), col
+    t_bytes = df["bytes_min"] / (df["bandwidth_gbs"] * 1e9) * 1e3
+    t_flops = df["flops"] / (df["fma_gflops"] * 1e9) * 1e3
+    np.testing.assert_allclose(df["roofline_ms"], np.maximum(t_bytes, t_flops), rtol=1e-3)
+    np.testing.assert_allclose(df["x_roofline"], df["frame_ms"] / df["roofline_ms"], rtol=1e-3)
+    assert (df["bytes_min"] == 8 * 32 * 32).all()
+    assert df["repeats"].between(2, 3).all() and (df["interleaved_with"] >= 1).all()
+    assert df.loc[df["method"] == "two-pass", "reference_implementation"].all()
+    assert not df.loc[df["method"] != "two-pass", "reference_implementation"].any()
+    sc = df[df["method"] == "scatter"]     # R has no effect: timed once, listed under both radii
+    assert sorted(sc["radius"]) == [1, 2] and sc["frame_ms"].nunique() == 1
+    assert df.loc[df["method"] == "two-pass-fused", "method_config"].str.startswith("tile ").all()
+    assert {"load_avg_1m_start", "load_avg_1m_end", "clock"} <= set(df.columns)

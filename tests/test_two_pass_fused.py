@@ -1,0 +1,130 @@
+"""two-pass-fused is the N x N gather (float64 oracle) to the two-pass tolerance, at every tile it may
+choose, and refuses with one line where no tile fits the context's shared memory."""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from caustics import optics
+from caustics.beams import gather_oracle, search_centre
+from caustics.cli import main
+from caustics.errors import InputError
+from caustics.methods import REGISTRY, MethodParams
+from caustics.methods import two_pass_fused as fused
+from caustics.render import MethodPool, render
+from conftest import make_scene
+from test_two_pass_gather import scene_with_displacement
+
+POOL = MethodPool()
+
+
+def fused_error(scene, radius, pool=POOL):
+    """max |fused - oracle| / max(oracle), the oracle on the method's own pre-pass beams."""
+    res = render(scene, method="two-pass-fused", radius=radius, repeats=1, pool=pool)
+    m = pool.get("two-pass-fused", scene.resolution, MethodParams(radius=radius))
+    oracle = gather_oracle(m.read_beams(), radius, search_centre(scene))
+    return float(np.max(np.abs(res.map - oracle)) / np.max(oracle)), res, m
+
+
+# Resolutions that are not multiples of any tile edge (and one smaller than a tile), both suns.
+CASES = [(0, 33, 0.0, 0.0), (1, 64, 35.0, 27.0), (3, 50, 0.0, 0.0), (7, 64, 35.0, 27.0), (7, 97, 60.0, 200.0),
+         (16, 64, 0.0, 0.0), (16, 45, 35.0, 27.0), (64, 40, 30.0, 120.0)]
+
+
+@pytest.mark.parametrize("radius,n,zenith,azimuth", CASES)
+def test_fused_equals_brute_force_gather(gl, rng, radius, n, zenith, azimuth):
+    """max|GL - oracle| <= 1e-5 max(oracle), displacements reaching ~0.8 R so every window row carries light
+    (R = 64 on a 40^2 map: the window wraps the tile three times over)."""
+    target = max(0.8 * radius, 0.4)
+    scene = scene_with_displacement(rng, target, n, zenith, azimuth)
+    err, res, _ = fused_error(scene, radius)
+    assert res.largest_displacement == pytest.approx(target, rel=0.05)
+    assert err <= 1e-5, f"R={radius} n={n}: max |GL - oracle| / max = {err:.3g}"
+
+
+def test_fused_is_two_pass_compute_within_rounding(gl, rng):
+    scene = scene_with_displacement(rng, 5.0, 64, 30.0, 200.0)
+    f = render(scene, method="two-pass-fused", radius=6, repeats=1, pool=POOL)
+    c = render(scene, method="two-pass-compute", radius=6, repeats=1, pool=POOL)
+    assert np.max(np.abs(f.map - c.map)) <= 1e-6 * np.max(c.map)
+
+
+@pytest.mark.parametrize("zenith,azimuth,radii", [(0.0, 0.0, (0, 2, 9)), (60.0, 135.0, (1, 2, 9))])
+def test_fused_flat_water_gives_cos_times_fresnel(gl, zenith, azimuth, radii):
+    """(An oblique sun's flat shift is a fraction of a pixel off the search centre: R = 0 loses light there.)"""
+    scene = make_scene(40, zenith=zenith, azimuth=azimuth)
+    for r in radii:
+        res = render(scene, method="two-pass-fused", radius=r, repeats=1, pool=POOL)
+        np.testing.assert_allclose(res.map, optics.flat_irradiance(zenith, scene.ior), rtol=2e-6, err_msg=f"R={r}")
+
+
+@pytest.mark.parametrize("tile", ["8x1x1", "16x3x2", "32x8x8", "8x64x1"])
+def test_every_tile_shape_gives_the_same_gather(gl, rng, monkeypatch, tile):
+    """Forced tiles: one output row per group, more slabs than rows, rows not a multiple of the slabs."""
+    monkeypatch.setenv(fused.TILE_ENV, tile)
+    scene = scene_with_displacement(rng, 5.0, 50, 35.0, 27.0)
+    err, _, m = fused_error(scene, 7, pool=MethodPool())
+    assert str(m.tile) == tile and err <= 1e-5, (m.tile, err)
+    m.release()
+
+
+def test_small_shared_memory_falls_back_to_a_smaller_tile(gl, rng, monkeypatch):
+    """With 6 KiB of shared memory (a fifth of GL 4.3's minimum) the tile shrinks and the map stays exact."""
+    monkeypatch.setattr(fused, "max_shared_bytes", lambda ctx: 6144)
+    tile = REGISTRY["two-pass-fused"].tile_for(gl, 16)
+    assert tile.shared_bytes(16) <= 6144 and tile != fused.choose_tile(16, 32768, fused.min_threads_for(gl))
+    scene = scene_with_displacement(rng, 12.0, 48, 0.0, 0.0)
+    err, _, m = fused_error(scene, 16, pool=MethodPool())
+    assert m.tile == tile and err <= 1e-5, (m.tile, err)
+    m.release()
+
+
+def test_tile_choice_prefers_least_halo_within_the_limit():
+    for radius in (0, 3, 7, 15, 31, 64):
+        for limit in (32768, 49152):
+            t = fused.choose_tile(radius, limit, min_threads=128)
+            assert t.shared_bytes(radius) <= limit and t.tx * t.s >= 128
+            better = [c for c in fused.CANDIDATES if c.shared_bytes(radius) <= limit and c.tx * c.s >= 128
+                      and c.halo_factor(radius) < t.halo_factor(radius)]
+            assert not better, (radius, limit, t, better[:3])
+    assert fused.choose_tile(64, 4096, min_threads=32) is None
+
+
+def test_no_tile_fits_is_refused_in_one_line(gl, tmp_path, monkeypatch, capsys):
+    monkeypatch.setattr(fused, "max_shared_bytes", lambda ctx: 4096)
+    with pytest.raises(InputError, match="GL_MAX_COMPUTE_SHARED_MEMORY_SIZE 4096"):
+        REGISTRY["two-pass-fused"].check_fits(gl, 32, MethodParams(radius=64))
+    scene, out = tmp_path / "s.toml", tmp_path / "m.exr"
+    scene.write_text("[surface]\nsize = 1.0\nresolution = 16\ndepth = 0.25\nior = 1.333\n"
+                     "[[surface.waves]]\namplitude = 0.002\ncycles = [1, 1]\n")
+    rc = main(["render", str(scene), "--method", "two-pass-fused", "--radius", "64", "--out", str(out), "--repeats", "1"])
+    err = capsys.readouterr().err.strip()
+    assert rc == 2 and len(err.splitlines()) == 1 and "shared memory" in err and not out.exists(), err
+
+
+@pytest.mark.parametrize("bad", ["32x32", "axbxc", "0x4x4"])
+def test_a_bad_forced_tile_is_bad_input(gl, monkeypatch, bad):
+    monkeypatch.setenv(fused.TILE_ENV, bad)
+    with pytest.raises(InputError, match=fused.TILE_ENV):
+        REGISTRY["two-pass-fused"].check_fits(gl, 32, MethodParams(radius=2))
+
+
+def test_a_forced_tile_over_the_limit_is_refused(gl, monkeypatch):
+    monkeypatch.setenv(fused.TILE_ENV, "32x64x16")
+    with pytest.raises(InputError, match="GL_MAX_COMPUTE_SHARED_MEMORY_SIZE"):
+        REGISTRY["two-pass-fused"].check_fits(gl, 32, MethodParams(radius=7))
+
+
+def test_fused_needs_no_intermediate_memory():
+    """The frame's memory is the height, beam and map textures only, whatever R."""
+    cls = REGISTRY["two-pass-fused"]
+    assert cls.intermediate_bytes(1024, MethodParams(radius=64)) == 1024 * 1024 * (4 + 16 + 4)
+    assert REGISTRY["two-pass-compute"].intermediate_bytes(1024, MethodParams(radius=64)) > 20 * cls.intermediate_bytes(
+        1024, MethodParams(radius=64))
+
+
+def test_fused_at_2048_flat_water_exact(gl):
+    """A large map (2048 = 32 x 64 tiles of 64 rows, 1 ms of GL per frame on a GPU): flat water still exact."""
+    scene = make_scene(2048, zenith=25.0, azimuth=70.0)
+    res = render(scene, method="two-pass-fused", radius=2, repeats=1, pool=MethodPool())
+    np.testing.assert_allclose(res.map, optics.flat_irradiance(25.0, scene.ior), rtol=2e-6)
