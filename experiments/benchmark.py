@@ -16,7 +16,8 @@ has run ``--budget-s`` seconds or ``--max-frames`` rounds (``converged`` says wh
 ``GL_TIME_ELAPSED`` query on a GPU driver, wall clock around ``ctx.finish()`` on
 llvmpipe), the 1-minute load average at the start and end of the cell, the CPU's
 mean MHz, and on an NVIDIA GPU its SM and memory clocks, temperature, power and
-throttle reasons (``nvidia-smi``) at both ends.  Methods on which R has no effect
+throttle reasons (``nvidia-smi``) at both ends; on a GPU each cell starts after half a
+second of untimed FMA work, so it is not timed at idle clocks.  Methods on which R has no effect
 (scatter, mesh-warp) are timed in the first R of a resolution and listed under
 every R (``radius_applies`` false).  A cell a method refuses (memory budget, GL
 version, shared memory) is a row with ``status`` saying why.
@@ -222,6 +223,18 @@ def interleave(entries: list[Timed], min_frames: int, max_frames: int, target: f
     return {e.name: median_ci(e.totals) <= target for e in entries}
 
 
+def spin_up(roof, seconds: float = 0.5) -> None:
+    """Keep a GPU busy before a cell so it leaves its idle clocks first (the FMA kernel, untimed).
+
+    A GPU left idle while the next cell's shaders compile drops to idle clocks, and short
+    frames each followed by a blocking timer read-back may not bring it back up.
+    """
+    t0 = time.perf_counter()
+    while time.perf_counter() - t0 < seconds:
+        roof.fma()
+        roof.ctx.finish()
+
+
 def method_frame(m, heights):
     def frame(timer):
         m.upload(heights)
@@ -312,6 +325,8 @@ def main(argv=None):
                 roof.frame()            # warm-up
                 roof.reset()
                 entries.append(Timed("roofline", lambda timer: roof.frame(timer), ctx))
+            if roof is not None and entries and not info["software"]:
+                spin_up(roof)
             state0 = machine_state()
             print(f"cell {n}^2 R={R}: {len(entries)} interleaved | {state0}", file=sys.stderr, flush=True)
             converged = interleave(entries, a.min_frames, a.max_frames, a.target_spread, a.budget_s, log=sys.stderr)

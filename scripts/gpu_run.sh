@@ -28,7 +28,14 @@ from caustics import devices; print("gpus", devices.list_gpus(), "egl->cuda", de
 PY
       ;;
     bench)
-      python3 -m experiments.benchmark --methods "${METHODS:-two-pass,two-pass-compute,naive-gather,scatter,mesh-warp,two-pass-footprint,two-pass-footprint-compute}" --resolutions 512,1024,2048 --radii 3,7,15 --repeats 20 --budget-s 5 --out "$OUT/methods-gpu.csv"
+      # Every method beside its roofline (frames interleaved per cell, >= 20, adaptive; clocks recorded).
+      python3 -m experiments.benchmark --methods "${METHODS:-two-pass,two-pass-compute,two-pass-fused,naive-gather,scatter,mesh-warp,two-pass-footprint,two-pass-footprint-compute}" --resolutions 512,1024,2048 --radii 3,7,15 --min-frames 20 --budget-s 30 --out "$OUT/methods-gpu.csv"
+      # The fused two-pass against two-pass-compute over the goal's range (512^2-4096^2, R = 3-31).
+      python3 -m experiments.benchmark --methods two-pass-compute,two-pass-fused --resolutions 512,1024,2048,4096 --radii 3,7,15,31 --min-frames 20 --budget-s 20 --no-bound --out "$OUT/fused-gpu.csv"
+      # Its tile at 1024^2, R = 7 (a tile over the shared-memory limit is a refused row).
+      for tile in 32x64x4 32x32x8 32x16x8 32x32x4 16x64x8 32x64x2 32x8x8; do
+        CAUSTICS_FUSED_TILE=$tile python3 -m experiments.benchmark --methods two-pass-fused --resolutions 1024 --radii 7 --min-frames 20 --budget-s 10 --no-bound --out "$OUT/fused-tile-$tile.csv"
+      done
       ;;
     refbench)
       python3 -m reference.bench --res 128 256 --samples-per-pass 33554432 --json "$OUT/reference-gpu.json" || true
