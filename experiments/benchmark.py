@@ -48,8 +48,8 @@ two-pass, two-pass-compute      ``P + 13 N + N``.  Pass 1: per window texel ax
                                 texels whose x-tent reaches the pixel, 2 per row on
                                 average (each beam's tent covers 2 columns), so
                                 ``5 N + 2 * 4 N``.  Pass 2: N adds.
-two-pass-fused                  ``P + 7 N + 20 + S``: per window texel ax, w, test
-                                (5) and floor + conversion (2); 2 taps of 5 for the
+two-pass-fused                  ``P + 9 N + 20 + S``: per window texel ax, w, test
+                                (5), clamp, floor, conversion (4); 2 taps of 5 for the
                                 ~2 texels per row that reach the pixel; Pass 2 the
                                 sum of S slab accumulators.  The tile's halo
                                 (Pass 1 redone for 2R rows per tile) is overhead,
@@ -118,7 +118,7 @@ def arithmetic_slots(method: str, resolution: int, radius: int, mesh_grid: int =
     per_pixel = {
         "two-pass": P + 14 * N,
         "two-pass-compute": P + 14 * N,
-        "two-pass-fused": P + 7 * N + 20 + slabs,
+        "two-pass-fused": P + 9 * N + 20 + slabs,
         "naive-gather": P + 8 * N * N + N,
         "two-pass-footprint": P + 30 + 30 * N,
         "two-pass-footprint-compute": P + 30 + 30 * N,

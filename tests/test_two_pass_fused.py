@@ -31,13 +31,22 @@ CASES = [(0, 33, 0.0, 0.0), (1, 64, 35.0, 27.0), (3, 50, 0.0, 0.0), (7, 64, 35.0
          (16, 64, 0.0, 0.0), (16, 45, 35.0, 27.0), (64, 40, 30.0, 120.0)]
 
 
+@pytest.fixture(params=["staged", "direct"])
+def fetch(request, monkeypatch):
+    """Both ways of reading beams: staged in shared memory (the GPU default) and texelFetch (llvmpipe's)."""
+    monkeypatch.setenv(fused.FETCH_ENV, request.param)
+    return request.param
+
+
 @pytest.mark.parametrize("radius,n,zenith,azimuth", CASES)
-def test_fused_equals_brute_force_gather(gl, rng, radius, n, zenith, azimuth):
+def test_fused_equals_brute_force_gather(gl, rng, fetch, radius, n, zenith, azimuth):
     """max|GL - oracle| <= 1e-5 max(oracle), displacements reaching ~0.8 R so every window row carries light
     (R = 64 on a 40^2 map: the window wraps the tile three times over)."""
     target = max(0.8 * radius, 0.4)
     scene = scene_with_displacement(rng, target, n, zenith, azimuth)
-    err, res, _ = fused_error(scene, radius)
+    err, res, m = fused_error(scene, radius, pool=MethodPool())
+    assert m.tile.staged == (fetch == "staged")
+    m.release()
     assert res.largest_displacement == pytest.approx(target, rel=0.05)
     assert err <= 1e-5, f"R={radius} n={n}: max |GL - oracle| / max = {err:.3g}"
 
@@ -58,21 +67,23 @@ def test_fused_flat_water_gives_cos_times_fresnel(gl, zenith, azimuth, radii):
         np.testing.assert_allclose(res.map, optics.flat_irradiance(zenith, scene.ior), rtol=2e-6, err_msg=f"R={r}")
 
 
-@pytest.mark.parametrize("tile", ["8x1x1", "16x3x2", "32x8x8", "8x64x1"])
-def test_every_tile_shape_gives_the_same_gather(gl, rng, monkeypatch, tile):
-    """Forced tiles: one output row per group, more slabs than rows, rows not a multiple of the slabs."""
+@pytest.mark.parametrize("tile", ["8x1x1", "16x3x2", "32x8x8", "8x64x1", "32x128x1"])
+def test_every_tile_shape_gives_the_same_gather(gl, rng, monkeypatch, fetch, tile):
+    """Forced tiles: one output row per group, more slabs than rows, rows not a multiple of the slabs,
+    a tile taller than the map."""
     monkeypatch.setenv(fused.TILE_ENV, tile)
     scene = scene_with_displacement(rng, 5.0, 50, 35.0, 27.0)
     err, _, m = fused_error(scene, 7, pool=MethodPool())
-    assert str(m.tile) == tile and err <= 1e-5, (m.tile, err)
+    assert str(m.tile).split()[0] == tile and err <= 1e-5, (m.tile, err)
     m.release()
 
 
-def test_small_shared_memory_falls_back_to_a_smaller_tile(gl, rng, monkeypatch):
+def test_small_shared_memory_falls_back_to_a_smaller_tile(gl, rng, monkeypatch, fetch):
     """With 6 KiB of shared memory (a fifth of GL 4.3's minimum) the tile shrinks and the map stays exact."""
     monkeypatch.setattr(fused, "max_shared_bytes", lambda ctx: 6144)
     tile = REGISTRY["two-pass-fused"].tile_for(gl, 16)
-    assert tile.shared_bytes(16) <= 6144 and tile != fused.choose_tile(16, 32768, fused.min_threads_for(gl))
+    roomy = fused.choose_tile(16, 32768, fused.min_threads_for(gl), staged=tile.staged, many_threads=False)
+    assert tile.shared_bytes(16) <= 6144 < roomy.shared_bytes(16)
     scene = scene_with_displacement(rng, 12.0, 48, 0.0, 0.0)
     err, _, m = fused_error(scene, 16, pool=MethodPool())
     assert m.tile == tile and err <= 1e-5, (m.tile, err)
@@ -91,6 +102,7 @@ def test_tile_choice_prefers_least_halo_within_the_limit():
 
 
 def test_no_tile_fits_is_refused_in_one_line(gl, tmp_path, monkeypatch, capsys):
+    monkeypatch.setenv(fused.FETCH_ENV, "staged")    # the staged beams are what outgrows shared memory at large R
     monkeypatch.setattr(fused, "max_shared_bytes", lambda ctx: 4096)
     with pytest.raises(InputError, match="GL_MAX_COMPUTE_SHARED_MEMORY_SIZE 4096"):
         REGISTRY["two-pass-fused"].check_fits(gl, 32, MethodParams(radius=64))
@@ -102,15 +114,16 @@ def test_no_tile_fits_is_refused_in_one_line(gl, tmp_path, monkeypatch, capsys):
     assert rc == 2 and len(err.splitlines()) == 1 and "shared memory" in err and not out.exists(), err
 
 
-@pytest.mark.parametrize("bad", ["32x32", "axbxc", "0x4x4"])
-def test_a_bad_forced_tile_is_bad_input(gl, monkeypatch, bad):
-    monkeypatch.setenv(fused.TILE_ENV, bad)
-    with pytest.raises(InputError, match=fused.TILE_ENV):
+@pytest.mark.parametrize("env,bad", [("TILE_ENV", "32x32"), ("TILE_ENV", "axbxc"), ("TILE_ENV", "0x4x4"),
+                                     ("FETCH_ENV", "cached")])
+def test_a_bad_forced_tile_is_bad_input(gl, monkeypatch, env, bad):
+    monkeypatch.setenv(getattr(fused, env), bad)
+    with pytest.raises(InputError, match=getattr(fused, env)):
         REGISTRY["two-pass-fused"].check_fits(gl, 32, MethodParams(radius=2))
 
 
 def test_a_forced_tile_over_the_limit_is_refused(gl, monkeypatch):
-    monkeypatch.setenv(fused.TILE_ENV, "32x64x16")
+    monkeypatch.setenv(fused.TILE_ENV, "32x128x16")
     with pytest.raises(InputError, match="GL_MAX_COMPUTE_SHARED_MEMORY_SIZE"):
         REGISTRY["two-pass-fused"].check_fits(gl, 32, MethodParams(radius=7))
 

@@ -29,7 +29,7 @@ from __future__ import annotations
 
 import ctypes
 import os
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
@@ -40,6 +40,7 @@ from .base import GLMethod, MethodParams, register, shader_source
 GL_MAX_COMPUTE_SHARED_MEMORY_SIZE = 0x8262
 GL43_MIN_SHARED_BYTES = 32768
 TILE_ENV = "CAUSTICS_FUSED_TILE"
+FETCH_ENV = "CAUSTICS_FUSED_FETCH"
 
 
 @dataclass(frozen=True)
@@ -47,16 +48,18 @@ class Tile:
     tx: int        # output columns per group (invocations along x)
     ty: int        # output rows per group
     s: int         # slabs of invocations along y (texel rows processed at once, one accumulator each)
+    staged: bool = True   # beams staged in shared memory (else each invocation fetches its N from the texture)
 
     def shared_bytes(self, radius: int) -> int:
-        return 2 * self.s * (self.tx + 2 * radius) * 16 + 4 * self.s * self.ty * self.tx
+        beams = 2 * self.s * (self.tx + 2 * radius) * 16 if self.staged else 0
+        return beams + 4 * self.s * self.ty * self.tx
 
     def halo_factor(self, radius: int) -> float:
         """Pass 1 work per output pixel relative to computing each texel row once."""
         return (self.ty + 2 * radius) / self.ty
 
     def __str__(self):
-        return f"{self.tx}x{self.ty}x{self.s}"
+        return f"{self.tx}x{self.ty}x{self.s}" + ("" if self.staged else " direct")
 
 
 def max_shared_bytes(ctx) -> int:
@@ -82,31 +85,46 @@ def max_shared_bytes(ctx) -> int:
     return value
 
 
-CANDIDATES = tuple(Tile(tx, ty, s) for tx in (32, 16, 8) for s in (8, 4, 2, 1) for ty in (64, 32, 16, 8, 4, 2, 1)
+CANDIDATES = tuple(Tile(tx, ty, s) for tx in (32, 16, 8) for s in (8, 4, 2, 1) for ty in (128, 64, 32, 16, 8, 4, 2, 1)
                    if ty >= s or ty == 1 and s == 1)
 
 
-def choose_tile(radius: int, shared_limit: int, min_threads: int, max_threads: int = 1024) -> Tile | None:
+def choose_tile(radius: int, shared_limit: int, min_threads: int, max_threads: int = 1024,
+                staged: bool = True, many_threads: bool = True) -> Tile | None:
     """The tile with the least halo work that fits ``shared_limit`` bytes with >= ``min_threads`` invocations.
 
-    Ties go to more invocations, then to wider tiles.  If no tile has ``min_threads``
-    invocations, the same choice among those that fit at all; None if none fits.
+    Ties go to more invocations (``many_threads``: a GPU hides latency with them) or to
+    fewer slabs (llvmpipe runs a group on one core: a smaller accumulator stays in its
+    cache), then to wider tiles.  If no tile has ``min_threads`` invocations, the same
+    choice among those that fit at all; None if none fits.
     """
-    fits = [t for t in CANDIDATES if t.shared_bytes(radius) <= shared_limit and t.tx * t.s <= max_threads]
+    tiles = CANDIDATES if staged else [replace(t, staged=False) for t in CANDIDATES]
+    fits = [t for t in tiles if t.shared_bytes(radius) <= shared_limit and t.tx * t.s <= max_threads]
     for pool in ([t for t in fits if t.tx * t.s >= min_threads], fits):
         if pool:
-            return min(pool, key=lambda t: (t.halo_factor(radius), -t.tx * t.s, -t.tx))
+            return min(pool, key=lambda t: (t.halo_factor(radius), -t.tx * t.s if many_threads else t.s, -t.tx))
     return None
 
 
-def parse_tile(text: str) -> Tile:
+def parse_tile(text: str, staged: bool = True) -> Tile:
     try:
         tx, ty, s = (int(v) for v in text.lower().split("x"))
     except ValueError:
         raise InputError(f"{TILE_ENV}='{text}': expected TXxTYxS, e.g. 32x32x4") from None
     if min(tx, ty, s) < 1:
         raise InputError(f"{TILE_ENV}='{text}': every size must be >= 1")
-    return Tile(tx, ty, s)
+    return Tile(tx, ty, s, staged)
+
+
+def staged_for(ctx) -> bool:
+    """Stage beams in shared memory on a GPU; on llvmpipe texelFetch is the cheaper access (measured,
+    reports/benchmarks/NOTES.md).  ``CAUSTICS_FUSED_FETCH=staged|direct`` overrides."""
+    forced = os.environ.get(FETCH_ENV, "").strip().lower()
+    if forced:
+        if forced not in ("staged", "direct"):
+            raise InputError(f"{FETCH_ENV}='{forced}': expected 'staged' or 'direct'")
+        return forced == "staged"
+    return not is_software(ctx)
 
 
 def min_threads_for(ctx) -> int:
@@ -122,17 +140,18 @@ class TwoPassFused(GLMethod):
     def tile_for(cls, ctx, radius: int) -> Tile:
         limit = max_shared_bytes(ctx)
         max_threads = int(ctx.info.get("GL_MAX_COMPUTE_WORK_GROUP_INVOCATIONS", 1024))
+        staged = staged_for(ctx)
         forced = os.environ.get(TILE_ENV, "").strip()
         if forced:
-            tile = parse_tile(forced)
+            tile = parse_tile(forced, staged)
             if tile.shared_bytes(radius) > limit or tile.tx * tile.s > max_threads:
                 raise InputError(f"{TILE_ENV}={tile}: needs {tile.shared_bytes(radius)} bytes of shared memory and "
                                  f"{tile.tx * tile.s} invocations; this context allows {limit} "
                                  f"(GL_MAX_COMPUTE_SHARED_MEMORY_SIZE) and {max_threads}")
             return tile
-        tile = choose_tile(radius, limit, min_threads_for(ctx), max_threads)
+        tile = choose_tile(radius, limit, min_threads_for(ctx), max_threads, staged, many_threads=not is_software(ctx))
         if tile is None:
-            smallest = min(CANDIDATES, key=lambda t: t.shared_bytes(radius))
+            smallest = min((replace(t, staged=staged) for t in CANDIDATES), key=lambda t: t.shared_bytes(radius))
             raise InputError(f"two-pass-fused: R={radius} needs at least {smallest.shared_bytes(radius)} bytes of shared "
                              f"memory per work group, over this context's GL_MAX_COMPUTE_SHARED_MEMORY_SIZE {limit}")
         return tile
@@ -148,8 +167,8 @@ class TwoPassFused(GLMethod):
         self.tile = self.tile_for(ctx, R)
         t = self.tile
         self.prepass_cs = ctx.compute_shader(shader_source("prepass.comp.glsl", self._prepass_defines()))
-        self.fused_cs = ctx.compute_shader(shader_source("two_pass_fused.comp.glsl",
-                                                         {"R": R, "TX": t.tx, "TY": t.ty, "S": t.s}))
+        defines = {"R": R, "TX": t.tx, "TY": t.ty, "S": t.s, **({} if t.staged else {"DIRECT_FETCH": None})}
+        self.fused_cs = ctx.compute_shader(shader_source("two_pass_fused.comp.glsl", defines))
         self.map_tex = ctx.texture((n, n), 1, dtype="f4")
         self.map_tex.filter = (ctx.NEAREST, ctx.NEAREST)
 

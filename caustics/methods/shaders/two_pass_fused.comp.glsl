@@ -26,7 +26,9 @@ uniform ivec2 u_centre;                                    // floor(o + 0.5): th
 #define ITERATIONS ((HALO + S - 1) / S)
 // Two buffers of staged rows: iteration it writes buffer it & 1 while no invocation can
 // still be reading it (all passed the barrier of iteration it - 1), so one barrier per row.
+#ifndef DIRECT_FETCH
 shared vec4 s_beams[2][S][SPAN];
+#endif
 shared float s_acc[S][TY][TX];
 
 int wrap(int a, int n) { return a >= 0 ? a % n : (n - 1) - ((-a - 1) % n); }
@@ -39,6 +41,14 @@ void main() {
     for (int it = 0; it < ITERATIONS; ++it) {
         int h = it * S + s;
         int buf = it & 1;
+#ifdef DIRECT_FETCH
+        if (h < HALO) {
+            int row = wrap(g.y - u_centre.y - R + h, n);
+            int tx = wrap(g.x + lx - u_centre.x - R, n);
+            for (int k = -R; k <= R; ++k) {
+                vec4 b = texelFetch(u_beams, ivec2(tx, row), 0);
+                tx = (tx + 1 == n) ? 0 : tx + 1;
+#else
         if (h < HALO) {
             int row = wrap(g.y - u_centre.y - R + h, n);
             // Column of staged slot i: g.x - cx - R + i (unwrapped), i in [0, SPAN).
@@ -49,6 +59,7 @@ void main() {
         if (h < HALO) {
             for (int k = -R; k <= R; ++k) {
                 vec4 b = s_beams[buf][s][lx + k + R];
+#endif
                 float ax = max(0.0, 1.0 - abs(float(k - u_centre.x) + b.x));
                 float w = b.z * ax;
                 // Offset index j = jo + R of the first nonzero tap (dy clamped only so int() stays defined).
