@@ -36,6 +36,7 @@ PY
       for tile in 32x64x4 32x32x8 32x16x8 32x32x4 16x64x8 32x64x2 32x8x8; do
         CAUSTICS_FUSED_TILE=$tile python3 -m experiments.benchmark --methods two-pass-fused --resolutions 1024 --radii 7 --min-frames 20 --budget-s 10 --no-bound --out "$OUT/fused-tile-$tile.csv"
       done
+      CAUSTICS_FUSED_FETCH=direct python3 -m experiments.benchmark --methods two-pass-fused --resolutions 1024 --radii 7 --min-frames 20 --budget-s 10 --no-bound --out "$OUT/fused-tile-direct.csv"
       ;;
     refbench)
       python3 -m reference.bench --res 128 256 --samples-per-pass 33554432 --json "$OUT/reference-gpu.json" || true

@@ -19,11 +19,17 @@ tile redoes Pass 1 for ``2R`` rows its neighbours also do, ``(TY + 2R) / TY`` ti
 the Pass 1 work, so tiles are as tall as shared memory allows
 (:func:`choose_tile`); where no tile fits, the method refuses with the limit.
 
+Beams are read one of two ways (``Tile.staged``): staged, each slab copying its row's
+``TX + 2R`` beams into shared memory once per tile (a GPU's default: one texture read
+per beam per tile instead of ``N``), or direct, each invocation fetching its ``N``
+from the texture (llvmpipe's default: measured 1.5x faster there, where a shared-memory
+access costs more than a texel fetch; reports/benchmarks/NOTES.md).
+
 Shared memory per group: ``2 S (TX + 2R) 16`` bytes of staged beams (two buffers, so
-one barrier per row) and ``4 S TY TX`` of accumulators, against
+one barrier per row; none when direct) and ``4 S TY TX`` of accumulators, against
 ``GL_MAX_COMPUTE_SHARED_MEMORY_SIZE`` (queried; 32 KiB, the GL 4.3 minimum, where the
-query is unavailable).  ``CAUSTICS_FUSED_TILE=TXxTYxS`` forces a tile (tile sweeps on
-a GPU).
+query is unavailable).  ``CAUSTICS_FUSED_TILE=TXxTYxS`` forces a tile and
+``CAUSTICS_FUSED_FETCH=staged|direct`` the beam reads (tile sweeps on a GPU).
 """
 from __future__ import annotations
 

@@ -15,7 +15,9 @@
 // yl = h + jo - R; the product goes straight into s_acc[s][yl][x], which only
 // invocation (x, s) ever writes (no atomics, no barrier until the end).  Pass 2 is then
 // the sum over the S slabs' accumulators.
-// Defines: R, TX, TY, S.
+// With DIRECT_FETCH nothing is staged: each invocation fetches its row's N beams from
+// the texture (cheaper than shared memory on llvmpipe), and no barrier sits in the loop.
+// Defines: R, TX, TY, S, optionally DIRECT_FETCH.
 layout(local_size_x = TX, local_size_y = S) in;
 layout(binding = 0) uniform sampler2D u_beams;            // pre-pass output: (dx, dy, weight, facing_away)
 layout(r32f, binding = 0) writeonly uniform image2D u_map;
