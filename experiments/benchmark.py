@@ -2,22 +2,25 @@
 
 Writes a CSV, one row per method and cell (resolution, R).
 
-Timing.  Within a cell the methods' frames are interleaved (one frame of each in
-turn, after one untimed warm-up frame each), so load from other processes on a
-shared machine, and a GPU's clock changes, fall on all of them alike; the roofline
-kernels (:mod:`caustics.methods.roofline`) take their turn in the same rounds.  At
-least ``--min-frames`` rounds; then rounds go on, for the methods not yet stable,
-until the 95% interval of each one's median frame time (``1.58 IQR / sqrt(n)``, the
-notch of a box plot) is within ``--target-spread`` of the median, or until the cell
-has run ``--budget-s`` seconds or ``--max-frames`` rounds (``converged`` says which).
+Timing.  For each resolution the frames of every method at every R are interleaved
+(one frame of each in turn, after one untimed warm-up frame each), so load from other
+processes on a shared machine, and a GPU's clock changes, fall on all of them alike,
+across methods and across R; the roofline kernels (:mod:`caustics.methods.roofline`)
+take their turn in the same rounds.  At least ``--min-frames`` rounds; then rounds go
+on, for the entries not yet stable, until the 95% interval of each one's median frame
+time (``1.58 IQR / sqrt(n)``, the notch of a box plot) is within ``--target-spread`` of
+the median, or until the resolution has run ``--budget-s`` seconds or ``--max-frames``
+rounds (``converged`` says which).
 ``frame_ms`` is the median over frames of the frame's total; ``frame_iqr_ms``,
 ``frame_min_ms`` and ``frame_median_ci`` (relative half-width) its spread;
+``vs_two_pass_compute`` the median over rounds of the frame's time over two-pass-compute's
+frame of the same round (paired, so robust to load that drifts during a cell);
 ``<pass>_median_ms`` / ``<pass>_iqr_ms`` per pass.  Clocks: ``clock`` (the timer:
 ``GL_TIME_ELAPSED`` query on a GPU driver, wall clock around ``ctx.finish()`` on
-llvmpipe), the 1-minute load average at the start and end of the cell, the CPU's
+llvmpipe), the 1-minute load average at the start and end of the rounds, the CPU's
 mean MHz, and on an NVIDIA GPU its SM and memory clocks, temperature, power and
-throttle reasons (``nvidia-smi``) at both ends; on a GPU each cell starts after half a
-second of untimed FMA work, so it is not timed at idle clocks.  Methods on which R has no effect
+throttle reasons (``nvidia-smi``) at both ends; on a GPU the rounds start after half a
+second of untimed FMA work, so nothing is timed at idle clocks.  Methods on which R has no effect
 (scatter, mesh-warp) are timed in the first R of a resolution and listed under
 every R (``radius_applies`` false).  A cell a method refuses (memory budget, GL
 version, shared memory) is a row with ``status`` saying why.
@@ -256,7 +259,7 @@ def main(argv=None):
     p.add_argument("--fold", default="add", choices=("add", "overwrite"))
     p.add_argument("--mesh-surface", default="spline", choices=("spline", "catmull-rom"))
     p.add_argument("--budget-s", type=float, default=120.0,
-                   help="seconds of interleaved rounds per cell at most (default 120; 0: no limit)")
+                   help="seconds of interleaved rounds per resolution at most (default 120; 0: no limit)")
     p.add_argument("--no-bound", action="store_true", help="skip the bytes-moving bound")
     p.add_argument("--no-roofline", action="store_true", help="skip the roofline kernels")
     p.add_argument("--out", default="-")
@@ -292,73 +295,7 @@ def main(argv=None):
                             if cls.option_names else [{}])
     rows = []
     for n in _ints(a.resolutions):
-        scene = bench_scene(n)
-        h = scene.heights()
-        once: dict = {}          # R-independent methods: (method, options) -> row timed at the first R
-        for R in radii:
-            cell, allocated = [], []
-            for method in methods:
-                cls = REGISTRY[method]
-                for options in variants[method]:
-                    key = (method, tuple(sorted(options.items())))
-                    base = {"method": method, "resolution": n, "radius": R, "radius_applies": cls.uses_radius,
-                            **{k: options.get(k, "") for k in ("mesh_grid", "fold", "mesh_surface")},
-                            "reference_implementation": bool(getattr(cls, "reference_implementation", False))}
-                    if not cls.uses_radius and key in once:
-                        cell.append((base, None, key))
-                        continue
-                    try:
-                        m = cls(ctx, n, MethodParams(radius=R, **options))
-                    except InputError as e:
-                        msg = " ".join(str(e).split())
-                        print(f"{method:28s} {n:5d}^2 R={R:3d}: refused: {msg}", file=sys.stderr)
-                        cell.append(({**base, "status": f"refused: {msg}"}, None, None))
-                        continue
-                    m.set_scene(scene)
-                    m.upload(h)
-                    m.frame()           # warm-up: shader compilation / JIT, first-touch allocation
-                    allocated.append(m)
-                    cell.append((base, Timed(f"{method}{options}", method_frame(m, h), ctx), key))
-            entries = [t for _, t, _ in cell if t is not None]
-            if roof is not None and entries:
-                roof.reset()
-                roof.frame()            # warm-up
-                roof.reset()
-                entries.append(Timed("roofline", lambda timer: roof.frame(timer), ctx))
-            if roof is not None and entries and not info["software"]:
-                spin_up(roof)
-            state0 = machine_state()
-            print(f"cell {n}^2 R={R}: {len(entries)} interleaved | {state0}", file=sys.stderr, flush=True)
-            converged = interleave(entries, a.min_frames, a.max_frames, a.target_spread, a.budget_s, log=sys.stderr)
-            state1 = machine_state()
-            rates = {}
-            if roof is not None and entries:
-                rt = next(e for e in entries if e.name == "roofline").summary()
-                copy_ms, fma_ms = rt["copy"]["median_ms"], rt["fma"]["median_ms"]
-                rates = {"bandwidth_gbs": roof.bytes_moved / (copy_ms * 1e-3) / 1e9,
-                         "fma_gflops": roof.fma_flops / (fma_ms * 1e-3) / 1e9,
-                         "copy_ms": copy_ms, "copy_iqr_ms": rt["copy"]["iqr_ms"],
-                         "fma_ms": fma_ms, "fma_iqr_ms": rt["fma"]["iqr_ms"]}
-            for m, (base, timed, key) in zip_allocated(cell, allocated):
-                if timed is None:
-                    if key is not None:      # timed at the first R
-                        rows.append({**once[key], **{k: base[k] for k in ("radius",)}})
-                    else:
-                        rows.append(base)
-                    continue
-                row = {**base, **cell_row(m, timed, converged[timed.name], info, rates, bound, a.min_frames),
-                       **{f"{k}_start": v for k, v in state0.items()}, **{f"{k}_end": v for k, v in state1.items()},
-                       "interleaved_with": len(entries) - 1}
-                if not REGISTRY[base["method"]].uses_radius:
-                    once[key] = row
-                rows.append(row)
-                print(f"{base['method']:28s} {n:5d}^2 R={R:3d}: frame {row['frame_ms']:9.3f} ms "
-                      f"(n={row['repeats']}, IQR {row['frame_iqr_ms']:.3f}, ci {row['frame_median_ci']:.3f})"
-                      + (f" | roofline {row['roofline_ms']:.3f} ms x{row['x_roofline']:.1f} ({row['roofline_limit']})"
-                         if "roofline_ms" in row else "")
-                      + (f" | bound x{row['x_bound']:.1f}" if "x_bound" in row else ""), file=sys.stderr, flush=True)
-            for m in allocated:
-                m.release()
+        rows += time_resolution(ctx, info, n, methods, variants, radii, a, roof, bound)
     fields = []
     for r in rows:
         fields += [k for k in r if k not in fields]
@@ -373,11 +310,86 @@ def main(argv=None):
             obj.release()
 
 
-def zip_allocated(cell, allocated):
-    """Pair each cell entry with its allocated method (None for refusals and rows reused from the first R)."""
-    it = iter(allocated)
-    for entry in cell:
-        yield (next(it) if entry[1] is not None else None), entry
+def time_resolution(ctx, info, n, methods, variants, radii, a, roof, bound) -> list[dict]:
+    """Every (method, R) of one resolution, frames interleaved in one set of rounds; one row each."""
+    scene = bench_scene(n)
+    h = scene.heights()
+    cell, allocated, once = [], [], {}      # once: R-independent (method, options) -> its entry's index
+    for R in radii:
+        for method in methods:
+            cls = REGISTRY[method]
+            for options in variants[method]:
+                key = (method, tuple(sorted(options.items())))
+                base = {"method": method, "resolution": n, "radius": R, "radius_applies": cls.uses_radius,
+                        **{k: options.get(k, "") for k in ("mesh_grid", "fold", "mesh_surface")},
+                        "reference_implementation": bool(getattr(cls, "reference_implementation", False))}
+                if not cls.uses_radius and key in once:
+                    cell.append((base, None, None, once[key]))    # timed at the first R, listed here too
+                    continue
+                try:
+                    m = cls(ctx, n, MethodParams(radius=R, **options))
+                except InputError as e:
+                    msg = " ".join(str(e).split())
+                    print(f"{method:28s} {n:5d}^2 R={R:3d}: refused: {msg}", file=sys.stderr)
+                    cell.append(({**base, "status": f"refused: {msg}"}, None, None, None))
+                    continue
+                m.set_scene(scene)
+                m.upload(h)
+                m.frame()           # warm-up: shader compilation / JIT, first-touch allocation
+                allocated.append(m)
+                if not cls.uses_radius:
+                    once[key] = len(cell)
+                cell.append((base, Timed(f"{method}{options} R={R}", method_frame(m, h), ctx), m, None))
+    entries = [c[1] for c in cell if c[1] is not None]
+    if roof is not None and entries:
+        roof.reset()
+        roof.frame()            # warm-up
+        roof.reset()
+        entries.append(Timed("roofline", lambda timer: roof.frame(timer), ctx))
+    if roof is not None and entries and not info["software"]:
+        spin_up(roof)
+    state0 = machine_state()
+    print(f"{n}^2: {len(entries)} interleaved | {state0}", file=sys.stderr, flush=True)
+    converged = interleave(entries, a.min_frames, a.max_frames, a.target_spread, a.budget_s, log=sys.stderr) \
+        if entries else {}
+    state1 = machine_state()
+    rates = {}
+    if roof is not None and entries:
+        rt = next(e for e in entries if e.name == "roofline").summary()
+        copy_ms, fma_ms = rt["copy"]["median_ms"], rt["fma"]["median_ms"]
+        rates = {"bandwidth_gbs": roof.bytes_moved / (copy_ms * 1e-3) / 1e9,
+                 "fma_gflops": roof.fma_flops / (fma_ms * 1e-3) / 1e9,
+                 "copy_ms": copy_ms, "copy_iqr_ms": rt["copy"]["iqr_ms"],
+                 "fma_ms": fma_ms, "fma_iqr_ms": rt["fma"]["iqr_ms"]}
+    paired = {c[0]["radius"]: c[1] for c in cell if c[1] is not None and c[0]["method"] == "two-pass-compute"}
+    rows: list[dict] = []
+    timed_rows: dict[int, dict] = {}
+    for i, (base, timed, m, first) in enumerate(cell):
+        if first is not None:
+            rows.append({**timed_rows[first], "radius": base["radius"]})
+            continue
+        if timed is None:
+            rows.append(base)
+            continue
+        row = {**base, **cell_row(m, timed, converged[timed.name], info, rates, bound, a.min_frames),
+               **{f"{k}_start": v for k, v in state0.items()}, **{f"{k}_end": v for k, v in state1.items()},
+               "interleaved_with": len(entries) - 1}
+        ref = paired.get(base["radius"])
+        if ref is not None:
+            k = min(len(timed.totals), len(ref.totals))
+            row["vs_two_pass_compute"] = round(float(np.median(np.asarray(timed.totals[:k])
+                                                               / np.asarray(ref.totals[:k]))), 4)
+        timed_rows[i] = row
+        rows.append(row)
+        print(f"{base['method']:28s} {n:5d}^2 R={base['radius']:3d}: frame {row['frame_ms']:9.3f} ms "
+              f"(n={row['repeats']}, IQR {row['frame_iqr_ms']:.3f}, ci {row['frame_median_ci']:.3f})"
+              + (f" | roofline {row['roofline_ms']:.3f} ms x{row['x_roofline']:.1f} ({row['roofline_limit']})"
+                 if "roofline_ms" in row else "")
+              + (f" | vs compute {row['vs_two_pass_compute']:.2f}" if "vs_two_pass_compute" in row else "")
+              + (f" | bound x{row['x_bound']:.1f}" if "x_bound" in row else ""), file=sys.stderr, flush=True)
+    for m in allocated:
+        m.release()
+    return rows
 
 
 def cell_row(m, timed: Timed, converged: bool, info: dict, rates: dict, bound, min_frames: int) -> dict:

@@ -80,10 +80,10 @@ def test_roofline_kernels_copy_and_count(gl):
 def test_benchmark_rows_carry_their_roofline(gl, tmp_path):
     import pandas as pd
     out = tmp_path / "b.csv"
-    bench.main(["--methods", "two-pass,two-pass-fused,scatter", "--resolutions", "32", "--radii", "1,2",
+    bench.main(["--methods", "two-pass,two-pass-compute,two-pass-fused,scatter", "--resolutions", "32", "--radii", "1,2",
                 "--min-frames", "2", "--max-frames", "3", "--no-bound", "--out", str(out)])
     df = pd.read_csv(out)
-    assert len(df) == 6 and (df["status"] == "ok").all()
+    assert len(df) == 8 and (df["status"] == "ok").all()
     for col in ("x_roofline", "roofline_ms", "bytes_min", "flops", "bandwidth_gbs", "fma_gflops", "renderer"):
         assert df[col].notna().all(), col
     t_bytes = df["bytes_min"] / (df["bandwidth_gbs"] * 1e9) * 1e3
@@ -91,7 +91,10 @@ def test_benchmark_rows_carry_their_roofline(gl, tmp_path):
     np.testing.assert_allclose(df["roofline_ms"], np.maximum(t_bytes, t_flops), rtol=1e-3)
     np.testing.assert_allclose(df["x_roofline"], df["frame_ms"] / df["roofline_ms"], rtol=1e-3)
     assert (df["bytes_min"] == 8 * 32 * 32).all()
-    assert df["repeats"].between(2, 3).all() and (df["interleaved_with"] >= 1).all()
+    # One set of rounds for the resolution: 3 methods x 2 radii, scatter once, and the roofline kernels.
+    assert df["repeats"].between(2, 3).all() and (df["interleaved_with"] == 7).all()
+    assert (df.loc[df["method"] == "two-pass-compute", "vs_two_pass_compute"] == 1.0).all()
+    assert df["vs_two_pass_compute"].gt(0).all()
     assert df.loc[df["method"] == "two-pass", "reference_implementation"].all()
     assert not df.loc[df["method"] != "two-pass", "reference_implementation"].any()
     sc = df[df["method"] == "scatter"]     # R has no effect: timed once, listed under both radii
