@@ -29,7 +29,7 @@ PY
       ;;
     bench)
       # Every method beside its roofline (frames interleaved per cell, >= 20, adaptive; clocks recorded).
-      python3 -m experiments.benchmark --methods "${METHODS:-two-pass,two-pass-compute,two-pass-fused,naive-gather,scatter,mesh-warp,two-pass-footprint,two-pass-footprint-compute}" --resolutions 512,1024,2048 --radii 3,7,15 --min-frames 20 --budget-s 30 --out "$OUT/methods-gpu.csv"
+      python3 -m experiments.benchmark --methods "${METHODS:-two-pass,two-pass-compute,two-pass-fused,naive-gather,scatter,mesh-warp,two-pass-footprint,two-pass-footprint-compute}" --resolutions 512,1024,2048 --radii 3,7,15 --min-frames 20 --budget-s 60 --out "$OUT/methods-gpu.csv"
       # The fused two-pass against two-pass-compute over the goal's range (512^2-4096^2, R = 3-31).
       python3 -m experiments.benchmark --methods two-pass-compute,two-pass-fused --resolutions 512,1024,2048,4096 --radii 3,7,15,31 --min-frames 20 --budget-s 20 --no-bound --out "$OUT/fused-gpu.csv"
       # Its tile at 1024^2, R = 7 (a tile over the shared-memory limit is a refused row).
