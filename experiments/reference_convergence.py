@@ -12,7 +12,7 @@ reference and compares it with the noise-free map converged far below the noise:
   error bars do not explain (the bias term);
 * ``within_2se``, ``within_3se``: the fractions of pixels inside 2 and 3 standard errors.
 
-Set-ups: the photon loop as shipped (64 vertices per wavelength, per-pass extrapolation with
+Set-ups: the photon loop as shipped (64 vertices per wavelength when it was measured, now 128, per-pass extrapolation with
 the half-density companion), the photon loop's raw mesh at the old default (32 per wavelength,
 no extrapolation), and ptracer as shipped.  Writes ``convergence.csv`` and ``convergence.png``.
 """

@@ -45,10 +45,13 @@ from caustics.errors import InputError
 from caustics.scene import Scene, surface_grid
 
 ALBEDO = 1.0
-# 64 vertices per shortest wavelength: measured on a focusing scene (peaks 10x the
-# mean, 64^2) the raw mesh's pixel bias is ~0.1% RMS there (0.4% at 32), which the
-# Richardson extrapolation against the half-density companion then removes.
-VERTICES_PER_WAVELENGTH = 64
+# 128 vertices per shortest wavelength, with the Richardson extrapolation against the
+# half-density companion.  Measured: on a focusing scene (peaks 10x the mean, 64^2) the
+# raw mesh's pixel bias is 0.4% RMS at 32 per wavelength and ~0.1% at 64; with 64 (and
+# its companion at 32) the default preset's strongest scenes (4-16 cycles, 6 mm, 128^2,
+# 4096 spp) still failed the per-pixel check against the continuous surface (85-89% of
+# the pixels within 2 s.e.), with 128 they pass (92.7-92.8%, 98.8-98.9% within 3).
+VERTICES_PER_WAVELENGTH = 128
 # Where the pinhole's field of view would exceed this, the water is too shallow for
 # the camera: pixels at the border then see the ground at grazing angles, their
 # importance (and the variance) grows like 1/cos^4, and Mitsuba's perspective
@@ -154,7 +157,7 @@ MAX_MESH_DENSITY = 16384   # vertices per tile edge
 
 
 def default_mesh_density(scene: Scene) -> int:
-    """Vertices per tile edge: max(2 x texel grid, 64 per shortest wavelength), per axis.
+    """Vertices per tile edge: max(2 x texel grid, 128 per shortest wavelength), per axis.
 
     The shortest wavelength of ``waves`` is ``size / max |cycles|``.  For a height
     map it is that of the highest spectral bin whose slope amplitude exceeds
