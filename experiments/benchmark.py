@@ -74,16 +74,10 @@ mesh-warp (grid K)              ``~124 + 150 K^2``: spline or Catmull-Rom surfac
 With an OpenGL 4.3 context it also times each method's bytes-moving bound
 (:mod:`caustics.methods.bound`: compute passes that only read and write as many
 bytes as the method's passes, on the same clock): ``bound_ms`` and ``x_bound`` =
-<<<<<<< HEAD
-``frame_ms / bound_ms``.  Methods on which R has no effect (scatter, mesh-warp)
-are timed once per resolution and listed under every R (``radius_applies`` false).
-mesh-warp's options (``--mesh-grid``, ``--coverage``, ``--fold``, ``--mesh-surface``,
-``--max-gain``) take comma-separated lists, timed over every valid combination.
-A cell a method refuses (memory budget, GL version) is a row with ``status`` saying why.
-=======
 ``frame_ms / bound_ms``.  ``reference_implementation`` marks the paper's own form
-(the fragment-shader two-pass).
->>>>>>> issue-17
+(the fragment-shader two-pass).  mesh-warp's options (``--mesh-grid``, ``--coverage``,
+``--fold``, ``--mesh-surface``, ``--max-gain``) take comma-separated lists, timed over
+every valid combination.
 """
 from __future__ import annotations
 
@@ -102,17 +96,9 @@ import numpy as np
 from caustics.errors import InputError
 from caustics.gl import PassTimer, get_context, renderer_info
 from caustics.methods import METHOD_NAMES, REGISTRY, MethodParams
-<<<<<<< HEAD
-from caustics.methods.base import COVERAGES, FOLD_MODES, MESH_SURFACES
-from caustics.render import MethodPool, render
-=======
->>>>>>> issue-17
 from caustics.scene import scene_from_dict
 
 PREPASS_SLOTS = 60
-
-
-MESH_COLUMNS = ("mesh_grid", "fold", "mesh_surface", "coverage", "max_gain")
 
 
 def bench_scene(resolution: int):
@@ -273,19 +259,12 @@ def main(argv=None):
     p.add_argument("--target-spread", type=float, default=0.03,
                    help="stop adding frames once the median's 95%% interval is within this fraction (default 0.03)")
     p.add_argument("--mesh-grid", default="4", help="mesh-warp grid factors K, comma-separated (default 4)")
-<<<<<<< HEAD
     p.add_argument("--fold", default="add", help="mesh-warp fold modes, comma-separated: add, overwrite")
     p.add_argument("--mesh-surface", default="spline", help="mesh-warp surfaces, comma-separated: spline, catmull-rom")
     p.add_argument("--coverage", default="exact", help="mesh-warp coverages, comma-separated: exact, pixel-centre")
     p.add_argument("--max-gain", default="none", help="mesh-warp clamped area ratios, comma-separated ('none': no clamp)")
-    p.add_argument("--budget-s", type=float, default=60.0,
-                   help="timed seconds per cell at most: fewer repeats for slow cells (default 60; 0: no limit)")
-=======
-    p.add_argument("--fold", default="add", choices=("add", "overwrite"))
-    p.add_argument("--mesh-surface", default="spline", choices=("spline", "catmull-rom"))
     p.add_argument("--budget-s", type=float, default=120.0,
                    help="seconds of interleaved rounds per resolution at most (default 120; 0: no limit)")
->>>>>>> issue-17
     p.add_argument("--no-bound", action="store_true", help="skip the bytes-moving bound")
     p.add_argument("--no-roofline", action="store_true", help="skip the roofline kernels")
     p.add_argument("--out", default="-")
@@ -299,33 +278,9 @@ def main(argv=None):
         if m not in REGISTRY:
             p.error(f"unknown method '{m}' (known: {', '.join(METHOD_NAMES)})")
     radii = _ints(a.radii)
-<<<<<<< HEAD
-    mesh_lists = {"fold": a.fold.split(","), "mesh_surface": a.mesh_surface.split(","), "coverage": a.coverage.split(",")}
-    for name, allowed in (("fold", FOLD_MODES), ("mesh_surface", MESH_SURFACES), ("coverage", COVERAGES)):
-        for v in mesh_lists[name]:
-            if v not in allowed:
-                p.error(f"--{name.replace('_', '-')}: unknown '{v}' (known: {', '.join(allowed)})")
-    try:
-        gains = [None if v.strip() == "none" else float(v) for v in a.max_gain.split(",")]
-    except ValueError:
-        p.error(f"--max-gain: expected numbers or 'none', got '{a.max_gain}'")
-    mesh_variants = []
-    for k, cov, fold, surf, gain in itertools.product(_ints(a.mesh_grid), mesh_lists["coverage"], mesh_lists["fold"],
-                                                      mesh_lists["mesh_surface"], gains):
-        opts = {"mesh_grid": k, "coverage": cov, "fold": fold, "mesh_surface": surf, "max_gain": gain}
-        try:
-            MethodParams(**opts).validate()
-        except InputError as e:
-            print(f"skipped mesh-warp {opts}: {e}", file=sys.stderr)
-            continue
-        mesh_variants.append(opts)
-    pool = MethodPool(get_context())
-    bound = None
-=======
     ctx = get_context()
     info = renderer_info(ctx)
     bound = roof = None
->>>>>>> issue-17
     if not a.no_bound:
         from caustics.methods.bound import BytesBound
         try:
@@ -339,59 +294,13 @@ def main(argv=None):
         except InputError as e:
             print(f"no roofline: {e}", file=sys.stderr)
     variants = {}
+    mesh_variants = mesh_options(p, a)
     for method in methods:
         cls = REGISTRY[method]
-<<<<<<< HEAD
-        variants = mesh_variants if cls.option_names else [{}]
-        for options in variants:
-            for n in _ints(a.resolutions):
-                scene = bench_scene(n)
-                timed = None
-                for R in radii:
-                    base = {"method": method, "resolution": n, "radius": R, "radius_applies": cls.uses_radius,
-                            **{k: options.get(k, "") for k in MESH_COLUMNS}}
-                    if timed is None or cls.uses_radius:
-                        try:
-                            res, reps = time_cell(scene, method, R, options, a.repeats, a.budget_s, pool)
-                        except InputError as e:
-                            msg = " ".join(str(e).split())
-                            rows.append({**base, "status": f"refused: {msg}"})
-                            print(f"{method:16s} {n:5d}^2 R={R:3d}: refused: {msg}", file=sys.stderr)
-                            timed = None
-                            continue
-                        row = {"status": "ok", "frame_ms": round(res.frame_ms, 4), "repeats": reps,
-                               "clock": res.clock, "renderer": res.renderer["renderer"],
-                               "gl_version": res.renderer["gl_version"], "cpu": res.renderer.get("cpu", ""),
-                               "lp_num_threads": res.renderer.get("lp_num_threads", "")}
-                        for name, t in res.timings.items():
-                            row[f"{name}_median_ms"] = round(t["median_ms"], 4)
-                            row[f"{name}_iqr_ms"] = round(t["iqr_ms"], 4)
-                        m = pool.get(method, n, MethodParams(radius=R, **options))
-                        traffic = m.traffic()
-                        row["read_mb"] = round(sum(t[1] for t in traffic) / 1e6, 3)
-                        row["write_mb"] = round(sum(t[2] for t in traffic) / 1e6, 3)
-                        if bound is not None:
-                            b = bound.time(traffic, repeats=max(3, min(reps, 10)))
-                            bms = sum(b["passes"].values())
-                            row["bound_ms"] = round(bms, 4)
-                            row["x_bound"] = round(res.frame_ms / bms, 3) if bms > 0 else math.nan
-                            row["bound_clock"] = b["clock"]
-                            for name, v in b["passes"].items():
-                                row[f"bound_{name}_ms"] = round(v, 4)
-                        timed = row
-                        print(f"{method:16s} {n:5d}^2 R={R:3d}{''.join(f' {k}={v}' for k, v in options.items())}: "
-                              f"frame {res.frame_ms:9.3f} ms (n={reps}) "
-                              + " ".join(f"{k}={v['median_ms']:.3f}" for k, v in res.timings.items())
-                              + (f" | bound {row['bound_ms']:.3f} ms, x{row['x_bound']:.1f}" if "bound_ms" in row else ""),
-                              file=sys.stderr)
-                    rows.append({**base, **timed})
-=======
-        variants[method] = ([{"mesh_grid": k, "fold": a.fold, "mesh_surface": a.mesh_surface} for k in _ints(a.mesh_grid)]
-                            if cls.option_names else [{}])
+        variants[method] = mesh_variants if cls.option_names else [{}]
     rows = []
     for n in _ints(a.resolutions):
         rows += time_resolution(ctx, info, n, methods, variants, radii, a, roof, bound)
->>>>>>> issue-17
     fields = []
     for r in rows:
         fields += [k for k in r if k not in fields]
@@ -406,6 +315,35 @@ def main(argv=None):
             obj.release()
 
 
+MESH_COLUMNS = ("mesh_grid", "fold", "mesh_surface", "coverage", "max_gain")
+
+
+def mesh_options(p, a) -> list[dict]:
+    """Every valid combination of mesh-warp's comma-separated options (invalid ones, e.g.
+    overwrite with exact coverage, are left out with a note)."""
+    from caustics.methods.base import COVERAGES, FOLD_MODES, MESH_SURFACES
+    lists = {"fold": a.fold.split(","), "mesh_surface": a.mesh_surface.split(","), "coverage": a.coverage.split(",")}
+    for name, allowed in (("fold", FOLD_MODES), ("mesh_surface", MESH_SURFACES), ("coverage", COVERAGES)):
+        for v in lists[name]:
+            if v not in allowed:
+                p.error(f"--{name.replace('_', '-')}: unknown '{v}' (known: {', '.join(allowed)})")
+    try:
+        gains = [None if v.strip() == "none" else float(v) for v in a.max_gain.split(",")]
+    except ValueError:
+        p.error(f"--max-gain: expected numbers or 'none', got '{a.max_gain}'")
+    out = []
+    for k, cov, fold, surf, gain in itertools.product(_ints(a.mesh_grid), lists["coverage"], lists["fold"],
+                                                      lists["mesh_surface"], gains):
+        opts = {"mesh_grid": k, "coverage": cov, "fold": fold, "mesh_surface": surf, "max_gain": gain}
+        try:
+            MethodParams(**opts).validate()
+        except InputError as e:
+            print(f"mesh-warp {opts}: left out ({e})", file=sys.stderr)
+            continue
+        out.append(opts)
+    return out
+
+
 def time_resolution(ctx, info, n, methods, variants, radii, a, roof, bound) -> list[dict]:
     """Every (method, R) of one resolution, frames interleaved in one set of rounds; one row each."""
     scene = bench_scene(n)
@@ -417,7 +355,7 @@ def time_resolution(ctx, info, n, methods, variants, radii, a, roof, bound) -> l
             for options in variants[method]:
                 key = (method, tuple(sorted(options.items())))
                 base = {"method": method, "resolution": n, "radius": R, "radius_applies": cls.uses_radius,
-                        **{k: options.get(k, "") for k in ("mesh_grid", "fold", "mesh_surface")},
+                        **{k: options.get(k, "") for k in MESH_COLUMNS},
                         "reference_implementation": bool(getattr(cls, "reference_implementation", False))}
                 if not cls.uses_radius and key in once:
                     cell.append((base, None, None, once[key]))    # timed at the first R, listed here too
