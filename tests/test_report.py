@@ -681,5 +681,6 @@ def test_run_with_no_finished_cell_lists_every_cell_as_missing(tmp_path):
     assert f"{len(cells)} cells in the sweep: 0 finished, 0 failed, {len(cells)} missing" in plain(text)
     miss = Page(text).section_text(text, "table-missing")
     assert all(f'data-cell="{c.cell_id}"' in miss for c in cells)
-    # Only the committed benchmarks (not the run's) are drawn.
-    assert text.count("Not drawn for this run") >= 5 and [s for _, s in Page(text).imgs] == ["figures/benchmarks.png"]
+    # Only the committed figures (benchmarks, the reference's convergence), not the run's, are drawn.
+    assert text.count("Not drawn for this run") >= 5 and sorted(s for _, s in Page(text).imgs) == [
+        "figures/benchmarks.png", "figures/reference_convergence.png"]
