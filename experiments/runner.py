@@ -60,6 +60,21 @@ def software_versions() -> dict:
     return out
 
 
+_SWEEPS: dict = {}
+
+
+def sweep_of(sweep_dict: dict) -> Sweep:
+    """The sweep a cell belongs to, parsed once per process (parsing checks every cell, and a cell
+    of a long animated sweep would otherwise re-check all of them)."""
+    key = json.dumps(sweep_dict, sort_keys=True, default=str)
+    sw = _SWEEPS.get(key)
+    if sw is None:
+        if len(_SWEEPS) > 8:
+            _SWEEPS.clear()
+        sw = _SWEEPS[key] = sweep_from_dict(sweep_dict)
+    return sw
+
+
 # --------------------------------------------------------------------------- references
 def reference_path(run_dir: Path, key: str) -> Path:
     return run_dir / "references" / f"{key}.exr"
@@ -75,7 +90,7 @@ def build_reference(sweep_dict: dict, values: dict, run_dir: str) -> dict:
     from caustics.provenance import scene_attributes
     from .references import noise_free_reference, reference_for
 
-    sweep = sweep_from_dict(sweep_dict)
+    sweep = sweep_of(sweep_dict)
     cell = sweep.make_cell(values)
     run_dir = Path(run_dir)
     key = cell.reference_key(sweep.reference)
@@ -161,7 +176,7 @@ def run_cell(sweep_dict: dict, values: dict, run_dir: str) -> dict:
     from caustics.provenance import map_attributes
     from caustics.render import render
 
-    sweep = sweep_from_dict(sweep_dict)
+    sweep = sweep_of(sweep_dict)
     cell = sweep.make_cell(values)
     run_dir = Path(run_dir)
     cell_dir = run_dir / "cells" / cell.cell_id
@@ -179,8 +194,10 @@ def run_cell(sweep_dict: dict, values: dict, run_dir: str) -> dict:
         row["radius_used"] = int(radius)
         from caustics.render_cli import parse_bytes
         t0 = time.perf_counter()
+        # An animation is timed on its first frame; later frames are rendered once after the warm-up.
+        repeats = sweep.repeats if int(cell.values.get("frame", 0)) == 0 else 1
         res = render(cell.scene, method=cell.method, radius=int(radius), weight=cell.weight,
-                     repeats=sweep.repeats, memory_budget=parse_bytes(sweep.memory_budget), **cell.options)
+                     repeats=repeats, memory_budget=parse_bytes(sweep.memory_budget), **cell.options)
         row["method_wall_s"] = time.perf_counter() - t0
         write_exr(cell_dir / "map.exr", {"Y": res.map}, map_attributes(cell.scene, res.attributes()))
         row.update(method_columns(res))
@@ -263,6 +280,7 @@ def base_row(sweep: Sweep, cell: Cell) -> dict:
         row["max_cycles"] = max(math.hypot(*w.cycles) for w in sc.waves)
         row["wavelength_texels"] = sc.shortest_wavelength_texels()
         row["max_slope"] = float(sum(abs(w.amplitude) * 2 * math.pi * math.hypot(*w.cycles) / sc.size for w in sc.waves))
+        row["wave_frequency_hz"] = max(sc.wave_omega(w) for w in sc.waves) / (2 * math.pi)  # the fastest wave
     for k, v in cell.values.items():
         row[f"axis_{k}"] = v if isinstance(v, (int, float, str, bool)) else json.dumps(v)
     return row
@@ -422,35 +440,107 @@ FRAME_KEYS = ["method", "radius", "weight", "resolution", "size", "depth", "ior"
               "n_waves", "amplitude", "cycles_x", "cycles_y", "reference_estimator"]
 
 
-def flicker_table(df: pd.DataFrame) -> pd.DataFrame:
+SEQUENCE_EXCLUDED_AXES = ("axis_time", "axis_frame")
+
+
+def sequence_keys(df: pd.DataFrame) -> list[str]:
+    """The columns that tell animated sequences apart: the scene and method fields of ``FRAME_KEYS`` and
+    every axis but time and the frame index (the sweep's case)."""
+    return [k for k in FRAME_KEYS if k in df.columns] + [
+        c for c in df.columns if c.startswith("axis_") and c not in SEQUENCE_EXCLUDED_AXES]
+
+
+def flicker_table(df: pd.DataFrame, run_dir: Path | None = None) -> pd.DataFrame:
     """Frame-to-frame flicker of the error over animated sequences (cells differing only in ``time``).
 
     Per sequence of >= 3 frames: the spread (standard deviation) over frames of the
     captured energy and of the relative L1 error, the mean frame-to-frame jump of the
     captured energy, and, for scale, the relative spread of the reference's own tile
-    mean (the light that really changes between frames).
+    mean (the light that really changes between frames).  With ``run_dir`` (its maps and
+    references), the per-pixel measures of :mod:`experiments.flicker` against the
+    reference's own motion and the verdict against the thresholds (``flicker``,
+    ``flicker_reasons``).
     """
     if "time" not in df.columns or "captured_energy" not in df.columns:
         return pd.DataFrame()
     ok = df[df["status"] == "ok"]
-    keys = [k for k in FRAME_KEYS if k in ok.columns]
+    keys = sequence_keys(ok)
     out = []
-    for key, g in ok.groupby(keys, dropna=False):
+    refs: dict = {}
+    for key, g in ok.groupby(keys, dropna=False, sort=False):
         if g["time"].nunique() < 3:
             continue
         g = g.sort_values("time")
         ce = g["captured_energy"].to_numpy(dtype=float)
         ref_mean = g["reference_mean"].to_numpy(dtype=float)
-        out.append({**dict(zip(keys, key)), "frames": len(g), "time_first": g["time"].min(), "time_last": g["time"].max(),
-                    "captured_energy_mean": float(ce.mean()), "captured_energy_spread": float(ce.std(ddof=1)),
-                    "captured_energy_mean_jump": float(np.mean(np.abs(np.diff(ce)))),
-                    "rel_l1_mean": float(g["rel_l1"].mean()), "rel_l1_spread": float(g["rel_l1"].std(ddof=1)),
-                    "reference_mean_rel_spread": float(ref_mean.std(ddof=1) / ref_mean.mean())})
+        row = {**dict(zip(keys, key)), "frames": len(g), "time_first": g["time"].min(), "time_last": g["time"].max(),
+               "captured_energy_mean": float(ce.mean()), "captured_energy_spread": float(ce.std(ddof=1)),
+               "captured_energy_mean_jump": float(np.mean(np.abs(np.diff(ce)))),
+               "rel_l1_mean": float(g["rel_l1"].mean()), "rel_l1_spread": float(g["rel_l1"].std(ddof=1)),
+               "reference_mean_rel_spread": float(ref_mean.std(ddof=1) / ref_mean.mean())}
+        row.update(_sequence_columns(g))
+        if run_dir is not None:
+            row.update(_pixel_measures(Path(run_dir), g, refs))
+        out.append(row)
     return pd.DataFrame(out)
 
 
+def _sequence_columns(g: pd.DataFrame) -> dict:
+    """What the sequence is: its first frame's cell, frame interval, R against the largest displacement
+    over its frames, the waves' frequency and texels per wave."""
+    t = g["time"].to_numpy(dtype=float)
+    dt = np.diff(t)
+    D = pd.to_numeric(g.get("largest_displacement"), errors="coerce")
+    R = pd.to_numeric(g.get("radius_used"), errors="coerce")
+    d_max = float(D.max()) if D is not None and D.notna().any() else float("nan")
+    r = float(R.iloc[0]) if R is not None and R.notna().any() else float("nan")
+    first = g.iloc[0]
+    return {"cell_id_first": first["cell_id"], "radius_used": r,
+            "frame_interval_s": float(np.median(dt)), "fps": float(1.0 / np.median(dt)) if np.median(dt) > 0 else
+            float("nan"), "uniform_frames": bool(np.allclose(dt, np.median(dt), rtol=1e-6, atol=1e-12)),
+            "largest_displacement_max": d_max,
+            "radius_over_displacement": r / d_max if d_max > 0 else float("inf"),
+            "wave_frequency_hz": float(first.get("wave_frequency_hz", float("nan"))),
+            "wavelength_texels": float(first.get("wavelength_texels", float("nan"))),
+            "rel_l1_max": float(g["rel_l1"].max())}
+
+
+def _pixel_measures(run_dir: Path, g: pd.DataFrame, refs: dict) -> dict:
+    """The per-pixel measures of one sequence from the run folder's maps and references ({} where any is missing)."""
+    from caustics.exr import read_exr
+    from caustics.errors import InputError as _Bad
+    from .flicker import flicker_measures, flickers
+    M, R = [], []
+    try:
+        for _, r in g.iterrows():
+            M.append(read_exr(run_dir / "cells" / str(r["cell_id"]) / "map.exr").Y)
+            k = str(r["reference_key"])
+            if k not in refs:
+                refs[k] = read_exr(reference_path(run_dir, k)).Y
+            R.append(refs[k])
+    except (OSError, _Bad, KeyError):
+        return {}
+    t = g["time"].to_numpy(dtype=float)
+    dt = float(np.median(np.diff(t)))
+    uniform = bool(np.allclose(np.diff(t), dt, rtol=1e-6, atol=1e-12))
+    P = pd.to_numeric(g.get("axis_period_frames"), errors="coerce") if "axis_period_frames" in g.columns else None
+    periodic = bool(P is not None and P.notna().all() and P.nunique() == 1 and len(g) % int(P.iloc[0]) == 0)
+    hz = float(g["wave_frequency_hz"].iloc[0]) if "wave_frequency_hz" in g.columns else float("nan")
+    m = flicker_measures(np.stack(M), np.stack(R), dt, hz if math.isfinite(hz) else None, periodic and uniform)
+    m.pop("pop_map")
+    m.pop("frames")
+    m["periodic"] = periodic and uniform
+    m["worst_time"] = float(t[m["worst_step"]])
+    if not uniform:  # a spectrum needs evenly spaced frames
+        m["error_hf_rms"] = m["error_hf_fraction"] = m["captured_energy_hf"] = float("nan")
+    why = flickers(m)
+    m["flicker"] = bool(why)
+    m["flicker_reasons"] = "; ".join(why)
+    return m
+
+
 def write_flicker(run_dir: Path, df: pd.DataFrame) -> None:
-    fl = flicker_table(df) if len(df) else pd.DataFrame()
+    fl = flicker_table(df, run_dir) if len(df) else pd.DataFrame()
     if len(fl):
         from caustics.outputs import atomic_path
         with atomic_path(run_dir / "flicker.csv") as tmp:

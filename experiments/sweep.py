@@ -6,6 +6,8 @@ A sweep file::
     name = "default"
     repeats = 5                 # timed frames per cell (one warm-up frame is dropped)
     memory_budget = "4GiB"
+    # cross_cells = true        # every explicit cell under every combination of the axes
+    # one_radius_unwindowed = true   # scatter, mesh-warp (R has no effect) at the first R of a case only
 
     [scene]                     # the base scene: exactly a scene file's tables
     surface = { size = 1.0, resolution = 64, depth = 0.25, ior = 1.333 }
@@ -32,6 +34,15 @@ base wave's ``cycles``: with one base wave of cycles [1, 0] it is the cycles per
 tile), ``amplitude`` (the first wave's amplitude, the others keep their ratio to
 it), ``spectrum_seed`` and ``rms_height`` (for a ``spectrum`` base surface); and
 any dotted path into the scene such as ``surface.waves.1.amplitude``.
+
+Animation (an axis or a cell's keys): ``frames = N`` turns a cell into a sequence of
+``N`` cells, ``frame = 0 .. N-1``, frame ``k`` at ``time = time + k / fps``;
+``fps`` (default 30) is the frame rate.  ``period_frames = P`` scales the tile (size,
+depth and every amplitude by one factor, so the caustic in pixels is unchanged)
+until the waves' period under the dispersion relation is exactly ``P`` frames: every
+wave must then share one ``|cycles|`` (one frequency), the motion repeats every ``P``
+frames, and frames ``k`` and ``k + P`` share one reference (references are keyed by
+the surface at that instant: each wave's phase at ``time``, not ``time`` itself).
 """
 from __future__ import annotations
 
@@ -55,6 +66,9 @@ SCENE_AXES = {"resolution": ("surface", "resolution"), "depth": ("surface", "dep
               "zenith": ("light", "zenith"), "azimuth": ("light", "azimuth"),
               "spectrum_seed": ("surface", "spectrum", "seed"), "rms_height": ("surface", "spectrum", "rms_height")}
 DERIVED_AXES = {"frequency", "amplitude"}
+ANIMATION_AXES = {"frames", "frame", "fps", "period_frames"}   # see the module docstring
+DEFAULT_FPS = 30.0
+MAX_FRAMES = 4096
 REFERENCE_KEYS = {"estimator", "spp", "seed", "supersample", "target_error", "mesh_density", "passes", "variant"}
 ESTIMATORS = ("photon", "ptracer", "stratified")
 MAX_SUPERSAMPLE = 64      # sub-beams per texel edge of the noise-free reference (its cost grows as s^2)
@@ -90,6 +104,15 @@ def check_axis_value(name: str, v) -> None:
     elif name == "amplitude":
         if not _is_number(v):
             raise InputError(f"{where}: expected a finite number (metres)")
+    elif name == "frames":
+        if not (_is_int(v) and 1 <= v <= MAX_FRAMES):
+            raise InputError(f"{where}: expected an integer number of frames in [1, {MAX_FRAMES}]")
+    elif name in ("frame", "period_frames"):
+        if not (_is_int(v) and v >= (0 if name == "frame" else 2)):
+            raise InputError(f"{where}: expected an integer >= {0 if name == 'frame' else 2}")
+    elif name == "fps":
+        if not (_is_number(v) and v > 0):
+            raise InputError(f"{where}: expected a frame rate > 0 (frames per second)")
 
 
 def _check_reference(spec: "ReferenceSpec") -> None:
@@ -158,9 +181,29 @@ class Cell:
     options: dict = field(default_factory=dict)   # METHOD_OPTIONS set by the cell's axes (render() keywords)
 
     def reference_key(self, ref: ReferenceSpec) -> str:
-        """Cells that differ only in method parameters share a reference."""
-        h = hashlib.sha256((self.scene.identity() + json.dumps(ref.to_dict(), sort_keys=True)).encode())
+        """Cells that differ only in method parameters share a reference, and so do the frames of
+        an animation whose surfaces coincide (periodic motion: frame k and frame k + period)."""
+        h = hashlib.sha256((surface_identity(self.scene) + json.dumps(ref.to_dict(), sort_keys=True)).encode())
         return h.hexdigest()[:16]
+
+
+PHASE_DIGITS = 9   # radians: two instants whose phases agree to this are one surface (a miss only costs a rebuild)
+
+
+def surface_identity(scene: Scene) -> str:
+    """The identity of the surface at the scene's instant: an animated scene (``time != 0``) as the
+    scene at time 0 with each wave's phase advanced to ``phase - omega * time`` (mod 2 pi, rounded to
+    :data:`PHASE_DIGITS`), so two instants a whole number of periods apart have one identity.
+    Scenes at time 0 keep their own identity."""
+    if scene.time == 0 or not scene.waves:
+        return scene.identity()
+    from caustics.scene import Wave
+    two_pi = 2 * math.pi
+    waves = []
+    for w in scene.waves:
+        ph = round((w.phase - scene.wave_omega(w) * scene.time) % two_pi, PHASE_DIGITS)
+        waves.append(Wave(w.amplitude, w.cycles, 0.0 if ph >= round(two_pi, PHASE_DIGITS) else ph))
+    return scene.with_(time=0.0, waves=tuple(waves)).identity()
 
 
 @dataclass
@@ -173,11 +216,15 @@ class Sweep:
     repeats: int = 5
     memory_budget: str = "4GiB"
     cross_cells: bool = False
+    one_radius_unwindowed: bool = False   # methods R does not affect run at the first R of a case only
     source: str = ""
 
     def to_dict(self) -> dict:
-        return {"sweep": {"name": self.name, "repeats": self.repeats, "memory_budget": self.memory_budget,
-                          "cross_cells": self.cross_cells},
+        meta = {"name": self.name, "repeats": self.repeats, "memory_budget": self.memory_budget,
+                "cross_cells": self.cross_cells}
+        if self.one_radius_unwindowed:
+            meta["one_radius_unwindowed"] = True
+        return {"sweep": meta,
                 "scene": self.base_scene, "reference": self.reference.to_dict(), "axes": self.axes,
                 "cells": self.cells}
 
@@ -196,9 +243,22 @@ class Sweep:
             assignments += [{**first, **c} for c in self.cells]
         if not assignments:
             assignments = [{}]
+        # An animated cell (``frames = N``) is N cells, frame 0 .. N-1, in order.
+        assignments = [{**a, "frame": k} if "frames" in a else a
+                       for a in assignments for k in range(int(a.get("frames", 1)) if "frames" in a else 1)]
         out, seen = [], set()
+        unwindowed = set()
+        if self.one_radius_unwindowed:
+            from caustics.methods import REGISTRY
+            unwindowed = {m for m, cls in REGISTRY.items() if not getattr(cls, "uses_radius", True)}
         for a in assignments:
             cell = self.make_cell(a)
+            if cell.method in unwindowed:
+                # The same case at another R is the same map: keep the first R only.
+                same = json.dumps({k: v for k, v in a.items() if k != "radius"}, sort_keys=True, default=str)
+                if same in seen:
+                    continue
+                seen.add(same)
             if cell.cell_id not in seen:
                 seen.add(cell.cell_id)
                 out.append(cell)
@@ -208,9 +268,12 @@ class Sweep:
         scene_dict = copy.deepcopy(self.base_scene)
         method, radius, weight, frac = "two-pass", 7, "physical", 0.99
         options = {}
+        animation = {}
         for name, v in values.items():
             check_axis_value(name, v)
-            if name == "method":
+            if name in ANIMATION_AXES:
+                animation[name] = v
+            elif name == "method":
                 method = v
             elif name == "radius":
                 radius = v
@@ -240,6 +303,8 @@ class Sweep:
                 _set_path(scene_dict, tuple(int(p) if p.isdigit() else p for p in name.split(".")), v, name)
             else:
                 raise InputError(f"axes: unknown axis '{name}'")
+        if animation:
+            _animate(scene_dict, animation, values)
         if options:
             from caustics.methods import MethodParams
             try:
@@ -253,6 +318,37 @@ class Sweep:
         ident = json.dumps({"values": values, "scene": scene.identity()}, sort_keys=True, default=str)
         cell_id = hashlib.sha256(ident.encode()).hexdigest()[:12]
         return Cell(cell_id, dict(values), scene, method, radius, weight, frac, options)
+
+
+def _animate(scene_dict: dict, animation: dict, values: dict) -> None:
+    """Frame ``frame`` of an animation at ``fps``: its time, after scaling the tile for ``period_frames``."""
+    if "frame" in animation and "frames" in animation and animation["frame"] >= animation["frames"]:
+        raise InputError(f"cell {values}: frame {animation['frame']} is beyond frames = {animation['frames']}")
+    fps = float(animation.get("fps", DEFAULT_FPS))
+    surf = scene_dict.setdefault("surface", {})
+    if "period_frames" in animation:
+        waves = surf.get("waves")
+        if not isinstance(waves, list) or not waves or "heightmap" in surf:
+            raise InputError(f"cell {values}: 'period_frames' needs waves in the scene (not a height map or a "
+                             "spectrum)")
+        try:
+            scene = scene_from_dict(copy.deepcopy(scene_dict))
+        except SceneError as e:
+            raise InputError(f"cell {values}: {e}")
+        ks = {round(math.hypot(*w.cycles), 9) for w in scene.waves}
+        if len(ks) != 1:
+            raise InputError(f"cell {values}: 'period_frames' needs every wave at one |cycles| (one frequency, "
+                             f"so the motion repeats); the waves have |cycles| {sorted(ks)}")
+        # omega = sqrt(g k tanh(k d)) with k d fixed under a common scale s: omega ~ s^(-1/2).
+        period = 2 * math.pi / scene.wave_omega(scene.waves[0])
+        scale = (animation["period_frames"] / fps / period) ** 2
+        surf["size"] = scene.size * scale
+        surf["depth"] = scene.depth * scale
+        for w in waves:
+            w["amplitude"] = float(w["amplitude"]) * scale
+    if "frame" in animation:
+        base = surf.get("time", 0.0)
+        surf["time"] = (float(base) if _is_number(base) else base) + animation["frame"] / fps
 
 
 def _set_path(d: dict, path: tuple, value, axis: str | None = None):
@@ -306,7 +402,7 @@ def sweep_from_dict(d: dict, source: str = "") -> Sweep:
     meta = d.get("sweep", {})
     if not isinstance(meta, dict):
         raise InputError("sweep: expected a table [sweep]")
-    bad = set(meta) - {"name", "repeats", "memory_budget", "cross_cells"}
+    bad = set(meta) - {"name", "repeats", "memory_budget", "cross_cells", "one_radius_unwindowed"}
     if bad:
         raise InputError(f"sweep: unknown field '{sorted(bad)[0]}'")
     if "scene" not in d:
@@ -327,14 +423,14 @@ def sweep_from_dict(d: dict, source: str = "") -> Sweep:
     for k, v in axes.items():
         if not isinstance(v, list) or not v:
             raise InputError(f"axes.{k}: expected a non-empty list of values")
-        if k not in METHOD_AXES | set(SCENE_AXES) | DERIVED_AXES and "." not in k:
+        if k not in METHOD_AXES | set(SCENE_AXES) | DERIVED_AXES | ANIMATION_AXES and "." not in k:
             raise InputError(f"axes: unknown axis '{k}'")
     cells = d.get("cells", [])
     if not isinstance(cells, list) or not all(isinstance(c, dict) for c in cells):
         raise InputError("cells: expected an array of tables [[cells]]")
     for i, c in enumerate(cells):
         for k in c:
-            if k not in METHOD_AXES | set(SCENE_AXES) | DERIVED_AXES and "." not in k:
+            if k not in METHOD_AXES | set(SCENE_AXES) | DERIVED_AXES | ANIMATION_AXES and "." not in k:
                 raise InputError(f"cells[{i}]: unknown axis '{k}'")
     from caustics.render_cli import parse_bytes
     memory_budget = meta.get("memory_budget", "4GiB")
@@ -342,11 +438,14 @@ def sweep_from_dict(d: dict, source: str = "") -> Sweep:
     cross = meta.get("cross_cells", False)
     if not isinstance(cross, bool):
         raise InputError(f"sweep.cross_cells: expected true or false, got {cross!r}")
+    once = meta.get("one_radius_unwindowed", False)
+    if not isinstance(once, bool):
+        raise InputError(f"sweep.one_radius_unwindowed: expected true or false, got {once!r}")
     repeats = meta.get("repeats", 5)
     if not _is_int(repeats) or repeats < 1:
         raise InputError(f"sweep.repeats: must be an integer >= 1, got {repeats!r}")
     sw = Sweep(name=_check_name(meta.get("name", Path(source).stem or "sweep")), base_scene=d["scene"],
                reference=spec, axes=axes, cells=cells, repeats=repeats, memory_budget=memory_budget,
-               cross_cells=cross, source=source)
+               cross_cells=cross, one_radius_unwindowed=once, source=source)
     sw.expand()  # validates every cell's scene now, before any work starts
     return sw

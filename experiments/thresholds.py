@@ -25,6 +25,14 @@ class Thresholds:
     overestimate_sigmas: float = 3.0
     # Fireflies: a pixel brighter than this multiple of the reference's brightest pixel.
     firefly_peak_ratio: float = 2.0
+    # Flicker (animated sequences, experiments/flicker.py): the change between frames that the reference
+    # does not make, per frame, as a fraction of the light.  A method whose error only travels with the
+    # waves invents little; one that loses and regains light as crests cross its window invents a lot.
+    flicker_invented_change: float = 0.02
+    # Pops: a pixel's jump between two frames above pop_factor x the reference's largest jump at that
+    # pixel (or a neighbour) over the whole sequence, plus pop_floor x the reference's tile mean.
+    pop_factor: float = 2.0
+    pop_floor: float = 0.05
     # Timing: fewer frames than this, or cells of one workload whose medians spread by more than
     # this fraction of their median, get a spread warning.
     min_timed_frames: int = 20
@@ -56,6 +64,11 @@ class Thresholds:
             "overestimate_sigmas": "standard errors of the reference's tile sum in the overestimation limit",
             "firefly_peak_ratio": "fireflies: the map's brightest pixel above this multiple of the reference's "
                                   "brightest pixel",
+            "flicker_invented_change": "flicker: an animated sequence whose mean change per frame that the "
+                                       "reference does not make, ||dM - dR||_1 / ||R||_1, is above this",
+            "pop_factor": "flicker (pops): a pixel whose jump between two frames is above this multiple of the "
+                          "reference's largest jump at that pixel or its neighbours over the sequence (+ pop_floor)",
+            "pop_floor": "pops: the allowance's floor, as a fraction of the reference's tile mean",
             "min_timed_frames": "timing warning: fewer timed frames per cell than this",
             "timing_spread": "timing warning: cells of one workload (method, R, resolution, renderer) whose "
                              "frame-time medians spread (max - min) by more than this fraction of their median",

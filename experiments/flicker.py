@@ -1,0 +1,146 @@
+"""Flicker of an animated sequence: what a method's map does from frame to frame that the reference's does not.
+
+A sequence is ``T`` frames of the method's maps ``M_t`` and the noise-free references
+``R_t`` of the same instants (arrays ``(T, n, n)``), at a fixed frame interval.  The
+reference moves as the waves do; everything below is measured against that motion, so
+a caustic that moves is not flicker, and neither is an error that stays put.
+
+``invented_change``
+    Per frame step, ``|| (M_t+1 - M_t) - (R_t+1 - R_t) ||_1 / mean_t ||R_t||_1``: the part
+    of the map's change that the reference does not make.  Zero for a method equal to the
+    reference and for one whose error is static (``M_t = R_t + E``), whatever the waves do.
+    Reported as its mean and largest over the steps (``invented_change_mean`` / ``_max``),
+    beside the reference's own change (``reference_change_mean``, same norm) for scale.
+``error high-frequency power``
+    The error ``e_t = M_t - R_t`` per pixel, as a time series, Fourier-transformed over the
+    frames (rectangular window when the sequence holds a whole number of the waves' periods,
+    so every component sits on a bin; else a Hann window, with a guard of two bins against
+    its leakage).  ``error_hf_rms``: the RMS over pixels and frames of the part above the
+    waves' highest frequency, over the reference's tile mean; ``error_hf_fraction``: that
+    part's share of the error's time-varying power.  A smooth error follows the waves (their
+    frequency and its first harmonics); a pop puts power at every frequency.
+``captured energy``
+    ``sum M_t / sum R_t`` per frame: mean, spread (standard deviation), min, max, and the RMS
+    of its part above the waves' frequency (``captured_energy_hf``).
+``pops``
+    A pixel pops at step ``t`` when the map's jump ``|M_t+1 - M_t|`` exceeds ``pop_factor``
+    times the reference's largest jump at that pixel or its 8 neighbours over the whole
+    sequence (a caustic misplaced by a pixel moves like the truth: not a pop), plus
+    ``pop_floor`` of the reference's tile mean (so a pixel the truth leaves still cannot
+    pop on rounding).  ``pop_pixels``: pixels that pop at least once; ``pop_events``:
+    (pixel, step) pairs; ``pop_ratio_max``: the largest jump over its allowance (> 1: a pop).
+"""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from scipy.ndimage import maximum_filter
+
+from .thresholds import THRESHOLDS
+
+HANN_GUARD_BINS = 2
+
+
+def _stack(frames, name: str) -> np.ndarray:
+    a = np.asarray(frames, dtype=np.float64)
+    if a.ndim != 3 or a.shape[0] < 2:
+        raise ValueError(f"{name}: expected frames as an array (T >= 2, n, n), got shape {a.shape}")
+    return a
+
+
+def high_pass(series: np.ndarray, dt: float, cutoff_hz: float | None, periodic: bool) -> np.ndarray:
+    """The part of ``series`` (time on axis 0) above ``cutoff_hz``, mean removed; all of its
+    time-varying part where there is no cutoff (a still surface: any change is above it)."""
+    T = series.shape[0]
+    x = series - series.mean(axis=0, keepdims=True)
+    win = np.ones(T) if periodic else np.hanning(T + 2)[1:-1]
+    shape = (T,) + (1,) * (series.ndim - 1)
+    X = np.fft.rfft(x * win.reshape(shape), axis=0)
+    f = np.fft.rfftfreq(T, dt)
+    if cutoff_hz is None or not math.isfinite(cutoff_hz) or cutoff_hz <= 0:
+        keep = f > 0
+    else:
+        guard = 0 if periodic else HANN_GUARD_BINS * (f[1] if T > 1 else 0.0)
+        keep = f > cutoff_hz * (1 + 1e-9) + guard
+    X[~keep] = 0
+    # Undo the window's average gain so the RMS is comparable between the two cases.
+    return np.fft.irfft(X, n=T, axis=0) / (np.sqrt(np.mean(win ** 2)) if not periodic else 1.0)
+
+
+def flicker_measures(M, R, dt: float, wave_hz: float | None = None, periodic: bool = False,
+                     pop_factor: float | None = None, pop_floor: float | None = None) -> dict:
+    """Every measure of the module docstring for one sequence (``M``, ``R``: ``(T, n, n)``; ``dt``: seconds
+    between frames; ``wave_hz``: the waves' highest frequency; ``periodic``: the frames hold a whole number
+    of the waves' periods).  Also ``worst_step`` (the step of the largest invented change) and ``pop_map``
+    (per pixel, the number of steps at which it pops)."""
+    M, R = _stack(M, "map"), _stack(R, "reference")
+    if M.shape != R.shape:
+        raise ValueError(f"map frames {M.shape} and reference frames {R.shape} differ in shape")
+    k = THRESHOLDS.pop_factor if pop_factor is None else pop_factor
+    floor = THRESHOLDS.pop_floor if pop_floor is None else pop_floor
+    T = M.shape[0]
+    light = float(np.mean(np.sum(np.abs(R), axis=(1, 2))))
+    mean_R = float(np.mean(R))
+    scale = light if light > 0 else 1.0
+    dM, dR = np.diff(M, axis=0), np.diff(R, axis=0)
+    invented = np.sum(np.abs(dM - dR), axis=(1, 2)) / scale
+    ref_change = np.sum(np.abs(dR), axis=(1, 2)) / scale
+    map_change = np.sum(np.abs(dM), axis=(1, 2)) / scale
+
+    err = M - R
+    hf = high_pass(err, dt, wave_hz, periodic)
+    ac = err - err.mean(axis=0, keepdims=True)
+    ac_power = float(np.mean(ac ** 2))
+    hf_power = float(np.mean(hf ** 2))
+
+    sm, sr = M.sum(axis=(1, 2)), R.sum(axis=(1, 2))
+    ce = np.where(sr > 0, sm / np.where(sr > 0, sr, 1.0), np.nan)
+    ce_hf = high_pass(ce, dt, wave_hz, periodic) if np.all(np.isfinite(ce)) else np.full(T, np.nan)
+
+    ref_jump = maximum_filter(np.max(np.abs(dR), axis=0), size=3, mode="wrap")
+    allowance = k * ref_jump + floor * max(mean_R, 0.0)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        ratio = np.abs(dM) / np.where(allowance > 0, allowance, np.inf)
+    pops = ratio > 1.0
+    pop_map = pops.sum(axis=0)
+    return {
+        "frames": int(T),
+        "invented_change_mean": float(invented.mean()), "invented_change_max": float(invented.max()),
+        "reference_change_mean": float(ref_change.mean()), "map_change_mean": float(map_change.mean()),
+        "error_hf_rms": math.sqrt(hf_power) / mean_R if mean_R > 0 else float("nan"),
+        "error_hf_fraction": hf_power / ac_power if ac_power > 0 else 0.0,
+        "captured_energy_min": float(np.nanmin(ce)), "captured_energy_max": float(np.nanmax(ce)),
+        "captured_energy_hf": float(np.sqrt(np.mean(ce_hf ** 2))),
+        "pop_pixels": int(np.count_nonzero(pop_map)), "pop_events": int(pops.sum()),
+        "pop_pixel_fraction": float(np.count_nonzero(pop_map) / pop_map.size),
+        "pop_ratio_max": float(np.max(ratio)) if np.isfinite(np.max(ratio)) else float("inf"),
+        "worst_step": int(np.argmax(invented)),
+        "pop_map": pop_map,
+    }
+
+
+def flickers(row) -> list[str]:
+    """The reasons a sequence (a row of flicker.csv) counts as flickering, against ``THRESHOLDS`` (empty: steady)."""
+    T = THRESHOLDS
+    out = []
+    inv = _num(row.get("invented_change_mean"))
+    if inv is not None and inv > T.flicker_invented_change:
+        ref = _num(row.get("reference_change_mean"))
+        out.append(f"invented change {inv:.3g} of the light per frame > {T.flicker_invented_change:g}"
+                   + (f" (the reference itself changes {ref:.3g})" if ref is not None else ""))
+    pops = _num(row.get("pop_pixels"))
+    if pops is not None and pops > 0:
+        ratio = _num(row.get("pop_ratio_max"))
+        out.append(f"{int(pops)} pixel(s) pop (a jump > {T.pop_factor:g}x the reference's largest there + "
+                   f"{T.pop_floor:g} of the tile mean" + (f"; worst {ratio:.3g}x that" if ratio is not None else "")
+                   + ")")
+    return out
+
+
+def _num(v):
+    try:
+        f = float(v)
+    except (TypeError, ValueError):
+        return None
+    return f if math.isfinite(f) else None
