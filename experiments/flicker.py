@@ -121,20 +121,23 @@ def flicker_measures(M, R, dt: float, wave_hz: float | None = None, periodic: bo
 
 
 def flickers(row) -> list[str]:
-    """The reasons a sequence (a row of flicker.csv) counts as flickering, against ``THRESHOLDS`` (empty: steady)."""
+    """The reasons a sequence (a row of flicker.csv) counts as flickering, against ``THRESHOLDS`` (empty: steady):
+    pops; light popping in and out (the captured energy's range); change invented beyond the reference's own."""
     T = THRESHOLDS
     out = []
-    inv = _num(row.get("invented_change_mean"))
-    if inv is not None and inv > T.flicker_invented_change:
-        ref = _num(row.get("reference_change_mean"))
-        out.append(f"invented change {inv:.3g} of the light per frame > {T.flicker_invented_change:g}"
-                   + (f" (the reference itself changes {ref:.3g})" if ref is not None else ""))
     pops = _num(row.get("pop_pixels"))
     if pops is not None and pops > 0:
         ratio = _num(row.get("pop_ratio_max"))
         out.append(f"{int(pops)} pixel(s) pop (a jump > {T.pop_factor:g}x the reference's largest there + "
                    f"{T.pop_floor:g} of the tile mean" + (f"; worst {ratio:.3g}x that" if ratio is not None else "")
                    + ")")
+    lo, hi = _num(row.get("captured_energy_min")), _num(row.get("captured_energy_max"))
+    if lo is not None and hi is not None and hi - lo > T.flicker_energy_swing:
+        out.append(f"captured energy swings {lo:.4g}-{hi:.4g} over the frames (> {T.flicker_energy_swing:g})")
+    inv, ref = _num(row.get("invented_change_mean")), _num(row.get("reference_change_mean"))
+    if inv is not None and ref is not None and inv > T.flicker_invented_ratio * ref:
+        out.append(f"invented change {inv:.3g} of the light per frame > {T.flicker_invented_ratio:g}x the "
+                   f"reference's own change {ref:.3g}")
     return out
 
 

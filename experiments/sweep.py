@@ -244,6 +244,9 @@ class Sweep:
         if not assignments:
             assignments = [{}]
         # An animated cell (``frames = N``) is N cells, frame 0 .. N-1, in order.
+        for a in assignments:
+            if "frames" in a:
+                check_axis_value("frames", a["frames"])
         assignments = [{**a, "frame": k} if "frames" in a else a
                        for a in assignments for k in range(int(a.get("frames", 1)) if "frames" in a else 1)]
         out, seen = [], set()

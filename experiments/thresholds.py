@@ -25,10 +25,13 @@ class Thresholds:
     overestimate_sigmas: float = 3.0
     # Fireflies: a pixel brighter than this multiple of the reference's brightest pixel.
     firefly_peak_ratio: float = 2.0
-    # Flicker (animated sequences, experiments/flicker.py): the change between frames that the reference
-    # does not make, per frame, as a fraction of the light.  A method whose error only travels with the
-    # waves invents little; one that loses and regains light as crests cross its window invents a lot.
-    flicker_invented_change: float = 0.02
+    # Flicker (animated sequences, experiments/flicker.py).  The change between frames that the reference
+    # does not make counts as flicker once it exceeds the change the reference makes at all: an error that
+    # only travels with the waves invents change in proportion to itself, and stays below that.
+    flicker_invented_ratio: float = 1.0
+    # Light popping in and out: the captured energy's range over the frames (the tile's true light is the
+    # same in every frame of a travelling pattern, so a steady method's is too).
+    flicker_energy_swing: float = 0.01
     # Pops: a pixel's jump between two frames above pop_factor x the reference's largest jump at that
     # pixel (or a neighbour) over the whole sequence, plus pop_floor x the reference's tile mean.
     pop_factor: float = 2.0
@@ -64,8 +67,11 @@ class Thresholds:
             "overestimate_sigmas": "standard errors of the reference's tile sum in the overestimation limit",
             "firefly_peak_ratio": "fireflies: the map's brightest pixel above this multiple of the reference's "
                                   "brightest pixel",
-            "flicker_invented_change": "flicker: an animated sequence whose mean change per frame that the "
-                                       "reference does not make, ||dM - dR||_1 / ||R||_1, is above this",
+            "flicker_invented_ratio": "flicker: an animated sequence whose mean change per frame that the "
+                                      "reference does not make, ||dM - dR||_1 / ||R||_1, is above this multiple "
+                                      "of the reference's own mean change ||dR||_1 / ||R||_1",
+            "flicker_energy_swing": "flicker: an animated sequence whose captured energy ranges (max - min over "
+                                    "its frames) by more than this",
             "pop_factor": "flicker (pops): a pixel whose jump between two frames is above this multiple of the "
                           "reference's largest jump at that pixel or its neighbours over the sequence (+ pop_floor)",
             "pop_floor": "pops: the allowance's floor, as a fraction of the reference's tile mean",

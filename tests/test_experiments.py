@@ -190,3 +190,52 @@ def test_cross_cells_puts_every_explicit_cell_under_every_axis_combination():
     assert {(c.method, c.weight, c.scene.light.zenith, c.scene.depth) for c in cells} == {
         (m, w, z, dp) for m in ("two-pass", "scatter") for w in ("physical", "unit")
         for z, dp in ((60.0, 0.3), (0.0, 0.5))}
+
+
+# --------------------------------------------------------------------------- animated sweeps
+def _animated(tmp_path=None, **cell):
+    return {"sweep": {"name": "anim", "repeats": 1, "cross_cells": True},
+            "scene": {"surface": {"size": 1.0, "resolution": 16, "depth": 0.5, "ior": 1.333,
+                                  "waves": [{"amplitude": 0.004, "cycles": [1, 0]},
+                                            {"amplitude": 0.002, "cycles": [0, 1], "phase": 0.3}]}},
+            "reference": {"estimator": "stratified", "supersample": 4},
+            "axes": {"method": ["two-pass"], "radius": [3]}, "cells": [{"frames": 10, "period_frames": 5, **cell}]}
+
+
+def test_frames_expand_in_time_and_periodic_frames_share_references():
+    sw = sweep_from_dict(_animated())
+    cells = sw.expand()
+    assert [c.values["frame"] for c in cells] == list(range(10))
+    assert [c.scene.time for c in cells] == pytest.approx([k / 30 for k in range(10)])
+    sc = cells[0].scene
+    assert 2 * np.pi / sc.wave_omega(sc.waves[0]) == pytest.approx(5 / 30, rel=1e-12)   # 5 frames at 30 fps
+    # The tile is scaled, the caustic in pixels is not: depth and amplitudes by the same factor as the size.
+    assert sc.depth / sc.size == pytest.approx(0.5) and sc.waves[0].amplitude / sc.size == pytest.approx(0.004)
+    keys = [c.reference_key(sw.reference) for c in cells]
+    assert len(set(keys)) == 5 and keys[:5] == keys[5:]
+
+
+def test_animation_input_is_checked():
+    with pytest.raises(InputError, match="one \\|cycles\\|"):
+        sweep_from_dict({**_animated(), "cells": [{"frames": 4, "period_frames": 5,
+                                                   "surface.waves.1.cycles": [0, 2]}]})
+    for bad, msg in (({"frames": 0}, "frames"), ({"frames": 4, "fps": 0}, "frame rate"),
+                     ({"frames": 4, "period_frames": 1}, "period_frames")):
+        with pytest.raises(InputError, match=msg):
+            sweep_from_dict({**_animated(), "cells": [bad]})
+
+
+def test_animated_run_writes_flicker_measures(tmp_path, gl):
+    df = run_sweep(sweep_from_dict(_animated()), tmp_path / "run", progress=False)
+    assert len(df) == 10 and (df["status"] == "ok").all()
+    assert len(list((tmp_path / "run" / "references").glob("*.exr"))) == 5
+    # Frame 0 is timed with the sweep's repeats, later frames once.
+    assert df.loc[df["axis_frame"] > 0, "timed_frames"].eq(1).all()
+    fl = pd.read_csv(tmp_path / "run" / "flicker.csv")
+    assert len(fl) == 1
+    r = fl.iloc[0]
+    assert r["frames"] == 10 and r["fps"] == pytest.approx(30) and bool(r["periodic"])
+    for col in ("invented_change_mean", "reference_change_mean", "error_hf_rms", "captured_energy_min",
+                "pop_pixels", "flicker", "captured_energy_spread", "rel_l1_spread"):
+        assert col in fl.columns and pd.notna(r[col]), col
+    assert r["reference_change_mean"] > 0 and r["cell_id_first"] == df.sort_values("time")["cell_id"].iloc[0]

@@ -82,7 +82,8 @@ def test_captured_energy_series_and_its_high_frequency_part():
     m = flicker_measures(R * gain[:, None, None], R, dt=1 / 30, wave_hz=30 / 16, periodic=True)
     assert m["captured_energy_min"] == pytest.approx(0.9) and m["captured_energy_max"] == pytest.approx(1.0)
     assert m["captured_energy_hf"] == pytest.approx(0.05, rel=1e-9)   # +-0.05 about the mean, all above f_wave
-    assert m["invented_change_mean"] > THRESHOLDS.flicker_invented_change
+    assert any("captured energy swings" in r for r in flickers(m))
+    assert m["captured_energy_max"] - m["captured_energy_min"] > THRESHOLDS.flicker_energy_swing
 
 
 def test_bad_shapes_are_refused():
@@ -90,3 +91,46 @@ def test_bad_shapes_are_refused():
         flicker_measures(np.zeros((4, 8, 8)), np.zeros((4, 8, 9)), dt=0.1)
     with pytest.raises(ValueError, match="T >= 2"):
         flicker_measures(np.zeros((1, 8, 8)), np.zeros((1, 8, 8)), dt=0.1)
+
+
+# --------------------------------------------------------------------------- real methods on travelling waves
+def travelling_sequence(amplitude, radius, frames=17, method="two-pass"):
+    """The flicker preset's window case at 32^2: waves (1, 0) and (0, 1) of one frequency, one period of 17
+    frames at 30 fps (the tile scaled for that period), the method's maps and noise-free references."""
+    from caustics.render import render
+    from experiments.sweep import sweep_from_dict
+    from reference.stratified import stratified_reference
+    d = {"scene": {"surface": {"size": 1.0, "resolution": 32, "depth": 1.5, "ior": 1.333,
+                               "waves": [{"amplitude": amplitude, "cycles": [1, 0]},
+                                         {"amplitude": 0.6 * amplitude, "cycles": [0, 1], "phase": 0.4}]},
+                   "light": {"zenith": 10.0}},
+         "axes": {"method": [method], "radius": [radius]}, "cells": [{"frames": frames, "period_frames": 17}],
+         "sweep": {"cross_cells": True}}
+    cells = sweep_from_dict(d).expand()
+    maps, refs, D = [], [], []
+    for c in cells:
+        res = render(c.scene, method=method, radius=radius, repeats=1)
+        maps.append(res.map)
+        D.append(res.largest_displacement)
+        refs.append(stratified_reference(c.scene, 8, check=False).mean)
+    hz = cells[0].scene.wave_omega(cells[0].scene.waves[0]) / (2 * math.pi)
+    assert hz == pytest.approx(30 / 17, rel=1e-12)          # the period is exactly 17 frames
+    return flicker_measures(np.stack(maps), np.stack(refs), 1 / 30, hz, periodic=True), max(D)
+
+
+def test_a_window_too_small_for_the_travelling_crests_pops(gl):
+    m, D = travelling_sequence(0.045, radius=2)
+    assert 3.0 < D < 4.0                                  # R = 2 holds about half the displacement
+    assert m["captured_energy_max"] < 0.6                 # the light beyond the window is lost ...
+    assert m["pop_pixels"] > 0                            # ... and pops in and out where crests pass
+    assert m["invented_change_mean"] > THRESHOLDS.flicker_invented_ratio * m["reference_change_mean"]
+    assert flickers(m)
+
+
+def test_a_window_well_beyond_gentle_waves_is_steady(gl):
+    m, D = travelling_sequence(0.003, radius=4)
+    assert D < 0.5
+    assert m["captured_energy_min"] > 1 - 1e-5 and m["captured_energy_max"] < 1 + 1e-5
+    assert m["pop_pixels"] == 0 and m["pop_ratio_max"] < 0.75
+    assert m["invented_change_mean"] < 0.5 * m["reference_change_mean"]
+    assert flickers(m) == []

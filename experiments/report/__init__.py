@@ -30,7 +30,7 @@ def build_report(run_dir, out_dir=None) -> Path:
     import matplotlib
     matplotlib.use("Agg", force=False)  # figures use the Agg canvas directly; this keeps pyplot off screens too
     from .data import display_path, load_run
-    from .figures import all_figures, image_panels, method_gallery, stability_panels
+    from .figures import all_figures, flicker_animation, image_panels, method_gallery, stability_panels
     from .page import (Page, aggregate_table, completeness_tables, environment_table, flicker_table, glance,
                        radius_needed_table, results_table, stability_table, thresholds_table, timings_tables,
                        validation_table)
@@ -56,7 +56,8 @@ def build_report(run_dir, out_dir=None) -> Path:
                             "results": results_table(run), "environment": environment_table(run),
                             "flicker": flicker_table(run), "thresholds": thresholds_table(),
                             "radius": radius_needed_table(run), "aggregate": aggregate_table(run)},
-                    completeness=completeness_tables(run), gallery=gallery)
+                    completeness=completeness_tables(run), gallery=gallery,
+                    flicker_media=flicker_animation(run, tmp))
         (tmp / "index.html").write_text(page.html(), encoding="utf-8")
         (tmp / "summary.md").write_text(page.markdown(), encoding="utf-8")
         (tmp / MARKER).write_text(f"report of {display_path(run.path)}\n")

@@ -30,7 +30,7 @@ NUMERIC_COLUMNS = [
     "mean_signed_error", "psnr", "ssim", "delta_e_mean", "delta_e_p95", "noise_rel_rmse", "pixels_within_noise",
     "captured_energy_stderr", "auto_fraction_predicted", "reference_spp", "axis_frequency", "axis_amplitude",
     "over_fraction", "under_fraction", "worst_pixel_i", "worst_pixel_j", "timed_frames", "firefly_peak_ratio",
-    "firefly_light_fraction",
+    "firefly_light_fraction", "axis_frame", "axis_frames", "axis_period_frames", "axis_fps", "wave_frequency_hz",
 ]
 
 CORE_COLUMNS = ["radius_used", "resolution", "zenith", "captured_energy", "rel_l1", "frame_ms",
@@ -85,6 +85,16 @@ class Run:
 
     @property
     def ok(self) -> pd.DataFrame:
+        """Finished cells, an animated sequence by its first frame only: the still-image analyses (figures,
+        R needed, timings, failure kinds other than flicker) see each sequence once; its other frames
+        enter through flicker.csv (:attr:`flicker`)."""
+        if not len(self.table):
+            return self.table
+        return self.table[(self.table["status"] == "ok") & ~later_frames(self.table)]
+
+    @property
+    def finished(self) -> pd.DataFrame:
+        """Every finished cell, every frame of an animated sequence included."""
         return self.table[self.table["status"] == "ok"] if len(self.table) else self.table
 
     @property
@@ -189,6 +199,21 @@ class Run:
             self.notes.append(f"flicker.csv is unreadable ({type(e).__name__})")
             return None
 
+    @cached_property
+    def sequences(self) -> dict[str, pd.DataFrame]:
+        """Animated sequences (cells differing only in time, >= 3 frames): first frame's cell id -> its
+        finished frames in time order (the grouping of flicker.csv)."""
+        t = self.finished
+        if not len(t) or "time" not in t.columns:
+            return {}
+        from ..runner import sequence_keys
+        out = {}
+        for _, g in t.groupby(sequence_keys(t), dropna=False, sort=False):
+            if g["time"].nunique() >= 3:
+                g = g.sort_values("time")
+                out[str(g["cell_id"].iloc[0])] = g
+        return out
+
     # ------------------------------------------------------------------ validation
     @cached_property
     def validation(self) -> list[dict] | None:
@@ -203,6 +228,13 @@ class Run:
         if isinstance(v, dict):  # tolerate {"checks": [...]}
             v = v.get("checks", v.get("results", [v]))
         return [x for x in v if isinstance(x, dict)] if isinstance(v, list) else None
+
+
+def later_frames(df: pd.DataFrame) -> pd.Series:
+    """Cells that are frame 1, 2, ... of an animated sequence (``frames`` cells of a sweep)."""
+    if "axis_frame" not in df.columns:
+        return pd.Series(False, index=df.index)
+    return pd.to_numeric(df["axis_frame"], errors="coerce").fillna(0) > 0
 
 
 def _read_Y(path: Path):
@@ -486,9 +518,9 @@ def final_cells(run: "Run") -> pd.DataFrame:
 
 # --------------------------------------------------------------------------- failure cases
 FAILURE_KINDS = ["failed", "non-finite", "underestimation", "distribution error", "overestimation", "fireflies",
-                 "outside the model", "reference not converged"]
+                 "flicker", "outside the model", "reference not converged"]
 # Verdicts on accuracy rest on the reference; where it did not converge they are listed but not counted.
-ACCURACY_KINDS = ("underestimation", "distribution error", "overestimation", "fireflies")
+ACCURACY_KINDS = ("underestimation", "distribution error", "overestimation", "fireflies", "flicker")
 
 
 def failure_cases(run: Run) -> pd.DataFrame:
@@ -500,8 +532,11 @@ def failure_cases(run: Run) -> pd.DataFrame:
     df = run.table
     if not len(df):
         return df.assign(kinds=[], unconfirmed=[], reasons=[])
+    # An animated sequence is judged as a still by its first frame, and over all its frames for flicker.
+    df = df[~(later_frames(df) & (df["status"] == "ok"))]
     T = THRESHOLDS
     final = set(final_cells(run).index)
+    flick = flicker_verdicts(run)
     kinds, unconf, reasons = [], [], []
     for i, r in df.iterrows():
         k, why = [], []
@@ -539,7 +574,10 @@ def failure_cases(run: Run) -> pd.DataFrame:
             acc.append(("fireflies", f"fireflies: brightest pixel {float(fp):.3g}x the reference's brightest"
                                      + (f", {float(lf):.2%} of the light above {T.firefly_peak_ratio:g}x it"
                                         if finite(lf) else "")))
-        converged = r.get("reference_converged") is not False
+        fl = flick.get(str(r["cell_id"]))
+        if fl is not None:
+            acc.append(("flicker", f"flicker over its {fl['frames']} frames: {fl['reasons']}"))
+        converged = r.get("reference_converged") is not False and (fl is None or fl["references_converged"])
         u = []
         for kind, text in acc:
             if converged:
@@ -563,6 +601,27 @@ def failure_cases(run: Run) -> pd.DataFrame:
         kinds.append(k), unconf.append(u), reasons.append(why)
     out = df.assign(kinds=kinds, unconfirmed=unconf, reasons=reasons)
     return out[out["kinds"].map(len) > 0]
+
+
+def flicker_verdicts(run: Run) -> dict[str, dict]:
+    """First-frame cell id -> {frames, reasons, references_converged} of every sequence of flicker.csv that
+    flickers (its ``flicker`` column, judged by the runner against the thresholds of
+    :mod:`experiments.thresholds`; re-judged here from its measures where the column is missing)."""
+    fl = run.flicker
+    if fl is None or not len(fl) or "cell_id_first" not in fl.columns:
+        return {}
+    from ..flicker import flickers
+    conv = {cid: not any(v is False for v in g["reference_converged"]) for cid, g in run.sequences.items()}
+    out = {}
+    for _, r in fl.iterrows():
+        reasons = str(r.get("flicker_reasons", "") or "") if "flicker" in fl.columns else "; ".join(flickers(r))
+        if "flicker" in fl.columns and truthy(r.get("flicker")) is not True:
+            continue
+        if not reasons:
+            continue
+        cid = str(r["cell_id_first"])
+        out[cid] = {"frames": int(r["frames"]), "reasons": reasons, "references_converged": conv.get(cid, True)}
+    return out
 
 
 def fmt_int(v) -> str:

@@ -1093,6 +1093,253 @@ def method_gallery(run: Run, out: Path) -> list[FigureOut]:
     return figs
 
 
+# --------------------------------------------------------------------------- flicker (animated sequences)
+FLICKER_CASE_EXCLUDED = ("axis_method", "axis_radius", "axis_frame", "axis_frames", "axis_time", "axis_fps",
+                         "axis_period_frames")
+
+
+def _flicker_rows(run: Run) -> pd.DataFrame:
+    """flicker.csv's sequences with the per-pixel measures, a case label each (the axes but method and R)."""
+    fl = run.flicker
+    if fl is None or not len(fl) or "invented_change_mean" not in fl.columns:
+        return pd.DataFrame()
+    fl = fl[np.isfinite(pd.to_numeric(fl["invented_change_mean"], errors="coerce"))].copy()
+    cols = [c for c in fl.columns if c.startswith("axis_") and c not in FLICKER_CASE_EXCLUDED]
+    fl["case"] = [", ".join(f"{_axis_name(c).replace('surface.', '')}={fmt_value(r[c], sig=4)}" for c in cols
+                            if _given(r[c])) or "base scene" for _, r in fl.iterrows()]
+    conv = {cid: not any(v is False for v in g["reference_converged"]) for cid, g in run.sequences.items()}
+    fl["reference_converged"] = [conv.get(str(c), True) for c in fl["cell_id_first"]]
+    fl["pops"] = pd.to_numeric(fl.get("pop_pixels"), errors="coerce").fillna(0) > 0
+    return fl
+
+
+X_CLIP = 20.0    # R / D drawn at most here
+FLICKER_MEASURES = (("invented_ratio", "invented change / the\nreference's own change", "flicker_invented_ratio"),
+                    ("energy_swing", "captured energy range\n(max − min over frames)", "flicker_energy_swing"))
+
+
+def _flicker_panels(run: Run, out: Path, key: str, title: str, x: str, xlabel: str, cap: str, connect: bool,
+                    xscale: str) -> FigureOut:
+    fl = _flicker_rows(run)
+    if not len(fl):
+        return FigureOut(key, title, skipped="no animated sequence with per-pixel flicker measures in flicker.csv "
+                                             "(cells differing only in time, >= 3 frames, maps in the run folder)")
+    fl = fl[np.isfinite(pd.to_numeric(fl[x], errors="coerce"))].copy()
+    if fl[x].nunique() < 2:
+        return FigureOut(key, title, skipped=f"needs sequences at two or more values of {xlabel}")
+    clipped = 0
+    if xscale == "symlog":  # R / D of nearly flat water runs to thousands: drawn at X_CLIP
+        clipped = int((fl[x].astype(float) > X_CLIP).sum())
+        fl[x] = np.minimum(fl[x].astype(float), X_CLIP)
+    ref = fl["reference_change_mean"].astype(float)
+    fl["invented_ratio"] = fl["invented_change_mean"].astype(float) / ref.where(ref > 0, np.nan)
+    fl["energy_swing"] = fl["captured_energy_max"].astype(float) - fl["captured_energy_min"].astype(float)
+    methods = _methods(run, fl)
+    cases = list(dict.fromkeys(fl["case"]))
+    import matplotlib
+    cmap = matplotlib.colormaps["tab20" if len(cases) > 10 else "tab10"]
+    colour = {c: cmap(i % cmap.N) for i, c in enumerate(cases)}
+    floors = {"invented_ratio": 1e-3, "energy_swing": 1e-7}
+    fig = _figure(max(8.6, 2.25 * len(methods) + 1.2), 6.4)
+    axs = fig.subplots(2, len(methods), squeeze=False, sharey="row")
+    for j, m in enumerate(methods):
+        g_m = fl[fl["method"] == m]
+        for i, (col, ylabel, thr) in enumerate(FLICKER_MEASURES):
+            ax = axs[i][j]
+            for case, g in g_m.groupby("case", sort=False):
+                g = g.sort_values(x)
+                y = np.maximum(g[col].astype(float).fillna(floors[col]), floors[col])
+                if connect and len(g) > 1:
+                    ax.plot(g[x], y, color=colour[case], lw=1.1)
+                conv = g["reference_converged"].to_numpy(bool)
+                ax.scatter(g[x][conv], y[conv], color=colour[case], s=18, zorder=3)
+                ax.scatter(g[x][~conv], y[~conv], facecolor="white", edgecolor=colour[case], s=22, zorder=3)
+                pop = g["pops"].to_numpy(bool)
+                ax.scatter(g[x][pop], y[pop], facecolor="none", edgecolor="crimson", s=70, lw=1.2, zorder=4)
+            ax.axhline(getattr(THRESHOLDS, thr), color="crimson", lw=0.8, ls=":")
+            ax.set_yscale("log")
+            if xscale == "symlog":
+                ax.set_xscale("symlog", linthresh=1.0, linscale=1.0)
+                ax.set_xlim(-0.05, X_CLIP * 1.3)
+                ax.set_xticks([0, 0.5, 1, 2, 5, 10, X_CLIP], ["0", "0.5", "1", "2", "5", "10", f"≥{X_CLIP:g}"])
+                ax.axvline(1.0, color="0.4", lw=0.8, ls=":")
+            elif xscale == "log2":
+                ax.set_xscale("log", base=2)
+                ax.xaxis.set_major_formatter(FuncFormatter(lambda v, _: fmt_value(v)))
+            ax.tick_params(labelsize=7)
+            ax.grid(alpha=0.3, which="both")
+            if j == 0:
+                ax.set_ylabel(ylabel, fontsize=8)
+            if i == 0:
+                ax.set_title(method_title(m), fontsize=8)
+            else:
+                ax.set_xlabel(xlabel, fontsize=7.5)
+    handles = [(Line2D([], [], color=colour[c], marker="o", lw=1.1 if connect else 0), c) for c in cases]
+    handles += [(Line2D([], [], ls="", marker="o", ms=9, markerfacecolor="none", markeredgecolor="crimson"),
+                 "pixels pop"), (Line2D([], [], color="crimson", ls=":"), "flicker thresholds")]
+    if not fl["reference_converged"].all():
+        handles.append((Line2D([], [], marker="o", ls="", color="white", markeredgecolor="black"),
+                        "a reference of the sequence did not converge"))
+    _bottom_legend(fig, handles, ncol=3)
+    fig.suptitle(f"{run.sweep_name}: {title[0].lower() + title[1:]}", fontsize=10)
+    cols = ["cell_id_first", "method", "case", "radius_used", "largest_displacement_max", "radius_over_displacement",
+            "wavelength_texels", "zenith", "frames", "fps", "invented_change_mean", "reference_change_mean",
+            "invented_ratio", "invented_change_max", "error_hf_rms", "error_hf_fraction", "captured_energy_min",
+            "captured_energy_max", "energy_swing", "pop_pixels", "pop_ratio_max", "flicker", "reference_converged"]
+    data = fl[[c for c in cols if c in fl.columns]]
+    png, csv = _save(fig, out, key, data)
+    fps = sorted({round(float(v), 3) for v in fl.get("fps", pd.Series(dtype=float)).dropna()})
+    frames = sorted({int(v) for v in fl["frames"].dropna()})
+    cap += (f" Every sequence: {'/'.join(str(f) for f in frames)} frames at {'/'.join(fmt_value(f) for f in fps)} "
+            "fps. Top: the change between frames that the reference does not make, ||(M_t+1 − M_t) − "
+            "(R_t+1 − R_t)||₁, over the reference's own change ||R_t+1 − R_t||₁ (means over the frame steps; a "
+            "static error invents none, an error travelling with the waves stays below 1). Bottom: the range of the "
+            "captured energy over the frames (light popping in and out of the window; 0, drawn at "
+            f"{floors['energy_swing']:g}, for a steady method). Both logarithmic; dotted: the flicker thresholds "
+            f"({THRESHOLDS.flicker_invented_ratio:g} and {THRESHOLDS.flicker_energy_swing:g}). Red rings: "
+            f"sequences in which some pixel pops (a jump above {THRESHOLDS.pop_factor:g}× the reference's largest "
+            f"at that pixel or a neighbour, plus {THRESHOLDS.pop_floor:g} of the tile mean). "
+            + (f"{int((~fl['reference_converged']).sum())} sequence(s) with a reference that did not converge are "
+               "hollow. " if not fl["reference_converged"].all() else "")
+            + (f"{clipped} sequence(s) with R / D above {X_CLIP:g} are drawn at {X_CLIP:g}. " if clipped else ""))
+    return FigureOut(key, title, cap, png, csv, data=data)
+
+
+def flicker_vs_radius(run: Run, out: Path) -> FigureOut:
+    return _flicker_panels(
+        run, out, "flicker_vs_radius", "Flicker against R / largest displacement",
+        "radius_over_displacement", "R / D",
+        "Flicker of each animated sequence against the search radius R over D, the largest beam displacement "
+        "(pixels) over its frames, one column per method, one colour per case (a case's sequences at several R are joined). Below "
+        "R / D = 1 light moves out of the window and back as crests pass. Methods that R does not affect sit at "
+        "the R their cells were run with.", connect=True, xscale="symlog")
+
+
+def flicker_vs_texels(run: Run, out: Path) -> FigureOut:
+    return _flicker_panels(
+        run, out, "flicker_vs_texels", "Flicker against texels per wave",
+        "wavelength_texels", "texels per wave",
+        "Flicker of each animated sequence against the shortest wavelength of its waves in texels (log), one "
+        "column per method, one colour per case (the same as in the figure above). Near 2-4 texels per wave the height field "
+        "samples the wave at phases that change from frame to frame.", connect=False, xscale="log2")
+
+
+def _worst_sequence(run: Run):
+    """The flickering sequence (else any) whose invented change is largest against the reference's own."""
+    fl = _flicker_rows(run)
+    if not len(fl):
+        return None, None
+    ref = fl["reference_change_mean"].astype(float)
+    fl = fl.assign(_ratio=fl["invented_change_mean"].astype(float) / ref.where(ref > 0, np.nan))
+    pick = fl[fl["reference_converged"]] if fl["reference_converged"].any() else fl
+    if "flicker" in pick.columns and pick["flicker"].astype(str).str.lower().eq("true").any():
+        pick = pick[pick["flicker"].astype(str).str.lower().eq("true")]
+    r = pick.loc[pick["_ratio"].fillna(-1).idxmax()]
+    return r, run.sequences.get(str(r["cell_id_first"]))
+
+
+def _sequence_frames(run: Run, g: pd.DataFrame):
+    M, R = [], []
+    for _, c in g.iterrows():
+        m = run.read_map(str(c["cell_id"]))
+        ref, _ = run.read_reference(c["reference_key"])
+        if m is None or ref is None or m.shape != ref.shape:
+            return None, None
+        M.append(m.astype(np.float64))
+        R.append(ref.astype(np.float64))
+    return np.stack(M), np.stack(R)
+
+
+def flicker_animation(run: Run, out: Path) -> list[FigureOut]:
+    """The worst sequence (largest invented change) beside its reference: an animated GIF of every frame and
+    a frame strip around its worst step, with the per-frame numbers as CSV."""
+    key, title = "flicker_worst", "The worst flicker, animated: reference | method | invented change"
+    r, g = _worst_sequence(run)
+    if r is None or g is None:
+        return []
+    M, R = _sequence_frames(run, g)
+    if M is None:
+        return [FigureOut(key, title, skipped=f"the maps or references of sequence {r['cell_id_first']} are not in "
+                                              "the run folder")]
+    from matplotlib.animation import FuncAnimation, PillowWriter
+    T = len(M)
+    white = exposure(R.ravel(), None)
+    inv = np.zeros_like(M)
+    inv[1:] = np.abs(np.diff(M, axis=0) - np.diff(R, axis=0))
+    ilim = float(np.percentile(inv[1:], 99.9)) or 1e-6
+    times = g["time"].to_numpy(float)
+    fps = float(r.get("fps", 30.0)) if finite(r.get("fps")) else 30.0
+    m = str(r["method"])
+    label = f"{m}, {r['case']}, R={fmt_value(r.get('radius_used'))}"
+    (out / "figures").mkdir(parents=True, exist_ok=True)
+
+    fig = _figure(7.6, 2.9, layout=None)
+    axs = fig.subplots(1, 3)
+    fig.subplots_adjust(left=0.02, right=0.98, top=0.8, bottom=0.03, wspace=0.08)
+    ims = [axs[0].imshow(R[0], origin="lower", cmap="inferno", vmin=0, vmax=white, interpolation="nearest"),
+           axs[1].imshow(M[0], origin="lower", cmap="inferno", vmin=0, vmax=white, interpolation="nearest"),
+           axs[2].imshow(inv[0], origin="lower", cmap="magma", vmin=0, vmax=ilim, interpolation="nearest")]
+    for ax, name in zip(axs, ("reference (noise-free)", f"method ({m})", "|ΔM − ΔR| (invented change)")):
+        ax.set_title(name, fontsize=8)
+        ax.set_xticks([]), ax.set_yticks([])
+    head = fig.suptitle("", fontsize=8)
+
+    def draw(t):
+        for im, a in zip(ims, (R, M, inv)):
+            im.set_data(a[t])
+        head.set_text(f"{label}\nframe {t} of {T}, t = {times[t]:.3f} s ({fps:.3g} fps)")
+        return ims
+
+    gif = f"figures/{key}.gif"
+    # A periodic sequence repeats after one period: looping that period shows all of it.
+    period = int(float(r["axis_period_frames"])) if finite(r.get("axis_period_frames")) and \
+        str(r.get("periodic", "")).lower() == "true" else T
+    shown = min(T, max(period, 2))
+    FuncAnimation(fig, draw, frames=shown, blit=False).save(out / gif, writer=PillowWriter(fps=fps), dpi=60)
+
+    # The strip: 8 frames around the worst step, reference / method / invented change.
+    w = int(r.get("worst_step", 0)) + 1 if finite(r.get("worst_step")) else 1
+    steps = [t for t in range(max(0, min(w - 4, T - 8)), max(0, min(w - 4, T - 8)) + 8) if t < T]
+    sfig = _figure(1.25 * len(steps) + 0.8, 4.3, layout=None)
+    saxs = sfig.subplots(3, len(steps), squeeze=False)
+    sfig.subplots_adjust(left=0.07, right=0.99, top=0.86, bottom=0.02, wspace=0.05, hspace=0.12)
+    for j, t in enumerate(steps):
+        for i, (a, cm, hi) in enumerate(((R, "inferno", white), (M, "inferno", white), (inv, "magma", ilim))):
+            ax = saxs[i][j]
+            ax.imshow(a[t], origin="lower", cmap=cm, vmin=0, vmax=hi, interpolation="nearest")
+            ax.set_xticks([]), ax.set_yticks([])
+            if i == 0:
+                ax.set_title(f"frame {t}" + (" (worst)" if t == w else ""), fontsize=7,
+                             color="crimson" if t == w else "black")
+        saxs[0][0].set_ylabel("reference", fontsize=7)
+        saxs[1][0].set_ylabel(m, fontsize=7)
+        saxs[2][0].set_ylabel("|ΔM − ΔR|", fontsize=7)
+    sfig.suptitle(f"{run.sweep_name}: worst flicker, {label}", fontsize=8.5)
+    sm, sr = M.sum(axis=(1, 2)), R.sum(axis=(1, 2))
+    light = float(np.mean(np.abs(R).sum(axis=(1, 2))))
+    data = pd.DataFrame({"frame": np.arange(T), "cell_id": g["cell_id"].to_numpy(), "time": times,
+                         "captured_energy": sm / np.where(sr > 0, sr, 1.0),
+                         "invented_change_from_previous": np.r_[np.nan, inv[1:].sum(axis=(1, 2)) / light],
+                         "reference_change_from_previous": np.r_[np.nan, np.abs(np.diff(R, axis=0)).sum(axis=(1, 2))
+                                                                 / light],
+                         "rel_l1": np.abs(M - R).sum(axis=(1, 2)) / np.abs(R).sum(axis=(1, 2))})
+    png, csv = _save(sfig, out, "flicker_strip", data)
+    reasons = str(r.get("flicker_reasons", "") or "") or "below every flicker threshold"
+    common = (f"The sequence with the largest invented change of the run: {label}, {T} frames at {fps:.3g} fps "
+              f"(mean invented change {float(r['invented_change_mean']):.3g} of the light per frame; the reference "
+              f"itself changes {float(r.get('reference_change_mean', float('nan'))):.3g}; {reasons}). Left: the "
+              f"noise-free reference; middle: the method; both on one scale from 0 to {white:.3g} E⊥ (the "
+              "reference's 99.5th percentile over all frames). Right: |(M_t − M_t−1) − (R_t − R_t−1)|, the change "
+              f"since the previous frame that the reference does not make, 0 to {ilim:.3g} E⊥.")
+    anim = FigureOut("flicker_animation", title, common + " The animation plays at the sequence's frame rate and loops"
+                     + (f" over one period ({shown} frames; the motion repeats)." if shown < T else "."),
+                     gif, csv, data=data, cell_id=str(r["cell_id_first"]))
+    strip = FigureOut("flicker_strip", "The worst flicker, frame by frame",
+                      common + " Eight consecutive frames around its worst step (marked).", png, csv, data=data,
+                      cell_id=str(r["cell_id_first"]))
+    return [anim, strip]
+
+
 # --------------------------------------------------------------------------- failure cases
 def stability_panels(run: Run, out: Path) -> tuple[pd.DataFrame, list[FigureOut]]:
     """The failure cases and images of up to MAX_STABILITY_PANELS of them: each (kind, method) first, then the rest."""
@@ -1122,4 +1369,6 @@ def all_figures(run: Run, out: Path) -> dict:
         "frame_vs_radius": frame_vs_radius(run, out),
         "frame_vs_resolution": frame_vs_resolution(run, out),
         "benchmarks": benchmark_figure(out),
+        "flicker_vs_radius": flicker_vs_radius(run, out),
+        "flicker_vs_texels": flicker_vs_texels(run, out),
     }

@@ -20,7 +20,7 @@ import pandas as pd
 from ..thresholds import THRESHOLDS
 from .data import (ACCURACY_KINDS, Run, display_path, finite, kind_counts, method_order, n_scenes,
                    radius_table, renderer_kind, renderer_label, scene_column, timing_groups, uses_radius)
-from .figures import FigureOut, fmt_value
+from .figures import FLICKER_CASE_EXCLUDED, FigureOut, fmt_value
 
 
 # --------------------------------------------------------------------------- tables
@@ -456,20 +456,69 @@ def flicker_table(run: Run) -> Table | None:
     fl = run.flicker
     if fl is None or not len(fl):
         return None
-    keys = [c for c in fl.columns if c not in FLICKER_VALUES and fl[c].astype(str).nunique() > 1]
-    cols = keys + [c for c in FLICKER_VALUES if c in fl.columns]
+    pixel = "invented_change_mean" in fl.columns
+    case_cols = [c for c in fl.columns if c.startswith("axis_") and c not in FLICKER_CASE_EXCLUDED]
+    keys = [c for c in fl.columns if c not in FLICKER_VALUES and c not in case_cols and c not in FLICKER_HIDDEN
+            and fl[c].astype(str).nunique() > 1]
+    cols = [c for c in FLICKER_VALUES if c in fl.columns]
+    order = {m: i for i, m in enumerate(method_order(fl["method"]))} if "method" in fl.columns else {}
+    fl = fl.assign(_o=[order.get(m, 99) for m in fl.get("method", [""] * len(fl))]).sort_values("_o", kind="stable")
     rows = []
     for _, r in fl.iterrows():
-        rows.append([C(fmt_value(r[c]), float(r[c]) if isinstance(r[c], (int, float, np.number)) else None)
-                     if not isinstance(r[c], str) else C(r[c]) for c in cols])
-    return Table("table-flicker", f"Flicker over animated sequences ({len(fl)})", cols, rows,
-                 "From the run's flicker.csv: for cells that differ only in time (>= 3 frames), the spread "
-                 "(standard deviation over frames) of captured energy and rel L1, the mean frame-to-frame jump of "
-                 "captured energy, and the relative spread of the reference's own tile mean for scale.")
+        cid = str(r.get("cell_id_first", "")) or None
+        case = ", ".join(f"{c[5:]}={fmt_value(r[c], sig=4)}" for c in case_cols if pd.notna(r.get(c))) or "base scene"
+        row = [C(str(r[c]), cls="txt") if isinstance(r[c], str) else C(fmt_value(r[c]), r[c] if isinstance(
+            r[c], (int, float, np.number)) else None) for c in keys]
+        row.insert(0, C(case, cls="wrap")) if case_cols else None
+        for c in cols:
+            v = r[c]
+            if c == "flicker":
+                row.append(C("FLICKERS" if str(v).lower() == "true" else "steady",
+                             cls="bad" if str(v).lower() == "true" else ""))
+            elif c == "flicker_reasons":
+                row.append(C("" if pd.isna(v) else str(v), cls="why"))
+            else:
+                row.append(C(fmt_value(v), float(v) if isinstance(v, (int, float, np.number)) and not isinstance(
+                    v, bool) else None, None, cid))
+        rows.append(row)
+    head = (["case"] if case_cols else []) + keys + [FLICKER_LABELS.get(c, c) for c in cols]
+    n_fl = int(fl["flicker"].astype(str).str.lower().eq("true").sum()) if "flicker" in fl.columns else 0
+    cap = ("From the run's flicker.csv: one row per animated sequence (cells that differ only in time, >= 3 frames), "
+           "the spread (standard deviation over frames) of captured energy and rel L1 and the mean frame-to-frame "
+           "jump of captured energy, with the relative spread of the reference's own tile mean for scale.")
+    if pixel:
+        cap += (" Against the reference's own motion (experiments/flicker.py): the invented change per frame "
+                "||ΔM − ΔR||₁ / ||R||₁ (mean and largest step) beside the reference's own change; the error's RMS "
+                "above the waves' highest frequency over the tile mean (error HF) and its share of the error's "
+                "time-varying power; the captured energy's range; pixels that pop. A sequence flickers when a pixel "
+                f"pops, its captured energy ranges by more than {THRESHOLDS.flicker_energy_swing:g}, or its mean "
+                f"invented change is above {THRESHOLDS.flicker_invented_ratio:g}x the reference's own (thresholds "
+                f"above): {n_fl} of {len(fl)} do.")
+    return Table("table-flicker", f"Flicker over animated sequences ({len(fl)})", head, rows, cap,
+                 collapsed=len(rows) > 30)
 
 
-FLICKER_VALUES = ["frames", "time_first", "time_last", "captured_energy_mean", "captured_energy_spread",
-                  "captured_energy_mean_jump", "rel_l1_mean", "rel_l1_spread", "reference_mean_rel_spread"]
+FLICKER_VALUES = ["radius_used", "radius_over_displacement", "wavelength_texels", "frames", "fps", "time_first",
+                  "time_last", "captured_energy_mean", "captured_energy_spread", "captured_energy_min",
+                  "captured_energy_max", "captured_energy_mean_jump", "rel_l1_mean", "rel_l1_spread",
+                  "reference_mean_rel_spread", "invented_change_mean", "invented_change_max",
+                  "reference_change_mean", "error_hf_rms", "error_hf_fraction", "pop_pixels", "pop_ratio_max",
+                  "flicker", "flicker_reasons"]
+FLICKER_LABELS = {"radius_used": "R", "radius_over_displacement": "R / D", "wavelength_texels": "texels per wave",
+                  "captured_energy_mean": "captured energy mean", "captured_energy_spread": "captured energy spread",
+                  "captured_energy_min": "captured energy min", "captured_energy_max": "captured energy max",
+                  "captured_energy_mean_jump": "captured energy mean jump", "rel_l1_mean": "rel L1 mean",
+                  "rel_l1_spread": "rel L1 spread", "reference_mean_rel_spread": "reference mean rel. spread",
+                  "invented_change_mean": "invented change mean", "invented_change_max": "invented change max",
+                  "reference_change_mean": "reference change mean", "error_hf_rms": "error HF (of mean)",
+                  "error_hf_fraction": "error HF fraction", "pop_pixels": "pixels that pop",
+                  "pop_ratio_max": "worst jump / allowance", "flicker": "verdict", "flicker_reasons": "why"}
+# Columns of flicker.csv that identify or describe a sequence but are not shown (the case and the values are).
+FLICKER_HIDDEN = {"cell_id_first", "radius", "size", "depth", "amplitude", "cycles_x", "cycles_y", "n_waves",
+                  "frame_interval_s", "uniform_frames", "largest_displacement_max", "wave_frequency_hz",
+                  "rel_l1_max", "map_change_mean", "captured_energy_hf", "pop_events", "pop_pixel_fraction",
+                  "worst_step", "worst_time", "periodic", "reference_estimator", "weight", "resolution", "ior",
+                  "azimuth", "zenith"}
 
 
 # --------------------------------------------------------------------------- at a glance
@@ -494,7 +543,7 @@ def glance(run: Run, cases: pd.DataFrame) -> list[list]:
     ok, out = run.ok, []
     methods = method_order(ok["method"]) if len(ok) else []
     S = n_scenes(ok)
-    out.append([_count("cells", len(run.expected)), " cells in the sweep: ", _count("finished", len(ok)),
+    out.append([_count("cells", len(run.expected)), " cells in the sweep: ", _count("finished", len(run.finished)),
                 " finished, ", _count("failed", len(run.failed)), " failed, ", _count("missing", len(run.missing)),
                 " missing; ", _count("scenes", S), f" {_plural(S, 'scene')} under ", _count("methods", len(methods)),
                 f" {_plural(len(methods), 'method')} (" + ", ".join(methods) + ")."])
@@ -559,6 +608,9 @@ def glance(run: Run, cases: pd.DataFrame) -> list[list]:
             if nr:
                 parts.append("; R does not apply to " + ", ".join(nr))
             out.append(parts + ["."])
+    fl = run.flicker
+    if fl is not None and len(fl) and "invented_change_mean" in fl.columns:
+        out.append(flicker_glance(run, fl))
     counts = kind_counts(run, cases)
     n_cells = len(cases)
     nsc = n_scenes(cases) if len(cases) else 0
@@ -585,6 +637,32 @@ def glance(run: Run, cases: pd.DataFrame) -> list[list]:
     out.append(["Reference validation: " + ("validation.json missing." if v is None else
                 f"{sum(1 for x in v if x.get('passed') is True)} of {len(v)} checks passed.")])
     return out
+
+
+def flicker_glance(run: Run, fl: pd.DataFrame) -> list:
+    """How steady: the animated sequences, and per method how many flicker and the worst."""
+    frames = sorted({int(v) for v in fl["frames"].dropna()})
+    fps = sorted({f"{float(v):.3g}" for v in fl.get("fps", pd.Series(dtype=float)).dropna()})
+    flick = fl["flicker"].astype(str).str.lower().eq("true") if "flicker" in fl.columns else pd.Series(False,
+                                                                                                        index=fl.index)
+    parts = ["How steady (", _count("sequences", len(fl)), f" animated {_plural(len(fl), 'sequence')} of "
+             f"{'/'.join(map(str, frames))} frames at {'/'.join(fps)} fps, against the noise-free reference's own "
+             "motion): "]
+    bits = []
+    for m in method_order(fl["method"]):
+        g = fl[fl["method"] == m]
+        n = int(flick[g.index].sum())
+        ratio = g["invented_change_mean"].astype(float) / g["reference_change_mean"].astype(float)
+        w = g.loc[ratio.fillna(-1).idxmax()]
+        bits.append([f"{m} ", _count(f"flicker_sequences.{m}", n), f" of {len(g)} flicker (largest invented change "
+                     f"{float(ratio.max()):.3g}x the reference's own"
+                     + (f", {int(w['pop_pixels'])} pixels pop" if finite(w.get("pop_pixels")) and w["pop_pixels"] > 0
+                        else "") + ")"])
+    for k, b in enumerate(bits):
+        parts += (["; "] if k else []) + b
+    return parts + [f" (flicker: a pixel pops, the captured energy ranges by more than "
+                    f"{THRESHOLDS.flicker_energy_swing:g}, or the invented change exceeds "
+                    f"{THRESHOLDS.flicker_invented_ratio:g}x the reference's own)."]
 
 
 def glance_text(item: list) -> str:
@@ -640,6 +718,7 @@ def figure_md(f: FigureOut) -> str:
 
 ACCURACY_FIGURES = ("energy_vs_radius", "underestimation", "energy_collapse", "error_heatmap")
 SPEED_FIGURES = ("speed_vs_accuracy", "frame_vs_radius", "frame_vs_resolution", "benchmarks")
+FLICKER_FIGURES = ("flicker_vs_radius", "flicker_vs_texels")
 
 
 @dataclass
@@ -654,6 +733,14 @@ class Page:
     tables: dict = field(default_factory=dict)
     completeness: list[Table] = field(default_factory=list)
     gallery: list[FigureOut] = field(default_factory=list)
+    flicker_media: list[FigureOut] = field(default_factory=list)   # the worst sequence: animation and strip
+
+    def _flicker_figures(self) -> list[FigureOut]:
+        """The flicker figures where the run has animated sequences with per-pixel measures."""
+        figs = [self.figures[k] for k in FLICKER_FIGURES if k in self.figures]
+        if all(f.skipped for f in figs) and not self.flicker_media:
+            return []
+        return figs + self.flicker_media
 
     def _stability_note(self) -> str:
         shown = len(self.stability_figs)
@@ -714,6 +801,7 @@ class Page:
         h.append(self.stability.html())
         if self.tables.get("flicker") is not None:
             h.append(self.tables["flicker"].html())
+        h += [figure_html(f) for f in self._flicker_figures()]
         if self._stability_note():
             h.append(f'<p class="caption">{esc(self._stability_note())}</p>')
         h += [figure_html(f) for f in self.stability_figs]
@@ -742,6 +830,7 @@ class Page:
         out += ["## Where it breaks", "", self.stability.markdown()]
         if self.tables.get("flicker") is not None:
             out.append(self.tables["flicker"].markdown())
+        out += [figure_md(f) for f in self._flicker_figures()]
         if self._stability_note():
             out += [self._stability_note(), ""]
         out += [figure_md(f) for f in self.stability_figs]
