@@ -10,7 +10,10 @@ a caustic that moves is not flicker, and neither is an error that stays put.
     of the map's change that the reference does not make.  Zero for a method equal to the
     reference and for one whose error is static (``M_t = R_t + E``), whatever the waves do.
     Reported as its mean and largest over the steps (``invented_change_mean`` / ``_max``),
-    beside the reference's own change (``reference_change_mean``, same norm) for scale.
+    beside the reference's own change (``reference_change_mean``, same norm) and the map's
+    (``map_change_mean``, ``||M_t+1 - M_t||_1 / mean_t ||R_t||_1``): a map whose error travels
+    with the waves changes about as much as the reference, one that shimmers more, a frozen
+    one not at all.
 ``error high-frequency power``
     The error ``e_t = M_t - R_t`` per pixel, as a time series, Fourier-transformed over the
     frames (rectangular window when the sequence holds a whole number of the waves' periods,
@@ -122,7 +125,10 @@ def flicker_measures(M, R, dt: float, wave_hz: float | None = None, periodic: bo
 
 def flickers(row) -> list[str]:
     """The reasons a sequence (a row of flicker.csv) counts as flickering, against ``THRESHOLDS`` (empty: steady):
-    pops; light popping in and out (the captured energy's range); change invented beyond the reference's own."""
+    pops; light popping in and out (the captured energy's range); a map that changes between frames by more than
+    ``flicker_change_ratio`` times the reference does (it shimmers).  The invented change is not a verdict: a
+    frozen map (a wave too short for the height field, flat to the method) invents all of the reference's
+    change while nothing on screen moves."""
     T = THRESHOLDS
     out = []
     pops = _num(row.get("pop_pixels"))
@@ -134,10 +140,10 @@ def flickers(row) -> list[str]:
     lo, hi = _num(row.get("captured_energy_min")), _num(row.get("captured_energy_max"))
     if lo is not None and hi is not None and hi - lo > T.flicker_energy_swing:
         out.append(f"captured energy swings {lo:.4g}-{hi:.4g} over the frames (> {T.flicker_energy_swing:g})")
-    inv, ref = _num(row.get("invented_change_mean")), _num(row.get("reference_change_mean"))
-    if inv is not None and ref is not None and inv > T.flicker_invented_ratio * ref:
-        out.append(f"invented change {inv:.3g} of the light per frame > {T.flicker_invented_ratio:g}x the "
-                   f"reference's own change {ref:.3g}")
+    ch, ref = _num(row.get("map_change_mean")), _num(row.get("reference_change_mean"))
+    if ch is not None and ref is not None and ch > T.flicker_change_ratio * ref:
+        out.append(f"the map changes {ch:.3g} of the light per frame, {ch / ref:.3g}x the reference's own change "
+                   f"{ref:.3g} (> {T.flicker_change_ratio:g}x)")
     return out
 
 

@@ -25,10 +25,11 @@ class Thresholds:
     overestimate_sigmas: float = 3.0
     # Fireflies: a pixel brighter than this multiple of the reference's brightest pixel.
     firefly_peak_ratio: float = 2.0
-    # Flicker (animated sequences, experiments/flicker.py).  The change between frames that the reference
-    # does not make counts as flicker once it exceeds the change the reference makes at all: an error that
-    # only travels with the waves invents change in proportion to itself, and stays below that.
-    flicker_invented_ratio: float = 1.0
+    # Flicker (animated sequences, experiments/flicker.py).  A map that changes between frames by more than
+    # this multiple of the reference's own change shimmers: an error that travels with the waves changes the
+    # map as much as the truth changes (ratio ~1), a frozen map not at all (0).  The methods that render
+    # the continuous surface (mesh-warp, the footprint two-pass) stay within 1.03 on the flicker preset.
+    flicker_change_ratio: float = 1.25
     # Light popping in and out: the captured energy's range over the frames (the tile's true light is the
     # same in every frame of a travelling pattern, so a steady method's is too).
     flicker_energy_swing: float = 0.01
@@ -67,9 +68,9 @@ class Thresholds:
             "overestimate_sigmas": "standard errors of the reference's tile sum in the overestimation limit",
             "firefly_peak_ratio": "fireflies: the map's brightest pixel above this multiple of the reference's "
                                   "brightest pixel",
-            "flicker_invented_ratio": "flicker: an animated sequence whose mean change per frame that the "
-                                      "reference does not make, ||dM - dR||_1 / ||R||_1, is above this multiple "
-                                      "of the reference's own mean change ||dR||_1 / ||R||_1",
+            "flicker_change_ratio": "flicker: an animated sequence whose map changes between frames, "
+                                    "mean ||M_t+1 - M_t||_1, by more than this multiple of the reference's own "
+                                    "change, mean ||R_t+1 - R_t||_1",
             "flicker_energy_swing": "flicker: an animated sequence whose captured energy ranges (max - min over "
                                     "its frames) by more than this",
             "pop_factor": "flicker (pops): a pixel whose jump between two frames is above this multiple of the "

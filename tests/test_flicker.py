@@ -37,6 +37,15 @@ def test_a_method_equal_to_the_moving_reference_is_steady():
     R = travelling_pattern()
     m = flicker_measures(R.copy(), R, dt=1 / 30, wave_hz=30 / 16, periodic=True)
     assert m["invented_change_mean"] == 0 and m["pop_pixels"] == 0 and flickers(m) == []
+    assert m["map_change_mean"] == m["reference_change_mean"]
+
+
+def test_a_frozen_map_invents_all_the_change_but_does_not_flicker():
+    R = travelling_pattern()
+    M = np.broadcast_to(R.mean(axis=0), R.shape)      # a map that never moves (the wave is flat to the method)
+    m = flicker_measures(M, R, dt=1 / 30, wave_hz=30 / 16, periodic=True)
+    assert m["invented_change_mean"] == pytest.approx(m["reference_change_mean"], rel=1e-12)
+    assert m["map_change_mean"] == 0 and m["pop_pixels"] == 0 and flickers(m) == []
 
 
 def test_a_one_frame_spike_at_one_pixel_pops_there_and_only_there():
@@ -123,7 +132,7 @@ def test_a_window_too_small_for_the_travelling_crests_pops(gl):
     assert 3.0 < D < 4.0                                  # R = 2 holds about half the displacement
     assert m["captured_energy_max"] < 0.6                 # the light beyond the window is lost ...
     assert m["pop_pixels"] > 0                            # ... and pops in and out where crests pass
-    assert m["invented_change_mean"] > THRESHOLDS.flicker_invented_ratio * m["reference_change_mean"]
+    assert m["map_change_mean"] > THRESHOLDS.flicker_change_ratio * m["reference_change_mean"]
     assert flickers(m)
 
 
@@ -133,4 +142,5 @@ def test_a_window_well_beyond_gentle_waves_is_steady(gl):
     assert m["captured_energy_min"] > 1 - 1e-5 and m["captured_energy_max"] < 1 + 1e-5
     assert m["pop_pixels"] == 0 and m["pop_ratio_max"] < 0.75
     assert m["invented_change_mean"] < 0.5 * m["reference_change_mean"]
+    assert m["map_change_mean"] < THRESHOLDS.flicker_change_ratio * m["reference_change_mean"]
     assert flickers(m) == []

@@ -683,3 +683,73 @@ def test_run_with_no_finished_cell_lists_every_cell_as_missing(tmp_path):
     assert all(f'data-cell="{c.cell_id}"' in miss for c in cells)
     # Only the committed benchmarks (not the run's) are drawn.
     assert text.count("Not drawn for this run") >= 5 and [s for _, s in Page(text).imgs] == ["figures/benchmarks.png"]
+
+
+ANIMATED = """
+[sweep]
+name = "animated-test"
+repeats = 2
+cross_cells = true
+one_radius_unwindowed = true
+
+[axes]
+method = ["two-pass", "mesh-warp"]
+
+[scene]
+surface = { size = 1.0, resolution = 32, depth = 1.5, ior = 1.333, waves = [
+  { amplitude = 0.045, cycles = [1, 0] }, { amplitude = 0.027, cycles = [0, 1], phase = 0.4 } ] }
+light = { zenith = 10.0 }
+
+[reference]
+estimator = "stratified"
+supersample = 8
+
+[[cells]]   # the window holds half the displacement: light pops in and out
+frames = 17
+period_frames = 17
+radius = 2
+[[cells]]   # gentle waves, R well beyond D: steady
+frames = 17
+period_frames = 17
+amplitude = 0.003
+radius = 4
+"""
+
+
+def test_animated_run_reports_flicker_figures_animation_and_kind(tmp_path, gl):
+    spec = tmp_path / "animated.toml"
+    spec.write_text(ANIMATED)
+    run = tmp_path / "run"
+    df = run_sweep(load_sweep(spec), run, progress=False)
+    assert (df["status"] == "ok").all() and len(df) == 17 * 4
+    fl = pd.read_csv(run / "flicker.csv")
+    assert len(fl) == 4
+    index = build_report(run, tmp_path / "report")
+    text = index.read_text()
+    page = Page(text)
+    out = index.parent
+    for f in ("flicker_vs_radius", "flicker_animation", "flicker_strip"):
+        assert f"fig-{f}" in page.ids, f
+        assert len(page.captions[f"fig-{f}"].strip()) > 80
+    # Every case has 32 texels per wave: that figure says why it is not drawn.
+    assert "fig-flicker_vs_texels" in page.ids and "needs sequences at two or more values of texels" in text
+    gif = [s for fig, s in page.imgs if fig == "fig-flicker_animation"]
+    assert gif == ["figures/flicker_worst.gif"] and (out / gif[0]).read_bytes()[:6] in (b"GIF89a", b"GIF87a")
+    from PIL import Image
+    with Image.open(out / gif[0]) as im:
+        assert im.n_frames == 17                   # one period, every frame
+    got = pd.read_csv(out / "figures/flicker_vs_radius.csv")
+    assert set(got["method"]) == {"two-pass", "mesh-warp"} and len(got) == 4
+    strip = pd.read_csv(out / "figures/flicker_strip.csv")
+    assert len(strip) == 17 and strip["captured_energy"].notna().all()
+    # The headline's flicker count is the sequences flicker.csv judges flickering; the window case is one.
+    n = int(fl["flicker"].astype(str).str.lower().eq("true").sum())
+    window = fl[(fl["method"] == "two-pass") & (fl["radius_used"] == 2)].iloc[0]
+    assert str(window["flicker"]).lower() == "true"
+    steady = fl[(fl["method"] == "two-pass") & (fl["radius_used"] == 4)].iloc[0]
+    assert str(steady["flicker"]).lower() == "false"
+    assert page.counts["kind.flicker"] == n
+    assert page.counts["sequences"] == 4
+    # The stills see a sequence once, by its first frame: 2 scenes; every frame counts as finished.
+    assert page.counts["scenes"] == 2 and page.counts["finished"] == len(df)
+    assert "flicker" in text and "Thresholds" in text and "flicker_change_ratio" in text

@@ -1114,7 +1114,8 @@ def _flicker_rows(run: Run) -> pd.DataFrame:
 
 
 X_CLIP = 20.0    # R / D drawn at most here
-FLICKER_MEASURES = (("invented_ratio", "invented change / the\nreference's own change", "flicker_invented_ratio"),
+FLICKER_MEASURES = (("change_ratio", "map's change / the\nreference's change", "flicker_change_ratio"),
+                    ("invented_ratio", "invented change / the\nreference's change", None),
                     ("energy_swing", "captured energy range\n(max − min over frames)", "flicker_energy_swing"))
 
 
@@ -1133,15 +1134,16 @@ def _flicker_panels(run: Run, out: Path, key: str, title: str, x: str, xlabel: s
         fl[x] = np.minimum(fl[x].astype(float), X_CLIP)
     ref = fl["reference_change_mean"].astype(float)
     fl["invented_ratio"] = fl["invented_change_mean"].astype(float) / ref.where(ref > 0, np.nan)
+    fl["change_ratio"] = fl["map_change_mean"].astype(float) / ref.where(ref > 0, np.nan)
     fl["energy_swing"] = fl["captured_energy_max"].astype(float) - fl["captured_energy_min"].astype(float)
     methods = _methods(run, fl)
     cases = list(dict.fromkeys(fl["case"]))
     import matplotlib
     cmap = matplotlib.colormaps["tab20" if len(cases) > 10 else "tab10"]
     colour = {c: cmap(i % cmap.N) for i, c in enumerate(cases)}
-    floors = {"invented_ratio": 1e-3, "energy_swing": 1e-7}
-    fig = _figure(max(8.6, 2.25 * len(methods) + 1.2), 6.4)
-    axs = fig.subplots(2, len(methods), squeeze=False, sharey="row")
+    floors = {"change_ratio": 1e-3, "invented_ratio": 1e-3, "energy_swing": 1e-7}
+    fig = _figure(max(8.6, 2.25 * len(methods) + 1.2), 8.6)
+    axs = fig.subplots(len(FLICKER_MEASURES), len(methods), squeeze=False, sharey="row")
     for j, m in enumerate(methods):
         g_m = fl[fl["method"] == m]
         for i, (col, ylabel, thr) in enumerate(FLICKER_MEASURES):
@@ -1156,7 +1158,10 @@ def _flicker_panels(run: Run, out: Path, key: str, title: str, x: str, xlabel: s
                 ax.scatter(g[x][~conv], y[~conv], facecolor="white", edgecolor=colour[case], s=22, zorder=3)
                 pop = g["pops"].to_numpy(bool)
                 ax.scatter(g[x][pop], y[pop], facecolor="none", edgecolor="crimson", s=70, lw=1.2, zorder=4)
-            ax.axhline(getattr(THRESHOLDS, thr), color="crimson", lw=0.8, ls=":")
+            if thr:
+                ax.axhline(getattr(THRESHOLDS, thr), color="crimson", lw=0.8, ls=":")
+            else:
+                ax.axhline(1.0, color="0.5", lw=0.8, ls="--")
             ax.set_yscale("log")
             if xscale == "symlog":
                 ax.set_xscale("symlog", linthresh=1.0, linscale=1.0)
@@ -1172,7 +1177,7 @@ def _flicker_panels(run: Run, out: Path, key: str, title: str, x: str, xlabel: s
                 ax.set_ylabel(ylabel, fontsize=8)
             if i == 0:
                 ax.set_title(method_title(m), fontsize=8)
-            else:
+            if i == len(FLICKER_MEASURES) - 1:
                 ax.set_xlabel(xlabel, fontsize=7.5)
     handles = [(Line2D([], [], color=colour[c], marker="o", lw=1.1 if connect else 0), c) for c in cases]
     handles += [(Line2D([], [], ls="", marker="o", ms=9, markerfacecolor="none", markeredgecolor="crimson"),
@@ -1183,20 +1188,22 @@ def _flicker_panels(run: Run, out: Path, key: str, title: str, x: str, xlabel: s
     _bottom_legend(fig, handles, ncol=3)
     fig.suptitle(f"{run.sweep_name}: {title[0].lower() + title[1:]}", fontsize=10)
     cols = ["cell_id_first", "method", "case", "radius_used", "largest_displacement_max", "radius_over_displacement",
-            "wavelength_texels", "zenith", "frames", "fps", "invented_change_mean", "reference_change_mean",
-            "invented_ratio", "invented_change_max", "error_hf_rms", "error_hf_fraction", "captured_energy_min",
+            "wavelength_texels", "zenith", "frames", "fps", "map_change_mean", "invented_change_mean",
+            "reference_change_mean", "change_ratio", "invented_ratio", "invented_change_max", "error_hf_rms", "error_hf_fraction", "captured_energy_min",
             "captured_energy_max", "energy_swing", "pop_pixels", "pop_ratio_max", "flicker", "reference_converged"]
     data = fl[[c for c in cols if c in fl.columns]]
     png, csv = _save(fig, out, key, data)
     fps = sorted({round(float(v), 3) for v in fl.get("fps", pd.Series(dtype=float)).dropna()})
     frames = sorted({int(v) for v in fl["frames"].dropna()})
     cap += (f" Every sequence: {'/'.join(str(f) for f in frames)} frames at {'/'.join(fmt_value(f) for f in fps)} "
-            "fps. Top: the change between frames that the reference does not make, ||(M_t+1 − M_t) − "
-            "(R_t+1 − R_t)||₁, over the reference's own change ||R_t+1 − R_t||₁ (means over the frame steps; a "
-            "static error invents none, an error travelling with the waves stays below 1). Bottom: the range of the "
-            "captured energy over the frames (light popping in and out of the window; 0, drawn at "
-            f"{floors['energy_swing']:g}, for a steady method). Both logarithmic; dotted: the flicker thresholds "
-            f"({THRESHOLDS.flicker_invented_ratio:g} and {THRESHOLDS.flicker_energy_swing:g}). Red rings: "
+            "fps. Top: how much the map changes between frames, ||M_t+1 − M_t||₁, over how much the reference "
+            "changes, ||R_t+1 − R_t||₁ (means over the frame steps): about 1 for an error that travels with the "
+            "waves, above it for a map that shimmers, near 0 for a map that does not move. Middle: the change the "
+            "reference does not make, ||(M_t+1 − M_t) − (R_t+1 − R_t)||₁, over the reference's change (a static "
+            "error invents none; a frozen map invents all of it, 1). Bottom: the range of the captured energy over "
+            f"the frames (light popping in and out of the window; 0, drawn at {floors['energy_swing']:g}, for a "
+            "steady method). All logarithmic; dotted: the flicker thresholds "
+            f"({THRESHOLDS.flicker_change_ratio:g} and {THRESHOLDS.flicker_energy_swing:g}). Red rings: "
             f"sequences in which some pixel pops (a jump above {THRESHOLDS.pop_factor:g}× the reference's largest "
             f"at that pixel or a neighbour, plus {THRESHOLDS.pop_floor:g} of the tile mean). "
             + (f"{int((~fl['reference_converged']).sum())} sequence(s) with a reference that did not converge are "
@@ -1225,12 +1232,12 @@ def flicker_vs_texels(run: Run, out: Path) -> FigureOut:
 
 
 def _worst_sequence(run: Run):
-    """The flickering sequence (else any) whose invented change is largest against the reference's own."""
+    """The flickering sequence (else any) whose map changes most against the reference's own change."""
     fl = _flicker_rows(run)
     if not len(fl):
         return None, None
     ref = fl["reference_change_mean"].astype(float)
-    fl = fl.assign(_ratio=fl["invented_change_mean"].astype(float) / ref.where(ref > 0, np.nan))
+    fl = fl.assign(_ratio=fl["map_change_mean"].astype(float) / ref.where(ref > 0, np.nan))
     pick = fl[fl["reference_converged"]] if fl["reference_converged"].any() else fl
     if "flicker" in pick.columns and pick["flicker"].astype(str).str.lower().eq("true").any():
         pick = pick[pick["flicker"].astype(str).str.lower().eq("true")]
@@ -1325,9 +1332,10 @@ def flicker_animation(run: Run, out: Path) -> list[FigureOut]:
                          "rel_l1": np.abs(M - R).sum(axis=(1, 2)) / np.abs(R).sum(axis=(1, 2))})
     png, csv = _save(sfig, out, "flicker_strip", data)
     reasons = str(r.get("flicker_reasons", "") or "") or "below every flicker threshold"
-    common = (f"The sequence with the largest invented change of the run: {label}, {T} frames at {fps:.3g} fps "
-              f"(mean invented change {float(r['invented_change_mean']):.3g} of the light per frame; the reference "
-              f"itself changes {float(r.get('reference_change_mean', float('nan'))):.3g}; {reasons}). Left: the "
+    common = (f"The flickering sequence whose map changes most against its reference: {label}, {T} frames at "
+              f"{fps:.3g} fps (the map changes {float(r['map_change_mean']):.3g} of the light per frame, the "
+              f"reference {float(r.get('reference_change_mean', float('nan'))):.3g}; the change the reference does "
+              f"not make {float(r['invented_change_mean']):.3g}; {reasons}). Left: the "
               f"noise-free reference; middle: the method; both on one scale from 0 to {white:.3g} E⊥ (the "
               "reference's 99.5th percentile over all frames). Right: |(M_t − M_t−1) − (R_t − R_t−1)|, the change "
               f"since the previous frame that the reference does not make, 0 to {ilim:.3g} E⊥.")

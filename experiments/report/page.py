@@ -488,12 +488,13 @@ def flicker_table(run: Run) -> Table | None:
            "jump of captured energy, with the relative spread of the reference's own tile mean for scale.")
     if pixel:
         cap += (" Against the reference's own motion (experiments/flicker.py): the invented change per frame "
-                "||ΔM − ΔR||₁ / ||R||₁ (mean and largest step) beside the reference's own change; the error's RMS "
+                "||ΔM − ΔR||₁ / ||R||₁ (mean and largest step) beside the map's and the reference's own change; the "
+                "error's RMS "
                 "above the waves' highest frequency over the tile mean (error HF) and its share of the error's "
                 "time-varying power; the captured energy's range; pixels that pop. A sequence flickers when a pixel "
-                f"pops, its captured energy ranges by more than {THRESHOLDS.flicker_energy_swing:g}, or its mean "
-                f"invented change is above {THRESHOLDS.flicker_invented_ratio:g}x the reference's own (thresholds "
-                f"above): {n_fl} of {len(fl)} do.")
+                f"pops, its captured energy ranges by more than {THRESHOLDS.flicker_energy_swing:g}, or its map "
+                f"changes between frames by more than {THRESHOLDS.flicker_change_ratio:g}x the reference's own "
+                f"change (thresholds above): {n_fl} of {len(fl)} do.")
     return Table("table-flicker", f"Flicker over animated sequences ({len(fl)})", head, rows, cap,
                  collapsed=len(rows) > 30)
 
@@ -501,7 +502,7 @@ def flicker_table(run: Run) -> Table | None:
 FLICKER_VALUES = ["radius_used", "radius_over_displacement", "wavelength_texels", "frames", "fps", "time_first",
                   "time_last", "captured_energy_mean", "captured_energy_spread", "captured_energy_min",
                   "captured_energy_max", "captured_energy_mean_jump", "rel_l1_mean", "rel_l1_spread",
-                  "reference_mean_rel_spread", "invented_change_mean", "invented_change_max",
+                  "reference_mean_rel_spread", "map_change_mean", "invented_change_mean", "invented_change_max",
                   "reference_change_mean", "error_hf_rms", "error_hf_fraction", "pop_pixels", "pop_ratio_max",
                   "flicker", "flicker_reasons"]
 FLICKER_LABELS = {"radius_used": "R", "radius_over_displacement": "R / D", "wavelength_texels": "texels per wave",
@@ -509,14 +510,14 @@ FLICKER_LABELS = {"radius_used": "R", "radius_over_displacement": "R / D", "wave
                   "captured_energy_min": "captured energy min", "captured_energy_max": "captured energy max",
                   "captured_energy_mean_jump": "captured energy mean jump", "rel_l1_mean": "rel L1 mean",
                   "rel_l1_spread": "rel L1 spread", "reference_mean_rel_spread": "reference mean rel. spread",
-                  "invented_change_mean": "invented change mean", "invented_change_max": "invented change max",
+                  "map_change_mean": "map change mean", "invented_change_mean": "invented change mean", "invented_change_max": "invented change max",
                   "reference_change_mean": "reference change mean", "error_hf_rms": "error HF (of mean)",
                   "error_hf_fraction": "error HF fraction", "pop_pixels": "pixels that pop",
                   "pop_ratio_max": "worst jump / allowance", "flicker": "verdict", "flicker_reasons": "why"}
 # Columns of flicker.csv that identify or describe a sequence but are not shown (the case and the values are).
 FLICKER_HIDDEN = {"cell_id_first", "radius", "size", "depth", "amplitude", "cycles_x", "cycles_y", "n_waves",
                   "frame_interval_s", "uniform_frames", "largest_displacement_max", "wave_frequency_hz",
-                  "rel_l1_max", "map_change_mean", "captured_energy_hf", "pop_events", "pop_pixel_fraction",
+                  "rel_l1_max", "captured_energy_hf", "pop_events", "pop_pixel_fraction",
                   "worst_step", "worst_time", "periodic", "reference_estimator", "weight", "resolution", "ior",
                   "azimuth", "zenith"}
 
@@ -652,17 +653,17 @@ def flicker_glance(run: Run, fl: pd.DataFrame) -> list:
     for m in method_order(fl["method"]):
         g = fl[fl["method"] == m]
         n = int(flick[g.index].sum())
-        ratio = g["invented_change_mean"].astype(float) / g["reference_change_mean"].astype(float)
+        ratio = g["map_change_mean"].astype(float) / g["reference_change_mean"].astype(float)
         w = g.loc[ratio.fillna(-1).idxmax()]
-        bits.append([f"{m} ", _count(f"flicker_sequences.{m}", n), f" of {len(g)} flicker (largest invented change "
-                     f"{float(ratio.max()):.3g}x the reference's own"
+        bits.append([f"{m} ", _count(f"flicker_sequences.{m}", n), f" of {len(g)} flicker (its map changes up to "
+                     f"{float(ratio.max()):.3g}x as much as the reference"
                      + (f", {int(w['pop_pixels'])} pixels pop" if finite(w.get("pop_pixels")) and w["pop_pixels"] > 0
                         else "") + ")"])
     for k, b in enumerate(bits):
         parts += (["; "] if k else []) + b
     return parts + [f" (flicker: a pixel pops, the captured energy ranges by more than "
-                    f"{THRESHOLDS.flicker_energy_swing:g}, or the invented change exceeds "
-                    f"{THRESHOLDS.flicker_invented_ratio:g}x the reference's own)."]
+                    f"{THRESHOLDS.flicker_energy_swing:g}, or the map changes by more than "
+                    f"{THRESHOLDS.flicker_change_ratio:g}x the reference)."]
 
 
 def glance_text(item: list) -> str:
