@@ -1277,7 +1277,7 @@ def flicker_animation(run: Run, out: Path) -> list[FigureOut]:
     times = g["time"].to_numpy(float)
     fps = float(r.get("fps", 30.0)) if finite(r.get("fps")) else 30.0
     m = str(r["method"])
-    label = f"{m}, {r['case']}, R={fmt_value(r.get('radius_used'))}"
+    label = f"{m}, {r['case']}, " + (f"R={fmt_value(r.get('radius_used'))}" if uses_radius(m) else "R has no effect")
     (out / "figures").mkdir(parents=True, exist_ok=True)
 
     fig = _figure(7.6, 2.9, layout=None)

@@ -18,7 +18,7 @@ import numpy as np
 import pandas as pd
 
 from ..thresholds import THRESHOLDS
-from .data import (ACCURACY_KINDS, Run, display_path, finite, kind_counts, method_order, n_scenes,
+from .data import (ACCURACY_KINDS, Run, display_path, finite, kind_counts, later_frames, method_order, n_scenes,
                    radius_table, renderer_kind, renderer_label, scene_column, timing_groups, uses_radius)
 from .figures import FLICKER_CASE_EXCLUDED, FigureOut, fmt_value
 
@@ -186,7 +186,10 @@ def results_table(run: Run) -> Table:
     axes = _axis_cols(run)
     cols = [c for c, _ in RESULT_COLUMNS if c in run.table.columns and run.table[c].notna().any()]
     rows = []
-    for _, r in run.table.iterrows():
+    # An animated sequence by its first frame (its other finished frames: flicker table and results.parquet).
+    shown = run.table[~(later_frames(run.table) & (run.table["status"] == "ok"))] if len(run.table) else run.table
+    hidden = len(run.table) - len(shown)
+    for _, r in shown.iterrows():
         cid = r["cell_id"]
         mark = _mark(r)
         row = [C(cid, cell=cid), C(r["status"], col="status", cell=cid, cls="bad" if r["status"] != "ok" else ""),
@@ -204,7 +207,8 @@ def results_table(run: Run) -> Table:
         row.append(C(mark, cls="mark" if mark else "txt"))
         rows.append(row)
     head = ["cell", "status", "method"] + [a[5:] for a in axes] + [dict(RESULT_COLUMNS)[c] for c in cols] + ["marks"]
-    return Table("table-results", f"Every cell ({len(run.table)} rows)", head, rows,
+    return Table("table-results", f"Every cell ({len(rows)} rows" + (f"; {hidden} later frames of animated "
+                 "sequences are in results.parquet" if hidden else "") + ")", head, rows,
                  f"The results table ({run.table_source}), one row per cell; the metrics are those of 'caustics "
                  "compare' (captured energy = Σmap/Σreference; rel L1 = Σ|m−r|/Σr; D = largest displacement in "
                  "pixels). Errors of cells whose reference did not converge are struck through and marked; a rel L1 "
@@ -467,9 +471,9 @@ def flicker_table(run: Run) -> Table | None:
     for _, r in fl.iterrows():
         cid = str(r.get("cell_id_first", "")) or None
         case = ", ".join(f"{c[5:]}={fmt_value(r[c], sig=4)}" for c in case_cols if pd.notna(r.get(c))) or "base scene"
-        row = [C(str(r[c]), cls="txt") if isinstance(r[c], str) else C(fmt_value(r[c]), r[c] if isinstance(
+        row = [C(case, cls="wrap")] if case_cols else []
+        row += [C(str(r[c]), cls="txt") if isinstance(r[c], str) else C(fmt_value(r[c]), r[c] if isinstance(
             r[c], (int, float, np.number)) else None) for c in keys]
-        row.insert(0, C(case, cls="wrap")) if case_cols else None
         for c in cols:
             v = r[c]
             if c == "flicker":
