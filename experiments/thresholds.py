@@ -25,6 +25,18 @@ class Thresholds:
     overestimate_sigmas: float = 3.0
     # Fireflies: a pixel brighter than this multiple of the reference's brightest pixel.
     firefly_peak_ratio: float = 2.0
+    # Flicker (animated sequences, experiments/flicker.py).  A map that changes between frames by more than
+    # this multiple of the reference's own change shimmers: an error that travels with the waves changes the
+    # map as much as the truth changes (ratio ~1), a frozen map not at all (0).  The methods that render
+    # the continuous surface (mesh-warp, the footprint two-pass) stay within 1.03 on the flicker preset.
+    flicker_change_ratio: float = 1.25
+    # Light popping in and out: the captured energy's range over the frames (the tile's true light is the
+    # same in every frame of a travelling pattern, so a steady method's is too).
+    flicker_energy_swing: float = 0.01
+    # Pops: a pixel's jump between two frames above pop_factor x the reference's largest jump at that
+    # pixel (or a neighbour) over the whole sequence, plus pop_floor x the reference's tile mean.
+    pop_factor: float = 2.0
+    pop_floor: float = 0.05
     # Timing: fewer frames than this, or cells of one workload whose medians spread by more than
     # this fraction of their median, get a spread warning.
     min_timed_frames: int = 20
@@ -56,6 +68,14 @@ class Thresholds:
             "overestimate_sigmas": "standard errors of the reference's tile sum in the overestimation limit",
             "firefly_peak_ratio": "fireflies: the map's brightest pixel above this multiple of the reference's "
                                   "brightest pixel",
+            "flicker_change_ratio": "flicker: an animated sequence whose map changes between frames, "
+                                    "mean ||M_t+1 - M_t||_1, by more than this multiple of the reference's own "
+                                    "change, mean ||R_t+1 - R_t||_1",
+            "flicker_energy_swing": "flicker: an animated sequence whose captured energy ranges (max - min over "
+                                    "its frames) by more than this",
+            "pop_factor": "flicker (pops): a pixel whose jump between two frames is above this multiple of the "
+                          "reference's largest jump at that pixel or its neighbours over the sequence (+ pop_floor)",
+            "pop_floor": "pops: the allowance's floor, as a fraction of the reference's tile mean",
             "min_timed_frames": "timing warning: fewer timed frames per cell than this",
             "timing_spread": "timing warning: cells of one workload (method, R, resolution, renderer) whose "
                              "frame-time medians spread (max - min) by more than this fraction of their median",
