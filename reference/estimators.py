@@ -195,8 +195,12 @@ class PhotonEstimator(Estimator):
         # Values that change between launches enter as opaque variables, not literals,
         # so Dr.Jit compiles the kernel once rather than once per pass size or seed.
         g = dr.arange(mi.UInt32, n) + dr.opaque(mi.UInt32, start)  # photon index within the pass
-        cell = g % cells
-        sub = mi.Float(g // cells)                    # 0 .. spp-1 within its texel
+        # A texel's photons are consecutive lanes, so neighbouring lanes trace the same part
+        # of the mesh's BVH and deposit into the same pixels: 3-3.5x the photons per second
+        # of a texel-minor order on the CPU at 512^2-1024^2 mesh vertices (caches).
+        spp_u = dr.opaque(mi.UInt32, spp)
+        cell = g // spp_u
+        sub = mi.Float(g % spp_u)                     # 0 .. spp-1 within its texel
         ci = mi.Float(cell // res)
         cj = mi.Float(cell % res)
         # A randomly shifted rank-1 lattice per texel: ((k + 1/2)/spp, k * phi) mod 1,
