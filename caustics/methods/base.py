@@ -9,8 +9,10 @@ read-back between passes.
 from __future__ import annotations
 
 import math
+import re
 from dataclasses import dataclass
 from importlib import resources
+from pathlib import Path
 
 import numpy as np
 
@@ -31,26 +33,54 @@ def register(name: str):
     return deco
 
 
-def shader_source(name: str, defines: dict | None = None) -> str:
-    """A GLSL file of methods/shaders with ``#define``s inserted after its ``#version`` line.
+CORE_SHADERS = resources.files("caustics.methods").joinpath("shaders")
+_INCLUDE = re.compile(r'^\s*#include\s+"([^"]+)"\s*$')
 
-    A line ``#include "other.glsl"`` is replaced by that file of methods/shaders (one level, no ``#version``).
+
+def shader_source(name: str, defines: dict | None = None, dirs=(CORE_SHADERS,)) -> str:
+    """A GLSL file with ``#define``s inserted after its ``#version`` line.
+
+    The file and what it includes are looked up in ``dirs`` in order (a method's own
+    ``shaders/`` folder first, the core's last, see :meth:`GLMethod.shader_dirs`).  A
+    line ``#include "other.glsl"`` is replaced by that file (no ``#version`` line of its
+    own), recursively; each file is included once per shader, so helpers such as
+    ``common.glsl`` may be included by several of the files one shader pulls in.
     """
-    src = resources.files("caustics.methods").joinpath("shaders", name).read_text()
-    if "#include" in src:
-        lines = []
-        for line in src.split("\n"):
-            t = line.strip()
-            if t.startswith("#include"):
-                inc = t[len("#include"):].strip().strip('"')
-                line = resources.files("caustics.methods").joinpath("shaders", inc).read_text()
-            lines.append(line)
-        src = "\n".join(lines)
+    def find(fname: str):
+        for d in dirs:
+            f = d.joinpath(fname)
+            if f.is_file():
+                return f
+        raise FileNotFoundError(f"shader '{fname}' not found in {', '.join(str(d) for d in dirs)}")
+
+    included: set[str] = set()
+
+    def expand(fname: str) -> list[str]:
+        out = []
+        for line in find(fname).read_text().split("\n"):
+            m = _INCLUDE.match(line)
+            if m is None:
+                out.append(line)
+            elif m.group(1) not in included:
+                included.add(m.group(1))
+                out += expand(m.group(1))
+        return out
+
+    src = "\n".join(expand(name))
     if not defines:
         return src
     first, rest = src.split("\n", 1)
     lines = "".join(f"#define {k} {v}\n" if v is not None else f"#define {k}\n" for k, v in defines.items())
     return f"{first}\n{lines}{rest}"
+
+
+def module_shader_dir(module_name: str):
+    """The ``shaders/`` folder beside a module: in its package, or beside a top-level module's file."""
+    import sys
+    mod = sys.modules[module_name]
+    if mod.__package__:
+        return resources.files(mod.__package__).joinpath("shaders")
+    return Path(mod.__file__).parent / "shaders"
 
 
 MAX_MESH_GRID = 64
@@ -117,7 +147,7 @@ def idle_framebuffer(ctx):
 
 
 class GLMethod:
-    """Base: owns the height texture, the pre-pass and its beam texture."""
+    """Base: owns the height texture, the pre-pass, its beam texture and the caustic map."""
     name = "?"
     gl_require = 330                 # OpenGL version the method needs (430: compute shaders)
     uses_radius = True               # False: R has no effect (scatter, mesh-warp)
@@ -130,18 +160,44 @@ class GLMethod:
         self.ctx, self.n, self.params = ctx, resolution, params
         self.check_fits(ctx, resolution, params)
         n = resolution
-        self.vao = ctx.vertex_array(ctx.program(vertex_shader=shader_source("fullscreen.vert.glsl"),
-                                                fragment_shader=shader_source("prepass.frag.glsl", self._prepass_defines())), [])
-        self.prepass_prog = self.vao.program
-        self.height_tex = ctx.texture((n, n), 1, dtype="f4")
-        self.beam_tex = ctx.texture((n, n), 4, dtype="f4")
-        for t in (self.height_tex, self.beam_tex):
-            t.filter = (ctx.NEAREST, ctx.NEAREST)
+        self.prepass_prog, self.vao = self.program("prepass.frag.glsl", self._prepass_defines())
+        self.height_tex = self.texture((n, n), 1)
+        self.beam_tex = self.texture((n, n), 4)
         self.beam_fbo = ctx.framebuffer(color_attachments=[self.beam_tex])
-        self._empty_vaos = {}
+        self.map_tex = self.texture((n, n), 1)
+        self.map_fbo = ctx.framebuffer(color_attachments=[self.map_tex])
 
     def _prepass_defines(self):
         return {"WEIGHT_UNIT": None} if self.params.weight == "unit" else {}
+
+    # ----------------------------------------------------------------- GL helpers
+    @classmethod
+    def shader_dirs(cls) -> list:
+        """Where this method's shaders are looked up: the ``shaders/`` folder beside the module of
+        each class it derives from, its own first, the core's (``caustics/methods/shaders``) last."""
+        dirs = []
+        for c in cls.__mro__:
+            if isinstance(c, type) and issubclass(c, GLMethod):
+                d = module_shader_dir(c.__module__)
+                if str(d) not in {str(x) for x in dirs}:
+                    dirs.append(d)
+        return dirs
+
+    def shader(self, name: str, defines: dict | None = None) -> str:
+        """The source of shader ``name`` from :meth:`shader_dirs`, with ``defines``."""
+        return shader_source(name, defines, self.shader_dirs())
+
+    def texture(self, size, components: int = 1):
+        """A float32 texture read texel by texel (nearest filtering)."""
+        t = self.ctx.texture(size, components, dtype="f4")
+        t.filter = (self.ctx.NEAREST, self.ctx.NEAREST)
+        return t
+
+    def additive(self, fbo, enable: int = 0):
+        """moderngl's scope for a pass that adds into ``fbo``: binds it and turns on blending (ONE, ONE)
+        plus ``enable`` for the block; the flags and framebuffer in force before come back after it."""
+        self.ctx.blend_func = self.ctx.ONE, self.ctx.ONE
+        return self.ctx.scope(fbo, enable=self.ctx.BLEND | enable)
 
     # ----------------------------------------------------------------- sizing
     @classmethod
@@ -167,8 +223,9 @@ class GLMethod:
 
     # ----------------------------------------------------------------- frames
     def program(self, frag: str, defines: dict | None = None):
-        prog = self.ctx.program(vertex_shader=shader_source("fullscreen.vert.glsl"),
-                                fragment_shader=shader_source(frag, defines))
+        """A full-screen fragment pass: its program and the vertex array that draws it (``vertices=3``)."""
+        prog = self.ctx.program(vertex_shader=self.shader("fullscreen.vert.glsl"),
+                                fragment_shader=self.shader(frag, defines))
         return prog, self.ctx.vertex_array(prog, [])
 
     def set_scene(self, scene: Scene) -> None:
@@ -212,7 +269,8 @@ class GLMethod:
                 timer.measure(name, fn)
 
     def read_map(self) -> np.ndarray:
-        raise NotImplementedError
+        """The caustic map ``[i, j]`` in float64 (what the last frame wrote to ``map_tex``)."""
+        return np.frombuffer(self.map_tex.read(), dtype=np.float32).reshape(self.n, self.n).astype(np.float64)
 
     def traffic(self) -> list[tuple[str, int, int]]:
         """(pass, bytes read, bytes written) of every pass of a frame, each input and output counted once.
@@ -232,7 +290,7 @@ class GLMethod:
 
     def gl_objects(self) -> list:
         """Every GL object this method owns (subclasses add theirs)."""
-        return [self.beam_fbo, self.vao, self.prepass_prog, self.height_tex, self.beam_tex]
+        return [self.map_fbo, self.beam_fbo, self.vao, self.prepass_prog, self.height_tex, self.beam_tex, self.map_tex]
 
     def release(self) -> None:
         """Free the GPU resources: framebuffers and vertex arrays before what they reference."""

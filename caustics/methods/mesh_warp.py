@@ -79,7 +79,7 @@ import numpy as np
 
 from .. import optics
 from ..errors import InputError
-from .base import GLMethod, MethodParams, register, shader_source
+from .base import GLMethod, MethodParams, register
 
 PIXEL_CENTRE_GUARD_GAIN = 1e6   # pixel-centre coverage without --max-gain: the area ratio's guard against a1 = 0
 W_MAX = 64.0             # exact coverage: triangle weights clamped here, so a tile's fixed-point sum cannot overflow
@@ -138,13 +138,12 @@ class MeshWarp(GLMethod):
         self.k = k
         self.spline = params.mesh_surface == "spline"
         self.exact = params.coverage == "exact"
-        self.surface_tex = ctx.texture((n, n), 4, dtype="f4")
-        self.map_tex = ctx.texture((n, n), 1, dtype="f4")
-        self._textures = [self.surface_tex, self.map_tex]
+        self.surface_tex = self.texture((n, n), 4)
+        self._textures = [self.surface_tex]
         self._programs = []
         if self.spline:
             taps = ", ".join(f"{v:.9e}" for v in spline_derivative_taps())
-            self.hx_tex = ctx.texture((n, n), 2, dtype="f4")
+            self.hx_tex = self.texture((n, n), 2)
             self._textures.append(self.hx_tex)
             self.hx_fbo = ctx.framebuffer(color_attachments=[self.hx_tex])
             self.sx_prog, self.sx_vao = self.program("mesh_spline.frag.glsl", {"AXIS_X": None, "M": SPLINE_TAPS, "TAPS": taps})
@@ -156,19 +155,16 @@ class MeshWarp(GLMethod):
             self.surface_prog, self.surface_vao = self.program("mesh_surface.frag.glsl")
             self.surface_prog["u_height"].value = 0
             self._programs.append((self.surface_prog, self.surface_vao))
-        for t in self._textures:
-            t.filter = (ctx.NEAREST, ctx.NEAREST)
         self.surface_fbo = ctx.framebuffer(color_attachments=[self.surface_tex])
-        self.map_fbo = ctx.framebuffer(color_attachments=[self.map_tex])
         weight = {"WEIGHT_UNIT": None} if params.weight == "unit" else {}
         defines = {"K": k, **weight}
         self._compute = []
         self.mesh_prog = self.mesh_vao = self.acc = None
         if self.exact:
             self.frac_bits = f = frac_bits(n)
-            self.cover_cs = ctx.compute_shader(shader_source("mesh_cover.comp.glsl",
-                                                             {"TILE": TILE, "W_MAX": f"{W_MAX:.1f}", **weight}))
-            self.resolve_cs = ctx.compute_shader(shader_source("mesh_resolve.comp.glsl"))
+            self.cover_cs = ctx.compute_shader(self.shader("mesh_cover.comp.glsl",
+                                                           {"TILE": TILE, "W_MAX": f"{W_MAX:.1f}", **weight}))
+            self.resolve_cs = ctx.compute_shader(self.shader("mesh_resolve.comp.glsl"))
             self._compute = [self.cover_cs, self.resolve_cs]
             for cs in self._compute:
                 cs["u_n"].value = n
@@ -184,9 +180,9 @@ class MeshWarp(GLMethod):
         else:
             gain = PIXEL_CENTRE_GUARD_GAIN if params.max_gain is None else float(params.max_gain)
             defines["MAX_GAIN"] = f"{gain:.9e}"
-            self.mesh_prog = ctx.program(vertex_shader=shader_source("mesh.vert.glsl", defines),
-                                         geometry_shader=shader_source("mesh.geom.glsl", defines),
-                                         fragment_shader=shader_source("mesh.frag.glsl"))
+            self.mesh_prog = ctx.program(vertex_shader=self.shader("mesh.vert.glsl", defines),
+                                         geometry_shader=self.shader("mesh.geom.glsl", defines),
+                                         fragment_shader=self.shader("mesh.frag.glsl"))
             self.mesh_prog["u_surface"].value = 0
             self.mesh_prog["u_n"].value = n
             self.mesh_vao = ctx.vertex_array(self.mesh_prog, [])
@@ -230,19 +226,12 @@ class MeshWarp(GLMethod):
 
     def rasterise(self):
         ctx, n, m = self.ctx, self.n, self.k * self.n
-        self.map_fbo.use()
-        ctx.viewport = (0, 0, n, n)
-        self.map_fbo.clear(0.0, 0.0, 0.0, 0.0)
-        self.surface_tex.use(0)
-        add = self.params.fold == "add"
-        if add:
-            ctx.enable(ctx.BLEND)
-            ctx.blend_func = ctx.ONE, ctx.ONE
-        try:
+        # 'add' blends folded triangles; 'overwrite' draws without blending (the last one drawn wins).
+        with self.additive(self.map_fbo) if self.params.fold == "add" else ctx.scope(self.map_fbo, enable=ctx.NOTHING):
+            ctx.viewport = (0, 0, n, n)
+            self.map_fbo.clear(0.0, 0.0, 0.0, 0.0)
+            self.surface_tex.use(0)
             self.mesh_vao.render(mode=ctx.TRIANGLE_STRIP, vertices=2 * (m + 1), instances=m)
-        finally:
-            if add:
-                ctx.disable(ctx.BLEND)
 
     def passes(self):
         surf = [("spline_x", self.spline_x), ("spline_y", self.spline_y)] if self.spline else [("surface", self.surface)]
@@ -257,13 +246,10 @@ class MeshWarp(GLMethod):
         return surf + [("mesh", 16 * n2, 4 * n2)]
 
     def gl_objects(self):
-        fbos = [self.surface_fbo, self.map_fbo] + ([self.hx_fbo] if self.spline else [])
+        fbos = [self.surface_fbo] + ([self.hx_fbo] if self.spline else [])
         mesh = [self.mesh_vao, self.mesh_prog] if self.mesh_vao is not None else self._compute + [self.acc]
         return (fbos + mesh + [v for _, v in self._programs] + [p for p, _ in self._programs]
                 + self._textures + super().gl_objects())
-
-    def read_map(self):
-        return np.frombuffer(self.map_tex.read(), dtype=np.float32).reshape(self.n, self.n).astype(np.float64)
 
 
 # ---------------------------------------------------------------- float64 mirror

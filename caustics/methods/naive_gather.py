@@ -7,26 +7,17 @@ Same window, search centre and tent as :func:`caustics.beams.gather_oracle` and
 """
 from __future__ import annotations
 
-import numpy as np
-
 from .base import GLMethod, MethodParams, register
 
 
 @register("naive-gather")
 class NaiveGather(GLMethod):
-
-    @classmethod
-    def intermediate_bytes(cls, resolution, params):
-        return super().intermediate_bytes(resolution, params)  # height, beams and the map only
+    """Height, beams and the map only: the base's allocation."""
 
     def __init__(self, ctx, resolution, params: MethodParams):
         super().__init__(ctx, resolution, params)
-        n = resolution
         self.gather_prog, self.gather_vao = self.program("naive.frag.glsl", {"R": params.radius})
         self.gather_prog["u_beams"].value = 0
-        self.map_tex = ctx.texture((n, n), 1, dtype="f4")
-        self.map_tex.filter = (ctx.NEAREST, ctx.NEAREST)
-        self.map_fbo = ctx.framebuffer(color_attachments=[self.map_tex])
 
     def set_scene(self, scene):
         super().set_scene(scene)
@@ -46,7 +37,4 @@ class NaiveGather(GLMethod):
         return super().traffic() + [("gather", 16 * n2, 4 * n2)]
 
     def gl_objects(self):
-        return [self.map_fbo, self.gather_vao, self.gather_prog, self.map_tex] + super().gl_objects()
-
-    def read_map(self):
-        return np.frombuffer(self.map_tex.read(), dtype=np.float32).reshape(self.n, self.n).astype(np.float64)
+        return [self.gather_vao, self.gather_prog] + super().gl_objects()

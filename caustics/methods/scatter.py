@@ -12,9 +12,7 @@ displacement (``R >= D + 1.5`` with the search centre's rounding).
 """
 from __future__ import annotations
 
-import numpy as np
-
-from .base import GLMethod, MethodParams, register, shader_source
+from .base import GLMethod, MethodParams, register
 
 
 @register("scatter")
@@ -28,31 +26,22 @@ class Scatter(GLMethod):
     def __init__(self, ctx, resolution, params: MethodParams):
         super().__init__(ctx, resolution, params)
         n = resolution
-        self.splat_prog = ctx.program(vertex_shader=shader_source("scatter.vert.glsl"),
-                                      fragment_shader=shader_source("scatter.frag.glsl"))
+        self.splat_prog = ctx.program(vertex_shader=self.shader("scatter.vert.glsl"),
+                                      fragment_shader=self.shader("scatter.frag.glsl"))
         self.splat_prog["u_beams"].value = 0
         self.splat_vao = ctx.vertex_array(self.splat_prog, [])
-        self.padded_tex = ctx.texture((n + 1, n + 1), 1, dtype="f4")
-        self.map_tex = ctx.texture((n, n), 1, dtype="f4")
-        for t in (self.padded_tex, self.map_tex):
-            t.filter = (ctx.NEAREST, ctx.NEAREST)
+        self.padded_tex = self.texture((n + 1, n + 1), 1)
         self.padded_fbo = ctx.framebuffer(color_attachments=[self.padded_tex])
-        self.map_fbo = ctx.framebuffer(color_attachments=[self.map_tex])
         self.fold_prog, self.fold_vao = self.program("fold_edges.frag.glsl")
         self.fold_prog["u_padded"].value = 0
 
     def splat(self):
         ctx, n = self.ctx, self.n
-        self.padded_fbo.use()
-        ctx.viewport = (0, 0, n + 1, n + 1)
-        self.padded_fbo.clear(0.0, 0.0, 0.0, 0.0)
-        self.beam_tex.use(0)
-        ctx.enable(ctx.BLEND | ctx.PROGRAM_POINT_SIZE)
-        ctx.blend_func = ctx.ONE, ctx.ONE
-        try:
+        with self.additive(self.padded_fbo, ctx.PROGRAM_POINT_SIZE):
+            ctx.viewport = (0, 0, n + 1, n + 1)
+            self.padded_fbo.clear(0.0, 0.0, 0.0, 0.0)
+            self.beam_tex.use(0)
             self.splat_vao.render(mode=ctx.POINTS, vertices=n * n)
-        finally:
-            ctx.disable(ctx.BLEND | ctx.PROGRAM_POINT_SIZE)
 
     def resolve(self):
         self.map_fbo.use()
@@ -68,8 +57,5 @@ class Scatter(GLMethod):
         return super().traffic() + [("splat", 16 * n2, 4 * p2), ("resolve", 4 * p2, 4 * n2)]
 
     def gl_objects(self):
-        return ([self.padded_fbo, self.map_fbo, self.splat_vao, self.fold_vao, self.splat_prog, self.fold_prog,
-                 self.padded_tex, self.map_tex] + super().gl_objects())
-
-    def read_map(self):
-        return np.frombuffer(self.map_tex.read(), dtype=np.float32).reshape(self.n, self.n).astype(np.float64)
+        return ([self.padded_fbo, self.splat_vao, self.fold_vao, self.splat_prog, self.fold_prog, self.padded_tex]
+                + super().gl_objects())

@@ -10,8 +10,6 @@ from __future__ import annotations
 
 import math
 
-import numpy as np
-
 from ..errors import InputError
 from .base import GLMethod, MethodParams, register
 
@@ -28,6 +26,7 @@ class TwoPass(GLMethod):
     """The paper's reference implementation: its two passes as fragment shaders into colour targets."""
     TARGETS_PER_DRAW = 8
     reference_implementation = True
+    pass1_defines: dict = {}   # beyond the slice's (two-pass-footprint: FOOTPRINT, its box deposit)
 
     @classmethod
     def intermediate_bytes(cls, resolution, params):
@@ -50,23 +49,17 @@ class TwoPass(GLMethod):
     def __init__(self, ctx, resolution, params: MethodParams):
         super().__init__(ctx, resolution, params)
         n, R = resolution, params.radius
-        per_draw = self.targets_per_draw(ctx)
         self.slices = []
-        for j0, nj in slices(R, per_draw):
+        for j0, nj in slices(R, self.targets_per_draw(ctx)):
             nt = math.ceil(nj / 4)
             defines = {"R": R, "J0": j0, "NJ": nj, "NT": nt}
-            targets = [ctx.texture((n, n), 4, dtype="f4") for _ in range(nt)]
-            for t in targets:
-                t.filter = (ctx.NEAREST, ctx.NEAREST)
-            p1, vao1 = self.program("pass1.frag.glsl", defines)
+            targets = [self.texture((n, n), 4) for _ in range(nt)]
+            p1, vao1 = self.program("pass1.frag.glsl", {**defines, **self.pass1_defines})
             p2, vao2 = self.program("pass2.frag.glsl", defines)
             p1["u_beams"].value = 0
             p2["u_rows"].value = list(range(nt)) if nt > 1 else 0
             self.slices.append({"targets": targets, "fbo": ctx.framebuffer(color_attachments=targets),
                                 "p1": p1, "vao1": vao1, "p2": p2, "vao2": vao2})
-        self.map_tex = ctx.texture((n, n), 1, dtype="f4")
-        self.map_tex.filter = (ctx.NEAREST, ctx.NEAREST)
-        self.map_fbo = ctx.framebuffer(color_attachments=[self.map_tex])
 
     def set_scene(self, scene):
         super().set_scene(scene)
@@ -82,19 +75,13 @@ class TwoPass(GLMethod):
             s["vao1"].render(vertices=3)
 
     def pass2(self):
-        ctx = self.ctx
-        self.map_fbo.use()
-        ctx.viewport = (0, 0, self.n, self.n)
-        self.map_fbo.clear(0.0, 0.0, 0.0, 0.0)
-        ctx.enable(ctx.BLEND)
-        ctx.blend_func = ctx.ONE, ctx.ONE
-        try:
+        with self.additive(self.map_fbo):
+            self.ctx.viewport = (0, 0, self.n, self.n)
+            self.map_fbo.clear(0.0, 0.0, 0.0, 0.0)
             for s in self.slices:
                 for unit, t in enumerate(s["targets"]):
                     t.use(unit)
                 s["vao2"].render(vertices=3)
-        finally:
-            ctx.disable(ctx.BLEND)
 
     def passes(self):
         return [("pass1", self.pass1), ("pass2", self.pass2)]
@@ -104,9 +91,6 @@ class TwoPass(GLMethod):
         return super().traffic() + [("pass1", 16 * n2, 16 * targets * n2), ("pass2", 16 * targets * n2, 4 * n2)]
 
     def gl_objects(self):
-        objs = [self.map_fbo] + [s["fbo"] for s in self.slices] + [s[k] for s in self.slices for k in ("vao1", "vao2")]
+        objs = [s["fbo"] for s in self.slices] + [s[k] for s in self.slices for k in ("vao1", "vao2")]
         objs += [s[k] for s in self.slices for k in ("p1", "p2")] + [t for s in self.slices for t in s["targets"]]
-        return objs + [self.map_tex] + super().gl_objects()
-
-    def read_map(self):
-        return np.frombuffer(self.map_tex.read(), dtype=np.float32).reshape(self.n, self.n).astype(np.float64)
+        return objs + super().gl_objects()

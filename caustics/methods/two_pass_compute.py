@@ -11,24 +11,23 @@ shaders (an NVIDIA H100 is one) this is the fair speed figure of the algorithm.
 """
 from __future__ import annotations
 
-import numpy as np
-
 from ..errors import InputError
-from .base import GLMethod, MethodParams, register, shader_source
+from .base import GLMethod, MethodParams, register
 
 TX, TY = 64, 4                 # Pass 1 tile; Pass 2 and the pre-pass use the same or 16 x 16
 MIN_SHARED_BYTES = 32768       # GL_MAX_COMPUTE_SHARED_MEMORY_SIZE is at least this in every GL 4.3 context
 
 
-def tile_rows(radius: int) -> int:
-    """Rows per Pass 1 tile that keep its shared beams within 32 KiB (0: none fit)."""
-    per_row = (TX + 2 * radius) * 16
-    return min(TY, MIN_SHARED_BYTES // per_row)
+def tile_rows(radius: int, beam_bytes: int = 16) -> int:
+    """Rows per Pass 1 tile that keep its shared beams (``beam_bytes`` each) within 32 KiB (0: none fit)."""
+    return min(TY, MIN_SHARED_BYTES // ((TX + 2 * radius) * beam_bytes))
 
 
 @register("two-pass-compute")
 class TwoPassCompute(GLMethod):
     gl_require = 430
+    beam_bytes = 16        # what Pass 1 stages in shared memory per beam: (dx, dy, weight, facing_away)
+    pass1_defines: dict = {}   # beyond R and the tile (two-pass-footprint-compute: FOOTPRINT)
 
     @classmethod
     def intermediate_bytes(cls, resolution, params):
@@ -40,22 +39,21 @@ class TwoPassCompute(GLMethod):
         N = 2 * params.radius + 1
         layers = int(ctx.info["GL_MAX_ARRAY_TEXTURE_LAYERS"])
         if N > layers:
-            raise InputError(f"two-pass-compute: N = 2R+1 = {N} exceeds this context's GL_MAX_ARRAY_TEXTURE_LAYERS {layers}")
-        if tile_rows(params.radius) < 1:
-            raise InputError(f"two-pass-compute: R={params.radius} needs {(TX + 2 * params.radius) * 16} bytes of shared "
-                             f"memory per tile row, over the {MIN_SHARED_BYTES} every GL 4.3 context has")
+            raise InputError(f"{cls.name}: N = 2R+1 = {N} exceeds this context's GL_MAX_ARRAY_TEXTURE_LAYERS {layers}")
+        if tile_rows(params.radius, cls.beam_bytes) < 1:
+            raise InputError(f"{cls.name}: R={params.radius} needs {(TX + 2 * params.radius) * cls.beam_bytes} bytes "
+                             f"of shared memory per tile row, over the {MIN_SHARED_BYTES} every GL 4.3 context has")
 
     def __init__(self, ctx, resolution, params: MethodParams):
         super().__init__(ctx, resolution, params)
         n, R = resolution, params.radius
-        self.ty = tile_rows(R)
-        self.prepass_cs = ctx.compute_shader(shader_source("prepass.comp.glsl", self._prepass_defines()))
-        self.pass1_cs = ctx.compute_shader(shader_source("pass1.comp.glsl", {"R": R, "TX": TX, "TY": self.ty}))
-        self.pass2_cs = ctx.compute_shader(shader_source("pass2.comp.glsl", {"R": R, "TX": TX, "TY": TY}))
+        self.ty = tile_rows(R, self.beam_bytes)
+        self.prepass_cs = ctx.compute_shader(self.shader("prepass.comp.glsl", self._prepass_defines()))
+        self.pass1_cs = ctx.compute_shader(self.shader("pass1.comp.glsl",
+                                                       {"R": R, "TX": TX, "TY": self.ty, **self.pass1_defines}))
+        self.pass2_cs = ctx.compute_shader(self.shader("pass2.comp.glsl", {"R": R, "TX": TX, "TY": TY}))
         self.rows_tex = ctx.texture_array((n, n, 2 * R + 1), 1, dtype="f4")
-        self.map_tex = ctx.texture((n, n), 1, dtype="f4")
-        for t in (self.rows_tex, self.map_tex):
-            t.filter = (ctx.NEAREST, ctx.NEAREST)
+        self.rows_tex.filter = (ctx.NEAREST, ctx.NEAREST)
 
     def set_scene(self, scene):
         super().set_scene(scene)
@@ -92,7 +90,4 @@ class TwoPassCompute(GLMethod):
         return super().traffic() + [("pass1", 16 * n2, 4 * N * n2), ("pass2", 4 * N * n2, 4 * n2)]
 
     def gl_objects(self):
-        return [self.prepass_cs, self.pass1_cs, self.pass2_cs, self.rows_tex, self.map_tex] + super().gl_objects()
-
-    def read_map(self):
-        return np.frombuffer(self.map_tex.read(), dtype=np.float32).reshape(self.n, self.n).astype(np.float64)
+        return [self.prepass_cs, self.pass1_cs, self.pass2_cs, self.rows_tex] + super().gl_objects()

@@ -93,22 +93,29 @@ both are the same), and no gain at R = 0, where the window, not the deposit, set
 """
 from __future__ import annotations
 
-import math
-
 import numpy as np
 
 from .. import footprint
-from ..errors import InputError
-from .base import GLMethod, MethodParams, register, shader_source
-from .two_pass import TwoPass, slices
-from .two_pass_compute import MIN_SHARED_BYTES, TX, TY, TwoPassCompute
+from .base import MethodParams, register
+from .two_pass import TwoPass
+from .two_pass_compute import TwoPassCompute
 
 BEAM_BYTES = 16 + 8   # (dx, dy, weight, facing_away) RGBA32F + (wx, wy) RG32F
 
 
 class _Footprint:
-    """What both forms add to their two-pass: the widths texture, its read-back and the window model."""
+    """What both forms add to their two-pass: the five-point pre-pass, the widths texture and its
+    read-back, Pass 1's box deposit (FOOTPRINT) and the window model."""
     window_model = footprint   # --radius auto: how this method's window captures light
+    reference_implementation = False   # the paper's structure with another deposit: not the paper's method
+    pass1_defines = {"FOOTPRINT": None}
+
+    @classmethod
+    def intermediate_bytes(cls, resolution, params):
+        return super().intermediate_bytes(resolution, params) + resolution * resolution * 8
+
+    def _prepass_defines(self):
+        return {**super()._prepass_defines(), "FIVE_POINT_SLOPE": None}
 
     def read_footprint_beams(self) -> footprint.FootprintBeams:
         """The pre-pass output with the box widths (for tests and statistics, outside timed frames)."""
@@ -116,46 +123,26 @@ class _Footprint:
         wd = np.frombuffer(self.widths_tex.read(), dtype=np.float32).reshape(self.n, self.n, 2).astype(np.float64)
         return footprint.FootprintBeams(b.dx, b.dy, b.weight, b.facing_away, wd[..., 0], wd[..., 1])
 
-    def _widths_texture(self):
-        t = self.ctx.texture((self.n, self.n), 2, dtype="f4")
-        t.filter = (self.ctx.NEAREST, self.ctx.NEAREST)
-        return t
+    def pass1(self):
+        self.widths_tex.use(1)
+        super().pass1()
+
+    def traffic(self):
+        n2 = self.n * self.n
+        (_, r0, w0), (_, r1, w1), pass2 = super().traffic()
+        return [("prepass", r0 + 16 * n2, w0 + 8 * n2), ("pass1", r1 + 8 * n2, w1), pass2]
 
 
 @register("two-pass-footprint")
 class TwoPassFootprint(_Footprint, TwoPass):
-    reference_implementation = False   # the paper's structure with another deposit: not the paper's method
-    @classmethod
-    def intermediate_bytes(cls, resolution, params):
-        return super().intermediate_bytes(resolution, params) + resolution * resolution * 8
-
     def __init__(self, ctx, resolution, params: MethodParams):
-        GLMethod.__init__(self, ctx, resolution, params)
-        n, R = resolution, params.radius
-        # The base compiled the two-pass pre-pass; this method's refracts with the five-point slope.
-        self.vao.release()
-        self.prepass_prog.release()
-        self.prepass_prog, self.vao = self.program("footprint_prepass.frag.glsl", self._prepass_defines())
+        super().__init__(ctx, resolution, params)
         self.widths_prog, self.widths_vao = self.program("footprint_widths.frag.glsl")
         self.widths_prog["u_beams"].value = 0
-        self.widths_tex = self._widths_texture()
+        self.widths_tex = self.texture((self.n, self.n), 2)
         self.widths_fbo = ctx.framebuffer(color_attachments=[self.widths_tex])
-        self.slices = []
-        for j0, nj in slices(R, self.targets_per_draw(ctx)):
-            nt = math.ceil(nj / 4)
-            defines = {"R": R, "J0": j0, "NJ": nj, "NT": nt}
-            targets = [ctx.texture((n, n), 4, dtype="f4") for _ in range(nt)]
-            for t in targets:
-                t.filter = (ctx.NEAREST, ctx.NEAREST)
-            p1, vao1 = self.program("footprint_pass1.frag.glsl", defines)
-            p2, vao2 = self.program("pass2.frag.glsl", defines)
-            p1["u_beams"].value, p1["u_widths"].value = 0, 1
-            p2["u_rows"].value = list(range(nt)) if nt > 1 else 0
-            self.slices.append({"targets": targets, "fbo": ctx.framebuffer(color_attachments=targets),
-                                "p1": p1, "vao1": vao1, "p2": p2, "vao2": vao2})
-        self.map_tex = ctx.texture((n, n), 1, dtype="f4")
-        self.map_tex.filter = (ctx.NEAREST, ctx.NEAREST)
-        self.map_fbo = ctx.framebuffer(color_attachments=[self.map_tex])
+        for s in self.slices:
+            s["p1"]["u_widths"].value = 1
 
     def run_prepass(self):
         super().run_prepass()          # hits and weights into beam_tex
@@ -163,50 +150,18 @@ class TwoPassFootprint(_Footprint, TwoPass):
         self.beam_tex.use(0)
         self.widths_vao.render(vertices=3)
 
-    def pass1(self):
-        self.widths_tex.use(1)
-        super().pass1()
-
-    def traffic(self):
-        n2 = self.n * self.n
-        (_, r0, w0), (_, r1, w1), pass2 = super().traffic()
-        return [("prepass", r0 + 16 * n2, w0 + 8 * n2), ("pass1", r1 + 8 * n2, w1), pass2]
-
     def gl_objects(self):
         return [self.widths_fbo, self.widths_vao, self.widths_prog, self.widths_tex] + super().gl_objects()
 
 
-def footprint_tile_rows(radius: int) -> int:
-    """Rows per Pass 1 tile that keep its shared beams and widths within 32 KiB (0: none fit)."""
-    return min(TY, MIN_SHARED_BYTES // ((TX + 2 * radius) * BEAM_BYTES))
-
-
 @register("two-pass-footprint-compute")
 class TwoPassFootprintCompute(_Footprint, TwoPassCompute):
-    @classmethod
-    def intermediate_bytes(cls, resolution, params):
-        return super().intermediate_bytes(resolution, params) + resolution * resolution * 8
-
-    @classmethod
-    def check_fits(cls, ctx, resolution, params):
-        super().check_fits(ctx, resolution, params)
-        if footprint_tile_rows(params.radius) < 1:
-            raise InputError(f"{cls.name}: R={params.radius} needs {(TX + 2 * params.radius) * BEAM_BYTES} bytes of "
-                             f"shared memory per tile row, over the {MIN_SHARED_BYTES} every GL 4.3 context has")
+    beam_bytes = BEAM_BYTES
 
     def __init__(self, ctx, resolution, params: MethodParams):
-        GLMethod.__init__(self, ctx, resolution, params)
-        n, R = resolution, params.radius
-        self.ty = footprint_tile_rows(R)
-        self.prepass_cs = ctx.compute_shader(shader_source("footprint_prepass.comp.glsl", self._prepass_defines()))
-        self.widths_cs = ctx.compute_shader(shader_source("footprint_widths.comp.glsl"))
-        self.pass1_cs = ctx.compute_shader(shader_source("footprint_pass1.comp.glsl", {"R": R, "TX": TX, "TY": self.ty}))
-        self.pass2_cs = ctx.compute_shader(shader_source("pass2.comp.glsl", {"R": R, "TX": TX, "TY": TY}))
-        self.widths_tex = self._widths_texture()
-        self.rows_tex = ctx.texture_array((n, n, 2 * R + 1), 1, dtype="f4")
-        self.map_tex = ctx.texture((n, n), 1, dtype="f4")
-        for t in (self.rows_tex, self.map_tex):
-            t.filter = (ctx.NEAREST, ctx.NEAREST)
+        super().__init__(ctx, resolution, params)
+        self.widths_cs = ctx.compute_shader(self.shader("footprint_widths.comp.glsl"))
+        self.widths_tex = self.texture((self.n, self.n), 2)
 
     def run_prepass(self):
         super().run_prepass()          # hits and weights into beam_tex, then a barrier
@@ -214,15 +169,6 @@ class TwoPassFootprintCompute(_Footprint, TwoPassCompute):
         self.widths_tex.bind_to_image(0, read=False, write=True)
         self.widths_cs.run(*self._groups(16, 16))
         self.ctx.memory_barrier()
-
-    def pass1(self):
-        self.widths_tex.use(1)
-        super().pass1()
-
-    def traffic(self):
-        n2 = self.n * self.n
-        (_, r0, w0), (_, r1, w1), pass2 = super().traffic()
-        return [("prepass", r0 + 16 * n2, w0 + 8 * n2), ("pass1", r1 + 8 * n2, w1), pass2]
 
     def gl_objects(self):
         return [self.widths_cs, self.widths_tex] + super().gl_objects()

@@ -37,11 +37,9 @@ import ctypes
 import os
 from dataclasses import dataclass, replace
 
-import numpy as np
-
 from ..errors import InputError
 from ..gl import is_software
-from .base import GLMethod, MethodParams, register, shader_source
+from .base import GLMethod, MethodParams, register
 
 GL_MAX_COMPUTE_SHARED_MEMORY_SIZE = 0x8262
 GL43_MIN_SHARED_BYTES = 32768
@@ -169,14 +167,12 @@ class TwoPassFused(GLMethod):
 
     def __init__(self, ctx, resolution, params: MethodParams):
         super().__init__(ctx, resolution, params)
-        n, R = resolution, params.radius
+        R = params.radius
         self.tile = self.tile_for(ctx, R)
         t = self.tile
-        self.prepass_cs = ctx.compute_shader(shader_source("prepass.comp.glsl", self._prepass_defines()))
+        self.prepass_cs = ctx.compute_shader(self.shader("prepass.comp.glsl", self._prepass_defines()))
         defines = {"R": R, "TX": t.tx, "TY": t.ty, "S": t.s, **({} if t.staged else {"DIRECT_FETCH": None})}
-        self.fused_cs = ctx.compute_shader(shader_source("two_pass_fused.comp.glsl", defines))
-        self.map_tex = ctx.texture((n, n), 1, dtype="f4")
-        self.map_tex.filter = (ctx.NEAREST, ctx.NEAREST)
+        self.fused_cs = ctx.compute_shader(self.shader("two_pass_fused.comp.glsl", defines))
 
     def set_scene(self, scene):
         super().set_scene(scene)
@@ -203,7 +199,4 @@ class TwoPassFused(GLMethod):
         return super().traffic() + [("fused", 16 * n2, 4 * n2)]
 
     def gl_objects(self):
-        return [self.prepass_cs, self.fused_cs, self.map_tex] + super().gl_objects()
-
-    def read_map(self):
-        return np.frombuffer(self.map_tex.read(), dtype=np.float32).reshape(self.n, self.n).astype(np.float64)
+        return [self.prepass_cs, self.fused_cs] + super().gl_objects()

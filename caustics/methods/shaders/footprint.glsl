@@ -3,12 +3,7 @@
 // hits, and the part of a box that lands in a pixel.
 #define MIN_WIDTH (1.0 / 16.0)   // caustics.footprint.MIN_WIDTH
 
-// Periodic index. GLSL leaves % undefined for negative operands, so never feed it one.
-int wrap(int a, int n) { return a >= 0 ? a % n : (n - 1) - ((-a - 1) % n); }
-
-// Periodic index of a within one period of [0, n) (the stencils' p +- 1, p +- 2 for n >= 2):
-// no integer division, which llvmpipe cannot vectorise.
-int wrap_near(int a, int n) { return a < 0 ? a + n : (a >= n ? a - n : a); }
+#include "common.glsl"
 
 // dh/dx, dh/dy by (8 (h[+1] - h[-1]) - (h[+2] - h[-2])) / (12 texel), periodic: the
 // central difference's slope error at 8 texels per wavelength is 10%, this one's 1.2%.

@@ -26,6 +26,7 @@
 // Periodic wrap: pixel indices modulo n.
 // Defines: TILE, W_MAX (WEIGHT_UNIT for the unit weight). K, the fixed point and the
 // clamped area ratio are uniforms, so one compiled program serves every grid.
+#include "common.glsl"
 layout(local_size_x = TILE, local_size_y = TILE) in;
 uniform int K;                // grid cells per texel edge (mesh_lattice.glsl)
 #include "optics.glsl"
@@ -43,8 +44,6 @@ uniform ivec2 u_shift;        // the flat-water offset rounded (the search centr
 shared ivec2 s_pix[V * V];
 shared vec2 s_frac[V * V];
 shared float s_w[V * V];
-
-int wrap(int a, int n) { return a >= 0 ? a % n : (n - 1) - ((-a - 1) % n); }
 
 void add_to_sums(ivec2 pix, float light) {
     ivec2 p = ivec2(wrap(pix.x, u_n), wrap(pix.y, u_n));

@@ -4,12 +4,10 @@
 // overlap of a unit square at its hit with the pixel (caustics.beams.gather_oracle):
 // N^2 texel reads per pixel, where the two passes need 2N.
 // Defines: R.
+#include "common.glsl"
 uniform sampler2D u_beams;    // pre-pass output: (dx, dy, weight, facing_away)
 uniform ivec2 u_centre;       // floor(o + 0.5): the flat-water shift, pixels
 out float o_map;
-
-// Periodic index. GLSL leaves % undefined for negative operands, so never feed it one.
-int wrap(int a, int n) { return a >= 0 ? a % n : (n - 1) - ((-a - 1) % n); }
 
 void main() {
     ivec2 p = ivec2(gl_FragCoord.xy);

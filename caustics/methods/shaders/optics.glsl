@@ -35,7 +35,6 @@ vec4 refract_beam(float h, vec2 slope) {
     return vec4(hit, w, facing ? 0.0 : 1.0);
 }
 
-
 // dh/dx, dh/dy by central differences with periodic wrap: a simulated surface has no
 // analytic form.  (p + n - 1) % n keeps % away from negative operands.
 vec2 central_slope(sampler2D heights, ivec2 p) {

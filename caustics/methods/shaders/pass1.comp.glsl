@@ -4,17 +4,24 @@
 // memory (each beam read from memory once per tile instead of N times), then pixel
 // (x, r) walks the N = 2R+1 texels of its row around its search centre and
 // accumulates, for every receiving-row offset jo in [-R, R],  w * ax * ay(jo)  (the
-// same arithmetic as pass1.frag.glsl), stored in layer jo + R of an R32F array.
-// Defines: R, TX, TY.
+// same arithmetic as pass1.frag.glsl, FOOTPRINT included: the widths are staged
+// beside the beams), stored in layer jo + R of an R32F array.
+// Defines: R, TX, TY; optionally FOOTPRINT.
 layout(local_size_x = TX, local_size_y = TY) in;
+#include "common.glsl"
+#include "footprint.glsl"
 layout(binding = 0) uniform sampler2D u_beams;            // pre-pass output: (dx, dy, weight, facing_away)
+#ifdef FOOTPRINT
+layout(binding = 1) uniform sampler2D u_widths;           // pre-pass output: box widths (wx, wy), pixels
+#endif
 layout(r32f, binding = 0) writeonly uniform image2DArray u_rows;
 uniform ivec2 u_centre;                                    // floor(o + 0.5): the flat-water shift, pixels
 #define N (2 * R + 1)
 #define SPAN (TX + 2 * R)
 shared vec4 s_beams[TY][SPAN];
-
-int wrap(int a, int n) { return a >= 0 ? a % n : (n - 1) - ((-a - 1) % n); }
+#ifdef FOOTPRINT
+shared vec2 s_widths[TY][SPAN];
+#endif
 
 void main() {
     int n = textureSize(u_beams, 0).x;
@@ -23,8 +30,13 @@ void main() {
     int row = g.y + ly;
     if (row < n) {
         // Column of shared slot i: g.x - cx - R + i (unwrapped), i in [0, SPAN).
-        for (int i = lx; i < SPAN; i += TX)
-            s_beams[ly][i] = texelFetch(u_beams, ivec2(wrap(g.x - u_centre.x - R + i, n), row), 0);
+        for (int i = lx; i < SPAN; i += TX) {
+            ivec2 t = ivec2(wrap(g.x - u_centre.x - R + i, n), row);
+            s_beams[ly][i] = texelFetch(u_beams, t, 0);
+#ifdef FOOTPRINT
+            s_widths[ly][i] = texelFetch(u_widths, t, 0).xy;
+#endif
+        }
     }
     barrier();
     int x = g.x + lx;
@@ -33,12 +45,22 @@ void main() {
     for (int j = 0; j < N; ++j) acc[j] = 0.0;
     for (int k = -R; k <= R; ++k) {
         vec4 b = s_beams[ly][lx + k + R];
+#ifdef FOOTPRINT
+        vec2 wd = s_widths[ly][lx + k + R];
+        float w = b.z * box_overlap(float(k - u_centre.x) + b.x, wd.x) / (wd.x * wd.y);
+        float half_span = 0.5 + 0.5 * wd.y, most = min(1.0, wd.y);   // box_overlap's constants in y
+#else
         float ax = max(0.0, 1.0 - abs(float(k - u_centre.x) + b.x));
         float w = b.z * ax;
+#endif
         if (w > 0.0) {
             for (int j = 0; j < N; ++j) {
                 float jo = float(j - R + u_centre.y);
+#ifdef FOOTPRINT
+                acc[j] += w * clamp(half_span - abs(b.y - jo), 0.0, most);
+#else
                 acc[j] += w * max(0.0, 1.0 - abs(b.y - jo));
+#endif
             }
         }
     }

@@ -4,8 +4,17 @@
 // slice [J0 - R, J0 - R + NJ), accumulates  w * ax * ay(jo)  where
 //   ax = max(0, 1 - |hit_x - pixel x|)   (against this fragment's column x)
 //   ay = max(0, 1 - |hit_y - pixel (r + cy + jo)|)  (the receiving row).
-// Defines: R, J0 (first offset index of this draw), NJ (offsets in it), NT = ceil(NJ/4).
+// With FOOTPRINT (two-pass-footprint) each beam lands as its box instead of the
+// one-texel square: ax = box_overlap(hit_x - pixel x, wx) / wx and ay the same in y
+// with wy (footprint.glsl), the widths read from u_widths.
+// Defines: R, J0 (first offset index of this draw), NJ (offsets in it), NT = ceil(NJ/4);
+// optionally FOOTPRINT.
+#include "common.glsl"
+#include "footprint.glsl"
 uniform sampler2D u_beams;    // pre-pass output: (dx, dy, weight, facing_away)
+#ifdef FOOTPRINT
+uniform sampler2D u_widths;   // pre-pass output: box widths (wx, wy), pixels
+#endif
 uniform ivec2 u_centre;       // floor(o + 0.5): the flat-water shift, pixels
 layout(location = 0) out vec4 o_0;
 #if NT > 1
@@ -30,24 +39,31 @@ layout(location = 6) out vec4 o_6;
 layout(location = 7) out vec4 o_7;
 #endif
 
-// Periodic index. GLSL leaves % undefined for negative operands, so never feed it one.
-int wrap(int a, int n) { return a >= 0 ? a % n : (n - 1) - ((-a - 1) % n); }
-
 void main() {
     ivec2 p = ivec2(gl_FragCoord.xy);
     int n = textureSize(u_beams, 0).x;
     float acc[NT * 4];
     for (int j = 0; j < NT * 4; ++j) acc[j] = 0.0;
     for (int k = -R; k <= R; ++k) {
-        int tx = wrap(p.x - u_centre.x + k, n);
-        vec4 b = texelFetch(u_beams, ivec2(tx, p.y), 0);
+        ivec2 t = ivec2(wrap(p.x - u_centre.x + k, n), p.y);
+        vec4 b = texelFetch(u_beams, t, 0);
         // Texel column (unwrapped) is p.x - cx + k, so hit - pixel = k - cx + dx.
+#ifdef FOOTPRINT
+        vec2 wd = texelFetch(u_widths, t, 0).xy;
+        float w = b.z * box_overlap(float(k - u_centre.x) + b.x, wd.x) / (wd.x * wd.y);
+        float half_span = 0.5 + 0.5 * wd.y, most = min(1.0, wd.y);   // box_overlap's constants in y
+#else
         float ax = max(0.0, 1.0 - abs(float(k - u_centre.x) + b.x));
         float w = b.z * ax;
+#endif
         if (w > 0.0) {
             for (int j = 0; j < NJ; ++j) {
                 float jo = float(J0 + j - R + u_centre.y);
+#ifdef FOOTPRINT
+                acc[j] += w * clamp(half_span - abs(b.y - jo), 0.0, most);
+#else
                 acc[j] += w * max(0.0, 1.0 - abs(b.y - jo));
+#endif
             }
         }
     }

@@ -3,13 +3,12 @@
 // in [-R, R], what texel row y - cy - jo stored in layer jo + R (pass2.frag.glsl's sum
 // over every slice at once, in the same order).
 // Defines: R, TX, TY.
+#include "common.glsl"
 layout(local_size_x = TX, local_size_y = TY) in;
 layout(binding = 0) uniform sampler2DArray u_rows;
 layout(r32f, binding = 0) writeonly uniform image2D u_map;
 uniform ivec2 u_centre;
 #define N (2 * R + 1)
-
-int wrap(int a, int n) { return a >= 0 ? a % n : (n - 1) - ((-a - 1) % n); }
 
 void main() {
     ivec2 p = ivec2(gl_GlobalInvocationID.xy);

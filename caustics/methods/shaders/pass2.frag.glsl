@@ -4,6 +4,7 @@
 // that row's beams landing on receiving row r + cy + jo = y.  Draws of several
 // slices accumulate by additive blending into the caustic map.
 // Defines: R, J0, NJ, NT (as in Pass 1).
+#include "common.glsl"
 uniform ivec2 u_centre;
 uniform sampler2D u_rows[NT]; // Pass 1 targets of this slice, 4 offsets each
 
@@ -19,9 +20,6 @@ uniform sampler2D u_rows[NT]; // Pass 1 targets of this slice, 4 offsets each
     }
 
 out float o_map;
-
-// Periodic index. GLSL leaves % undefined for negative operands, so never feed it one.
-int wrap(int a, int n) { return a >= 0 ? a % n : (n - 1) - ((-a - 1) % n); }
 
 void main() {
     ivec2 p = ivec2(gl_FragCoord.xy);

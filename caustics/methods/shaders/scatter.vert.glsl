@@ -5,11 +5,10 @@
 // and t + floor(d) + 1. The square's corner is that first pixel wrapped into [0, n)
 // (its centre, an integer, inside the target), drawn into an (n+1)^2 target whose
 // last row and column the resolve pass folds back onto row and column 0 (periodic wrap).
+#include "common.glsl"
 uniform sampler2D u_beams;    // pre-pass output: (dx, dy, weight, facing_away)
 flat out ivec2 v_texel;       // the beam's texel, shifted by the same multiple of n as its square
 flat out vec3 v_beam;         // (dx, dy, weight)
-
-int wrap(int a, int n) { return a >= 0 ? a % n : (n - 1) - ((-a - 1) % n); }
 
 void main() {
     int n = textureSize(u_beams, 0).x;

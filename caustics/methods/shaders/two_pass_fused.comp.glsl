@@ -18,6 +18,7 @@
 // With DIRECT_FETCH nothing is staged: each invocation fetches its row's N beams from
 // the texture (cheaper than shared memory on llvmpipe), and no barrier sits in the loop.
 // Defines: R, TX, TY, S, optionally DIRECT_FETCH.
+#include "common.glsl"
 layout(local_size_x = TX, local_size_y = S) in;
 layout(binding = 0) uniform sampler2D u_beams;            // pre-pass output: (dx, dy, weight, facing_away)
 layout(r32f, binding = 0) writeonly uniform image2D u_map;
@@ -32,8 +33,6 @@ uniform ivec2 u_centre;                                    // floor(o + 0.5): th
 shared vec4 s_beams[2][S][SPAN];
 #endif
 shared float s_acc[S][TY][TX];
-
-int wrap(int a, int n) { return a >= 0 ? a % n : (n - 1) - ((-a - 1) % n); }
 
 void main() {
     int n = textureSize(u_beams, 0).x;

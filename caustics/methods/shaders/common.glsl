@@ -1,0 +1,8 @@
+// Helpers every method's shaders share, included by name (each file is included once per shader).
+
+// Periodic index. GLSL leaves % undefined for negative operands, so never feed it one.
+int wrap(int a, int n) { return a >= 0 ? a % n : (n - 1) - ((-a - 1) % n); }
+
+// Periodic index of a within one period of [0, n) (stencils' p +- 1, p +- 2 for n >= 2):
+// no integer division, which llvmpipe cannot vectorise.
+int wrap_near(int a, int n) { return a < 0 ? a + n : (a >= n ? a - n : a); }
