@@ -17,7 +17,7 @@ import math
 
 import numpy as np
 
-from .beams import Beams, beams_from_heights, largest_displacement, search_centre
+from .beams import Beams, beams_from_heights, largest_displacement, window_capture
 from .errors import InputError
 from .scene import Scene
 
@@ -37,16 +37,8 @@ def _window_mass(d: np.ndarray, c: int, radii: np.ndarray) -> np.ndarray:
 
 def captured_fraction(scene: Scene, beams: Beams, radii) -> np.ndarray:
     """Fraction of the beams' light the gather keeps at each radius in ``radii``."""
-    radii = np.asarray(radii, dtype=np.int64)
-    cx, cy = search_centre(scene)
-    w = beams.weight.ravel()
-    lit = w > 0
-    total = float(np.sum(w))
-    if total <= 0:
-        return np.ones(radii.shape)
-    mx = _window_mass(beams.dx.ravel()[lit], cx, radii)
-    my = _window_mass(beams.dy.ravel()[lit], cy, radii)
-    return (mx * my) @ w[lit] / total
+    d = (beams.dx, beams.dy)
+    return window_capture(scene, beams, radii, lambda axis, lit, c, r: _window_mass(d[axis].ravel()[lit], c, r))
 
 
 # float64 arrays of n^2 the beams and one radius's window masses hold at once (heights, slopes,

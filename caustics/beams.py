@@ -52,6 +52,23 @@ def largest_displacement(scene: Scene, beams: Beams) -> float:
     return float(max(np.max(np.abs(beams.dx[lit] - ox)), np.max(np.abs(beams.dy[lit] - oy))))
 
 
+def window_capture(scene: Scene, beams: Beams, radii, axis_mass) -> np.ndarray:
+    """Fraction of the beams' light a window of each radius in ``radii`` keeps.
+
+    The weight-averaged product, over lit beams, of the part of each beam inside the
+    window along x and along y; ``axis_mass(axis, lit, c, radii)`` gives that part for
+    axis 0 (x) or 1 (y), the window centred on ``c``, shape ``(len(radii), lit beams)``.
+    """
+    radii = np.asarray(radii, dtype=np.int64)
+    cx, cy = search_centre(scene)
+    w = beams.weight.ravel()
+    lit = w > 0
+    total = float(np.sum(w))
+    if total <= 0:
+        return np.ones(radii.shape)
+    return (axis_mass(0, lit, cx, radii) * axis_mass(1, lit, cy, radii)) @ w[lit] / total
+
+
 def gather_oracle(beams: Beams, radius: int, centre: tuple[int, int] = (0, 0)) -> np.ndarray:
     """The ``N x N`` gather, N = 2R+1, in float64.
 

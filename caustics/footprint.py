@@ -24,7 +24,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from . import optics
-from .beams import Beams, search_centre
+from .beams import Beams, search_centre, window_capture
 from .scene import Scene
 
 #: Narrowest box, pixels.  A focal line has width 0; a box this narrow deposits it in the
@@ -121,16 +121,9 @@ def _window_mass(d: np.ndarray, width: np.ndarray, c: int, radii: np.ndarray) ->
 
 def captured_fraction(scene: Scene, beams: FootprintBeams, radii) -> np.ndarray:
     """Fraction of the beams' light the footprint gather keeps at each radius in ``radii``."""
-    radii = np.asarray(radii, dtype=np.int64)
-    cx, cy = search_centre(scene)
-    w = beams.weight.ravel()
-    lit = w > 0
-    total = float(np.sum(w))
-    if total <= 0:
-        return np.ones(radii.shape)
-    mx = _window_mass(beams.dx.ravel()[lit], beams.wx.ravel()[lit], cx, radii)
-    my = _window_mass(beams.dy.ravel()[lit], beams.wy.ravel()[lit], cy, radii)
-    return (mx * my) @ w[lit] / total
+    d, wd = (beams.dx, beams.dy), (beams.wx, beams.wy)
+    return window_capture(scene, beams, radii,
+                          lambda axis, lit, c, r: _window_mass(d[axis].ravel()[lit], wd[axis].ravel()[lit], c, r))
 
 
 def reach(scene: Scene, beams: FootprintBeams) -> int:

@@ -9,7 +9,7 @@
 // Defines: R, TX, TY; optionally FOOTPRINT.
 layout(local_size_x = TX, local_size_y = TY) in;
 #include "common.glsl"
-#include "footprint.glsl"
+#include "pass1_deposit.glsl"
 layout(binding = 0) uniform sampler2D u_beams;            // pre-pass output: (dx, dy, weight, facing_away)
 #ifdef FOOTPRINT
 layout(binding = 1) uniform sampler2D u_widths;           // pre-pass output: box widths (wx, wy), pixels
@@ -47,21 +47,12 @@ void main() {
         vec4 b = s_beams[ly][lx + k + R];
 #ifdef FOOTPRINT
         vec2 wd = s_widths[ly][lx + k + R];
-        float w = b.z * box_overlap(float(k - u_centre.x) + b.x, wd.x) / (wd.x * wd.y);
-        float half_span = 0.5 + 0.5 * wd.y, most = min(1.0, wd.y);   // box_overlap's constants in y
 #else
-        float ax = max(0.0, 1.0 - abs(float(k - u_centre.x) + b.x));
-        float w = b.z * ax;
+        vec2 wd = vec2(1.0);
 #endif
+        float w = x_weight(b, wd, float(k - u_centre.x) + b.x);
         if (w > 0.0) {
-            for (int j = 0; j < N; ++j) {
-                float jo = float(j - R + u_centre.y);
-#ifdef FOOTPRINT
-                acc[j] += w * clamp(half_span - abs(b.y - jo), 0.0, most);
-#else
-                acc[j] += w * max(0.0, 1.0 - abs(b.y - jo));
-#endif
-            }
+            for (int j = 0; j < N; ++j) acc[j] += w * y_factor(wd, b.y - float(j - R + u_centre.y));
         }
     }
     for (int j = 0; j < N; ++j) imageStore(u_rows, ivec3(x, row, j), vec4(acc[j]));

@@ -5,12 +5,11 @@
 //   ax = max(0, 1 - |hit_x - pixel x|)   (against this fragment's column x)
 //   ay = max(0, 1 - |hit_y - pixel (r + cy + jo)|)  (the receiving row).
 // With FOOTPRINT (two-pass-footprint) each beam lands as its box instead of the
-// one-texel square: ax = box_overlap(hit_x - pixel x, wx) / wx and ay the same in y
-// with wy (footprint.glsl), the widths read from u_widths.
+// one-texel square (pass1_deposit.glsl), the widths read from u_widths.
 // Defines: R, J0 (first offset index of this draw), NJ (offsets in it), NT = ceil(NJ/4);
 // optionally FOOTPRINT.
 #include "common.glsl"
-#include "footprint.glsl"
+#include "pass1_deposit.glsl"
 uniform sampler2D u_beams;    // pre-pass output: (dx, dy, weight, facing_away)
 #ifdef FOOTPRINT
 uniform sampler2D u_widths;   // pre-pass output: box widths (wx, wy), pixels
@@ -50,21 +49,12 @@ void main() {
         // Texel column (unwrapped) is p.x - cx + k, so hit - pixel = k - cx + dx.
 #ifdef FOOTPRINT
         vec2 wd = texelFetch(u_widths, t, 0).xy;
-        float w = b.z * box_overlap(float(k - u_centre.x) + b.x, wd.x) / (wd.x * wd.y);
-        float half_span = 0.5 + 0.5 * wd.y, most = min(1.0, wd.y);   // box_overlap's constants in y
 #else
-        float ax = max(0.0, 1.0 - abs(float(k - u_centre.x) + b.x));
-        float w = b.z * ax;
+        vec2 wd = vec2(1.0);
 #endif
+        float w = x_weight(b, wd, float(k - u_centre.x) + b.x);
         if (w > 0.0) {
-            for (int j = 0; j < NJ; ++j) {
-                float jo = float(J0 + j - R + u_centre.y);
-#ifdef FOOTPRINT
-                acc[j] += w * clamp(half_span - abs(b.y - jo), 0.0, most);
-#else
-                acc[j] += w * max(0.0, 1.0 - abs(b.y - jo));
-#endif
-            }
+            for (int j = 0; j < NJ; ++j) acc[j] += w * y_factor(wd, b.y - float(J0 + j - R + u_centre.y));
         }
     }
     o_0 = vec4(acc[0], acc[1], acc[2], acc[3]);
