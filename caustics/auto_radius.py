@@ -17,7 +17,7 @@ import math
 
 import numpy as np
 
-from .beams import Beams, beams_from_heights, largest_displacement, window_capture
+from .beams import Beams, beams_from_heights, largest_displacement, radius_over_displacement, window_capture
 from .errors import InputError
 from .scene import Scene
 
@@ -51,8 +51,8 @@ def memory_needed(resolution: int) -> int:
     return ARRAYS_PER_TEXEL * 8 * resolution * resolution
 
 
-def auto_radius(scene: Scene, fraction: float = 0.99, weight: str = "physical", heights=None,
-                memory_budget: int | None = None, method: str = "two-pass") -> dict:
+def auto_radius(scene: Scene, fraction: float | None = None, weight: str = "physical", heights=None,
+                memory_budget: int | None = None, method: str | None = None) -> dict:
     """The smallest R capturing at least ``fraction`` of the light, with the numbers behind it.
 
     A method whose beams are not one-texel tents names, as ``window_model``, a module
@@ -64,19 +64,21 @@ def auto_radius(scene: Scene, fraction: float = 0.99, weight: str = "physical", 
     the window, and floating-point addition is monotone), so the smallest R is found
     by bisection over ``[0, ceil(D) + 2]``, one radius at a time: memory stays
     ``O(n^2)`` however far the beams land, and is checked against ``memory_budget``
-    (default: the methods' budget) before anything is allocated.
+    (default: the methods' budget) before anything is allocated.  ``fraction``,
+    ``memory_budget`` and ``method`` default to :data:`caustics.methods.DEFAULTS`.
     """
-    from .methods import DEFAULT_MEMORY_BUDGET, REGISTRY
+    from .methods import DEFAULTS, resolve_method
     from .methods.base import _size
+    fraction = DEFAULTS.energy_fraction if fraction is None else fraction
     if isinstance(fraction, bool) or not isinstance(fraction, (int, float)) or not 0 < fraction <= 1:
         raise InputError(f"energy fraction: must be a number in (0, 1], got {fraction!r}")
-    budget = DEFAULT_MEMORY_BUDGET if memory_budget is None else memory_budget
+    budget = DEFAULTS.memory_budget if memory_budget is None else memory_budget
     need = memory_needed(scene.resolution)
     if need > budget:
         raise InputError(f"--radius auto at {scene.resolution}^2 needs {_size(need)} of memory, over the budget "
                          f"of {_size(budget)} (--memory-budget raises it)")
     h = np.asarray(scene.heights() if heights is None else heights, dtype=np.float32)
-    model = getattr(REGISTRY.get(method), "window_model", None)
+    model = getattr(resolve_method(DEFAULTS.method if method is None else method), "window_model", None)
     if model is None:
         beams = beams_from_heights(scene, h, weight)
         D = largest_displacement(scene, beams)
@@ -105,5 +107,6 @@ def auto_radius(scene: Scene, fraction: float = 0.99, weight: str = "physical", 
             else:
                 lo = mid + 1
         r = hi
+    rod = radius_over_displacement(r, D)
     return {"radius": r, "fraction_requested": fraction, "fraction_predicted": frac(r),
-            "largest_displacement_px": D, "radius_over_displacement": (r / D) if D > 0 else None}
+            "largest_displacement_px": D, "radius_over_displacement": rod if math.isfinite(rod) else None}

@@ -52,6 +52,14 @@ def largest_displacement(scene: Scene, beams: Beams) -> float:
     return float(max(np.max(np.abs(beams.dx[lit] - ox)), np.max(np.abs(beams.dy[lit] - oy))))
 
 
+def radius_over_displacement(radius, displacement):
+    """R / D, the window radius over the largest displacement (pixels); infinite where D <= 0 (flat
+    water: no light leaves any window).  Scalars or arrays (then elementwise)."""
+    r, d = np.asarray(radius, dtype=np.float64), np.asarray(displacement, dtype=np.float64)
+    out = np.where(d > 0, r / np.where(d > 0, d, 1.0), np.inf)
+    return float(out) if out.ndim == 0 else out
+
+
 def window_capture(scene: Scene, beams: Beams, radii, axis_mass) -> np.ndarray:
     """Fraction of the beams' light a window of each radius in ``radii`` keeps.
 

@@ -98,10 +98,14 @@ def main(argv=None) -> int:
     command = "?"
     old_show = warnings.showwarning
     try:
+        parser = build_parser()
         try:
-            args = build_parser().parse_args(argv)
+            args, extra = parser.parse_known_args(argv)
+            if extra and not getattr(args, "_takes_method_options", False):
+                parser.error(f"unrecognized arguments: {' '.join(extra)}")
         except SystemExit as e:  # --help, or argparse's own one-line error (status 2)
             return e.code if isinstance(e.code, int) else (0 if e.code is None else 2)
+        args._extra = extra   # flags of a method named by package.module:Class, parsed once it is imported
         command = args.command
         warnings.showwarning = _one_line_warnings(command)
         status = int(args._run(args) or 0)

@@ -1,15 +1,16 @@
 """Render a scene with a real-time method and time its passes."""
 from __future__ import annotations
 
-import math
-from dataclasses import dataclass, field
+import dataclasses
+from dataclasses import dataclass
 
 import numpy as np
 
 from .beams import largest_displacement
 from .errors import InputError
 from .gl import PassTimer, get_context, renderer_info
-from .methods import REGISTRY, DEFAULT_MEMORY_BUDGET, MethodParams
+from .methods import DEFAULTS, MethodParams, resolve_method
+from .methods.options import build_options
 from .scene import Scene
 
 
@@ -44,41 +45,45 @@ class MethodPool:
         self._pool: dict = {}
 
     def get(self, name: str, resolution: int, params: MethodParams):
-        if name not in REGISTRY:
-            raise InputError(f"method: unknown '{name}' (known: {', '.join(REGISTRY)})")
+        """The method ``name`` (see :func:`caustics.methods.resolve_method`) allocated for this size and parameters."""
+        cls = resolve_method(name)
         params.validate()
-        cls = REGISTRY[name]
+        options = cls.options_of(params)
         ctx = self.ctx or get_context(cls.gl_require)
         self.ctx = ctx
-        key = (name, resolution, params.radius, params.weight) + tuple(getattr(params, k) for k in cls.option_names)
+        key = (cls, resolution, params.radius, params.weight, options)
         m = self._pool.get(key)
         if m is not None:
-            REGISTRY[name].check_fits(ctx, resolution, params)  # the budget may differ from when it was made
+            cls.check_fits(ctx, resolution, params)  # the budget may differ from when it was made
         else:
             if len(self._pool) >= 4:  # bound GPU memory held by a long sweep
                 old = self._pool.pop(next(iter(self._pool)))
                 old.release()
-            m = self._pool[key] = REGISTRY[name](ctx, resolution, params)
+            m = self._pool[key] = cls(ctx, resolution, params)
         return m
 
 
 _DEFAULT_POOL = MethodPool()
 
 
-def render(scene: Scene, method: str = "two-pass", radius: int = 7, weight: str = "physical",
-           repeats: int = 5, memory_budget: int = DEFAULT_MEMORY_BUDGET, heights: np.ndarray | None = None,
-           pool: MethodPool | None = None, mesh_grid: int = 4, fold: str = "add",
-           mesh_surface: str = "spline", coverage: str = "exact", max_gain: float | None = None) -> RenderResult:
+def render(scene: Scene, method: str = DEFAULTS.method, radius: int = DEFAULTS.radius, weight: str = DEFAULTS.weight,
+           repeats: int = 5, memory_budget: int = DEFAULTS.memory_budget, heights: np.ndarray | None = None,
+           pool: MethodPool | None = None, options=None, **option_values) -> RenderResult:
     """Render ``scene``; ``repeats`` timed frames follow one warm-up frame (dropped).
 
-    ``mesh_grid``, ``fold``, ``mesh_surface``, ``coverage`` and ``max_gain`` are mesh-warp's (other methods
-    ignore them).
+    The method's own options are either ``options`` (an instance of its ``Options``) or
+    keywords by field name (``render(scene, method="mesh-warp", mesh_grid=2)``), checked
+    against its ``Options``: a keyword the method does not have is InputError.
     """
     if repeats < 1:
         raise InputError(f"repeats: must be >= 1, got {repeats}")
     pool = pool or _DEFAULT_POOL
-    params = MethodParams(radius=radius, weight=weight, memory_budget=memory_budget, mesh_grid=mesh_grid, fold=fold,
-                          mesh_surface=mesh_surface, coverage=coverage, max_gain=max_gain)
+    cls = resolve_method(method)
+    if options is None:
+        options = build_options(cls.Options, option_values, label=lambda name: f"{cls.name} option {name}")
+    elif option_values:
+        raise InputError(f"render: give {cls.name}'s options as options= or as keywords, not both")
+    params = MethodParams(radius=radius, weight=weight, memory_budget=memory_budget, options=options)
     m = pool.get(method, scene.resolution, params)
     h = scene.heights() if heights is None else heights
     if not np.all(np.isfinite(h)):
@@ -90,7 +95,7 @@ def render(scene: Scene, method: str = "two-pass", radius: int = 7, weight: str 
         m.frame(timer)
     out = m.read_map()
     beams = m.read_beams()
-    recorded = {"radius": radius, "weight": weight, **{k: getattr(params, k) for k in m.option_names}}
+    recorded = {"radius": radius, "weight": weight, **dataclasses.asdict(m.options)}
     return RenderResult(map=out, method=method, params=recorded,
                         timings=timer.summary(drop_first=True), clock=timer.clock, renderer=renderer_info(m.ctx),
                         facing_away=beams.facing_away, largest_displacement=largest_displacement(scene, beams),

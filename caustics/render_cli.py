@@ -1,12 +1,21 @@
-"""``caustics render SCENE.toml --radius R --out MAP.exr``."""
+"""``caustics render SCENE.toml --radius R --out MAP.exr [--method NAME] [method options]``.
+
+The common flags read their defaults and help from
+:class:`caustics.methods.options.RenderOptions`; every known method's own options
+(its ``Options`` dataclass) are flags too, grouped by method, parsed and checked by
+the method chosen.  A method given as ``package.module:Class`` brings its options
+along: they are read from the rest of the command line once its class is imported.
+"""
 from __future__ import annotations
 
+import argparse
 import math
 
 from .errors import InputError
 from .exr import write_exr
 from .gl import GLUnavailable
-from .methods import DEFAULT_MEMORY_BUDGET, METHOD_NAMES
+from .methods import DEFAULTS, RenderOptions, method_names, resolve_method
+from .methods.options import add_option_flags, build_options, field_doc, format_bytes, option_fields
 from .provenance import map_attributes
 from .render import render
 from .scene import load_scene
@@ -51,29 +60,50 @@ def parse_radius(text: str):
 
 
 def add_arguments(p):
+    doc = lambda name: field_doc(RenderOptions, name)  # noqa: E731
+    weights = next(f.choices for f in option_fields(RenderOptions) if f.name == "weight")
     p.add_argument("scene", help="scene file (TOML, see CONTRACT.md)")
-    p.add_argument("--radius", "-R", default="7", help="search radius R in pixels (N = 2R+1), or 'auto' (default 7)")
+    p.add_argument("--radius", "-R", default=str(DEFAULTS.radius), help=f"{doc('radius')} (default {DEFAULTS.radius})")
     p.add_argument("--out", "-o", required=True, help="caustic map to write (OpenEXR, channel Y)")
-    p.add_argument("--method", default="two-pass", choices=METHOD_NAMES, help="real-time method (default two-pass)")
-    p.add_argument("--weight", default="physical", choices=("physical", "unit"),
-                   help="beam weight: physical = T * (-l.N), unit = the talk's equal beams (default physical)")
+    p.add_argument("--method", default=DEFAULTS.method,
+                   help=f"{doc('method')}: {', '.join(method_names())} (default {DEFAULTS.method})")
+    p.add_argument("--weight", default=DEFAULTS.weight, choices=weights, help=f"{doc('weight')} (default {DEFAULTS.weight})")
     p.add_argument("--repeats", type=int, default=10, help="timed frames after one warm-up frame (default 10)")
-    p.add_argument("--memory-budget", default="4GiB", help="largest GPU memory the method may allocate (default 4GiB)")
-    p.add_argument("--energy-fraction", type=float, default=0.99,
-                   help="with --radius auto: fraction of the energy the chosen R must capture (default 0.99)")
-    p.add_argument("--mesh-grid", type=int, default=4, metavar="K",
-                   help="mesh-warp: surface grid cells per texel edge, 1..64 (default 4)")
-    p.add_argument("--fold", default="add", choices=("add", "overwrite"),
-                   help="mesh-warp: where the refracted grid folds, add the triangles' light (default) "
-                        "or let the last one drawn overwrite (WebGL Water, HDRP)")
-    p.add_argument("--mesh-surface", default="spline", choices=("spline", "catmull-rom"),
-                   help="mesh-warp: height field between texels, the C2 bicubic spline (default) or C1 Catmull-Rom")
-    p.add_argument("--coverage", default="exact", choices=("exact", "pixel-centre"),
-                   help="mesh-warp: each triangle adds light x its overlap with a pixel (default; OpenGL 4.3) "
-                        "or the rasteriser's pixel-centre coverage")
-    p.add_argument("--max-gain", type=float, default=None, metavar="G",
-                   help="mesh-warp: clamp the area ratio (area before / after) at G >= 1, as WebGL Water and HDRP "
-                        "do (default: no clamp)")
+    p.add_argument("--memory-budget", default=format_bytes(DEFAULTS.memory_budget),
+                   help=f"{doc('memory_budget')} (default {format_bytes(DEFAULTS.memory_budget)})")
+    p.add_argument("--energy-fraction", type=float, default=DEFAULTS.energy_fraction,
+                   help=f"{doc('energy_fraction')} (default {DEFAULTS.energy_fraction})")
+    for name in method_names():
+        try:
+            cls = resolve_method(name)
+        except InputError:
+            continue   # an installed method that does not load is refused when it is asked for
+        add_option_flags(p, cls.Options, f"options of {name}")
+    p.set_defaults(_takes_method_options=True)
+
+
+class _OptionsParser(argparse.ArgumentParser):
+    def error(self, message):
+        raise InputError(message)
+
+
+def method_options(cls, args, extra: list[str]):
+    """The chosen method's options from the flags given (its ``Options``, checked once); a flag of
+    another method, or one nobody knows, is InputError."""
+    own = {f.name for f in option_fields(cls.Options)}
+    given = {k[len("option_"):]: v for k, v in vars(args).items() if k.startswith("option_")}
+    if extra:   # e.g. a package.module:Class method's own flags
+        op = _OptionsParser(prog=f"caustics render --method {cls.name}", add_help=False)
+        add_option_flags(op, cls.Options, cls.name)
+        ns, rest = op.parse_known_args(extra)
+        if rest:
+            raise InputError(f"unrecognized arguments: {' '.join(rest)}")
+        given.update({k[len("option_"):]: v for k, v in vars(ns).items() if k.startswith("option_")})
+    for name in given:
+        if name not in own:
+            raise InputError(f"--{name.replace('_', '-')}: not an option of {cls.name} "
+                             f"(its options: {', '.join('--' + o.replace('_', '-') for o in sorted(own)) or 'none'})")
+    return build_options(cls.Options, given, label=lambda name: "--" + name.replace("_", "-"), text=True)
 
 
 def run(args) -> int:
@@ -88,8 +118,9 @@ def run(args) -> int:
         raise InputError(f"--repeats: must be >= 1, got {args.repeats}")
     if not 0 < args.energy_fraction <= 1:
         raise InputError(f"--energy-fraction: must be in (0, 1], got {args.energy_fraction}")
-    MethodParams(radius=0 if radius == "auto" else radius, weight=args.weight, memory_budget=budget,
-                 mesh_grid=args.mesh_grid, fold=args.fold, mesh_surface=args.mesh_surface).validate()
+    cls = resolve_method(args.method)
+    options = method_options(cls, args, getattr(args, "_extra", []))
+    MethodParams(radius=0 if radius == "auto" else radius, weight=args.weight, memory_budget=budget).validate()
     egl_device_from_env()
     scene = load_scene(args.scene)
     if scene.heightmap_source is not None:
@@ -102,8 +133,7 @@ def run(args) -> int:
         radius = auto["radius"]
     try:
         res = render(scene, method=args.method, radius=radius, weight=args.weight,
-                     repeats=args.repeats, memory_budget=budget, mesh_grid=args.mesh_grid, fold=args.fold,
-                     mesh_surface=args.mesh_surface, coverage=args.coverage, max_gain=args.max_gain)
+                     repeats=args.repeats, memory_budget=budget, options=options)
     except GLUnavailable as e:
         raise InputError(str(e))
     attrs = map_attributes(scene, res.attributes())

@@ -96,6 +96,8 @@ import numpy as np
 from caustics.errors import InputError
 from caustics.gl import PassTimer, get_context, renderer_info
 from caustics.methods import METHOD_NAMES, REGISTRY, MethodParams
+from caustics.methods.mesh_warp import MeshWarpOptions
+from caustics.methods.options import option_fields
 from caustics.scene import scene_from_dict
 
 PREPASS_SLOTS = 60
@@ -139,7 +141,7 @@ def arithmetic_slots(method: str, resolution: int, radius: int, mesh_grid: int =
 def method_flops(m) -> float:
     """``flops`` of an allocated method (2 per instruction slot)."""
     tile = getattr(m, "tile", None)
-    return 2.0 * arithmetic_slots(m.name, m.n, m.params.radius, mesh_grid=m.params.mesh_grid,
+    return 2.0 * arithmetic_slots(m.name, m.n, m.params.radius, mesh_grid=getattr(m.options, "mesh_grid", 4),
                                   slabs=tile.s if tile is not None else 1)
 
 
@@ -297,7 +299,7 @@ def main(argv=None):
     mesh_variants = mesh_options(p, a)
     for method in methods:
         cls = REGISTRY[method]
-        variants[method] = mesh_variants if cls.option_names else [{}]
+        variants[method] = mesh_variants if cls.Options is MeshWarpOptions else [{}]
     rows = []
     for n in _ints(a.resolutions):
         rows += time_resolution(ctx, info, n, methods, variants, radii, a, roof, bound)
@@ -321,9 +323,10 @@ MESH_COLUMNS = ("mesh_grid", "fold", "mesh_surface", "coverage", "max_gain")
 def mesh_options(p, a) -> list[dict]:
     """Every valid combination of mesh-warp's comma-separated options (invalid ones, e.g.
     overwrite with exact coverage, are left out with a note)."""
-    from caustics.methods.base import COVERAGES, FOLD_MODES, MESH_SURFACES
     lists = {"fold": a.fold.split(","), "mesh_surface": a.mesh_surface.split(","), "coverage": a.coverage.split(",")}
-    for name, allowed in (("fold", FOLD_MODES), ("mesh_surface", MESH_SURFACES), ("coverage", COVERAGES)):
+    choices = {f.name: f.choices for f in option_fields(MeshWarpOptions)}
+    for name in lists:
+        allowed = choices[name]
         for v in lists[name]:
             if v not in allowed:
                 p.error(f"--{name.replace('_', '-')}: unknown '{v}' (known: {', '.join(allowed)})")
@@ -336,7 +339,7 @@ def mesh_options(p, a) -> list[dict]:
                                                       lists["mesh_surface"], gains):
         opts = {"mesh_grid": k, "coverage": cov, "fold": fold, "mesh_surface": surf, "max_gain": gain}
         try:
-            MethodParams(**opts).validate()
+            MeshWarpOptions(**opts)
         except InputError as e:
             print(f"mesh-warp {opts}: left out ({e})", file=sys.stderr)
             continue
@@ -361,7 +364,7 @@ def time_resolution(ctx, info, n, methods, variants, radii, a, roof, bound) -> l
                     cell.append((base, None, None, once[key]))    # timed at the first R, listed here too
                     continue
                 try:
-                    m = cls(ctx, n, MethodParams(radius=R, **options))
+                    m = cls(ctx, n, MethodParams(radius=R, options=cls.Options(**options)))
                 except InputError as e:
                     msg = " ".join(str(e).split())
                     print(f"{method:28s} {n:5d}^2 R={R:3d}: refused: {msg}", file=sys.stderr)

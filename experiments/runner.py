@@ -33,6 +33,7 @@ import numpy as np
 import pandas as pd
 from tqdm import tqdm
 
+from caustics.beams import radius_over_displacement
 from caustics.errors import InputError
 
 from .sweep import Cell, Sweep, sweep_from_dict
@@ -299,7 +300,7 @@ def method_columns(res) -> dict:
         d[f"{name}_ms"] = t["median_ms"]
     d["timed_frames"] = min((int(t.get("repeats", 0)) for t in res.timings.values()), default=0)
     D = res.largest_displacement
-    d["radius_over_displacement"] = (int(res.params["radius"]) / D) if D > 0 else float("inf")
+    d["radius_over_displacement"] = radius_over_displacement(int(res.params["radius"]), D)
     return d
 
 
@@ -499,7 +500,7 @@ def _sequence_columns(g: pd.DataFrame) -> dict:
             "frame_interval_s": float(np.median(dt)), "fps": float(1.0 / np.median(dt)) if np.median(dt) > 0 else
             float("nan"), "uniform_frames": bool(np.allclose(dt, np.median(dt), rtol=1e-6, atol=1e-12)),
             "largest_displacement_max": d_max,
-            "radius_over_displacement": r / d_max if d_max > 0 else float("inf"),
+            "radius_over_displacement": radius_over_displacement(r, d_max),
             "wave_frequency_hz": float(first.get("wave_frequency_hz", float("nan"))),
             "wavelength_texels": float(first.get("wavelength_texels", float("nan"))),
             "rel_l1_max": float(g["rel_l1"].max())}

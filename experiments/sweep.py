@@ -27,8 +27,11 @@ A sweep file::
 
     [[cells]]                   # or/also: explicit cells, each merged over the axes' first values
 
-Axis names: ``radius`` (int or "auto"), ``weight``, ``method``, ``energy_fraction``,
-``mesh_grid``, ``fold``, ``mesh_surface``, ``coverage``, ``max_gain`` (method side; the last five mesh-warp's);
+Axis names: ``radius`` (int or "auto"), ``weight``, ``method``, ``energy_fraction`` (method side,
+defaults :data:`caustics.methods.DEFAULTS`); the options of the sweep's methods by field name
+(their ``Options`` dataclass: mesh-warp's ``mesh_grid``, ``fold``, ``mesh_surface``, ``coverage``,
+``max_gain``), each reaching the cells of the methods that have it and ignored by the others;
+``method`` takes registered names, installed packages' entry points and ``package.module:Class``;
 ``resolution``, ``depth``, ``ior``, ``size``, ``time``, ``zenith``, ``azimuth`` (scene fields); ``frequency`` (an integer factor multiplying every
 base wave's ``cycles``: with one base wave of cycles [1, 0] it is the cycles per
 tile), ``amplitude`` (the first wave's amplitude, the others keep their ratio to
@@ -56,11 +59,11 @@ from importlib import resources
 from pathlib import Path
 
 from caustics.errors import InputError, load_toml
+from caustics.methods import DEFAULTS, resolve_method
+from caustics.methods.options import build_options, format_bytes, option_fields
 from caustics.scene import Scene, SceneError, scene_from_dict
 
-METHOD_AXES = {"radius", "weight", "method", "energy_fraction", "mesh_grid", "fold", "mesh_surface", "coverage",
-               "max_gain"}
-METHOD_OPTIONS = ("mesh_grid", "fold", "mesh_surface", "coverage", "max_gain")   # render() keywords of mesh-warp
+METHOD_AXES = {"radius", "weight", "method", "energy_fraction"}   # and the options of the sweep's methods
 SCENE_AXES = {"resolution": ("surface", "resolution"), "depth": ("surface", "depth"), "ior": ("surface", "ior"),
               "size": ("surface", "size"), "time": ("surface", "time"),
               "zenith": ("light", "zenith"), "azimuth": ("light", "azimuth"),
@@ -84,11 +87,13 @@ def _is_number(v) -> bool:
 
 def check_axis_value(name: str, v) -> None:
     """One method-side or derived axis value (scene fields are checked by the scene itself)."""
-    from caustics.methods import METHOD_NAMES
+    from caustics.methods import resolve_method
     where = f"axis '{name}' = {v!r}"
     if name == "method":
-        if v not in METHOD_NAMES:
-            raise InputError(f"{where}: unknown method (known: {', '.join(METHOD_NAMES)})")
+        try:
+            resolve_method(v)
+        except InputError as e:
+            raise InputError(f"{where}: {e}") from None
     elif name == "radius":
         if not (v == "auto" or (_is_int(v) and v >= 0)):
             raise InputError(f"{where}: expected an integer >= 0 or \"auto\"")
@@ -178,7 +183,7 @@ class Cell:
     radius: object          # int or "auto"
     weight: str
     energy_fraction: float
-    options: dict = field(default_factory=dict)   # METHOD_OPTIONS set by the cell's axes (render() keywords)
+    options: dict = field(default_factory=dict)   # the method's own options set by the cell's axes (render() keywords)
 
     def reference_key(self, ref: ReferenceSpec) -> str:
         """Cells that differ only in method parameters share a reference, and so do the frames of
@@ -214,7 +219,7 @@ class Sweep:
     axes: dict
     cells: list = field(default_factory=list)   # explicit cells
     repeats: int = 5
-    memory_budget: str = "4GiB"
+    memory_budget: str = format_bytes(DEFAULTS.memory_budget)
     cross_cells: bool = False
     one_radius_unwindowed: bool = False   # methods R does not affect run at the first R of a case only
     source: str = ""
@@ -251,12 +256,9 @@ class Sweep:
                        for a in assignments for k in range(int(a.get("frames", 1)) if "frames" in a else 1)]
         out, seen = [], set()
         unwindowed = set()
-        if self.one_radius_unwindowed:
-            from caustics.methods import REGISTRY
-            unwindowed = {m for m, cls in REGISTRY.items() if not getattr(cls, "uses_radius", True)}
         for a in assignments:
             cell = self.make_cell(a)
-            if cell.method in unwindowed:
+            if self.one_radius_unwindowed and not resolve_method(cell.method).uses_radius:
                 # The same case at another R is the same map: keep the first R only.
                 same = json.dumps({k: v for k, v in a.items() if k != "radius"}, sort_keys=True, default=str)
                 if same in seen:
@@ -267,11 +269,19 @@ class Sweep:
                 out.append(cell)
         return out
 
+    def methods(self) -> list[str]:
+        """Every method the sweep names (the axis and the cells), or the default one."""
+        return sweep_methods(self.axes, self.cells)
+
     def make_cell(self, values: dict) -> Cell:
         scene_dict = copy.deepcopy(self.base_scene)
-        method, radius, weight, frac = "two-pass", 7, "physical", 0.99
+        method, radius, weight, frac = DEFAULTS.method, DEFAULTS.radius, DEFAULTS.weight, DEFAULTS.energy_fraction
         options = {}
         animation = {}
+        option_axes = method_option_axes(self.methods())
+        if "method" in values:
+            check_axis_value("method", values["method"])
+        own = {f.name for f in option_fields(resolve_method(values.get("method", method)).Options)}
         for name, v in values.items():
             check_axis_value(name, v)
             if name in ANIMATION_AXES:
@@ -284,8 +294,9 @@ class Sweep:
                 weight = v
             elif name == "energy_fraction":
                 frac = float(v)
-            elif name in METHOD_OPTIONS:
-                options[name] = v
+            elif name in option_axes:
+                if name in own:     # else another method's option: not this cell's
+                    options[name] = v
             elif name in SCENE_AXES:
                 _set_path(scene_dict, SCENE_AXES[name], v)
             elif name == "frequency":
@@ -309,10 +320,9 @@ class Sweep:
         if animation:
             _animate(scene_dict, animation, values)
         if options:
-            from caustics.methods import MethodParams
             try:
-                MethodParams(**options).validate()
-            except (InputError, TypeError) as e:
+                build_options(resolve_method(method).Options, options, label=lambda k: f"axis '{k}' = {options[k]!r}")
+            except InputError as e:
                 raise InputError(f"cell {values}: {e}")
         try:
             scene = scene_from_dict(scene_dict)
@@ -321,6 +331,19 @@ class Sweep:
         ident = json.dumps({"values": values, "scene": scene.identity()}, sort_keys=True, default=str)
         cell_id = hashlib.sha256(ident.encode()).hexdigest()[:12]
         return Cell(cell_id, dict(values), scene, method, radius, weight, frac, options)
+
+
+def sweep_methods(axes: dict, cells: list) -> list[str]:
+    """The methods a sweep names, in order, each once (the default method where it names none)."""
+    named = list(axes.get("method", [])) + [c["method"] for c in cells if isinstance(c, dict) and "method" in c]
+    for m in named:
+        check_axis_value("method", m)
+    return [m for i, m in enumerate(named) if m not in named[:i]] or [DEFAULTS.method]
+
+
+def method_option_axes(methods) -> set[str]:
+    """The option names of these methods (each method's ``Options`` fields): the axes they add."""
+    return {f.name for m in methods for f in option_fields(resolve_method(m).Options)}
 
 
 def _animate(scene_dict: dict, animation: dict, values: dict) -> None:
@@ -426,17 +449,19 @@ def sweep_from_dict(d: dict, source: str = "") -> Sweep:
     for k, v in axes.items():
         if not isinstance(v, list) or not v:
             raise InputError(f"axes.{k}: expected a non-empty list of values")
-        if k not in METHOD_AXES | set(SCENE_AXES) | DERIVED_AXES | ANIMATION_AXES and "." not in k:
-            raise InputError(f"axes: unknown axis '{k}'")
     cells = d.get("cells", [])
     if not isinstance(cells, list) or not all(isinstance(c, dict) for c in cells):
         raise InputError("cells: expected an array of tables [[cells]]")
+    known = METHOD_AXES | set(SCENE_AXES) | DERIVED_AXES | ANIMATION_AXES | method_option_axes(sweep_methods(axes, cells))
+    for k in axes:
+        if k not in known and "." not in k:
+            raise InputError(f"axes: unknown axis '{k}'")
     for i, c in enumerate(cells):
         for k in c:
-            if k not in METHOD_AXES | set(SCENE_AXES) | DERIVED_AXES | ANIMATION_AXES and "." not in k:
+            if k not in known and "." not in k:
                 raise InputError(f"cells[{i}]: unknown axis '{k}'")
     from caustics.render_cli import parse_bytes
-    memory_budget = meta.get("memory_budget", "4GiB")
+    memory_budget = meta.get("memory_budget", format_bytes(DEFAULTS.memory_budget))
     parse_bytes(memory_budget, "sweep.memory_budget")
     cross = meta.get("cross_cells", False)
     if not isinstance(cross, bool):

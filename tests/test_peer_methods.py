@@ -20,7 +20,7 @@ from caustics.beams import gather_oracle, search_centre
 from caustics.cli import main
 from caustics.errors import InputError
 from caustics.methods import REGISTRY, MethodParams
-from caustics.methods.mesh_warp import mesh_energy
+from caustics.methods.mesh_warp import MeshWarpOptions, mesh_energy
 from caustics.render import MethodPool, render
 from conftest import make_scene
 from test_two_pass_gather import scene_with_displacement
@@ -30,7 +30,8 @@ PEERS = ("naive-gather", "scatter", "mesh-warp", "two-pass-compute")
 
 
 def beams_of(method, scene, radius, **options):
-    return POOL.get(method, scene.resolution, MethodParams(radius=radius, **options)).read_beams()
+    cls = REGISTRY[method]
+    return POOL.get(method, scene.resolution, MethodParams(radius=radius, options=cls.Options(**options))).read_beams()
 
 
 def rel_l1(m, r):
@@ -332,7 +333,7 @@ def test_exact_coverage_refuses_a_context_without_4_3(gl):
     """Exact coverage is compute shaders: refused on a 3.3 context, where pixel-centre coverage still runs."""
     with pytest.raises(InputError, match="4.3"):
         REGISTRY["mesh-warp"].check_fits(_Context33(gl), 32, MethodParams())
-    REGISTRY["mesh-warp"].check_fits(_Context33(gl), 32, MethodParams(coverage="pixel-centre"))
+    REGISTRY["mesh-warp"].check_fits(_Context33(gl), 32, MethodParams(options=MeshWarpOptions(coverage="pixel-centre")))
 
 
 def _scene_file(tmp_path):
@@ -345,24 +346,28 @@ def _scene_file(tmp_path):
 BAD = [
     (["--radius", "-1"], "--radius"),
     (["--radius", "x"], "--radius"),
-    (["--mesh-grid", "0"], "mesh grid"),
-    (["--mesh-grid", "65"], "mesh grid"),
+    (["--memory-budget", "1KiB"], "budget"),
+    (["--weight", "heavy"], "--weight"),
+]
+BAD_MESH = [   # mesh-warp's own options: its Options dataclass checks them
+    (["--mesh-grid", "0"], "--mesh-grid: must be in [1, 64]"),
+    (["--mesh-grid", "65"], "--mesh-grid: must be in [1, 64]"),
     (["--mesh-grid", "two"], "--mesh-grid"),
     (["--fold", "blend"], "--fold"),
     (["--mesh-surface", "bilinear"], "--mesh-surface"),
     (["--coverage", "area"], "--coverage"),
-    (["--max-gain", "0.5"], "max gain"),
-    (["--max-gain", "inf"], "max gain"),
+    (["--max-gain", "0.5"], "--max-gain: must be >= 1"),
+    (["--max-gain", "inf"], "--max-gain: must be finite"),
     (["--max-gain", "x"], "--max-gain"),
     (["--fold", "overwrite"], "pixel-centre"),
-    (["--memory-budget", "1KiB"], "budget"),
-    (["--weight", "heavy"], "--weight"),
 ]
+CASES = ([(m, a, n) for m in PEERS for a, n in BAD] + [("mesh-warp", a, n) for a, n in BAD_MESH]
+         + [(m, ["--mesh-grid", "2"], "--mesh-grid: not an option of " + m) for m in PEERS if m != "mesh-warp"])
 
 
-@pytest.mark.parametrize("method", PEERS)
-@pytest.mark.parametrize("args,names", BAD, ids=[" ".join(a) for a, _ in BAD])
+@pytest.mark.parametrize("method,args,names", CASES, ids=[f"{m} {' '.join(a)}" for m, a, _ in CASES])
 def test_bad_parameters_exit_2_with_one_line(gl, tmp_path, capsys, method, args, names):
+    """Bad values, and another method's options, are refused in one line (exit 2) before anything is written."""
     scene, out = _scene_file(tmp_path), tmp_path / "m.exr"
     try:
         rc = main(["render", str(scene), "--method", method, "--out", str(out), "--repeats", "1"] + args)
@@ -377,14 +382,14 @@ def test_sizes_beyond_the_context_are_refused_before_allocating(gl):
     with pytest.raises(InputError, match="LAYERS"):
         REGISTRY["two-pass-compute"].check_fits(gl, 64, MethodParams(radius=1500))
     with pytest.raises(InputError, match="vertices per edge"):
-        REGISTRY["mesh-warp"].check_fits(gl, 1024, MethodParams(mesh_grid=64))
+        REGISTRY["mesh-warp"].check_fits(gl, 1024, MethodParams(options=MeshWarpOptions(mesh_grid=64)))
     for name in PEERS:
         with pytest.raises(InputError, match="budget"):
             REGISTRY[name].check_fits(gl, 4096, MethodParams(radius=15, memory_budget=2**20))
     for bad in (dict(mesh_grid=1.5), dict(mesh_grid=True), dict(fold="x"), dict(mesh_surface="x"), dict(coverage="x"),
                 dict(max_gain=0.0), dict(max_gain="10"), dict(max_gain=float("nan")), dict(fold="overwrite")):
         with pytest.raises(InputError):
-            MethodParams(**bad).validate()
+            MeshWarpOptions(**bad)
 
 
 # ------------------------------------------------------------------ bound, benchmark, sweeps
@@ -438,7 +443,7 @@ def test_sweep_axes_reach_the_method(gl, tmp_path):
     mw = df[df["method"] == "mesh-warp"].sort_values("axis_mesh_grid")
     assert mw["rel_l1"].nunique() == 2   # K reached the renderer (exact coverage: the same light at every K)
     assert mw["firefly_peak_ratio"].notna().all()
-    with pytest.raises(InputError, match="mesh grid"):
+    with pytest.raises(InputError, match="axis 'mesh_grid' = 0: must be in"):
         sweep_from_dict({**sw.to_dict(), "axes": {"method": ["mesh-warp"], "mesh_grid": [0]}, "cells": []})
 
 

@@ -1,17 +1,25 @@
-"""What every real-time method shares: the GL context, the height upload and the pre-pass.
+"""What every real-time method shares: the GL context, the height upload, the pre-pass and the map.
 
-A method is a class registered under its ``--method`` name.  It allocates its GPU
-resources once per size (``__init__``), after :meth:`GLMethod.check_fits` has
-refused sizes that exceed the context's limits or the memory budget; a new height
-field is then one upload and a fixed set of draws (:meth:`frame`), with no
-read-back between passes.
+A method is a :class:`GLMethod` subclass with its shaders in a ``shaders/`` folder
+beside its module, and its options as a dataclass (``Options``, see
+:mod:`caustics.methods.options`); ``caustics/methods/README.md`` walks through one.
+It allocates its GPU resources once per size (``__init__``), after
+:meth:`GLMethod.check_fits` has refused sizes that exceed the context's limits or
+the memory budget; a new height field is then one upload and a fixed set of draws
+(:meth:`frame`), with no read-back between passes.
+
+``--method`` and a sweep's ``method`` take the name of a method of this package
+(:func:`register`), the name an installed package gives one in the entry-point group
+``caustics.methods`` (:data:`ENTRY_POINT_GROUP`), or ``package.module:Class``
+(:func:`resolve_method`).
 """
 from __future__ import annotations
 
 import math
 import re
 from dataclasses import dataclass
-from importlib import resources
+from importlib import import_module, resources
+from importlib.metadata import entry_points
 from pathlib import Path
 
 import numpy as np
@@ -21,16 +29,63 @@ from ..beams import Beams, search_centre
 from ..errors import InputError
 from ..scene import Scene
 
-DEFAULT_MEMORY_BUDGET = 4 * 2**30  # bytes of GPU memory a method may allocate
-REGISTRY: dict[str, type["GLMethod"]] = {}
+from .options import DEFAULTS, MethodOptions, NoOptions
+
+REGISTRY: dict[str, type["GLMethod"]] = {}   # the methods of this package, by name
+ENTRY_POINT_GROUP = "caustics.methods"      # installed packages name their methods here: name = "pkg.module:Class"
 
 
 def register(name: str):
+    """Class decorator: the method of this package called ``name``."""
     def deco(cls):
         cls.name = name
         REGISTRY[name] = cls
         return cls
     return deco
+
+
+def _method_entry_points() -> dict:
+    return {ep.name: ep for ep in entry_points(group=ENTRY_POINT_GROUP)}
+
+
+def method_names() -> list[str]:
+    """Every method ``--method`` knows by name: this package's, then the installed packages' entry points."""
+    return list(REGISTRY) + [n for n in _method_entry_points() if n not in REGISTRY]
+
+
+def resolve_method(spec: str) -> type["GLMethod"]:
+    """The method class ``spec`` names: a registered name, an entry point of ``caustics.methods``,
+    or ``package.module:Class`` (imported here).  Anything else is InputError."""
+    if not isinstance(spec, str) or not spec:
+        raise InputError(f"method: expected a name or package.module:Class, got {spec!r}")
+    if spec in REGISTRY:
+        return REGISTRY[spec]
+    eps = _method_entry_points()
+    if spec in eps:
+        try:
+            cls = eps[spec].load()
+        except Exception as e:
+            raise InputError(f"method '{spec}': its entry point {eps[spec].value} does not load ({type(e).__name__}: "
+                             f"{e})") from None
+        where = f"entry point {eps[spec].value}"
+    elif ":" in spec:
+        module, _, attr = spec.partition(":")
+        try:
+            mod = import_module(module)
+        except Exception as e:   # the researcher's module: whatever stops its import is theirs to fix
+            raise InputError(f"method '{spec}': cannot import module '{module}' ({type(e).__name__}: {e})") from None
+        cls = getattr(mod, attr, None)
+        if cls is None:
+            raise InputError(f"method '{spec}': module '{module}' has no '{attr}'")
+        where = spec
+    else:
+        raise InputError(f"unknown method '{spec}' (known: {', '.join(method_names())}; "
+                         "or package.module:Class)")
+    if not (isinstance(cls, type) and issubclass(cls, GLMethod)):
+        raise InputError(f"method '{spec}': {where} is not a caustics.methods.GLMethod subclass")
+    if "name" not in cls.__dict__:
+        cls.name = spec
+    return cls
 
 
 CORE_SHADERS = resources.files("caustics.methods").joinpath("shaders")
@@ -83,22 +138,14 @@ def module_shader_dir(module_name: str):
     return Path(mod.__file__).parent / "shaders"
 
 
-MAX_MESH_GRID = 64
-FOLD_MODES = ("add", "overwrite")
-MESH_SURFACES = ("spline", "catmull-rom")
-COVERAGES = ("exact", "pixel-centre")
-
-
 @dataclass
 class MethodParams:
-    radius: int = 7
-    weight: str = "physical"
-    memory_budget: int = DEFAULT_MEMORY_BUDGET
-    mesh_grid: int = 4          # mesh-warp: surface grid cells per texel edge (grid = k x the texel grid)
-    fold: str = "add"           # mesh-warp: 'add' (blend folded triangles) or 'overwrite' (last one drawn wins)
-    mesh_surface: str = "spline"  # mesh-warp: height field between texels, 'spline' (C2) or 'catmull-rom' (C1)
-    coverage: str = "exact"     # mesh-warp: 'exact' (light x overlap area) or 'pixel-centre' (the rasteriser's)
-    max_gain: float | None = None  # mesh-warp: largest area ratio (area before / after) a triangle may have; None: no clamp
+    """What an allocated method is built for: the resolved R, the beam weight, the memory budget and
+    the method's own options (an instance of its ``Options``; None: their defaults)."""
+    radius: int = DEFAULTS.radius
+    weight: str = DEFAULTS.weight
+    memory_budget: int = DEFAULTS.memory_budget
+    options: MethodOptions | None = None
 
     def validate(self):
         if isinstance(self.radius, bool) or not isinstance(self.radius, (int, np.integer)):
@@ -109,24 +156,6 @@ class MethodParams:
             raise InputError(f"weight: expected 'physical' or 'unit', got {self.weight!r}")
         if not self.memory_budget > 0:
             raise InputError(f"memory budget: must be > 0 bytes, got {self.memory_budget}")
-        if isinstance(self.mesh_grid, bool) or not isinstance(self.mesh_grid, (int, np.integer)):
-            raise InputError(f"mesh grid: expected an integer, got {self.mesh_grid!r}")
-        if not 1 <= self.mesh_grid <= MAX_MESH_GRID:
-            raise InputError(f"mesh grid: must be in [1, {MAX_MESH_GRID}] cells per texel edge, got {self.mesh_grid}")
-        if self.fold not in FOLD_MODES:
-            raise InputError(f"fold: expected 'add' or 'overwrite', got {self.fold!r}")
-        if self.mesh_surface not in MESH_SURFACES:
-            raise InputError(f"mesh surface: expected 'spline' or 'catmull-rom', got {self.mesh_surface!r}")
-        if self.coverage not in COVERAGES:
-            raise InputError(f"coverage: expected 'exact' or 'pixel-centre', got {self.coverage!r}")
-        if self.max_gain is not None:
-            if isinstance(self.max_gain, bool) or not isinstance(self.max_gain, (int, float, np.integer, np.floating)):
-                raise InputError(f"max gain: expected a number, got {self.max_gain!r}")
-            if not (math.isfinite(self.max_gain) and self.max_gain >= 1):
-                raise InputError(f"max gain: must be a finite area ratio >= 1, got {self.max_gain}")
-        if self.fold == "overwrite" and self.coverage != "pixel-centre":
-            raise InputError("fold 'overwrite' (the last triangle drawn wins a pixel) needs coverage 'pixel-centre': "
-                             "exact coverage adds every triangle's share of a pixel")
 
 
 def _size(nbytes: int) -> str:
@@ -152,11 +181,12 @@ class GLMethod:
     gl_require = 330                 # OpenGL version the method needs (430: compute shaders)
     uses_radius = True               # False: R has no effect (scatter, mesh-warp)
     uses_prepass = True              # False: the frame does not run the pre-pass (mesh-warp refracts its own grid)
-    option_names: tuple = ()         # MethodParams fields beyond radius/weight it records (mesh_grid, fold)
     reference_implementation = False  # True: the paper's own form of the method (marked on the speed chart)
+    Options: type[MethodOptions] = NoOptions   # the method's own options (a frozen MethodOptions dataclass)
 
     def __init__(self, ctx, resolution: int, params: MethodParams):
         params.validate()
+        self.options = self.options_of(params)
         self.ctx, self.n, self.params = ctx, resolution, params
         self.check_fits(ctx, resolution, params)
         n = resolution
@@ -166,6 +196,15 @@ class GLMethod:
         self.beam_fbo = ctx.framebuffer(color_attachments=[self.beam_tex])
         self.map_tex = self.texture((n, n), 1)
         self.map_fbo = ctx.framebuffer(color_attachments=[self.map_tex])
+
+    @classmethod
+    def options_of(cls, params: MethodParams) -> MethodOptions:
+        """``params.options``, or this method's defaults where None; options of another method are refused."""
+        if params.options is None:
+            return cls.Options()
+        if not isinstance(params.options, cls.Options):
+            raise InputError(f"{cls.name}: options must be {cls.Options.__name__}, got {type(params.options).__name__}")
+        return params.options
 
     def _prepass_defines(self):
         return {"WEIGHT_UNIT": None} if self.params.weight == "unit" else {}

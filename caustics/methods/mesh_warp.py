@@ -74,18 +74,42 @@ when statistics read the beams).
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
+from typing import Annotated, Literal
 
 import numpy as np
 
 from .. import optics
 from ..errors import InputError
 from .base import GLMethod, MethodParams, register
+from .options import MethodOptions, Range
 
 PIXEL_CENTRE_GUARD_GAIN = 1e6   # pixel-centre coverage without --max-gain: the area ratio's guard against a1 = 0
 W_MAX = 64.0             # exact coverage: triangle weights clamped here, so a tile's fixed-point sum cannot overflow
 TILE = 16                # exact coverage: cells per work-group edge
 MAX_LATTICE = 1 << 15    # vertices per edge: positions stay exact on the 1/256-pixel grid below 2^15
 SPLINE_TAPS = 15         # |D_m| < 1e-8 beyond
+MAX_MESH_GRID = 64       # surface grid cells per texel edge at most
+
+
+@dataclass(frozen=True)
+class MeshWarpOptions(MethodOptions):
+    """mesh-warp's options (``--mesh-grid``, ``--fold``, ... on the command line; sweep axes by these names)."""
+    mesh_grid: Annotated[int, Range(1, MAX_MESH_GRID)] = 4
+    """surface grid cells per texel edge, K (the grid is K x the texel grid)"""
+    fold: Literal["add", "overwrite"] = "add"
+    """where the refracted grid folds: add the triangles' light, or let the last one drawn overwrite (WebGL Water, HDRP)"""
+    mesh_surface: Literal["spline", "catmull-rom"] = "spline"
+    """height field between texels: the C2 bicubic spline or C1 Catmull-Rom"""
+    coverage: Literal["exact", "pixel-centre"] = "exact"
+    """each triangle adds light x its overlap with a pixel (OpenGL 4.3), or the rasteriser's pixel-centre coverage"""
+    max_gain: Annotated[float, Range(1, None)] | None = None
+    """clamp the area ratio (area before / after) at this G >= 1, as WebGL Water and HDRP do; none: no clamp"""
+
+    def check(self):
+        if self.fold == "overwrite" and self.coverage != "pixel-centre":
+            raise InputError("fold 'overwrite' (the last triangle drawn wins a pixel) needs coverage 'pixel-centre': "
+                             "exact coverage adds every triangle's share of a pixel")
 
 
 def spline_derivative_taps(m_max: int = SPLINE_TAPS) -> np.ndarray:
@@ -113,31 +137,33 @@ def frac_bits(resolution: int) -> int:
 class MeshWarp(GLMethod):
     uses_radius = False
     uses_prepass = False
-    option_names = ("mesh_grid", "fold", "mesh_surface", "coverage", "max_gain")
+    Options = MeshWarpOptions
 
     @classmethod
     def intermediate_bytes(cls, resolution, params):
-        extra = 8 * resolution * resolution if params.coverage == "exact" else 0   # the fixed-point sums
+        extra = 8 * resolution * resolution if cls.options_of(params).coverage == "exact" else 0   # the fixed-point sums
         return super().intermediate_bytes(resolution, params) + (16 + 8) * resolution * resolution + extra
 
     @classmethod
     def check_fits(cls, ctx, resolution, params):
-        if params.coverage == "exact" and ctx.version_code < 430:
+        o = cls.options_of(params)
+        if o.coverage == "exact" and ctx.version_code < 430:
             raise InputError(f"mesh-warp --coverage exact needs OpenGL 4.3 (compute shaders); this context is "
                              f"{ctx.version_code // 100}.{ctx.version_code % 100 // 10} ({ctx.info['GL_RENDERER']}); "
                              "--coverage pixel-centre runs on 3.3")
-        m = params.mesh_grid * resolution
+        m = o.mesh_grid * resolution
         if m > MAX_LATTICE:
-            raise InputError(f"mesh-warp: grid of {params.mesh_grid} x {resolution} = {m} vertices per edge exceeds "
+            raise InputError(f"mesh-warp: grid of {o.mesh_grid} x {resolution} = {m} vertices per edge exceeds "
                              f"{MAX_LATTICE} (lower --mesh-grid)")
         super().check_fits(ctx, resolution, params)
 
     def __init__(self, ctx, resolution, params: MethodParams):
         super().__init__(ctx, resolution, params)
-        n, k = resolution, params.mesh_grid
+        o = self.options
+        n, k = resolution, o.mesh_grid
         self.k = k
-        self.spline = params.mesh_surface == "spline"
-        self.exact = params.coverage == "exact"
+        self.spline = o.mesh_surface == "spline"
+        self.exact = o.coverage == "exact"
         self.surface_tex = self.texture((n, n), 4)
         self._textures = [self.surface_tex]
         self._programs = []
@@ -172,13 +198,13 @@ class MeshWarp(GLMethod):
             self.cover_cs["K"].value = k
             self.cover_cs["u_hi_unit"].value = 2.0 ** (f - 32)
             a0 = 0.5 / (k * k)
-            self.cover_cs["u_least_area"].value = 0.0 if params.max_gain is None else a0 / float(params.max_gain)
+            self.cover_cs["u_least_area"].value = 0.0 if o.max_gain is None else a0 / float(o.max_gain)
             self.resolve_cs["u_hi_value"].value = 2.0 ** (32 - f)
             self.resolve_cs["u_lo_value"].value = 2.0 ** -f
             # Zero once; the resolve pass zeroes the sums it has read, ready for the next frame.
             self.acc = ctx.buffer(data=np.zeros(2 * n * n, dtype=np.uint32).tobytes())
         else:
-            gain = PIXEL_CENTRE_GUARD_GAIN if params.max_gain is None else float(params.max_gain)
+            gain = PIXEL_CENTRE_GUARD_GAIN if o.max_gain is None else float(o.max_gain)
             defines["MAX_GAIN"] = f"{gain:.9e}"
             self.mesh_prog = ctx.program(vertex_shader=self.shader("mesh.vert.glsl", defines),
                                          geometry_shader=self.shader("mesh.geom.glsl", defines),
@@ -227,7 +253,7 @@ class MeshWarp(GLMethod):
     def rasterise(self):
         ctx, n, m = self.ctx, self.n, self.k * self.n
         # 'add' blends folded triangles; 'overwrite' draws without blending (the last one drawn wins).
-        with self.additive(self.map_fbo) if self.params.fold == "add" else ctx.scope(self.map_fbo, enable=ctx.NOTHING):
+        with self.additive(self.map_fbo) if self.options.fold == "add" else ctx.scope(self.map_fbo, enable=ctx.NOTHING):
             ctx.viewport = (0, 0, n, n)
             self.map_fbo.clear(0.0, 0.0, 0.0, 0.0)
             self.surface_tex.use(0)

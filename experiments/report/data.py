@@ -371,10 +371,11 @@ def method_order(methods) -> list[str]:
 
 def uses_radius(method: str) -> bool:
     """False for methods that R does not affect (scatter, mesh-warp); unknown methods are assumed windowed."""
+    from caustics.errors import InputError
+    from caustics.methods import resolve_method
     try:
-        from caustics.methods import REGISTRY
-        return bool(getattr(REGISTRY.get(method), "uses_radius", True))
-    except Exception:
+        return bool(resolve_method(method).uses_radius)
+    except InputError:
         return True
 
 

@@ -25,6 +25,8 @@ from matplotlib.lines import Line2D
 from matplotlib.patches import Patch, Rectangle
 from matplotlib.ticker import FuncFormatter
 
+from caustics.beams import radius_over_displacement
+
 from ..thresholds import THRESHOLDS
 from .data import (Run, display_path, failure_cases, final_cells, finite, method_order, renderer_kind, repo_root,
                    scene_column, uses_radius)
@@ -316,8 +318,7 @@ def energy_vs_radius_over_displacement(run: Run, out: Path) -> FigureOut:
     if not len(df):
         return FigureOut(key, title, skipped="no finished cell records its largest displacement")
     df = df.copy()
-    D = df["largest_displacement"].astype(float)
-    df["r_over_d"] = np.where(D > 0, df["radius_used"].astype(float) / D.where(D > 0, 1.0), np.inf)
+    df["r_over_d"] = radius_over_displacement(df["radius_used"].astype(float), df["largest_displacement"].astype(float))
     flat = df[~np.isfinite(df["r_over_d"])]
     df = df[np.isfinite(df["r_over_d"])]
     if len(df) < 2:
