@@ -255,7 +255,6 @@ class Sweep:
         assignments = [{**a, "frame": k} if "frames" in a else a
                        for a in assignments for k in range(int(a.get("frames", 1)) if "frames" in a else 1)]
         out, seen = [], set()
-        unwindowed = set()
         for a in assignments:
             cell = self.make_cell(a)
             if self.one_radius_unwindowed and not resolve_method(cell.method).uses_radius:

@@ -15,7 +15,6 @@ the memory budget; a new height field is then one upload and a fixed set of draw
 """
 from __future__ import annotations
 
-import math
 import re
 from dataclasses import dataclass
 from importlib import import_module, resources

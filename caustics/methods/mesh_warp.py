@@ -356,8 +356,7 @@ def _clip(poly, axis: int, c: float, keep_below: bool):
     for i, a in enumerate(poly):
         b = poly[(i + 1) % len(poly)]
         da, db = a[axis] - c, b[axis] - c
-        ina, inb = (da <= 0) if keep_below else (da >= 0), (db <= 0) if keep_below else (db >= 0)
-        if ina:
+        if (da <= 0) if keep_below else (da >= 0):     # a is kept
             out.append(a)
         if (da < 0 < db) or (db < 0 < da):
             t = da / (da - db)
