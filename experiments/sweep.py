@@ -50,6 +50,7 @@ the surface at that instant: each wave's phase at ``time``, not ``time`` itself)
 from __future__ import annotations
 
 import copy
+import functools
 import hashlib
 import itertools
 import json
@@ -272,12 +273,17 @@ class Sweep:
         """Every method the sweep names (the axis and the cells), or the default one."""
         return sweep_methods(self.axes, self.cells)
 
+    @functools.cached_property
+    def option_axes(self) -> set[str]:
+        """The axes the sweep's methods' options add (each method's ``Options`` fields)."""
+        return method_option_axes(self.methods())
+
     def make_cell(self, values: dict) -> Cell:
         scene_dict = copy.deepcopy(self.base_scene)
         method, radius, weight, frac = DEFAULTS.method, DEFAULTS.radius, DEFAULTS.weight, DEFAULTS.energy_fraction
         options = {}
         animation = {}
-        option_axes = method_option_axes(self.methods())
+        option_axes = self.option_axes
         if "method" in values:
             check_axis_value("method", values["method"])
         own = {f.name for f in option_fields(resolve_method(values.get("method", method)).Options)}
