@@ -1,16 +1,25 @@
-"""What every real-time method shares: the GL context, the height upload and the pre-pass.
+"""What every real-time method shares: the GL context, the height upload, the pre-pass and the map.
 
-A method is a class registered under its ``--method`` name.  It allocates its GPU
-resources once per size (``__init__``), after :meth:`GLMethod.check_fits` has
-refused sizes that exceed the context's limits or the memory budget; a new height
-field is then one upload and a fixed set of draws (:meth:`frame`), with no
-read-back between passes.
+A method is a :class:`GLMethod` subclass with its shaders in a ``shaders/`` folder
+beside its module, and its options as a dataclass (``Options``, see
+:mod:`caustics.methods.options`); ``caustics/methods/README.md`` walks through one.
+It allocates its GPU resources once per size (``__init__``), after
+:meth:`GLMethod.check_fits` has refused sizes that exceed the context's limits or
+the memory budget; a new height field is then one upload and a fixed set of draws
+(:meth:`frame`), with no read-back between passes.
+
+``--method`` and a sweep's ``method`` take the name of a method of this package
+(:func:`register`), the name an installed package gives one in the entry-point group
+``caustics.methods`` (:data:`ENTRY_POINT_GROUP`), or ``package.module:Class``
+(:func:`resolve_method`).
 """
 from __future__ import annotations
 
-import math
+import re
 from dataclasses import dataclass
-from importlib import resources
+from importlib import import_module, resources
+from importlib.metadata import entry_points
+from pathlib import Path
 
 import numpy as np
 
@@ -19,11 +28,14 @@ from ..beams import Beams, search_centre
 from ..errors import InputError
 from ..scene import Scene
 
-DEFAULT_MEMORY_BUDGET = 4 * 2**30  # bytes of GPU memory a method may allocate
-REGISTRY: dict[str, type["GLMethod"]] = {}
+from .options import DEFAULTS, MethodOptions, NoOptions
+
+REGISTRY: dict[str, type["GLMethod"]] = {}   # the methods of this package, by name
+ENTRY_POINT_GROUP = "caustics.methods"      # installed packages name their methods here: name = "pkg.module:Class"
 
 
 def register(name: str):
+    """Class decorator: the method of this package called ``name``."""
     def deco(cls):
         cls.name = name
         REGISTRY[name] = cls
@@ -31,21 +43,84 @@ def register(name: str):
     return deco
 
 
-def shader_source(name: str, defines: dict | None = None) -> str:
-    """A GLSL file of methods/shaders with ``#define``s inserted after its ``#version`` line.
+def _method_entry_points() -> dict:
+    return {ep.name: ep for ep in entry_points(group=ENTRY_POINT_GROUP)}
 
-    A line ``#include "other.glsl"`` is replaced by that file of methods/shaders (one level, no ``#version``).
+
+def method_names() -> list[str]:
+    """Every method ``--method`` knows by name: this package's, then the installed packages' entry points."""
+    return list(REGISTRY) + [n for n in _method_entry_points() if n not in REGISTRY]
+
+
+def resolve_method(spec: str) -> type["GLMethod"]:
+    """The method class ``spec`` names: a registered name, an entry point of ``caustics.methods``,
+    or ``package.module:Class`` (imported here).  Anything else is InputError."""
+    if not isinstance(spec, str) or not spec:
+        raise InputError(f"method: expected a name or package.module:Class, got {spec!r}")
+    if spec in REGISTRY:
+        return REGISTRY[spec]
+    eps = _method_entry_points()
+    if spec in eps:
+        try:
+            cls = eps[spec].load()
+        except Exception as e:
+            raise InputError(f"method '{spec}': its entry point {eps[spec].value} does not load ({type(e).__name__}: "
+                             f"{e})") from None
+        where = f"entry point {eps[spec].value}"
+    elif ":" in spec:
+        module, _, attr = spec.partition(":")
+        try:
+            mod = import_module(module)
+        except Exception as e:   # the researcher's module: whatever stops its import is theirs to fix
+            raise InputError(f"method '{spec}': cannot import module '{module}' ({type(e).__name__}: {e})") from None
+        cls = getattr(mod, attr, None)
+        if cls is None:
+            raise InputError(f"method '{spec}': module '{module}' has no '{attr}'")
+        where = spec
+    else:
+        raise InputError(f"unknown method '{spec}' (known: {', '.join(method_names())}; "
+                         "or package.module:Class)")
+    if not (isinstance(cls, type) and issubclass(cls, GLMethod)):
+        raise InputError(f"method '{spec}': {where} is not a caustics.methods.GLMethod subclass")
+    if "name" not in cls.__dict__:
+        cls.name = spec
+    return cls
+
+
+CORE_SHADERS = resources.files("caustics.methods").joinpath("shaders")
+_INCLUDE = re.compile(r'^\s*#include\s+"([^"]+)"\s*$')
+
+
+def shader_source(name: str, defines: dict | None = None, dirs=(CORE_SHADERS,)) -> str:
+    """A GLSL file with ``#define``s inserted after its ``#version`` line.
+
+    The file and what it includes are looked up in ``dirs`` in order (a method's own
+    ``shaders/`` folder first, the core's last, see :meth:`GLMethod.shader_dirs`).  A
+    line ``#include "other.glsl"`` is replaced by that file (no ``#version`` line of its
+    own), recursively; each file is included once per shader, so helpers such as
+    ``common.glsl`` may be included by several of the files one shader pulls in.
     """
-    src = resources.files("caustics.methods").joinpath("shaders", name).read_text()
-    if "#include" in src:
-        lines = []
-        for line in src.split("\n"):
-            t = line.strip()
-            if t.startswith("#include"):
-                inc = t[len("#include"):].strip().strip('"')
-                line = resources.files("caustics.methods").joinpath("shaders", inc).read_text()
-            lines.append(line)
-        src = "\n".join(lines)
+    def find(fname: str):
+        for d in dirs:
+            f = d.joinpath(fname)
+            if f.is_file():
+                return f
+        raise FileNotFoundError(f"shader '{fname}' not found in {', '.join(str(d) for d in dirs)}")
+
+    included: set[str] = set()
+
+    def expand(fname: str) -> list[str]:
+        out = []
+        for line in find(fname).read_text().split("\n"):
+            m = _INCLUDE.match(line)
+            if m is None:
+                out.append(line)
+            elif m.group(1) not in included:
+                included.add(m.group(1))
+                out += expand(m.group(1))
+        return out
+
+    src = "\n".join(expand(name))
     if not defines:
         return src
     first, rest = src.split("\n", 1)
@@ -53,22 +128,23 @@ def shader_source(name: str, defines: dict | None = None) -> str:
     return f"{first}\n{lines}{rest}"
 
 
-MAX_MESH_GRID = 64
-FOLD_MODES = ("add", "overwrite")
-MESH_SURFACES = ("spline", "catmull-rom")
-COVERAGES = ("exact", "pixel-centre")
+def module_shader_dir(module_name: str):
+    """The ``shaders/`` folder beside a module: in its package, or beside a top-level module's file."""
+    import sys
+    mod = sys.modules[module_name]
+    if mod.__package__:
+        return resources.files(mod.__package__).joinpath("shaders")
+    return Path(mod.__file__).parent / "shaders"
 
 
 @dataclass
 class MethodParams:
-    radius: int = 7
-    weight: str = "physical"
-    memory_budget: int = DEFAULT_MEMORY_BUDGET
-    mesh_grid: int = 4          # mesh-warp: surface grid cells per texel edge (grid = k x the texel grid)
-    fold: str = "add"           # mesh-warp: 'add' (blend folded triangles) or 'overwrite' (last one drawn wins)
-    mesh_surface: str = "spline"  # mesh-warp: height field between texels, 'spline' (C2) or 'catmull-rom' (C1)
-    coverage: str = "exact"     # mesh-warp: 'exact' (light x overlap area) or 'pixel-centre' (the rasteriser's)
-    max_gain: float | None = None  # mesh-warp: largest area ratio (area before / after) a triangle may have; None: no clamp
+    """What an allocated method is built for: the resolved R, the beam weight, the memory budget and
+    the method's own options (an instance of its ``Options``; None: their defaults)."""
+    radius: int = DEFAULTS.radius
+    weight: str = DEFAULTS.weight
+    memory_budget: int = DEFAULTS.memory_budget
+    options: MethodOptions | None = None
 
     def validate(self):
         if isinstance(self.radius, bool) or not isinstance(self.radius, (int, np.integer)):
@@ -79,24 +155,6 @@ class MethodParams:
             raise InputError(f"weight: expected 'physical' or 'unit', got {self.weight!r}")
         if not self.memory_budget > 0:
             raise InputError(f"memory budget: must be > 0 bytes, got {self.memory_budget}")
-        if isinstance(self.mesh_grid, bool) or not isinstance(self.mesh_grid, (int, np.integer)):
-            raise InputError(f"mesh grid: expected an integer, got {self.mesh_grid!r}")
-        if not 1 <= self.mesh_grid <= MAX_MESH_GRID:
-            raise InputError(f"mesh grid: must be in [1, {MAX_MESH_GRID}] cells per texel edge, got {self.mesh_grid}")
-        if self.fold not in FOLD_MODES:
-            raise InputError(f"fold: expected 'add' or 'overwrite', got {self.fold!r}")
-        if self.mesh_surface not in MESH_SURFACES:
-            raise InputError(f"mesh surface: expected 'spline' or 'catmull-rom', got {self.mesh_surface!r}")
-        if self.coverage not in COVERAGES:
-            raise InputError(f"coverage: expected 'exact' or 'pixel-centre', got {self.coverage!r}")
-        if self.max_gain is not None:
-            if isinstance(self.max_gain, bool) or not isinstance(self.max_gain, (int, float, np.integer, np.floating)):
-                raise InputError(f"max gain: expected a number, got {self.max_gain!r}")
-            if not (math.isfinite(self.max_gain) and self.max_gain >= 1):
-                raise InputError(f"max gain: must be a finite area ratio >= 1, got {self.max_gain}")
-        if self.fold == "overwrite" and self.coverage != "pixel-centre":
-            raise InputError("fold 'overwrite' (the last triangle drawn wins a pixel) needs coverage 'pixel-centre': "
-                             "exact coverage adds every triangle's share of a pixel")
 
 
 def _size(nbytes: int) -> str:
@@ -117,31 +175,67 @@ def idle_framebuffer(ctx):
 
 
 class GLMethod:
-    """Base: owns the height texture, the pre-pass and its beam texture."""
+    """Base: owns the height texture, the pre-pass, its beam texture and the caustic map."""
     name = "?"
     gl_require = 330                 # OpenGL version the method needs (430: compute shaders)
     uses_radius = True               # False: R has no effect (scatter, mesh-warp)
     uses_prepass = True              # False: the frame does not run the pre-pass (mesh-warp refracts its own grid)
-    option_names: tuple = ()         # MethodParams fields beyond radius/weight it records (mesh_grid, fold)
     reference_implementation = False  # True: the paper's own form of the method (marked on the speed chart)
+    Options: type[MethodOptions] = NoOptions   # the method's own options (a frozen MethodOptions dataclass)
 
     def __init__(self, ctx, resolution: int, params: MethodParams):
         params.validate()
+        self.options = self.options_of(params)
         self.ctx, self.n, self.params = ctx, resolution, params
         self.check_fits(ctx, resolution, params)
         n = resolution
-        self.vao = ctx.vertex_array(ctx.program(vertex_shader=shader_source("fullscreen.vert.glsl"),
-                                                fragment_shader=shader_source("prepass.frag.glsl", self._prepass_defines())), [])
-        self.prepass_prog = self.vao.program
-        self.height_tex = ctx.texture((n, n), 1, dtype="f4")
-        self.beam_tex = ctx.texture((n, n), 4, dtype="f4")
-        for t in (self.height_tex, self.beam_tex):
-            t.filter = (ctx.NEAREST, ctx.NEAREST)
+        self.prepass_prog, self.vao = self.program("prepass.frag.glsl", self._prepass_defines())
+        self.height_tex = self.texture((n, n), 1)
+        self.beam_tex = self.texture((n, n), 4)
         self.beam_fbo = ctx.framebuffer(color_attachments=[self.beam_tex])
-        self._empty_vaos = {}
+        self.map_tex = self.texture((n, n), 1)
+        self.map_fbo = ctx.framebuffer(color_attachments=[self.map_tex])
+
+    @classmethod
+    def options_of(cls, params: MethodParams) -> MethodOptions:
+        """``params.options``, or this method's defaults where None; options of another method are refused."""
+        if params.options is None:
+            return cls.Options()
+        if not isinstance(params.options, cls.Options):
+            raise InputError(f"{cls.name}: options must be {cls.Options.__name__}, got {type(params.options).__name__}")
+        return params.options
 
     def _prepass_defines(self):
         return {"WEIGHT_UNIT": None} if self.params.weight == "unit" else {}
+
+    # ----------------------------------------------------------------- GL helpers
+    @classmethod
+    def shader_dirs(cls) -> list:
+        """Where this method's shaders are looked up: the ``shaders/`` folder beside the module of
+        each class it derives from, its own first, the core's (``caustics/methods/shaders``) last."""
+        dirs = []
+        for c in cls.__mro__:
+            if isinstance(c, type) and issubclass(c, GLMethod):
+                d = module_shader_dir(c.__module__)
+                if str(d) not in {str(x) for x in dirs}:
+                    dirs.append(d)
+        return dirs
+
+    def shader(self, name: str, defines: dict | None = None) -> str:
+        """The source of shader ``name`` from :meth:`shader_dirs`, with ``defines``."""
+        return shader_source(name, defines, self.shader_dirs())
+
+    def texture(self, size, components: int = 1):
+        """A float32 texture read texel by texel (nearest filtering)."""
+        t = self.ctx.texture(size, components, dtype="f4")
+        t.filter = (self.ctx.NEAREST, self.ctx.NEAREST)
+        return t
+
+    def additive(self, fbo, enable: int = 0):
+        """moderngl's scope for a pass that adds into ``fbo``: binds it and turns on blending (ONE, ONE)
+        plus ``enable`` for the block; the flags and framebuffer in force before come back after it."""
+        self.ctx.blend_func = self.ctx.ONE, self.ctx.ONE
+        return self.ctx.scope(fbo, enable=self.ctx.BLEND | enable)
 
     # ----------------------------------------------------------------- sizing
     @classmethod
@@ -167,8 +261,9 @@ class GLMethod:
 
     # ----------------------------------------------------------------- frames
     def program(self, frag: str, defines: dict | None = None):
-        prog = self.ctx.program(vertex_shader=shader_source("fullscreen.vert.glsl"),
-                                fragment_shader=shader_source(frag, defines))
+        """A full-screen fragment pass: its program and the vertex array that draws it (``vertices=3``)."""
+        prog = self.ctx.program(vertex_shader=self.shader("fullscreen.vert.glsl"),
+                                fragment_shader=self.shader(frag, defines))
         return prog, self.ctx.vertex_array(prog, [])
 
     def set_scene(self, scene: Scene) -> None:
@@ -212,7 +307,8 @@ class GLMethod:
                 timer.measure(name, fn)
 
     def read_map(self) -> np.ndarray:
-        raise NotImplementedError
+        """The caustic map ``[i, j]`` in float64 (what the last frame wrote to ``map_tex``)."""
+        return np.frombuffer(self.map_tex.read(), dtype=np.float32).reshape(self.n, self.n).astype(np.float64)
 
     def traffic(self) -> list[tuple[str, int, int]]:
         """(pass, bytes read, bytes written) of every pass of a frame, each input and output counted once.
@@ -232,7 +328,7 @@ class GLMethod:
 
     def gl_objects(self) -> list:
         """Every GL object this method owns (subclasses add theirs)."""
-        return [self.beam_fbo, self.vao, self.prepass_prog, self.height_tex, self.beam_tex]
+        return [self.map_fbo, self.beam_fbo, self.vao, self.prepass_prog, self.height_tex, self.beam_tex, self.map_tex]
 
     def release(self) -> None:
         """Free the GPU resources: framebuffers and vertex arrays before what they reference."""

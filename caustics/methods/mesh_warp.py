@@ -74,18 +74,42 @@ when statistics read the beams).
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
+from typing import Annotated, Literal
 
 import numpy as np
 
 from .. import optics
 from ..errors import InputError
-from .base import GLMethod, MethodParams, register, shader_source
+from .base import GLMethod, MethodParams, register
+from .options import MethodOptions, Range
 
 PIXEL_CENTRE_GUARD_GAIN = 1e6   # pixel-centre coverage without --max-gain: the area ratio's guard against a1 = 0
 W_MAX = 64.0             # exact coverage: triangle weights clamped here, so a tile's fixed-point sum cannot overflow
 TILE = 16                # exact coverage: cells per work-group edge
 MAX_LATTICE = 1 << 15    # vertices per edge: positions stay exact on the 1/256-pixel grid below 2^15
 SPLINE_TAPS = 15         # |D_m| < 1e-8 beyond
+MAX_MESH_GRID = 64       # surface grid cells per texel edge at most
+
+
+@dataclass(frozen=True)
+class MeshWarpOptions(MethodOptions):
+    """mesh-warp's options (``--mesh-grid``, ``--fold``, ... on the command line; sweep axes by these names)."""
+    mesh_grid: Annotated[int, Range(1, MAX_MESH_GRID)] = 4
+    """surface grid cells per texel edge, K (the grid is K x the texel grid)"""
+    fold: Literal["add", "overwrite"] = "add"
+    """where the refracted grid folds: add the triangles' light, or let the last one drawn overwrite (WebGL Water, HDRP)"""
+    mesh_surface: Literal["spline", "catmull-rom"] = "spline"
+    """height field between texels: the C2 bicubic spline or C1 Catmull-Rom"""
+    coverage: Literal["exact", "pixel-centre"] = "exact"
+    """each triangle adds light x its overlap with a pixel (OpenGL 4.3), or the rasteriser's pixel-centre coverage"""
+    max_gain: Annotated[float, Range(1, None)] | None = None
+    """clamp the area ratio (area before / after) at this G >= 1, as WebGL Water and HDRP do; none: no clamp"""
+
+    def check(self):
+        if self.fold == "overwrite" and self.coverage != "pixel-centre":
+            raise InputError("fold 'overwrite' (the last triangle drawn wins a pixel) needs coverage 'pixel-centre': "
+                             "exact coverage adds every triangle's share of a pixel")
 
 
 def spline_derivative_taps(m_max: int = SPLINE_TAPS) -> np.ndarray:
@@ -113,38 +137,39 @@ def frac_bits(resolution: int) -> int:
 class MeshWarp(GLMethod):
     uses_radius = False
     uses_prepass = False
-    option_names = ("mesh_grid", "fold", "mesh_surface", "coverage", "max_gain")
+    Options = MeshWarpOptions
 
     @classmethod
     def intermediate_bytes(cls, resolution, params):
-        extra = 8 * resolution * resolution if params.coverage == "exact" else 0   # the fixed-point sums
+        extra = 8 * resolution * resolution if cls.options_of(params).coverage == "exact" else 0   # the fixed-point sums
         return super().intermediate_bytes(resolution, params) + (16 + 8) * resolution * resolution + extra
 
     @classmethod
     def check_fits(cls, ctx, resolution, params):
-        if params.coverage == "exact" and ctx.version_code < 430:
+        o = cls.options_of(params)
+        if o.coverage == "exact" and ctx.version_code < 430:
             raise InputError(f"mesh-warp --coverage exact needs OpenGL 4.3 (compute shaders); this context is "
                              f"{ctx.version_code // 100}.{ctx.version_code % 100 // 10} ({ctx.info['GL_RENDERER']}); "
                              "--coverage pixel-centre runs on 3.3")
-        m = params.mesh_grid * resolution
+        m = o.mesh_grid * resolution
         if m > MAX_LATTICE:
-            raise InputError(f"mesh-warp: grid of {params.mesh_grid} x {resolution} = {m} vertices per edge exceeds "
+            raise InputError(f"mesh-warp: grid of {o.mesh_grid} x {resolution} = {m} vertices per edge exceeds "
                              f"{MAX_LATTICE} (lower --mesh-grid)")
         super().check_fits(ctx, resolution, params)
 
     def __init__(self, ctx, resolution, params: MethodParams):
         super().__init__(ctx, resolution, params)
-        n, k = resolution, params.mesh_grid
+        o = self.options
+        n, k = resolution, o.mesh_grid
         self.k = k
-        self.spline = params.mesh_surface == "spline"
-        self.exact = params.coverage == "exact"
-        self.surface_tex = ctx.texture((n, n), 4, dtype="f4")
-        self.map_tex = ctx.texture((n, n), 1, dtype="f4")
-        self._textures = [self.surface_tex, self.map_tex]
+        self.spline = o.mesh_surface == "spline"
+        self.exact = o.coverage == "exact"
+        self.surface_tex = self.texture((n, n), 4)
+        self._textures = [self.surface_tex]
         self._programs = []
         if self.spline:
             taps = ", ".join(f"{v:.9e}" for v in spline_derivative_taps())
-            self.hx_tex = ctx.texture((n, n), 2, dtype="f4")
+            self.hx_tex = self.texture((n, n), 2)
             self._textures.append(self.hx_tex)
             self.hx_fbo = ctx.framebuffer(color_attachments=[self.hx_tex])
             self.sx_prog, self.sx_vao = self.program("mesh_spline.frag.glsl", {"AXIS_X": None, "M": SPLINE_TAPS, "TAPS": taps})
@@ -156,19 +181,16 @@ class MeshWarp(GLMethod):
             self.surface_prog, self.surface_vao = self.program("mesh_surface.frag.glsl")
             self.surface_prog["u_height"].value = 0
             self._programs.append((self.surface_prog, self.surface_vao))
-        for t in self._textures:
-            t.filter = (ctx.NEAREST, ctx.NEAREST)
         self.surface_fbo = ctx.framebuffer(color_attachments=[self.surface_tex])
-        self.map_fbo = ctx.framebuffer(color_attachments=[self.map_tex])
         weight = {"WEIGHT_UNIT": None} if params.weight == "unit" else {}
         defines = {"K": k, **weight}
         self._compute = []
         self.mesh_prog = self.mesh_vao = self.acc = None
         if self.exact:
             self.frac_bits = f = frac_bits(n)
-            self.cover_cs = ctx.compute_shader(shader_source("mesh_cover.comp.glsl",
-                                                             {"TILE": TILE, "W_MAX": f"{W_MAX:.1f}", **weight}))
-            self.resolve_cs = ctx.compute_shader(shader_source("mesh_resolve.comp.glsl"))
+            self.cover_cs = ctx.compute_shader(self.shader("mesh_cover.comp.glsl",
+                                                           {"TILE": TILE, "W_MAX": f"{W_MAX:.1f}", **weight}))
+            self.resolve_cs = ctx.compute_shader(self.shader("mesh_resolve.comp.glsl"))
             self._compute = [self.cover_cs, self.resolve_cs]
             for cs in self._compute:
                 cs["u_n"].value = n
@@ -176,17 +198,17 @@ class MeshWarp(GLMethod):
             self.cover_cs["K"].value = k
             self.cover_cs["u_hi_unit"].value = 2.0 ** (f - 32)
             a0 = 0.5 / (k * k)
-            self.cover_cs["u_least_area"].value = 0.0 if params.max_gain is None else a0 / float(params.max_gain)
+            self.cover_cs["u_least_area"].value = 0.0 if o.max_gain is None else a0 / float(o.max_gain)
             self.resolve_cs["u_hi_value"].value = 2.0 ** (32 - f)
             self.resolve_cs["u_lo_value"].value = 2.0 ** -f
             # Zero once; the resolve pass zeroes the sums it has read, ready for the next frame.
             self.acc = ctx.buffer(data=np.zeros(2 * n * n, dtype=np.uint32).tobytes())
         else:
-            gain = PIXEL_CENTRE_GUARD_GAIN if params.max_gain is None else float(params.max_gain)
+            gain = PIXEL_CENTRE_GUARD_GAIN if o.max_gain is None else float(o.max_gain)
             defines["MAX_GAIN"] = f"{gain:.9e}"
-            self.mesh_prog = ctx.program(vertex_shader=shader_source("mesh.vert.glsl", defines),
-                                         geometry_shader=shader_source("mesh.geom.glsl", defines),
-                                         fragment_shader=shader_source("mesh.frag.glsl"))
+            self.mesh_prog = ctx.program(vertex_shader=self.shader("mesh.vert.glsl", defines),
+                                         geometry_shader=self.shader("mesh.geom.glsl", defines),
+                                         fragment_shader=self.shader("mesh.frag.glsl"))
             self.mesh_prog["u_surface"].value = 0
             self.mesh_prog["u_n"].value = n
             self.mesh_vao = ctx.vertex_array(self.mesh_prog, [])
@@ -230,19 +252,12 @@ class MeshWarp(GLMethod):
 
     def rasterise(self):
         ctx, n, m = self.ctx, self.n, self.k * self.n
-        self.map_fbo.use()
-        ctx.viewport = (0, 0, n, n)
-        self.map_fbo.clear(0.0, 0.0, 0.0, 0.0)
-        self.surface_tex.use(0)
-        add = self.params.fold == "add"
-        if add:
-            ctx.enable(ctx.BLEND)
-            ctx.blend_func = ctx.ONE, ctx.ONE
-        try:
+        # 'add' blends folded triangles; 'overwrite' draws without blending (the last one drawn wins).
+        with self.additive(self.map_fbo) if self.options.fold == "add" else ctx.scope(self.map_fbo, enable=ctx.NOTHING):
+            ctx.viewport = (0, 0, n, n)
+            self.map_fbo.clear(0.0, 0.0, 0.0, 0.0)
+            self.surface_tex.use(0)
             self.mesh_vao.render(mode=ctx.TRIANGLE_STRIP, vertices=2 * (m + 1), instances=m)
-        finally:
-            if add:
-                ctx.disable(ctx.BLEND)
 
     def passes(self):
         surf = [("spline_x", self.spline_x), ("spline_y", self.spline_y)] if self.spline else [("surface", self.surface)]
@@ -257,13 +272,10 @@ class MeshWarp(GLMethod):
         return surf + [("mesh", 16 * n2, 4 * n2)]
 
     def gl_objects(self):
-        fbos = [self.surface_fbo, self.map_fbo] + ([self.hx_fbo] if self.spline else [])
+        fbos = [self.surface_fbo] + ([self.hx_fbo] if self.spline else [])
         mesh = [self.mesh_vao, self.mesh_prog] if self.mesh_vao is not None else self._compute + [self.acc]
         return (fbos + mesh + [v for _, v in self._programs] + [p for p, _ in self._programs]
                 + self._textures + super().gl_objects())
-
-    def read_map(self):
-        return np.frombuffer(self.map_tex.read(), dtype=np.float32).reshape(self.n, self.n).astype(np.float64)
 
 
 # ---------------------------------------------------------------- float64 mirror
@@ -344,8 +356,7 @@ def _clip(poly, axis: int, c: float, keep_below: bool):
     for i, a in enumerate(poly):
         b = poly[(i + 1) % len(poly)]
         da, db = a[axis] - c, b[axis] - c
-        ina, inb = (da <= 0) if keep_below else (da >= 0), (db <= 0) if keep_below else (db >= 0)
-        if ina:
+        if (da <= 0) if keep_below else (da >= 0):     # a is kept
             out.append(a)
         if (da < 0 < db) or (db < 0 < da):
             t = da / (da - db)

@@ -4,8 +4,16 @@
 // slice [J0 - R, J0 - R + NJ), accumulates  w * ax * ay(jo)  where
 //   ax = max(0, 1 - |hit_x - pixel x|)   (against this fragment's column x)
 //   ay = max(0, 1 - |hit_y - pixel (r + cy + jo)|)  (the receiving row).
-// Defines: R, J0 (first offset index of this draw), NJ (offsets in it), NT = ceil(NJ/4).
+// With FOOTPRINT (two-pass-footprint) each beam lands as its box instead of the
+// one-texel square (pass1_deposit.glsl), the widths read from u_widths.
+// Defines: R, J0 (first offset index of this draw), NJ (offsets in it), NT = ceil(NJ/4);
+// optionally FOOTPRINT.
+#include "common.glsl"
+#include "pass1_deposit.glsl"
 uniform sampler2D u_beams;    // pre-pass output: (dx, dy, weight, facing_away)
+#ifdef FOOTPRINT
+uniform sampler2D u_widths;   // pre-pass output: box widths (wx, wy), pixels
+#endif
 uniform ivec2 u_centre;       // floor(o + 0.5): the flat-water shift, pixels
 layout(location = 0) out vec4 o_0;
 #if NT > 1
@@ -30,25 +38,23 @@ layout(location = 6) out vec4 o_6;
 layout(location = 7) out vec4 o_7;
 #endif
 
-// Periodic index. GLSL leaves % undefined for negative operands, so never feed it one.
-int wrap(int a, int n) { return a >= 0 ? a % n : (n - 1) - ((-a - 1) % n); }
-
 void main() {
     ivec2 p = ivec2(gl_FragCoord.xy);
     int n = textureSize(u_beams, 0).x;
     float acc[NT * 4];
     for (int j = 0; j < NT * 4; ++j) acc[j] = 0.0;
     for (int k = -R; k <= R; ++k) {
-        int tx = wrap(p.x - u_centre.x + k, n);
-        vec4 b = texelFetch(u_beams, ivec2(tx, p.y), 0);
+        ivec2 t = ivec2(wrap(p.x - u_centre.x + k, n), p.y);
+        vec4 b = texelFetch(u_beams, t, 0);
         // Texel column (unwrapped) is p.x - cx + k, so hit - pixel = k - cx + dx.
-        float ax = max(0.0, 1.0 - abs(float(k - u_centre.x) + b.x));
-        float w = b.z * ax;
+#ifdef FOOTPRINT
+        vec2 wd = texelFetch(u_widths, t, 0).xy;
+#else
+        vec2 wd = vec2(1.0);
+#endif
+        float w = x_weight(b, wd, float(k - u_centre.x) + b.x);
         if (w > 0.0) {
-            for (int j = 0; j < NJ; ++j) {
-                float jo = float(J0 + j - R + u_centre.y);
-                acc[j] += w * max(0.0, 1.0 - abs(b.y - jo));
-            }
+            for (int j = 0; j < NJ; ++j) acc[j] += w * y_factor(wd, b.y - float(J0 + j - R + u_centre.y));
         }
     }
     o_0 = vec4(acc[0], acc[1], acc[2], acc[3]);
