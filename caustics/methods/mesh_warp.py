@@ -172,10 +172,19 @@ class MeshWarp(GLMethod):
             self.hx_tex = self.texture((n, n), 2)
             self._textures.append(self.hx_tex)
             self.hx_fbo = ctx.framebuffer(color_attachments=[self.hx_tex])
-            self.sx_prog, self.sx_vao = self.program("mesh_spline.frag.glsl", {"AXIS_X": None, "M": SPLINE_TAPS, "TAPS": taps})
-            self.sy_prog, self.sy_vao = self.program("mesh_spline.frag.glsl", {"AXIS_Y": None, "M": SPLINE_TAPS, "TAPS": taps})
-            self._programs += [(self.sx_prog, self.sx_vao), (self.sy_prog, self.sy_vao)]
-            for p in (self.sx_prog, self.sy_prog):
+            axes = ({"AXIS_X": None, "M": SPLINE_TAPS, "TAPS": taps}, {"AXIS_Y": None, "M": SPLINE_TAPS, "TAPS": taps})
+            # The compute form where there are compute shaders: the full-screen passes were
+            # half of the frame on an NVIDIA GPU.
+            self.spline_compute = ctx.version_code >= 430
+            if self.spline_compute:
+                self.sx_cs, self.sy_cs = (ctx.compute_shader(self.shader("mesh_spline.comp.glsl", d)) for d in axes)
+                self._spline = [self.sx_cs, self.sy_cs]
+            else:
+                self.sx_prog, self.sx_vao = self.program("mesh_spline.frag.glsl", axes[0])
+                self.sy_prog, self.sy_vao = self.program("mesh_spline.frag.glsl", axes[1])
+                self._programs += [(self.sx_prog, self.sx_vao), (self.sy_prog, self.sy_vao)]
+                self._spline = [self.sx_prog, self.sy_prog]
+            for p in self._spline:
                 p["u_in"].value = 0
         else:
             self.surface_prog, self.surface_vao = self.program("mesh_surface.frag.glsl")
@@ -215,8 +224,9 @@ class MeshWarp(GLMethod):
 
     def set_scene(self, scene):
         super().set_scene(scene)
-        for p, _ in self._programs:
-            p["u_texel"].value = scene.texel
+        for p in [p for p, _ in self._programs] + (self._spline if self.spline else []):
+            if "u_texel" in p:
+                p["u_texel"].value = scene.texel
         self.set_optics_uniforms(self.cover_cs if self.exact else self.mesh_prog, scene)
         if self.exact:
             self.cover_cs["u_shift"].value = tuple(int(c) for c in self.centre)
@@ -227,11 +237,24 @@ class MeshWarp(GLMethod):
         tex.use(0)
         vao.render(vertices=3)
 
+    def _spline_dispatch(self, cs, src, dst):
+        src.use(0)
+        dst.bind_to_image(0, read=False, write=True)
+        groups = (self.n + 15) // 16
+        cs.run(groups, groups)
+        self.ctx.memory_barrier()
+
     def spline_x(self):
-        self._fullscreen(self.hx_fbo, self.height_tex, self.sx_vao)
+        if self.spline_compute:
+            self._spline_dispatch(self.sx_cs, self.height_tex, self.hx_tex)
+        else:
+            self._fullscreen(self.hx_fbo, self.height_tex, self.sx_vao)
 
     def spline_y(self):
-        self._fullscreen(self.surface_fbo, self.hx_tex, self.sy_vao)
+        if self.spline_compute:
+            self._spline_dispatch(self.sy_cs, self.hx_tex, self.surface_tex)
+        else:
+            self._fullscreen(self.surface_fbo, self.hx_tex, self.sy_vao)
 
     def surface(self):
         self._fullscreen(self.surface_fbo, self.height_tex, self.surface_vao)
@@ -274,7 +297,8 @@ class MeshWarp(GLMethod):
     def gl_objects(self):
         fbos = [self.surface_fbo] + ([self.hx_fbo] if self.spline else [])
         mesh = [self.mesh_vao, self.mesh_prog] if self.mesh_vao is not None else self._compute + [self.acc]
-        return (fbos + mesh + [v for _, v in self._programs] + [p for p, _ in self._programs]
+        spline_cs = self._spline if self.spline and self.spline_compute else []
+        return (fbos + mesh + spline_cs + [v for _, v in self._programs] + [p for p, _ in self._programs]
                 + self._textures + super().gl_objects())
 
 
