@@ -22,7 +22,7 @@ def add_arguments(p):
 def run(args) -> int:
     from caustics.errors import InputError
     from caustics.outputs import check_output_dir
-    from .runner import check_run_options
+    from .engines import check_run_options
 
     check_run_options(args.workers, args.backend, args.scheduler)
     if not (args.scheduler_timeout > 0 and args.scheduler_timeout < 1e6):

@@ -23,11 +23,8 @@ With ``CAUSTICS_BIND_GPU=auto`` each job binds EGL to the GPU its scheduler gave
 """
 from __future__ import annotations
 
-import os
-
-from caustics.errors import InputError
-
 from caustics import devices
+from caustics.errors import InputError
 
 
 class DaskEngine:

@@ -32,14 +32,24 @@ a caustic that moves is not flicker, and neither is an error that stays put.
     ``pop_floor`` of the reference's tile mean (so a pixel the truth leaves still cannot
     pop on rounding).  ``pop_pixels``: pixels that pop at least once; ``pop_events``:
     (pixel, step) pairs; ``pop_ratio_max``: the largest jump over its allowance (> 1: a pop).
+
+:func:`flicker_table` finds the sequences among a run's rows (cells that differ only in
+``time``), reads their maps and references from the run folder and measures each: the
+run's ``flicker.csv``.
 """
 from __future__ import annotations
 
 import math
+from pathlib import Path
 
 import numpy as np
+import pandas as pd
 from scipy.ndimage import maximum_filter
 
+from caustics.errors import InputError
+
+from .rows import sequence_keys
+from .run_folder import map_path, reference_path
 from .thresholds import THRESHOLDS
 
 HANN_GUARD_BINS = 2
@@ -153,3 +163,91 @@ def _num(v):
     except (TypeError, ValueError):
         return None
     return f if math.isfinite(f) else None
+
+
+# --------------------------------------------------------------------------- over a run's rows
+def flicker_table(df: pd.DataFrame, run_dir: Path | None = None) -> pd.DataFrame:
+    """Frame-to-frame flicker of the error over animated sequences (cells differing only in ``time``).
+
+    Per sequence of >= 3 frames: the spread (standard deviation) over frames of the
+    captured energy and of the relative L1 error, the mean frame-to-frame jump of the
+    captured energy, and, for scale, the relative spread of the reference's own tile
+    mean (the light that really changes between frames).  With ``run_dir`` (its maps and
+    references), the per-pixel measures above (:func:`flicker_measures`) against the
+    reference's own motion and the verdict against the thresholds (``flicker``,
+    ``flicker_reasons``).
+    """
+    if "time" not in df.columns or "captured_energy" not in df.columns:
+        return pd.DataFrame()
+    ok = df[df["status"] == "ok"]
+    keys = sequence_keys(ok)
+    out = []
+    refs: dict = {}
+    for key, g in ok.groupby(keys, dropna=False, sort=False):
+        if g["time"].nunique() < 3:
+            continue
+        g = g.sort_values("time")
+        ce = g["captured_energy"].to_numpy(dtype=float)
+        ref_mean = g["reference_mean"].to_numpy(dtype=float)
+        row = {**dict(zip(keys, key)), "frames": len(g), "time_first": g["time"].min(), "time_last": g["time"].max(),
+               "captured_energy_mean": float(ce.mean()), "captured_energy_spread": float(ce.std(ddof=1)),
+               "captured_energy_mean_jump": float(np.mean(np.abs(np.diff(ce)))),
+               "rel_l1_mean": float(g["rel_l1"].mean()), "rel_l1_spread": float(g["rel_l1"].std(ddof=1)),
+               "reference_mean_rel_spread": float(ref_mean.std(ddof=1) / ref_mean.mean())}
+        row.update(_sequence_columns(g))
+        if run_dir is not None:
+            row.update(_pixel_measures(Path(run_dir), g, refs))
+        out.append(row)
+    return pd.DataFrame(out)
+
+
+def _sequence_columns(g: pd.DataFrame) -> dict:
+    """What the sequence is: its first frame's cell, frame interval, R against the largest displacement
+    over its frames, the waves' frequency and texels per wave."""
+    t = g["time"].to_numpy(dtype=float)
+    dt = np.diff(t)
+    D = pd.to_numeric(g.get("largest_displacement"), errors="coerce")
+    R = pd.to_numeric(g.get("radius_used"), errors="coerce")
+    d_max = float(D.max()) if D is not None and D.notna().any() else float("nan")
+    r = float(R.iloc[0]) if R is not None and R.notna().any() else float("nan")
+    first = g.iloc[0]
+    return {"cell_id_first": first["cell_id"], "radius_used": r,
+            "frame_interval_s": float(np.median(dt)), "fps": float(1.0 / np.median(dt)) if np.median(dt) > 0 else
+            float("nan"), "uniform_frames": bool(np.allclose(dt, np.median(dt), rtol=1e-6, atol=1e-12)),
+            "largest_displacement_max": d_max,
+            "radius_over_displacement": r / d_max if d_max > 0 else float("inf"),
+            "wave_frequency_hz": float(first.get("wave_frequency_hz", float("nan"))),
+            "wavelength_texels": float(first.get("wavelength_texels", float("nan"))),
+            "rel_l1_max": float(g["rel_l1"].max())}
+
+
+def _pixel_measures(run_dir: Path, g: pd.DataFrame, refs: dict) -> dict:
+    """The per-pixel measures of one sequence from the run folder's maps and references ({} where any is missing)."""
+    from caustics.exr import read_exr
+    M, R = [], []
+    try:
+        for _, r in g.iterrows():
+            M.append(read_exr(map_path(run_dir, str(r["cell_id"]))).Y)
+            k = str(r["reference_key"])
+            if k not in refs:
+                refs[k] = read_exr(reference_path(run_dir, k)).Y
+            R.append(refs[k])
+    except (OSError, InputError, KeyError):
+        return {}
+    t = g["time"].to_numpy(dtype=float)
+    dt = float(np.median(np.diff(t)))
+    uniform = bool(np.allclose(np.diff(t), dt, rtol=1e-6, atol=1e-12))
+    P = pd.to_numeric(g.get("axis_period_frames"), errors="coerce") if "axis_period_frames" in g.columns else None
+    periodic = bool(P is not None and P.notna().all() and P.nunique() == 1 and len(g) % int(P.iloc[0]) == 0)
+    hz = float(g["wave_frequency_hz"].iloc[0]) if "wave_frequency_hz" in g.columns else float("nan")
+    m = flicker_measures(np.stack(M), np.stack(R), dt, hz if math.isfinite(hz) else None, periodic and uniform)
+    m.pop("pop_map")
+    m.pop("frames")
+    m["periodic"] = periodic and uniform
+    m["worst_time"] = float(t[m["worst_step"]])
+    if not uniform:  # a spectrum needs evenly spaced frames
+        m["error_hf_rms"] = m["error_hf_fraction"] = m["captured_energy_hf"] = float("nan")
+    why = flickers(m)
+    m["flicker"] = bool(why)
+    m["flicker_reasons"] = "; ".join(why)
+    return m

@@ -26,16 +26,17 @@ Once per run, flat water under the sweep's sun against ``cos(zenith) * T(zenith)
 from __future__ import annotations
 
 import json
-import math
 from pathlib import Path
 
 import numpy as np
 
 from caustics import optics, stats
 from caustics.exr import read_exr
+from caustics.outputs import atomic_write_text
 from caustics.scene import scene_from_dict
 
 from .references import NOISE_FREE_TOLERANCE, reference_for
+from .run_folder import mask_path, reference_path
 from .sweep import Sweep
 
 
@@ -87,7 +88,7 @@ def validate_run(run_dir: Path, sweep: Sweep, cells) -> list[dict]:
     seen = set()
     for c in cells:
         key = c.reference_key(spec)
-        path = run_dir / "references" / f"{key}.exr"
+        path = reference_path(run_dir, key)
         if key in seen or not path.exists():
             continue
         seen.add(key)
@@ -101,7 +102,7 @@ def validate_run(run_dir: Path, sweep: Sweep, cells) -> list[dict]:
             t = stats.MeanTest(got, float(np.sqrt(np.sum(se ** 2))) / se.size, dof, want, rel_tolerance=5e-3)
             ok = t.run()
             out.append(_entry("energy conservation", got, want, "3 standard errors and 0.5%", ok, t.message, scope, key))
-            nf = run_dir / "references" / f"{key}.noisefree.exr"
+            nf = mask_path(run_dir, key)
             if nf.exists():
                 m = read_exr(nf)
                 out.append(agreement_entry(ref.Y, se, dof, m.Y, m.channels.get("Y_error"), m.attributes, scope, key))
@@ -151,7 +152,6 @@ def reference_status(entries: list[dict]) -> dict:
 
 
 def write_validation(run_dir: Path, sweep: Sweep, cells) -> list[dict]:
-    from .runner import atomic_write_text
     entries = validate_run(run_dir, sweep, cells)
     atomic_write_text(run_dir / "validation.json", json.dumps(entries, indent=2, default=float))
     return entries

@@ -14,7 +14,8 @@ import pandas as pd
 import pytest
 
 from caustics.errors import InputError
-from experiments.runner import PROVENANCE_COLUMNS, run_sweep
+from experiments.rows import PROVENANCE_COLUMNS
+from experiments.runner import run_sweep
 from experiments.sweep import load_sweep, sweep_from_dict
 
 TINY = """

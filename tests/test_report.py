@@ -671,7 +671,7 @@ def test_bad_input_is_one_line_and_exit_2(tmp_path):
 
 def test_run_with_no_finished_cell_lists_every_cell_as_missing(tmp_path):
     """A sweep that was started but finished nothing (only run.json): every figure says why it is absent."""
-    from experiments.runner import write_run_json
+    from experiments.run_folder import write_run_json
     sweep = _sweep(tmp_path, "started")
     cells = sweep.expand()
     run = tmp_path / "run"

@@ -20,7 +20,8 @@ import numpy as np
 import pytest
 
 from caustics.exr import read_exr, write_exr
-from experiments.runner import reference_path, run_sweep
+from experiments.run_folder import reference_path
+from experiments.runner import run_sweep
 from experiments.sweep import load_sweep
 
 SWEEP = """

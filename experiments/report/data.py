@@ -206,7 +206,7 @@ class Run:
         t = self.finished
         if not len(t) or "time" not in t.columns:
             return {}
-        from ..runner import sequence_keys
+        from ..rows import sequence_keys
         out = {}
         for _, g in t.groupby(sequence_keys(t), dropna=False, sort=False):
             if g["time"].nunique() >= 3:
