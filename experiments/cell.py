@@ -53,13 +53,8 @@ def build_reference(sweep_dict: dict, values: dict, run_dir: str) -> dict:
     out = reference_path(run_dir, key)
     if not reference_intact(out):
         ref = reference_for(cell.scene, sweep.reference)
-        chans = {"Y": ref["mean"]}
-        if ref.get("stderr") is not None:
-            chans["Y_stderr"] = ref["stderr"]
-        if ref.get("error") is not None:
-            chans["Y_error"] = ref["error"]
-        write_exr(out, chans, {**scene_attributes(cell.scene), **ref["attributes"],
-                               RUN_DIGEST: channels_digest(chans)})
+        chans = ref.channels()
+        write_exr(out, chans, {**scene_attributes(cell.scene), **ref.attributes, RUN_DIGEST: channels_digest(chans)})
     mp = mask_path(run_dir, key)
     if sweep.reference.estimator != "stratified" and not reference_intact(mp):
         # The noise-free map of the continuous surface, converged to a fraction of this
@@ -69,8 +64,8 @@ def build_reference(sweep_dict: dict, values: dict, run_dir: str) -> dict:
         se = read_exr(out).channels["Y_stderr"]
         nf = noise_free_reference(cell.scene, sweep.reference.supersample,
                                   tolerance=NOISE_FREE_FRACTION_OF_STDERR * se)
-        chans = {"Y": nf["mean"], "Y_error": nf["error"]}
-        write_exr(mp, chans, {**scene_attributes(cell.scene), **nf["attributes"], RUN_DIGEST: channels_digest(chans)})
+        chans = nf.channels()
+        write_exr(mp, chans, {**scene_attributes(cell.scene), **nf.attributes, RUN_DIGEST: channels_digest(chans)})
     info = {"key": key, "wall_s": time.perf_counter() - t0, "estimator": sweep.reference.estimator}
     side = reference_info_path(run_dir, key)
     if not side.exists():  # the first build's time is the reference's cost; cache hits don't overwrite it

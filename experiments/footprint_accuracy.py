@@ -95,7 +95,7 @@ def flicker_rows(pool: MethodPool, log=sys.stderr):
     for method in METHODS:
         ce, l1 = [], []
         for (_, radius), scene in frames:
-            ref = reference_for(scene, sw.reference)["mean"]
+            ref = reference_for(scene, sw.reference).mean
             m = render(scene, method=method, radius=radius, repeats=1, pool=pool).map
             ce.append(float(np.sum(m) / np.sum(ref)))
             l1.append(rel_l1(m, ref))
@@ -124,11 +124,11 @@ def stability_rows(pool: MethodPool, log=sys.stderr):
     for values, scene, radius in cells.values():
         ref = reference_for(scene, sw.reference)
         row = {"case": " ".join(f"{k}={v}" for k, v in values.items()), "radius": radius,
-               "reference_valid": ref["attributes"].get("valid", "")}
+               "reference_valid": ref.attributes.get("valid", "")}
         for method, key in zip(METHODS, ("two_pass", "footprint")):
             m = render(scene, method=method, radius=radius, repeats=1, pool=pool).map
-            row[f"captured_{key}"] = float(np.sum(m) / np.sum(ref["mean"]))
-            row[f"rel_l1_{key}"] = rel_l1(m, ref["mean"])
+            row[f"captured_{key}"] = float(np.sum(m) / np.sum(ref.mean))
+            row[f"rel_l1_{key}"] = rel_l1(m, ref.mean)
         row["ratio"] = row["rel_l1_footprint"] / row["rel_l1_two_pass"]
         print(f"stability {row['case']:60s} two-pass {row['rel_l1_two_pass']:.4f} footprint "
               f"{row['rel_l1_footprint']:.4f} ratio {row['ratio']:.3f}", file=log, flush=True)

@@ -126,16 +126,16 @@ def validate_run(run_dir: Path, sweep: Sweep, cells) -> list[dict]:
                                         "ior": float(base["surface"]["ior"])}, "light": dict(light)})
     want = optics.flat_irradiance(flat.light.zenith, flat.ior)
     r = reference_for(flat, spec)
-    got = float(np.mean(r["mean"]))
+    got = float(np.mean(r.mean))
     scope = f"flat water, zenith {flat.light.zenith:g}, azimuth {flat.light.azimuth:g}"
-    if r.get("stderr") is not None:
-        dof = float(r["attributes"].get("stderr_dof", 15))
-        t = stats.MeanTest(got, float(np.sqrt(np.sum(r["stderr"] ** 2))) / r["stderr"].size, dof, want,
+    if r.stderr is not None:
+        dof = float(r.attributes.get("stderr_dof", 15))
+        t = stats.MeanTest(got, float(np.sqrt(np.sum(r.stderr ** 2))) / r.stderr.size, dof, want,
                            rel_tolerance=3e-3)
         out.append(_entry("flat water = cos(zenith) T(zenith)", got, want, "3 standard errors and 0.3%", t.run(),
                           t.message, scope))
     else:
-        err = float(np.max(np.abs(r["mean"] - want)) / want)
+        err = float(np.max(np.abs(r.mean - want)) / want)
         out.append(_entry("flat water = cos(zenith) T(zenith)", got, want, "1e-9 per pixel", err <= 1e-9,
                           f"largest pixel deviation {err:.2e}", scope))
     return out

@@ -1,6 +1,6 @@
-"""Mitsuba 3 particle-tracing ground truth of a caustics scene (issue 3).
+"""The ground truth of a caustics scene: Mitsuba 3 particle tracing, or the noise-free map.
 
-Public API (what the experiment runner calls)::
+Public API (what the experiment runner and ``caustics reference`` call)::
 
     from reference import get_reference, load_reference, ReferenceResult
 
@@ -13,7 +13,13 @@ Public API (what the experiment runner calls)::
     ref.attributes  # the EXR header (str -> str): scene, estimator, samples, seed, variant, ...
     ref.write("MAP.exr")      # channels Y and Y_stderr, as `caustics reference` writes them
 
+    nf = get_reference(scene, estimator="stratified", supersample=16, target_rel_stderr=1e-3)
+    nf.error      # its per-pixel error bound (nf.stderr is None, nf.dof inf), nf.flags the model checks
+    nf.write("NF.exr")        # channels Y and Y_error
+
     ref = load_reference("MAP.exr")   # a reference file; bad or damaged file -> InputError
+
+Every estimator returns a :class:`ReferenceResult` (:mod:`reference.result`).
 
 ``get_reference`` arguments
 
@@ -24,6 +30,12 @@ Public API (what the experiment runner calls)::
                       Where ``ptracer`` cannot work (a pinhole fov beyond 150 degrees in very
                       shallow water) the photon loop runs and ``attributes['estimator_fallback']``
                       says why; ``photon`` on ``scalar_rgb`` falls back to ``ptracer`` likewise.
+                      ``'stratified'``: the noise-free map of the continuous surface
+                      (:func:`reference.stratified.noise_free_reference`), refined from
+                      ``supersample`` until converged; it takes only ``supersample``,
+                      ``target_rel_stderr`` (its error bound per pixel over the tile mean,
+                      default 1e-3) and ``tolerance`` (the same, absolute: a scalar or a map),
+                      and is not cached (it is deterministic and computed in seconds).
 ``spp``               samples per pixel over all passes (photons per pixel for ``photon``);
                       default 1024, or with a target the budget, default 65536.
 ``seed``              base seed; pass ``k`` uses seeds hashed from (seed, k).
@@ -46,7 +58,6 @@ from __future__ import annotations
 import json
 import math
 import time
-from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -54,45 +65,16 @@ import numpy as np
 from caustics.errors import InputError
 from caustics.scene import Scene
 
+from .result import ReferenceResult
+
 DEFAULT_SPP = 1024
 DEFAULT_TARGET_BUDGET = 65536
 DEFAULT_ESTIMATOR = "photon"
+#: The noise-free estimator (no Mitsuba): :func:`reference.stratified.noise_free_reference`.
+NOISE_FREE_ESTIMATOR = "stratified"
 
-__all__ = ["get_reference", "load_reference", "ReferenceResult", "DEFAULT_SPP", "DEFAULT_ESTIMATOR"]
-
-
-@dataclass
-class ReferenceResult:
-    mean: np.ndarray              # [i, j] float64, units of E_perp
-    stderr: np.ndarray            # [i, j] float64, Monte Carlo standard error of mean
-    attributes: dict              # EXR header attributes (str -> str)
-    estimator: str
-    samples: int                  # samples (photons) per pixel over all passes
-    passes: int
-    seed: int
-    variant: str
-    mesh_density: int
-    from_cache: bool = False
-    path: Path | None = None      # the cache file, if stored
-    seconds: float = 0.0          # render time (0 when read from the cache)
-    bias: dict | None = None      # discretisation-bias estimate, when computed
-
-    @property
-    def dof(self) -> int:
-        """Degrees of freedom of ``stderr`` (passes - 1)."""
-        return self.passes - 1
-
-    @property
-    def tile_mean(self) -> float:
-        return float(self.attributes.get("tile_mean", np.mean(self.mean)))
-
-    @property
-    def tile_stderr(self) -> float:
-        return float(self.attributes["tile_stderr"])
-
-    def write(self, path) -> None:
-        from caustics.exr import write_exr
-        write_exr(path, {"Y": self.mean, "Y_stderr": self.stderr}, self.attributes)
+__all__ = ["get_reference", "load_reference", "ReferenceResult", "DEFAULT_SPP", "DEFAULT_ESTIMATOR",
+           "NOISE_FREE_ESTIMATOR"]
 
 
 def _result_from_map(cm, path=None, from_cache=False) -> ReferenceResult:
@@ -155,13 +137,28 @@ def get_reference(scene: Scene, estimator: str = DEFAULT_ESTIMATOR, spp: int | N
                   target_rel_stderr: float | None = None, target_of: str = "pixels", passes: int = 16,
                   mesh_density: int | None = None, variant: str | None = None, cache: bool = True,
                   progress: bool = True, estimate_bias: bool = False, cache_dir: Path | None = None,
-                  mesh_extrapolation: bool = True) -> ReferenceResult:
+                  mesh_extrapolation: bool = True, supersample: int | None = None,
+                  tolerance=None) -> ReferenceResult:
     """The reference caustic map of ``scene`` (see the module docstring for the arguments)."""
     from caustics.provenance import map_attributes
     from . import cache as cache_mod, estimators, mitsuba_scene, progressive, variants
 
     if not isinstance(scene, Scene):
         raise InputError(f"scene: expected a caustics.scene.Scene, got {type(scene).__name__}")
+    if estimator == NOISE_FREE_ESTIMATOR:
+        inapplicable = [name for name, given in (
+            ("--spp", spp is not None), ("--seed", seed != 0), ("--passes", passes != 16),
+            ("--target-of", target_of != "pixels"), ("--mesh-density", mesh_density is not None),
+            ("--variant", variant is not None), ("--bias-check", estimate_bias),
+            ("--no-mesh-extrapolation", not mesh_extrapolation)) if given]
+        if inapplicable:
+            raise InputError(f"{inapplicable[0]}: does not apply to --estimator {NOISE_FREE_ESTIMATOR} "
+                             "(a deterministic map of the continuous surface)")
+        return _noise_free(scene, supersample, target_rel_stderr, tolerance)
+    if supersample is not None:
+        raise InputError(f"--supersample: only with --estimator {NOISE_FREE_ESTIMATOR}")
+    if tolerance is not None:
+        raise InputError(f"tolerance: only with estimator '{NOISE_FREE_ESTIMATOR}'")
     if spp is None:
         spp = DEFAULT_SPP if target_rel_stderr is None else DEFAULT_TARGET_BUDGET
     if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0:
@@ -174,7 +171,7 @@ def get_reference(scene: Scene, estimator: str = DEFAULT_ESTIMATOR, spp: int | N
                          f"{mitsuba_scene.default_mesh_density(scene)} vertices per edge (2 per texel, 32 per "
                          f"shortest wave), above the {mitsuba_scene.MAX_MESH_DENSITY} the reference supports")
     if estimator not in estimators.ESTIMATORS:
-        raise InputError(f"--estimator: unknown '{estimator}' (known: {', '.join(estimators.ESTIMATORS)})")
+        raise InputError(f"--estimator: unknown '{estimator}' (known: {', '.join((*estimators.ESTIMATORS, NOISE_FREE_ESTIMATOR))})")
     choice = variants.select_variant(variant)
     used, fallback = resolve_estimator(scene, estimator, choice.variant, mesh_density)
     m = mesh_density or mitsuba_scene.default_mesh_density(scene)
@@ -252,6 +249,16 @@ def get_reference(scene: Scene, estimator: str = DEFAULT_ESTIMATOR, spp: int | N
     return ReferenceResult(mean=mean, stderr=stderr, attributes=attrs, estimator=used, samples=pr.samples,
                            passes=pr.passes, seed=seed, variant=choice.variant, mesh_density=m,
                            from_cache=False, path=path, seconds=wall, bias=bias)
+
+
+def _noise_free(scene: Scene, supersample: int | None, target: float | None, tolerance) -> ReferenceResult:
+    from .stratified import noise_free_reference
+    s = 16 if supersample is None else supersample
+    if isinstance(s, bool) or not isinstance(s, (int, np.integer)) or not 1 <= s <= 4096:
+        raise InputError(f"--supersample: must be an integer from 1 to 4096, got {supersample!r}")
+    if target is not None and not (isinstance(target, (int, float)) and math.isfinite(target) and 0 < target < 1):
+        raise InputError(f"--target-error: must be a number in (0, 1) for the noise-free estimator, got {target!r}")
+    return noise_free_reference(scene, int(s), target_rel_error=target, tolerance=tolerance)
 
 
 def stderr_floor(scene: Scene, samples: int, passes: int) -> float:

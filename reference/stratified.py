@@ -44,15 +44,17 @@ strided subset of the sub-beams when there are more than ``max_check_points``.
 from __future__ import annotations
 
 import math
-from dataclasses import asdict, dataclass, field
+import time
+from dataclasses import asdict, dataclass
 
 import numpy as np
 from scipy.ndimage import maximum_filter
 
 from caustics import optics
-from caustics.exr import write_exr
 from caustics.provenance import map_attributes
 from caustics.scene import Scene, surface_grid, surface_points
+
+from .result import ReferenceResult
 
 METHOD_NAME = "stratified"
 CHUNK_ELEMENTS = 1 << 20          # sub-beams processed at once (bounds memory to ~100 MB)
@@ -101,25 +103,6 @@ class ValidityFlags:
         d["facing_away_fraction"] = self.facing_away_fraction
         d["problems"] = self.problems()
         return d
-
-
-@dataclass
-class NoiseFreeReference:
-    mean: np.ndarray                       # ground irradiance [i, j], units of E_perp, float64
-    flags: ValidityFlags
-    attributes: dict = field(default_factory=dict)   # EXR header attributes (method, scene identity, validity)
-    error: np.ndarray | None = None        # per-pixel estimate of |mean - converged value| (converged_reference)
-    converged: bool | None = None          # whether it met its tolerance (converged_reference)
-
-    @property
-    def valid(self) -> bool:
-        return self.flags.valid
-
-    def write(self, path) -> None:
-        """Write as a caustic map: channel ``Y`` (a deterministic map has no ``Y_stderr``), and
-        ``Y_error``, its estimated discretisation error, where one was estimated."""
-        chans = {"Y": self.mean} if self.error is None else {"Y": self.mean, "Y_error": self.error}
-        write_exr(path, chans, self.attributes)
 
 
 # ---------------------------------------------------------------- the surface
@@ -193,7 +176,7 @@ DEPOSITS = ("footprint", "area", "point")
 
 
 def stratified_reference(scene: Scene, supersample: int = 16, *, deposit: str = "footprint", check: bool = True,
-                         max_check_points: int = DEFAULT_MAX_CHECK_POINTS) -> NoiseFreeReference:
+                         max_check_points: int = DEFAULT_MAX_CHECK_POINTS) -> ReferenceResult:
     """The noise-free caustic map of ``scene`` with ``supersample^2`` sub-beams per texel.
 
     ``deposit``: how a sub-beam's light reaches the pixels.  ``"point"``: all of it
@@ -271,7 +254,8 @@ def stratified_reference(scene: Scene, supersample: int = 16, *, deposit: str = 
         "valid": "true" if flags.valid else "false",
         "validity": flags.to_dict(),
     })
-    return NoiseFreeReference(mean=mean, flags=flags, attributes=attrs)
+    return ReferenceResult(mean=mean, stderr=None, attributes=attrs, estimator=METHOD_NAME, samples=s * s,
+                           flags=flags)
 
 
 #: Sub-beams beyond which :func:`converged_reference` stops doubling (about 40 s at 64^2).
@@ -279,7 +263,7 @@ MAX_SUB_BEAMS = 1 << 28
 
 
 def converged_reference(scene: Scene, tolerance, *, start: int = 16, max_sub_beams: int = MAX_SUB_BEAMS,
-                        quantile: float = 0.995) -> NoiseFreeReference:
+                        quantile: float = 0.995) -> ReferenceResult:
     """The footprint reference with its supersampling doubled until it has converged.
 
     ``tolerance``: the per-pixel error allowed (a scalar or a map, e.g. a fraction of
@@ -323,7 +307,32 @@ def converged_reference(scene: Scene, tolerance, *, start: int = 16, max_sub_bea
     attrs["convergence"] = {"converged": ok, "quantile": quantile, "steps": history,
                             "error": "max over the pixel and its 8 neighbours of |M_s - M_(s/2)|, a bound of "
                                      "the error (measured: >= 99.8% of pixels, ~10x above it in RMS)"}
-    return NoiseFreeReference(mean=cur.mean, flags=flags, attributes=attrs, error=err, converged=ok)
+    return ReferenceResult(mean=cur.mean, stderr=None, attributes=attrs, estimator=METHOD_NAME, samples=cur.samples,
+                           flags=flags, error=err, converged=ok)
+
+
+#: :func:`noise_free_reference` refines until its per-pixel error bound is below this
+#: fraction of the tile mean.
+NOISE_FREE_TOLERANCE = 1e-3
+#: Sub-beams at which :func:`noise_free_reference` stops refining (s = 64 at 128^2, ~1 minute on 2 cores).
+NOISE_FREE_MAX_SUB_BEAMS = 1 << 26
+
+
+def noise_free_reference(scene: Scene, supersample: int = 16, target_rel_error: float | None = None,
+                         tolerance=None) -> ReferenceResult:
+    """The noise-free reference as :func:`reference.get_reference` serves it (``estimator="stratified"``).
+
+    :func:`converged_reference` from ``supersample`` up, to ``tolerance`` (absolute,
+    scalar or per pixel), which defaults to ``target_rel_error`` (default
+    :data:`NOISE_FREE_TOLERANCE`) of the tile mean, within :data:`NOISE_FREE_MAX_SUB_BEAMS`.
+    """
+    if tolerance is None:
+        rel = NOISE_FREE_TOLERANCE if target_rel_error is None else target_rel_error
+        tolerance = rel * optics.surface_tile_mean(scene)
+    t0 = time.perf_counter()
+    r = converged_reference(scene, tolerance, start=supersample, max_sub_beams=NOISE_FREE_MAX_SUB_BEAMS)
+    r.seconds = time.perf_counter() - t0
+    return r
 
 
 def _area_deposit(X, Y, w, side: float, n: int) -> np.ndarray:

@@ -107,3 +107,54 @@ def test_console_script_exit_status_is_2(scene_dir):
                         "--out", str(scene_dir / "x.exr"), "--spp", "0"], capture_output=True, text=True)
     assert r.returncode == 2 and len(r.stderr.strip().splitlines()) == 1, r.stderr
     assert not (scene_dir / "x.exr").exists()
+
+
+# --------------------------------------------------------------------------- the noise-free estimator
+def test_noise_free_estimator_writes_the_flat_water_closed_form(scene_dir, capsys):
+    """``--estimator stratified`` on flat water: every pixel is cos(zenith) T(zenith), channels Y and Y_error."""
+    from caustics import optics
+    scene = scene_dir / "flat.toml"
+    scene.write_text(bad.scene_text(waves="").replace("resolution = 32", "resolution = 16"))
+    out = scene_dir / "nf.exr"
+    code, err, stdout = run_cli([str(scene), "--out", str(out), "--estimator", "stratified", "--supersample", "2"],
+                                capsys)
+    assert code == 0, err
+    m = read_exr(out)
+    assert set(m.channels) == {"Y", "Y_error"} and m.Y.shape == (16, 16)
+    want = optics.flat_irradiance(10.0, 1.333)
+    np.testing.assert_allclose(m.Y, want, rtol=1e-6)      # float32 storage
+    assert m.attributes["valid"] == "true" and "stratified" in m.attributes["estimator"]
+    assert "noise-free" in stdout and "converged" in stdout
+
+
+def test_noise_free_estimator_is_the_sweeps_reference(scene_dir, capsys):
+    """The command and a sweep's ``estimator = "stratified"`` are one entry point: the same map, bit for bit."""
+    from caustics.scene import load_scene
+    from experiments.references import reference_for
+    from experiments.sweep import ReferenceSpec
+    out = scene_dir / "nf.exr"
+    code, err, _ = run_cli([str(scene_dir / "ok.toml"), "--out", str(out), "--estimator", "stratified",
+                            "--supersample", "4"], capsys)
+    assert code == 0, err
+    ref = reference_for(load_scene(scene_dir / "ok.toml"), ReferenceSpec(estimator="stratified", supersample=4))
+    assert ref.stderr is None and ref.dof == float("inf") and ref.converged
+    m = read_exr(out)
+    np.testing.assert_array_equal(m.Y, ref.mean.astype(np.float32))
+    np.testing.assert_array_equal(m.channels["Y_error"], ref.error.astype(np.float32))
+
+
+@pytest.mark.parametrize("args,needle", [
+    (["--estimator", "stratified", "--spp", "64"], "--spp"),
+    (["--estimator", "stratified", "--seed", "3"], "--seed"),
+    (["--estimator", "stratified", "--passes", "32"], "--passes"),
+    (["--estimator", "stratified", "--variant", "scalar_rgb"], "--variant"),
+    (["--estimator", "stratified", "--bias-check"], "--bias-check"),
+    (["--estimator", "stratified", "--supersample", "0"], "--supersample"),
+    (["--estimator", "stratified", "--supersample", "fine"], "--supersample"),
+    (["--estimator", "stratified", "--target-error", "0"], "--target-error"),
+    (["--estimator", "photon", "--supersample", "4"], "--supersample"),
+])
+def test_bad_noise_free_options_exit_2(args, needle, scene_dir, capsys):
+    out = scene_dir / "out.exr"
+    code, err, _ = run_cli([str(scene_dir / "ok.toml"), "--out", str(out), *args], capsys)
+    assert_bad(code, err, needle, out, scene_dir)
