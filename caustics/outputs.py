@@ -11,7 +11,10 @@ checks.
 :func:`atomic_path` writes through a temporary file unique to this writer (in the
 same folder, so the final rename is atomic), gives it the permissions an ordinary
 ``open()`` would (``0666`` less the umask, not ``mkstemp``'s ``0600``), and only
-ever renames over a regular file.  :class:`RunLock` holds ``RUN/.lock`` (``flock``)
+ever renames over a regular file; :func:`atomic_write_text` and
+:func:`atomic_write_bytes` are its one-call forms.  :func:`atomic_dir` does the same
+for a whole folder (a report): built beside it, swapped in by renames.  Every file the
+project writes goes through these.  :class:`RunLock` holds ``RUN/.lock`` (``flock``)
 for as long as one process writes a run folder; a second writer is refused with the
 first one's pid.
 """
@@ -171,6 +174,36 @@ def atomic_path(path, suffix: str = ""):
         os.replace(tmp, path)
     except BaseException:
         Path(tmp).unlink(missing_ok=True)
+        raise
+
+
+@contextlib.contextmanager
+def atomic_dir(path):
+    """Yield a new temporary folder beside ``path``; on success it replaces ``path`` whole.
+
+    The old folder, if any, is renamed aside first and removed after the swap, so
+    ``path`` holds either the old contents or the new ones, never a mix; on any
+    failure the temporary folder is removed and ``path`` is untouched.  The folder
+    gets the permissions an ordinary ``mkdir`` would (``0777`` less the umask).
+    """
+    import shutil
+    path = Path(path)
+    if path.exists() and not path.is_dir():
+        raise InputError(f"cannot write '{path}': it is {file_kind(path) or 'a file'}, not a folder")
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = Path(tempfile.mkdtemp(prefix=f".tmp-{path.name}-", dir=path.parent))
+    try:
+        os.chmod(tmp, 0o777 & ~_umask())
+        yield tmp
+        old = None
+        if path.exists():
+            old = Path(tempfile.mkdtemp(prefix=f".old-{path.name}-", dir=path.parent))
+            os.replace(path, old)   # an empty folder is replaced by the rename
+        os.replace(tmp, path)
+        if old is not None:
+            shutil.rmtree(old, ignore_errors=True)
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)
         raise
 
 

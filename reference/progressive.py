@@ -25,9 +25,7 @@ ran through.  Each pass is split into launches below Mitsuba's per-pass limits
 from __future__ import annotations
 
 import math
-import os
 import sys
-import tempfile
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -35,6 +33,7 @@ from pathlib import Path
 import numpy as np
 
 from caustics.errors import InputError
+from caustics.outputs import atomic_path
 from caustics.stats import PassAccumulator
 
 MIN_PASSES = 16
@@ -109,15 +108,8 @@ class _Checkpoint:
     def save(self, arrays: dict) -> None:
         if self.path is None:
             return
-        self.path.parent.mkdir(parents=True, exist_ok=True)
-        fd, tmp = tempfile.mkstemp(prefix=".tmp-", suffix=".npz", dir=self.path.parent)
-        os.close(fd)
-        try:
+        with atomic_path(self.path, suffix=".npz") as tmp:
             np.savez(tmp, key=np.array(self.key), **arrays)
-            os.replace(tmp, self.path)
-        except BaseException:
-            Path(tmp).unlink(missing_ok=True)
-            raise
 
     def remove(self) -> None:
         if self.path is not None:

@@ -16,11 +16,10 @@ swapped in whole, so an interrupted report never leaves a half-written one.
 """
 from __future__ import annotations
 
-import os
-import shutil
 from pathlib import Path
 
 from caustics.errors import InputError
+from caustics.outputs import atomic_dir
 
 MARKER = ".caustics-report"
 
@@ -41,11 +40,7 @@ def build_report(run_dir, out_dir=None) -> Path:
         raise InputError(f"--out '{out}': exists and is not a directory")
     if out.is_dir() and any(out.iterdir()) and not (out / MARKER).exists():
         raise InputError(f"--out '{out}': a non-empty folder that is not a report; choose another")
-    out.parent.mkdir(parents=True, exist_ok=True)
-    tmp = out.parent / f".tmp-report-{out.name}-{os.getpid()}"
-    shutil.rmtree(tmp, ignore_errors=True)
-    tmp.mkdir()
-    try:
+    with atomic_dir(out) as tmp:
         figures = all_figures(run, tmp)
         panels = image_panels(run, tmp)
         gallery = method_gallery(run, tmp)
@@ -61,14 +56,4 @@ def build_report(run_dir, out_dir=None) -> Path:
         (tmp / "index.html").write_text(page.html(), encoding="utf-8")
         (tmp / "summary.md").write_text(page.markdown(), encoding="utf-8")
         (tmp / MARKER).write_text(f"report of {display_path(run.path)}\n")
-        old = None
-        if out.exists():
-            old = out.parent / f".old-report-{out.name}-{os.getpid()}"
-            os.replace(out, old)
-        os.replace(tmp, out)
-        if old is not None:
-            shutil.rmtree(old, ignore_errors=True)
-    except BaseException:
-        shutil.rmtree(tmp, ignore_errors=True)
-        raise
     return out / "index.html"
