@@ -21,11 +21,25 @@ distribution would reject a correct reference far too often.  Hence:
 Each test is a small object: construct it with the data and its tolerances as
 named arguments, call :meth:`run` for yes/no, and read ``message`` (and the
 per-pixel arrays) to see why.
+
+A test that fails leaves what it saw behind, as Mitsuba's regression tests do, when
+``$CAUSTICS_STATS_FAILURES`` (:data:`FAILURE_DIR_ENV`, or the test's ``failure_dir``)
+names a folder: a new folder under it per failure (named by ``name``, or by the pytest
+test that ran it) with ``numbers.json`` (every number of the verdict and the message)
+and, for a :class:`PixelTest` of maps, ``map.exr`` and ``reference.exr`` (``Y`` and
+``Y_stderr``), ``z.exr`` (channel ``Y`` the per-pixel t statistic, ``p`` its p-value,
+``passed`` 1 or 0) and ``z.png`` (t from -5 to 5, seen from above).  The folder is named
+at the end of ``message`` and kept as ``artifacts``.  The test suite sets the variable
+to a folder under pytest's temporary directory (``--basetemp``).
 """
 from __future__ import annotations
 
+import json
 import math
+import os
+import re
 from dataclasses import dataclass, field
+from pathlib import Path
 
 import numpy as np
 from scipy import stats as _st
@@ -44,6 +58,8 @@ PIXEL_SUCCESS_RATE = 0.975
 #: Family-wise level of the Sidak-corrected check of the worst pixel: the
 #: probability that a correct map of n pixels fails it is this, whatever n.
 FAMILY_SIGNIFICANCE = 0.01
+#: Environment variable naming the folder where failing tests leave their data (unset: nothing is written).
+FAILURE_DIR_ENV = "CAUSTICS_STATS_FAILURES"
 
 
 # ------------------------------------------------------------------ quantiles
@@ -190,9 +206,12 @@ class MeanTest:
     reference_dof: float = math.inf
     significance_level: float = SIGNIFICANCE_LEVEL
     rel_tolerance: float | None = None
+    name: str = ""                         # names the failure folder (default: the running test)
+    failure_dir: str | Path | None = None  # where a failure is kept (default: $CAUSTICS_STATS_FAILURES)
     t: float = field(init=False, default=float("nan"))
     p_value: float = field(init=False, default=float("nan"))
     message: str = field(init=False, default="")
+    artifacts: Path | None = field(init=False, default=None)
 
     def run(self) -> bool:
         se = math.hypot(self.stderr, self.reference_stderr)
@@ -211,6 +230,13 @@ class MeanTest:
                         f"({rel:+.3%}), {self.t:+.2f} standard errors (dof {dof:.1f}), p = {self.p_value:.3g}"
                         + (f", tolerance {self.rel_tolerance:.3%}" if self.rel_tolerance is not None else "")
                         + (" -> agree" if ok else " -> DISAGREE"))
+        if not ok:
+            _keep_failure(self, {"test": "MeanTest", "passed": False, "mean": self.mean, "stderr": self.stderr,
+                                 "dof": self.dof, "reference": self.reference,
+                                 "reference_stderr": self.reference_stderr, "reference_dof": self.reference_dof,
+                                 "welch_dof": dof, "difference": diff, "relative_difference": rel, "t": self.t,
+                                 "p_value": self.p_value, "significance_level": self.significance_level,
+                                 "rel_tolerance": self.rel_tolerance, "message": self.message}, {})
         return ok
 
 
@@ -246,12 +272,15 @@ class PixelTest:
     family_significance: float = FAMILY_SIGNIFICANCE
     check_worst: bool = True
     stderr_floor: float = 0.0
+    name: str = ""                         # names the failure folder (default: the running test)
+    failure_dir: str | Path | None = None  # where a failure is kept (default: $CAUSTICS_STATS_FAILURES)
     t: np.ndarray = field(init=False, default=None)
     p_values: np.ndarray = field(init=False, default=None)
     pass_rate: float = field(init=False, default=float("nan"))
     min_p: float = field(init=False, default=float("nan"))
     sidak: float = field(init=False, default=float("nan"))
     message: str = field(init=False, default="")
+    artifacts: Path | None = field(init=False, default=None)
 
     def run(self) -> bool:
         a = np.asarray(self.a, dtype=np.float64)
@@ -279,4 +308,59 @@ class PixelTest:
                         f"p = {self.min_p:.3g} vs Sidak level {self.sidak:.3g}"
                         + ("" if self.check_worst else " (not checked)")
                         + (" -> agree" if ok_rate and ok_worst else " -> DISAGREE"))
+        if not (ok_rate and ok_worst):
+            numbers = {"test": "PixelTest", "passed": False, "pixels": n, "shape": list(a.shape),
+                       "pass_rate": self.pass_rate, "pixel_success_rate": self.pixel_success_rate,
+                       "significance_level": self.significance_level, "min_p": self.min_p, "sidak_level": self.sidak,
+                       "family_significance": self.family_significance, "check_worst": self.check_worst,
+                       "worst_pixel": [int(v) for v in worst], "worst_t": float(t[worst]),
+                       "dof_a": self.dof_a, "dof_b": self.dof_b, "stderr_floor": self.stderr_floor,
+                       "pixels_failed": int(n - np.count_nonzero(passed)), "message": self.message}
+            _keep_failure(self, numbers, {"map": (a, sa), "reference": (b, sb),
+                                          "z": (t, self.p_values, passed.astype(np.float64))})
         return bool(ok_rate and ok_worst)
+
+
+# ------------------------------------------------------------------ what a failure leaves behind
+def _failure_label(test) -> str:
+    if test.name:
+        label = test.name
+    else:
+        current = os.environ.get("PYTEST_CURRENT_TEST", "")
+        label = current.rsplit(" ", 1)[0].split("/")[-1] if current else type(test).__name__
+    return re.sub(r"[^A-Za-z0-9_.=+-]+", "-", label).strip("-")[:120] or type(test).__name__
+
+
+def _keep_failure(test, numbers: dict, arrays: dict) -> None:
+    """Write a failed test's numbers and maps into a new folder under its failure folder (if one is set)."""
+    base = test.failure_dir if test.failure_dir is not None else os.environ.get(FAILURE_DIR_ENV)
+    if not base:
+        return
+    import tempfile
+    try:
+        Path(base).mkdir(parents=True, exist_ok=True)
+        folder = Path(tempfile.mkdtemp(prefix=_failure_label(test) + "-", dir=base))
+        (folder / "numbers.json").write_text(json.dumps(numbers, indent=2, default=float) + "\n")
+        if arrays and np.ndim(arrays["map"][0]) == 2:
+            _write_maps(folder, arrays)
+        elif arrays:
+            np.savez(folder / "arrays.npz", **{f"{k}_{i}": v for k, vs in arrays.items() for i, v in enumerate(vs)})
+    except OSError as e:
+        test.message += f" (could not keep the failure's data under {base}: {e})"
+        return
+    test.artifacts = folder
+    test.message += f"; its maps, z-image and numbers: {folder}"
+
+
+def _write_maps(folder: Path, arrays: dict) -> None:
+    from .exr import write_exr
+    m, se_m = arrays["map"]
+    r, se_r = arrays["reference"]
+    t, p, passed = arrays["z"]
+    write_exr(folder / "map.exr", {"Y": m, "Y_stderr": se_m})
+    write_exr(folder / "reference.exr", {"Y": r, "Y_stderr": se_r})
+    # EXR holds +-inf (a pixel whose errors are both zero and whose values differ); the PNG clips.
+    write_exr(folder / "z.exr", {"Y": t, "p": p, "passed": passed})
+    import matplotlib.image
+    matplotlib.image.imsave(folder / "z.png", np.clip(np.nan_to_num(t, nan=0.0), -5, 5)[::-1, :],
+                            cmap="RdBu_r", vmin=-5, vmax=5, format="png")

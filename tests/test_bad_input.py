@@ -4,67 +4,15 @@ from __future__ import annotations
 import subprocess
 import sys
 
-import numpy as np
 import pytest
 
 from caustics.cli import main
-
-GOOD = """
-[surface]
-size = 1.0
-resolution = 32
-depth = 0.25
-ior = 1.333
-{extra_surface}
-{waves}
-[light]
-zenith = {zenith}
-"""
-WAVE = "[[surface.waves]]\namplitude = 0.004\ncycles = {cycles}\n"
-
-
-def scene_text(extra_surface="", waves=WAVE.format(cycles="[2, 1]"), zenith=10.0, replace=None):
-    t = GOOD.format(extra_surface=extra_surface, waves=waves, zenith=zenith)
-    if replace:
-        t = t.replace(*replace)
-    return t
-
-
-CASES = {
-    "malformed TOML": ("[surface\nsize = 1", "malformed TOML"),
-    "missing field": (scene_text(replace=("depth = 0.25\n", "")), "'depth'"),
-    "unknown field": (scene_text(extra_surface="colour = 3"), "'colour'"),
-    "unknown light field": (scene_text(replace=("zenith =", "elevation =")), "'elevation'"),
-    "non-integer cycles": (scene_text(waves=WAVE.format(cycles="[2.5, 1]")), "cycles"),
-    "cycles 0 0": (scene_text(waves=WAVE.format(cycles="[0, 0]")), "cycles"),
-    "waves and heightmap": (scene_text(extra_surface='heightmap = "h.npy"'), "heightmap"),
-    "time with heightmap": (scene_text(extra_surface='heightmap = "h.npy"\ntime = 1.0', waves=""), "time"),
-    "size <= 0": (scene_text(replace=("size = 1.0", "size = 0.0")), "size"),
-    "resolution < 2": (scene_text(replace=("resolution = 32", "resolution = 1")), "resolution"),
-    "depth <= 0": (scene_text(replace=("depth = 0.25", "depth = -0.1")), "depth"),
-    "surface reaches ground": (scene_text(replace=("depth = 0.25", "depth = 0.003")), "ground"),
-    "ior <= 1": (scene_text(replace=("ior = 1.333", "ior = 1.0")), "ior"),
-    "zenith >= 90": (scene_text(zenith=90.0), "zenith"),
-    "zenith < 0": (scene_text(zenith=-5.0), "zenith"),
-    "nan heights": (scene_text(extra_surface='heightmap = "nan.npy"', waves=""), "NaN"),
-    "inf heights": (scene_text(extra_surface='heightmap = "inf.npy"', waves=""), "infinite"),
-    "unreadable heightmap": (scene_text(extra_surface='heightmap = "corrupt.npy"', waves=""), "cannot read"),
-    "missing heightmap": (scene_text(extra_surface='heightmap = "absent.npy"', waves=""), "no such file"),
-    "corrupt exr heightmap": (scene_text(extra_surface='heightmap = "corrupt.exr"', waves=""), "cannot read"),
-    "wrong shape heightmap": (scene_text(extra_surface='heightmap = "small.npy"', waves=""), "shape"),
-}
+from conftest import BAD_SCENES, scene_text, write_scene_inputs
 
 
 @pytest.fixture
 def scene_dir(tmp_path):
-    h = np.zeros((32, 32))
-    np.save(tmp_path / "h.npy", h)
-    np.save(tmp_path / "nan.npy", np.where(np.eye(32) > 0, np.nan, 0.0))
-    np.save(tmp_path / "inf.npy", np.where(np.eye(32) > 0, np.inf, 0.0))
-    np.save(tmp_path / "small.npy", np.zeros((16, 32)))
-    (tmp_path / "corrupt.npy").write_bytes(b"\x93NUMPY garbage")
-    (tmp_path / "corrupt.exr").write_bytes(b"v/1\x01" + b"\0" * 50)
-    return tmp_path
+    return write_scene_inputs(tmp_path)
 
 
 def run_cli(args, capsys):
@@ -73,9 +21,9 @@ def run_cli(args, capsys):
     return code, err
 
 
-@pytest.mark.parametrize("case", sorted(CASES))
+@pytest.mark.parametrize("case", sorted(BAD_SCENES))
 def test_bad_scene_exits_2_with_one_line_and_writes_nothing(case, scene_dir, capsys):
-    text, needle = CASES[case]
+    text, needle = BAD_SCENES[case]
     scene = scene_dir / "bad.toml"
     scene.write_text(text)
     out = scene_dir / "out.exr"

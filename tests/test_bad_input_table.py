@@ -14,7 +14,6 @@ that variant is skipped (root ignores permissions).
 from __future__ import annotations
 
 import hashlib
-import json
 import os
 import shutil
 import stat

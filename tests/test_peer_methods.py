@@ -22,8 +22,7 @@ from caustics.errors import InputError
 from caustics.methods import REGISTRY, MethodParams
 from caustics.methods.mesh_warp import mesh_energy
 from caustics.render import MethodPool, render
-from conftest import make_scene
-from test_two_pass_gather import scene_with_displacement
+from conftest import Context33, make_scene, scene_with_displacement
 
 POOL = MethodPool()
 PEERS = ("naive-gather", "scatter", "mesh-warp", "two-pass-compute")
@@ -306,22 +305,11 @@ def test_mesh_warp_folds_add_up_or_overwrite(gl):
 
 
 # ------------------------------------------------------------------ refusals and bad parameters
-class _Context33:
-    """The real context, reporting OpenGL 3.3 (an NVIDIA EGL context unless 4.3 is asked for)."""
-    version_code = 330
-
-    def __init__(self, real):
-        self._real = real
-
-    def __getattr__(self, name):
-        return getattr(self._real, name)
-
-
 def test_two_pass_compute_refuses_a_context_without_4_3(gl, tmp_path, monkeypatch, capsys):
     with pytest.raises(InputError, match="4.3"):
-        REGISTRY["two-pass-compute"].check_fits(_Context33(gl), 32, MethodParams(radius=2))
+        REGISTRY["two-pass-compute"].check_fits(Context33(gl), 32, MethodParams(radius=2))
     import caustics.render
-    monkeypatch.setattr(caustics.render, "_DEFAULT_POOL", MethodPool(_Context33(gl)))
+    monkeypatch.setattr(caustics.render, "_DEFAULT_POOL", MethodPool(Context33(gl)))
     scene, out = _scene_file(tmp_path), tmp_path / "m.exr"
     assert main(["render", str(scene), "--method", "two-pass-compute", "--out", str(out), "--repeats", "1"]) == 2
     err = capsys.readouterr().err.strip()
@@ -331,8 +319,8 @@ def test_two_pass_compute_refuses_a_context_without_4_3(gl, tmp_path, monkeypatc
 def test_exact_coverage_refuses_a_context_without_4_3(gl):
     """Exact coverage is compute shaders: refused on a 3.3 context, where pixel-centre coverage still runs."""
     with pytest.raises(InputError, match="4.3"):
-        REGISTRY["mesh-warp"].check_fits(_Context33(gl), 32, MethodParams())
-    REGISTRY["mesh-warp"].check_fits(_Context33(gl), 32, MethodParams(coverage="pixel-centre"))
+        REGISTRY["mesh-warp"].check_fits(Context33(gl), 32, MethodParams())
+    REGISTRY["mesh-warp"].check_fits(Context33(gl), 32, MethodParams(coverage="pixel-centre"))
 
 
 def _scene_file(tmp_path):

@@ -12,7 +12,7 @@ from caustics.errors import InputError
 from caustics.exr import read_exr, write_exr
 from reference import estimators, get_reference, load_reference
 from reference.cache import CacheWarning
-from _reference_support import wave_scene
+from conftest import wave_scene
 
 SPP = {"photon": 64, "ptracer": 128}
 
@@ -158,3 +158,17 @@ def test_target_error_out_of_budget_says_so(scene):
     r = get_reference(scene, spp=64, seed=1, target_rel_stderr=1e-4, target_of="pixels", cache=False,
                       progress=False)
     assert r.attributes["stopped_by"] == "budget" and r.samples == 64
+
+
+def test_the_test_session_never_touches_the_repository_cache(tmp_path_factory):
+    """conftest points CAUSTICS_CACHE into pytest's temporary folder, for this process and its subprocesses."""
+    import subprocess
+    import sys
+    from pathlib import Path
+    from reference.cache import cache_dir
+    base = tmp_path_factory.getbasetemp().resolve()
+    repo_cache = Path(reference.__file__).resolve().parent.parent / ".cache" / "references"
+    assert cache_dir().resolve().is_relative_to(base) and cache_dir().resolve() != repo_cache
+    child = subprocess.run([sys.executable, "-c", "from reference.cache import cache_dir; print(cache_dir())"],
+                           capture_output=True, text=True, check=True)
+    assert Path(child.stdout.strip()).resolve() == cache_dir().resolve()

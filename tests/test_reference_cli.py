@@ -8,21 +8,16 @@ import sys
 import numpy as np
 import pytest
 
-import test_bad_input as bad
 from caustics.cli import main
 from caustics.exr import read_exr
+from conftest import BAD_SCENES, scene_text, write_scene_inputs
 
 
 @pytest.fixture
 def scene_dir(tmp_path, monkeypatch):
     monkeypatch.setenv("CAUSTICS_CACHE", str(tmp_path / "cache"))
-    np.save(tmp_path / "h.npy", np.zeros((32, 32)))
-    np.save(tmp_path / "nan.npy", np.where(np.eye(32) > 0, np.nan, 0.0))
-    np.save(tmp_path / "inf.npy", np.where(np.eye(32) > 0, np.inf, 0.0))
-    np.save(tmp_path / "small.npy", np.zeros((16, 32)))
-    (tmp_path / "corrupt.npy").write_bytes(b"\x93NUMPY garbage")
-    (tmp_path / "corrupt.exr").write_bytes(b"v/1\x01" + b"\0" * 50)
-    (tmp_path / "ok.toml").write_text(bad.scene_text().replace("resolution = 32", "resolution = 16"))
+    write_scene_inputs(tmp_path)
+    (tmp_path / "ok.toml").write_text(scene_text().replace("resolution = 32", "resolution = 16"))
     return tmp_path
 
 
@@ -42,9 +37,9 @@ def assert_bad(code, err, needle, out_path, folder):
     assert not [p for p in folder.iterdir() if p.name.startswith(".tmp-")]
 
 
-@pytest.mark.parametrize("case", sorted(bad.CASES))
+@pytest.mark.parametrize("case", sorted(BAD_SCENES))
 def test_bad_scene_exits_2_with_one_line(case, scene_dir, capsys):
-    text, needle = bad.CASES[case]
+    text, needle = BAD_SCENES[case]
     (scene_dir / "bad.toml").write_text(text)
     out = scene_dir / "out.exr"
     code, err, _ = run_cli([str(scene_dir / "bad.toml"), "--out", str(out), "--spp", "16"], capsys)
@@ -92,7 +87,7 @@ def test_writes_reference_with_header(scene_dir, capsys):
 def test_shallow_water_falls_back_to_photon_loop_and_says_so(scene_dir, capsys):
     """depth 0.02 under a 1 m tile: the pinhole would need a ~175 degree field of view."""
     scene = scene_dir / "shallow.toml"
-    scene.write_text(bad.scene_text(waves="").replace("resolution = 32", "resolution = 16")
+    scene.write_text(scene_text(waves="").replace("resolution = 32", "resolution = 16")
                      .replace("depth = 0.25", "depth = 0.02"))
     out = scene_dir / "shallow.exr"
     code, err, stdout = run_cli([str(scene), "--out", str(out), "--spp", "32", "--estimator", "ptracer"], capsys)
@@ -114,7 +109,7 @@ def test_noise_free_estimator_writes_the_flat_water_closed_form(scene_dir, capsy
     """``--estimator stratified`` on flat water: every pixel is cos(zenith) T(zenith), channels Y and Y_error."""
     from caustics import optics
     scene = scene_dir / "flat.toml"
-    scene.write_text(bad.scene_text(waves="").replace("resolution = 32", "resolution = 16"))
+    scene.write_text(scene_text(waves="").replace("resolution = 32", "resolution = 16"))
     out = scene_dir / "nf.exr"
     code, err, stdout = run_cli([str(scene), "--out", str(out), "--estimator", "stratified", "--supersample", "2"],
                                 capsys)

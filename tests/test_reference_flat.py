@@ -11,7 +11,7 @@ import pytest
 
 from caustics import optics
 from caustics.stats import MeanTest, PixelTest
-from _reference_support import FLAT_CASES, IOR, flat_reference
+from conftest import FLAT_CASES, IOR, flat_reference
 
 # 0.3% (issue 3); the photon loop's tile mean is exact to float rounding, ptracer's
 # has a standard error of ~0.07% at 4096 spp, so 0.3% is >4 sigma.
@@ -50,7 +50,7 @@ def test_flat_pixels_pass_per_pixel_test(zenith, azimuth, estimator):
 def test_scalar_variant_fallback_gives_cos_times_fresnel():
     """scalar_rgb (no LLVM): the photon loop needs a vectorised variant, so ptracer runs, and says so."""
     from reference import get_reference
-    from _reference_support import flat_scene
+    from conftest import flat_scene
     ref = get_reference(flat_scene(30.0, 35.0, resolution=8), spp=1024, seed=1, variant="scalar_rgb",
                         cache=False, progress=False)
     assert ref.variant == "scalar_rgb" and ref.estimator == "ptracer"

@@ -6,7 +6,7 @@ import pytest
 
 from caustics import optics
 from caustics.stats import MeanTest, PassAccumulator, PixelTest
-from _reference_support import closed_form_tile_mean, wave_reference, wave_scene
+from conftest import closed_form_tile_mean, wave_reference, wave_scene
 
 
 @pytest.fixture(scope="module")
@@ -109,7 +109,6 @@ def test_heightmap_of_sampled_waves_renders_as_the_waves(tmp_path):
     """A height map's surface is the periodic band-limited interpolant of its samples: for
     samples of waves below Nyquist that is the waves themselves, so (same mesh density, same
     seed, same photons) the reference is the waves' reference up to float rounding."""
-    import json
     from caustics.scene import scene_from_dict
     from reference import get_reference
     sc = wave_scene()

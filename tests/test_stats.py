@@ -106,3 +106,50 @@ def test_mean_test():
     assert not stats.MeanTest(1.01, 0.01, 15, 1.0, rel_tolerance=0.003).run()  # agrees, but too loosely
     t = stats.MeanTest(1.0, 0.0, 15, 1.0)
     assert t.run() and "agree" in t.message
+
+
+# ------------------------------------------------------------------ what a failure leaves behind
+def test_a_failing_pixel_test_leaves_its_maps_z_image_and_numbers(rng, tmp_path):
+    """A map biased by 3 standard errors fails; its folder holds the maps, the t image and the verdict's numbers."""
+    import json
+    from caustics.exr import read_exr
+    ref = np.full((24, 16), 2.0)
+    se = np.full(ref.shape, 0.1)
+    biased = ref + 3 * se + rng.normal(0, 0.1, ref.shape)
+    pt = stats.PixelTest(biased, se, 15, ref, name="biased map", failure_dir=tmp_path / "failures")
+    assert not pt.run()
+    folder = pt.artifacts
+    assert folder is not None and folder.parent == tmp_path / "failures" and folder.name.startswith("biased-map-")
+    assert pt.message.endswith(str(folder)), pt.message
+    assert sorted(p.name for p in folder.iterdir()) == ["map.exr", "numbers.json", "reference.exr", "z.exr", "z.png"]
+    numbers = json.loads((folder / "numbers.json").read_text())
+    assert numbers["pass_rate"] == pt.pass_rate and numbers["min_p"] == pt.min_p and not numbers["passed"]
+    assert numbers["worst_pixel"] == list(np.unravel_index(int(np.argmin(pt.p_values)), ref.shape))
+    m, r, z = read_exr(folder / "map.exr"), read_exr(folder / "reference.exr"), read_exr(folder / "z.exr")
+    np.testing.assert_array_equal(m.Y, biased.astype(np.float32))
+    np.testing.assert_array_equal(m.channels["Y_stderr"], se.astype(np.float32))
+    np.testing.assert_array_equal(r.Y, ref.astype(np.float32))
+    np.testing.assert_array_equal(z.Y, pt.t.astype(np.float32))
+    np.testing.assert_array_equal(z.channels["p"], pt.p_values.astype(np.float32))
+    assert z.channels["passed"].sum() == round(pt.pass_rate * ref.size)
+
+
+def test_failure_folder_comes_from_the_environment_and_names_the_test(rng, tmp_path, monkeypatch):
+    monkeypatch.setenv(stats.FAILURE_DIR_ENV, str(tmp_path))
+    t = stats.MeanTest(1.05, 0.01, 15, 1.0)
+    assert not t.run()
+    assert t.artifacts.parent == tmp_path and "test_failure_folder_comes_from_the_environment" in t.artifacts.name
+    import json
+    numbers = json.loads((t.artifacts / "numbers.json").read_text())
+    assert numbers["t"] == pytest.approx(5.0) and numbers["p_value"] == t.p_value and str(t.artifacts) in t.message
+
+
+def test_a_passing_test_or_no_folder_leaves_nothing(rng, tmp_path, monkeypatch):
+    ref = np.full((16, 16), 2.0)
+    se = np.full(ref.shape, 0.1)
+    monkeypatch.setenv(stats.FAILURE_DIR_ENV, str(tmp_path / "kept"))
+    ok = stats.PixelTest(ref + rng.normal(0, 0.1, ref.shape), se, 15, ref)
+    assert ok.run() and ok.artifacts is None and not (tmp_path / "kept").exists()
+    monkeypatch.delenv(stats.FAILURE_DIR_ENV)
+    bad = stats.PixelTest(ref + 1.0, se, 15, ref)
+    assert not bad.run() and bad.artifacts is None and not (tmp_path / "kept").exists()

@@ -16,9 +16,7 @@ from caustics.beams import search_centre
 from caustics.errors import InputError
 from caustics.methods import REGISTRY, MethodParams
 from caustics.render import MethodPool, render
-from conftest import make_scene
-from test_peer_methods import _Context33
-from test_two_pass_gather import scene_with_displacement
+from conftest import Context33, make_scene, scene_with_displacement
 
 POOL = MethodPool()
 FORMS = ("two-pass-footprint", "two-pass-footprint-compute")
@@ -203,7 +201,7 @@ def test_converges_towards_the_sinusoid_closed_form(gl):
 # ------------------------------------------------------------------ refusals
 def test_compute_form_refuses_a_context_without_4_3(gl):
     with pytest.raises(InputError, match="4.3"):
-        REGISTRY["two-pass-footprint-compute"].check_fits(_Context33(gl), 32, MethodParams(radius=2))
+        REGISTRY["two-pass-footprint-compute"].check_fits(Context33(gl), 32, MethodParams(radius=2))
     for name in FORMS:
         with pytest.raises(InputError, match="budget"):
             REGISTRY[name].check_fits(gl, 4096, MethodParams(radius=15, memory_budget=2**20))

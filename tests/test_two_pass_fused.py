@@ -12,8 +12,7 @@ from caustics.errors import InputError
 from caustics.methods import REGISTRY, MethodParams
 from caustics.methods import two_pass_fused as fused
 from caustics.render import MethodPool, render
-from conftest import make_scene
-from test_two_pass_gather import scene_with_displacement
+from conftest import make_scene, scene_with_displacement
 
 POOL = MethodPool()
 

@@ -6,36 +6,12 @@ import numpy as np
 import pytest
 
 from caustics import optics
-from caustics.beams import beams_from_heights, gather_oracle, largest_displacement, search_centre
+from caustics.beams import beams_from_heights, gather_oracle, search_centre
 from caustics.methods import MethodParams
 from caustics.render import MethodPool, render
-from conftest import make_scene
+from conftest import make_scene, scene_with_displacement
 
 POOL = MethodPool()
-
-
-def random_waves(rng, count=6, max_cycles=5):
-    waves = []
-    for _ in range(count):
-        c = (0, 0)
-        while c == (0, 0):
-            c = tuple(int(v) for v in rng.integers(-max_cycles, max_cycles + 1, size=2))
-        waves.append((float(rng.uniform(0.3, 1.0)), c, float(rng.uniform(0, 2 * np.pi))))
-    return waves
-
-
-def scene_with_displacement(rng, target_px, resolution, zenith=0.0, azimuth=0.0):
-    """A random periodic wave scene scaled so its largest displacement is ``target_px``."""
-    base = random_waves(rng)
-    # Deep enough that gentle slopes (~0.3) reach the target: displacement ~ depth * slope * (1 - 1/n).
-    depth = max(0.25, target_px / resolution / (0.3 * 0.25))
-    scale = 1e-3
-    for _ in range(6):  # displacement is nearly linear in amplitude: a few secant steps suffice
-        sc = make_scene(resolution, depth=depth, waves=[(a * scale, c, p) for a, c, p in base],
-                        zenith=zenith, azimuth=azimuth)
-        d = largest_displacement(sc, beams_from_heights(sc, sc.heights()))
-        scale *= target_px / d
-    return sc
 
 
 def gl_map_and_beams(scene, radius, weight="physical"):
