@@ -1,6 +1,6 @@
 """Which Mitsuba variant renders the reference, chosen once per process.
 
-Order of preference (issue 3): ``cuda_ad_mono`` where an NVIDIA GPU is usable,
+Order of preference: ``cuda_ad_mono`` where an NVIDIA GPU is usable,
 else ``llvm_ad_mono``, else ``scalar_rgb``.  Mono variants are enough (the
 caustic map is one luminance channel); ``scalar_rgb`` is the last resort
 because it runs one path at a time.

@@ -2,10 +2,12 @@
 
 Statistics used by the tests are explained once, in caustics/stats.py.
 
-Markers (registered in pyproject.toml): ``slow`` (seconds or more each: Mitsuba
-references, sweeps, subprocesses; ``-m "not slow"`` is the quick subset), ``mitsuba``
-(renders with Mitsuba 3) and ``gl43`` (needs OpenGL 4.3 compute shaders: skipped on a
-3.3-only context, e.g. ``MESA_GL_VERSION_OVERRIDE=3.3``).
+Markers (registered in pyproject.toml): ``slow`` (about half a second or more each:
+Mitsuba references, sweeps, subprocesses, large maps; ``-m "not slow"`` is the quick
+subset), ``mitsuba`` (renders with Mitsuba 3; always also ``slow``) and ``gl43`` (needs
+OpenGL 4.3 compute shaders: skipped on a 3.3-only context, e.g.
+``MESA_GL_VERSION_OVERRIDE=3.3``; a test parametrized over ``method`` gets it for the
+methods of :data:`GL43_METHODS`).
 
 Every test session writes only under pytest's temporary folder: the reference cache
 (``CAUSTICS_CACHE``) points there, never at the repository's ``.cache/references``, and
@@ -24,6 +26,8 @@ import pytest
 
 from caustics import optics
 from caustics.scene import scene_from_dict, surface_grid
+
+pytest_plugins = ["pytester"]   # tests/test_markers.py runs the markers in a pytest of its own
 
 
 # ------------------------------------------------------------------ session environment
@@ -71,6 +75,20 @@ def gl43_skip_reason(ctx) -> str | None:
         return None
     return (f"needs OpenGL 4.3 (compute shaders); this context is "
             f"{ctx.version_code // 100}.{ctx.version_code % 100 // 10}")
+
+
+#: The methods that need OpenGL 4.3 at their defaults (compute shaders; mesh-warp's exact coverage).
+#: A test parametrized over ``method`` is ``gl43`` for these values (pinned by tests/test_markers.py).
+GL43_METHODS = ("two-pass-compute", "two-pass-fused", "two-pass-footprint-compute", "mesh-warp")
+
+
+def pytest_collection_modifyitems(config, items):
+    for item in items:
+        params = getattr(getattr(item, "callspec", None), "params", {})
+        if params.get("method") in GL43_METHODS:
+            item.add_marker(pytest.mark.gl43)
+        if item.get_closest_marker("mitsuba") is not None:
+            item.add_marker(pytest.mark.slow)   # Dr.Jit compiles its kernels: seconds, whatever the size
 
 
 def pytest_runtest_setup(item):

@@ -69,6 +69,7 @@ def test_size_beyond_texture_limit_refused(scene_dir, capsys, gl):
     assert code == 2 and "GL_MAX_TEXTURE_SIZE" in err, err
 
 
+@pytest.mark.slow
 def test_console_script_exit_status_is_2():
     """The installed `caustics` command itself (not just main()) returns 2."""
     r = subprocess.run([sys.executable, "-m", "caustics.cli", "render", "/nonexistent.toml", "--out", "/tmp/x.exr"],

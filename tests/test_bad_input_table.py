@@ -287,6 +287,7 @@ def test_bad_input_exits_2_with_one_line_writing_nothing(case, work, capsys, mon
     assert stat.S_ISCHR(os.stat("/dev/full").st_mode), "/dev/full must stay a device"
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("case", list(SUBPROCESS_ROWS))
 def test_bad_input_as_a_real_process(case, work):
     w, _ = work
@@ -297,6 +298,7 @@ def test_bad_input_as_a_real_process(case, work):
     _check(r.returncode, r.stderr, needle, before, snapshot(w))
 
 
+@pytest.mark.slow
 def test_llvm_15_under_a_versionless_name_is_refused_before_drjit(work, tmp_path):
     """Dr.Jit aborts (status 134) on LLVM 15; the library is asked for its version first."""
     w, _ = work
@@ -316,6 +318,7 @@ def test_llvm_15_under_a_versionless_name_is_refused_before_drjit(work, tmp_path
     _check(r.returncode, r.stderr, "older than 16", before, snapshot(w))
 
 
+@pytest.mark.slow
 def test_closed_stdout_is_a_quiet_exit(work):
     """``| head``: stdout closed before the command writes: no traceback, status 141."""
     w, _ = work
@@ -329,6 +332,7 @@ def test_closed_stdout_is_a_quiet_exit(work):
     assert r.returncode == 141 and r.stderr == "", r.stderr
 
 
+@pytest.mark.slow
 def test_internal_error_is_one_line_with_the_saved_traceback(work, tmp_path):
     w, _ = work
     code = ("import sys, caustics.render_cli as rc, caustics.cli as cli\n"
@@ -354,6 +358,7 @@ def test_interrupt_is_status_130(work, capsys, monkeypatch):
     assert capsys.readouterr().err.strip() == "caustics render: interrupted"
 
 
+@pytest.mark.slow
 def test_outputs_follow_the_umask(work, tmp_path):
     """Written maps get 0666 less the umask, as open() would (mkstemp alone gives 0600)."""
     w, _ = work

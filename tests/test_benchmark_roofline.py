@@ -51,6 +51,7 @@ def test_median_interval_width():
     assert bench.median_ci([1.0]) == math.inf
 
 
+@pytest.mark.gl43
 def test_roofline_kernels_copy_and_count(gl):
     from caustics.methods.roofline import Roofline
     r = Roofline(gl, copy_bytes=1 << 20, fma_invocations=512, fma_iterations=8)
@@ -77,6 +78,8 @@ def test_roofline_kernels_copy_and_count(gl):
         r.release()
 
 
+@pytest.mark.slow
+@pytest.mark.gl43
 def test_benchmark_rows_carry_their_roofline(gl, tmp_path):
     import pandas as pd
     out = tmp_path / "b.csv"

@@ -36,6 +36,7 @@ def files(tmp_path):
     return pm, pr
 
 
+@pytest.mark.slow
 def test_prints_the_metrics_of_the_stored_maps(files, capsys):
     pm, pr = files
     rc, out, _ = _compare(capsys, pm, pr)
@@ -105,6 +106,7 @@ def test_corrupt_or_missing_files_exit_2(files, tmp_path, capsys, content):
     assert rc == 2 and "missing.exr" in err
 
 
+@pytest.mark.slow
 def test_truncated_exr_gives_one_line_on_stderr_and_nothing_on_stdout(tmp_path):
     """A real EXR cut short: OpenEXR's C library and binding print to fds 2 and 1 themselves; the CLI must
     still leave one line on stderr and nothing on stdout (checked at the file-descriptor level)."""
@@ -155,6 +157,7 @@ def test_bad_diff_suffix_exits_2_and_writes_nothing(files, tmp_path, capsys):
     assert not (tmp_path / "d.txt").exists()
 
 
+@pytest.mark.slow
 def test_the_installed_command_runs(files):
     pm, pr = files
     res = subprocess.run([sys.executable, "-m", "caustics.cli", "compare", str(pm), str(pr)],

@@ -52,6 +52,7 @@ def noise_free():
     return out
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("sun", SUNS)
 @pytest.mark.parametrize("f", FREQS)
 def test_auto_radius_captures_99_percent_and_bounds_l1(gl, noise_free, f, sun):
@@ -67,6 +68,7 @@ def test_auto_radius_captures_99_percent_and_bounds_l1(gl, noise_free, f, sun):
         assert compare_maps(smaller, ref)["captured_energy"] < 0.99 + 2e-3
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("sun", SUNS)
 @pytest.mark.parametrize("f", FREQS)
 def test_captured_energy_never_above_one_and_non_decreasing_in_r(gl, noise_free, f, sun):
@@ -105,6 +107,7 @@ def test_stability_cases_finite_and_bounded(gl, case, radius):
         assert res.facing_away > 0, "at 80 deg these waves face away from the sun in places: counted"
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("seed", [101, 202, 303])
 def test_auto_radius_on_random_spectra_it_was_never_tuned_on(gl, seed):
     """Ocean-like random spectra (the rule only ever saw sinusoid pairs): still >= 99% of the light."""
@@ -127,6 +130,7 @@ def mitsuba_reference():
     return sc, get_reference(sc, estimator="photon", spp=1024, seed=7, progress=False)
 
 
+@pytest.mark.mitsuba
 def test_captured_energy_against_mitsuba_within_three_standard_errors(gl, mitsuba_reference):
     sc, ref = mitsuba_reference
     total_se = float(np.sqrt(np.sum(ref.stderr ** 2)) / np.sum(ref.mean))

@@ -72,6 +72,7 @@ def test_explicit_cells_and_unknown_axis(tmp_path):
         sweep_from_dict({**d, "axes": {"ior": [0.9]}})
 
 
+@pytest.mark.slow
 def test_run_writes_table_maps_and_provenance(tmp_path, gl):
     run = tmp_path / "run"
     df = run_sweep(load_sweep(tiny(tmp_path)), run, progress=False)
@@ -92,6 +93,7 @@ def test_run_writes_table_maps_and_provenance(tmp_path, gl):
         assert np.all(np.diff(e) >= -1e-6), e
 
 
+@pytest.mark.slow
 def test_resume_redoes_only_missing_cells_and_matches(tmp_path, gl):
     spec = load_sweep(tiny(tmp_path))
     run = tmp_path / "run"
@@ -105,6 +107,7 @@ def test_resume_redoes_only_missing_cells_and_matches(tmp_path, gl):
     pd.testing.assert_frame_equal(comparable(full), comparable(again))
 
 
+@pytest.mark.slow
 def test_killed_run_resumes_to_the_uninterrupted_table(tmp_path, gl):
     """SIGKILL mid-sweep (no clean-up at all), then resume: same table as a clean run."""
     spec_file = tiny(tmp_path, radii="[0, 1, 2, 3, 4, 5]")
@@ -123,6 +126,7 @@ def test_killed_run_resumes_to_the_uninterrupted_table(tmp_path, gl):
     pd.testing.assert_frame_equal(comparable(clean), comparable(resumed))
 
 
+@pytest.mark.slow
 def test_failed_cell_is_recorded_and_sweep_goes_on(tmp_path, gl):
     """A budget that fits R = 0 but not R = 3: those cells fail with the reason, the rest finish."""
     df = run_sweep(load_sweep(tiny(tmp_path, radii="[0, 3]", budget="48KiB")), tmp_path / "run", progress=False)
@@ -131,6 +135,7 @@ def test_failed_cell_is_recorded_and_sweep_goes_on(tmp_path, gl):
     assert failed["error"].str.contains("budget").all()
 
 
+@pytest.mark.slow
 def test_two_local_spawn_workers_match_one(tmp_path, gl):
     spec = load_sweep(tiny(tmp_path, radii="[0, 2]"))
     one = run_sweep(spec, tmp_path / "one", progress=False)
@@ -139,6 +144,7 @@ def test_two_local_spawn_workers_match_one(tmp_path, gl):
     pd.testing.assert_frame_equal(comparable(one), comparable(two))
 
 
+@pytest.mark.slow
 @pytest.mark.timeout(240)
 def test_dask_local_cluster_two_cells(tmp_path, gl):
     """Dask on 127.0.0.1: a two-cell sweep on the noise-free reference, then explicit shutdown."""
@@ -149,6 +155,7 @@ def test_dask_local_cluster_two_cells(tmp_path, gl):
     pd.testing.assert_frame_equal(comparable(local), comparable(df))
 
 
+@pytest.mark.slow
 @pytest.mark.timeout(300)
 def test_dask_worker_killed_mid_sweep_finishes_on_the_others(tmp_path, gl):
     """SIGKILL one of two Dask workers mid-sweep: the sweep completes and no finished cell is lost."""
@@ -226,6 +233,7 @@ def test_animation_input_is_checked():
             sweep_from_dict({**_animated(), "cells": [bad]})
 
 
+@pytest.mark.slow
 def test_animated_run_writes_flicker_measures(tmp_path, gl):
     df = run_sweep(sweep_from_dict(_animated()), tmp_path / "run", progress=False)
     assert len(df) == 10 and (df["status"] == "ok").all()

@@ -127,6 +127,7 @@ def travelling_sequence(amplitude, radius, frames=17, method="two-pass"):
     return flicker_measures(np.stack(maps), np.stack(refs), 1 / 30, hz, periodic=True), max(D)
 
 
+@pytest.mark.slow
 def test_a_window_too_small_for_the_travelling_crests_pops(gl):
     m, D = travelling_sequence(0.045, radius=2)
     assert 3.0 < D < 4.0                                  # R = 2 holds about half the displacement
@@ -136,6 +137,7 @@ def test_a_window_too_small_for_the_travelling_crests_pops(gl):
     assert flickers(m)
 
 
+@pytest.mark.slow
 def test_a_window_well_beyond_gentle_waves_is_steady(gl):
     m, D = travelling_sequence(0.003, radius=4)
     assert D < 0.5

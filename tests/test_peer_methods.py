@@ -51,6 +51,7 @@ def test_gathers_equal_brute_force_gather(gl, rng, method, radius, zenith, azimu
     assert err <= 1e-5 * np.max(oracle), f"max |GL - oracle| = {err:.3g}, max oracle = {np.max(oracle):.3g}"
 
 
+@pytest.mark.gl43
 def test_two_pass_compute_is_two_pass_within_rounding(gl, rng):
     """Same pre-pass beams (compute vs fragment) and the same map, R = 40 included (81 layers, 3 fragment slices)."""
     for radius, n in ((5, 64), (40, 96)):
@@ -129,7 +130,8 @@ def focus_reference():
     return stratified_reference(make_scene(**FOCUS), supersample=32)
 
 
-@pytest.mark.parametrize("option", list(MESH_OPTIONS))
+@pytest.mark.parametrize("option", [pytest.param(o, marks=pytest.mark.gl43) if o.startswith("exact") else o
+                                    for o in MESH_OPTIONS])
 def test_mesh_warp_flat_water_exact_at_every_grid(gl, option):
     for zenith, azimuth in ((0.0, 0.0), (30.0, 20.0), (60.0, 135.0)):
         scene = make_scene(32, zenith=zenith, azimuth=azimuth)
@@ -139,6 +141,7 @@ def test_mesh_warp_flat_water_exact_at_every_grid(gl, option):
                                        err_msg=f"K={k} zenith {zenith}")
 
 
+@pytest.mark.slow
 def test_focus_scene_folds_and_focuses(gl, focus_reference):
     """What the fold tests below rely on: FOCUS is inside the model, its peaks >= 10x the mean, its grid folded."""
     ref = focus_reference
@@ -147,6 +150,7 @@ def test_focus_scene_folds_and_focuses(gl, focus_reference):
     assert folded_fraction(make_scene(**FOCUS), 4) > 0.01
 
 
+@pytest.mark.gl43
 @pytest.mark.parametrize("scene_kw", [DIVERGING, dict(WAVES, resolution=16)], ids=["diverging", "gentle"])
 @pytest.mark.parametrize("k,max_gain", [(1, None), (2, None), (1, 4.0), (3, None)])
 def test_exact_coverage_is_the_clipped_overlap(gl, scene_kw, k, max_gain):
@@ -163,6 +167,8 @@ def test_exact_coverage_is_the_clipped_overlap(gl, scene_kw, k, max_gain):
         assert max(np.ptp(np.diff(X, axis=1)), np.ptp(np.diff(Y, axis=0))) > 3
 
 
+@pytest.mark.slow
+@pytest.mark.gl43
 def test_exact_coverage_keeps_the_tile_light_at_folds(gl, capsys):
     """Exact coverage: the map's light over the tile is the mesh's own light (which is the continuous surface's)
     to 1e-5 for every K, on FOCUS's folds too; pixel-centre coverage misses it by more than 1e-3 there."""
@@ -182,12 +188,14 @@ def test_exact_coverage_keeps_the_tile_light_at_folds(gl, capsys):
     assert max(abs(e) for e in centre.values()) > 1e-3, centre
 
 
+@pytest.mark.gl43
 def test_exact_coverage_is_deterministic(gl):
     """Integer atomics add in any order to the same sums: two frames of a folded scene are bit-identical."""
     scene = make_scene(**FOCUS)
     assert np.array_equal(mesh(scene, 4).map, mesh(scene, 4).map)
 
 
+@pytest.mark.slow
 def test_pixel_centre_tile_energy_converges_from_grid_4(gl, capsys):
     """Pixel-centre coverage is a quadrature of each triangle's light: without folds its error over the tile,
     measured against the mesh's own light (float64 mirror), is <= 1e-3 from K = 4; K = 1 and 2 are reported."""
@@ -207,6 +215,8 @@ def test_pixel_centre_tile_energy_converges_from_grid_4(gl, capsys):
         assert abs(errors[name, 1]) > abs(errors[name, 4]) and abs(errors[name, 1]) > 1e-3
 
 
+@pytest.mark.slow
+@pytest.mark.gl43
 def test_catmull_rom_surface_keeps_a_coverage_bias(gl):
     """The C1 surface's curvature (so irradiance) jumps at texel centres, which land near pixel centres:
     pixel-centre coverage keeps a ~+0.4% tile energy error however fine the grid, where the C2 spline's
@@ -221,6 +231,8 @@ def test_catmull_rom_surface_keeps_a_coverage_bias(gl):
         assert abs(np.sum(mesh(scene, k, mesh_surface="catmull-rom").map) / light_cr - 1) < 1e-5
 
 
+@pytest.mark.slow
+@pytest.mark.gl43
 def test_exact_coverage_converges_to_noise_free_reference_at_folds(gl, focus_reference):
     """Relative L1 against FOCUS's converged noise-free caustic falls with every refinement K = 1, 2, 4, 8:
     by 3x from K = 1 to 2 and 2.5x from 2 to 4, then towards the reference's own error (s = 32: ~7e-4), to
@@ -235,6 +247,8 @@ def test_exact_coverage_converges_to_noise_free_reference_at_folds(gl, focus_ref
     assert errs[8] < 1.5e-3, errs
 
 
+@pytest.mark.slow
+@pytest.mark.gl43
 def test_every_mesh_option_against_noise_free_reference(gl, focus_reference, capsys):
     """Each engine choice at K = 4 on FOCUS against its converged noise-free caustic (stated tolerances,
     measured values in the comments from experiments/mesh_convergence.py against s = 64):
@@ -265,6 +279,8 @@ def test_every_mesh_option_against_noise_free_reference(gl, focus_reference, cap
     assert np.all(maps["pixel-centre overwrite"] <= maps["pixel-centre"]) and ov["captured_energy"] < 0.97
 
 
+@pytest.mark.slow
+@pytest.mark.gl43
 def test_mesh_warp_converges_to_sinusoid_closed_form(gl):
     """Exact coverage is the box filter of the mesh's irradiance, as the closed form is of the surface's: from
     K = 1 the error falls at least 2x per refinement to below 1e-4 at K = 8 (measured 8.2e-4, 3.2e-4, 1.1e-4,
@@ -282,6 +298,7 @@ def test_mesh_warp_converges_to_sinusoid_closed_form(gl):
     assert all(b < 0.7 * a for a, b in zip(seq, seq[1:])), centre
 
 
+@pytest.mark.gl43
 def test_mesh_warp_folds_add_up_or_overwrite(gl):
     """Without folds the two fold modes agree exactly. Where the refracted grid folds (focal lines before the
     ground) exact coverage keeps the tile's light to 1e-5; pixel-centre adding keeps it to a few percent
@@ -361,6 +378,7 @@ def test_bad_parameters_exit_2_with_one_line(gl, tmp_path, capsys, method, args,
     assert not out.exists()
 
 
+@pytest.mark.gl43
 def test_sizes_beyond_the_context_are_refused_before_allocating(gl):
     with pytest.raises(InputError, match="LAYERS"):
         REGISTRY["two-pass-compute"].check_fits(gl, 64, MethodParams(radius=1500))
@@ -376,6 +394,7 @@ def test_sizes_beyond_the_context_are_refused_before_allocating(gl):
 
 
 # ------------------------------------------------------------------ bound, benchmark, sweeps
+@pytest.mark.gl43
 def test_bytes_bound_moves_the_bytes(gl):
     from caustics.methods.bound import BytesBound
     b = BytesBound(gl)
@@ -396,6 +415,8 @@ def test_bytes_bound_moves_the_bytes(gl):
         b.release()
 
 
+@pytest.mark.slow
+@pytest.mark.gl43
 def test_benchmark_lists_every_method_with_its_bound(gl, tmp_path):
     import pandas as pd
     from experiments.benchmark import main as bench
@@ -409,6 +430,7 @@ def test_benchmark_lists_every_method_with_its_bound(gl, tmp_path):
     assert sorted(mw["mesh_grid"].unique()) == [1, 2] and not mw["radius_applies"].any()
 
 
+@pytest.mark.gl43
 def test_sweep_axes_reach_the_method(gl, tmp_path):
     from experiments.runner import run_sweep
     from experiments.sweep import sweep_from_dict

@@ -14,11 +14,13 @@ from reference import estimators, get_reference, load_reference
 from reference.cache import CacheWarning
 from conftest import wave_scene
 
+pytestmark = pytest.mark.mitsuba
+
 SPP = {"photon": 64, "ptracer": 128}
 
 
 def assert_same(a, b):
-    """Issue 3: per pixel within 1e-5 relative or 1e-3 standard errors; tile mean within 1e-6 relative.
+    """The same result: per pixel within 1e-5 relative or 1e-3 standard errors; tile mean within 1e-6 relative.
 
     (LLVM variants are not bit-identical for one seed: float atomics add in any order.)"""
     close = (np.abs(a.mean - b.mean) <= 1e-5 * np.abs(b.mean)) | (np.abs(a.mean - b.mean) <= 1e-3 * b.stderr)
@@ -159,16 +161,3 @@ def test_target_error_out_of_budget_says_so(scene):
                       progress=False)
     assert r.attributes["stopped_by"] == "budget" and r.samples == 64
 
-
-def test_the_test_session_never_touches_the_repository_cache(tmp_path_factory):
-    """conftest points CAUSTICS_CACHE into pytest's temporary folder, for this process and its subprocesses."""
-    import subprocess
-    import sys
-    from pathlib import Path
-    from reference.cache import cache_dir
-    base = tmp_path_factory.getbasetemp().resolve()
-    repo_cache = Path(reference.__file__).resolve().parent.parent / ".cache" / "references"
-    assert cache_dir().resolve().is_relative_to(base) and cache_dir().resolve() != repo_cache
-    child = subprocess.run([sys.executable, "-c", "from reference.cache import cache_dir; print(cache_dir())"],
-                           capture_output=True, text=True, check=True)
-    assert Path(child.stdout.strip()).resolve() == cache_dir().resolve()

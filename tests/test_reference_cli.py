@@ -68,6 +68,7 @@ def test_bad_options_exit_2(args, needle, scene_dir, capsys):
     assert_bad(code, err, needle, out, scene_dir)
 
 
+@pytest.mark.mitsuba
 def test_writes_reference_with_header(scene_dir, capsys):
     out = scene_dir / "ref.exr"
     code, err, stdout = run_cli([str(scene_dir / "ok.toml"), "--out", str(out), "--spp", "32", "--seed", "5"], capsys)
@@ -84,6 +85,7 @@ def test_writes_reference_with_header(scene_dir, capsys):
     assert code == 0 and "from the cache" in stdout, stdout
 
 
+@pytest.mark.mitsuba
 def test_shallow_water_falls_back_to_photon_loop_and_says_so(scene_dir, capsys):
     """depth 0.02 under a 1 m tile: the pinhole would need a ~175 degree field of view."""
     scene = scene_dir / "shallow.toml"
@@ -97,6 +99,7 @@ def test_shallow_water_falls_back_to_photon_loop_and_says_so(scene_dir, capsys):
     assert "field of view" in a["estimator_fallback"] and "note:" in stdout
 
 
+@pytest.mark.slow
 def test_console_script_exit_status_is_2(scene_dir):
     r = subprocess.run([sys.executable, "-m", "caustics.cli", "reference", str(scene_dir / "ok.toml"),
                         "--out", str(scene_dir / "x.exr"), "--spp", "0"], capture_output=True, text=True)

@@ -13,7 +13,9 @@ from caustics import optics
 from caustics.stats import MeanTest, PixelTest
 from conftest import FLAT_CASES, IOR, flat_reference
 
-# 0.3% (issue 3); the photon loop's tile mean is exact to float rounding, ptracer's
+pytestmark = pytest.mark.mitsuba
+
+# 0.3%: the photon loop's tile mean is exact to float rounding, ptracer's
 # has a standard error of ~0.07% at 4096 spp, so 0.3% is >4 sigma.
 REL_TOLERANCE = 0.003
 # float32 accumulation (Mitsuba's film, the photon loop's scatter_reduce) leaves

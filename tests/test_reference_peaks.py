@@ -27,6 +27,8 @@ from experiments.validation import COVERAGE_REQUIRED, agreement_entry
 from reference import get_reference
 from reference.stratified import converged_reference
 
+pytestmark = pytest.mark.mitsuba
+
 SPP = {"photon": 4096, "ptracer": 1024}
 
 

@@ -8,6 +8,8 @@ from caustics import optics
 from caustics.stats import MeanTest, PassAccumulator, PixelTest
 from conftest import closed_form_tile_mean, wave_reference, wave_scene
 
+pytestmark = pytest.mark.mitsuba
+
 
 @pytest.fixture(scope="module")
 def closed_form():

@@ -149,6 +149,7 @@ def _table(run: Path) -> pd.DataFrame:
     return pd.read_parquet(run / "results.parquet").set_index("cell_id")
 
 
+@pytest.mark.slow
 def test_report_has_every_figure_and_table(full_run):
     run, index, _ = full_run
     out = index.parent
@@ -187,6 +188,7 @@ def test_report_has_every_figure_and_table(full_run):
     assert "<details>" not in page.section_text(text, "table-aggregate")
 
 
+@pytest.mark.slow
 def test_no_method_of_the_run_is_missing_from_any_figure(full_run):
     run, index, df = full_run
     methods = set(df["method"])
@@ -224,6 +226,7 @@ def _final_cells(ok: pd.DataFrame) -> pd.DataFrame:
     return pd.concat([ok.loc[idx.to_numpy()], ok[ok["radius"] == "auto"]])
 
 
+@pytest.mark.slow
 def test_headline_counts_and_thresholds_are_the_results_table(full_run):
     from caustics.exr import read_exr
     from experiments.thresholds import THRESHOLDS
@@ -301,6 +304,7 @@ def test_headline_counts_and_thresholds_are_the_results_table(full_run):
     assert (sp["scenes_excluded_unconverged"] == 1).all() and (sp["scenes"] == 3).all()
 
 
+@pytest.mark.slow
 def test_numbers_on_the_page_are_the_results_table(full_run):
     run, index, _ = full_run
     tab = _table(run)
@@ -321,6 +325,7 @@ def test_numbers_on_the_page_are_the_results_table(full_run):
     assert all(f'data-cell="{cid}"' in res for cid in tab.index)
 
 
+@pytest.mark.slow
 def test_figure_data_match_the_results_table(full_run):
     run, index, _ = full_run
     tab = _table(run)
@@ -366,6 +371,7 @@ def test_figure_data_match_the_results_table(full_run):
         assert p["frame_ms"] == pytest.approx(g["frame_ms"].median(), rel=1e-12) and p["cells"] == len(g)
 
 
+@pytest.mark.slow
 def test_timing_validation_environment_and_stability_tables(full_run):
     run, index, df = full_run
     text = index.read_text()
@@ -407,6 +413,7 @@ def test_timing_validation_environment_and_stability_tables(full_run):
     assert f"{len(df)} cells in the sweep: {len(df)} finished, 0 failed, 0 missing" in plain(text)
 
 
+@pytest.mark.slow
 def test_committed_gpu_run_reports_its_scenes_and_unconverged_references(tmp_path):
     """reports/gpu/run (no maps: they stayed on the device): scenes are counted once, the 120 cells over
     failed references are marked, noise-dominated errors dotted, and the headline is the table's."""
@@ -432,6 +439,8 @@ def test_committed_gpu_run_reports_its_scenes_and_unconverged_references(tmp_pat
     assert "fireflies not assessed for 180 cell(s)" in text
 
 
+@pytest.mark.mitsuba
+@pytest.mark.slow
 def test_monte_carlo_reference_noise_is_marked_not_counted_as_method_error(tmp_path, gl):
     """A photon reference (16^2, 64 photons per pixel) is noisy: rel L1s its noise dominates are dotted on the
     page and in the heat map and never make a distribution error; overestimation allows 3 standard errors."""
@@ -473,6 +482,7 @@ radius = [0, 3]
     assert "llvm_ad_mono" in text[text.index('id="provenance"'):][:2000]
 
 
+@pytest.mark.slow
 def test_resolutions_get_their_own_panels_and_fronts(tmp_path, gl):
     """Two resolutions: frame time against resolution is drawn, and speed-against-accuracy fronts never mix them."""
     p = tmp_path / "res.toml"
@@ -527,6 +537,7 @@ def test_code_revision_without_git_reads_the_recorded_file(tmp_path, monkeypatch
     assert provenance.code_revision() == "unknown"
 
 
+@pytest.mark.slow
 def test_page_loads_in_headless_chromium(full_run, tmp_path):
     chromium, driver_bin = Path("/usr/bin/chromium"), Path("/usr/bin/chromedriver")
     if not (chromium.exists() and driver_bin.exists()):
@@ -574,6 +585,7 @@ def test_page_loads_in_headless_chromium(full_run, tmp_path):
         driver.quit()
 
 
+@pytest.mark.slow
 def test_run_with_missing_and_failed_cells_still_reports_what_is_missing(tmp_path, gl):
     """R = 3 does not fit a 48 KiB budget (those cells fail); one finished cell's row is then lost."""
     run = tmp_path / "run"
@@ -611,6 +623,7 @@ def test_run_with_missing_and_failed_cells_still_reports_what_is_missing(tmp_pat
                           capture_output=True, timeout=300).returncode == 0
 
 
+@pytest.mark.slow
 def test_flat_water_without_frequency_axis_degrades_with_notes(tmp_path, gl):
     p = tmp_path / "flat.toml"
     p.write_text("""
@@ -645,6 +658,7 @@ radius = [0, 2]
     assert "Not drawn for this run: needs two or more finished cells with a non-zero largest displacement" in text
 
 
+@pytest.mark.slow
 def test_bad_input_is_one_line_and_exit_2(tmp_path):
     def report(*args):
         return subprocess.run([sys.executable, "-m", "caustics.cli", "report", *map(str, args)],
@@ -668,6 +682,7 @@ def test_bad_input_is_one_line_and_exit_2(tmp_path):
     assert r.returncode == 2 and "not a report" in r.stderr and (keep / "notes.txt").read_text() == "precious"
 
 
+@pytest.mark.slow
 def test_run_with_no_finished_cell_lists_every_cell_as_missing(tmp_path):
     """A sweep that was started but finished nothing (only run.json): every figure says why it is absent."""
     from experiments.run_folder import write_run_json
@@ -716,6 +731,7 @@ radius = 4
 """
 
 
+@pytest.mark.slow
 def test_animated_run_reports_flicker_figures_animation_and_kind(tmp_path, gl):
     spec = tmp_path / "animated.toml"
     spec.write_text(ANIMATED)

@@ -24,6 +24,8 @@ from experiments.run_folder import reference_path
 from experiments.runner import run_sweep
 from experiments.sweep import load_sweep
 
+pytestmark = pytest.mark.slow
+
 SWEEP = """
 [sweep]
 name = "faults"

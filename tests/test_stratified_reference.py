@@ -101,6 +101,7 @@ def test_closed_form_sinusoid_is_sound():
         closed_form_sinusoid(_sinusoid(zenith=10))
 
 
+@pytest.mark.slow
 def test_point_deposit_converges_within_its_proven_bound():
     """Nearest-pixel deposit: a pixel's value is the midpoint rule of (1/texel) * integral of w over the preimage of
     the pixel, whose only error (beyond O(delta^2)) is the one sub-beam column straddling each of the pixel's two
@@ -122,6 +123,7 @@ def test_point_deposit_converges_within_its_proven_bound():
     assert errors[-1] < 0.03 < errors[0]   # measured 0.095 at s = 2, 0.029 at s = 32: the bound does shrink it
 
 
+@pytest.mark.slow
 def test_area_deposit_converges_towards_the_closed_form():
     """Area deposit, relative L1 to the closed form, A sin(kx) of 6 cycles on 64 pixels (contrast 1.7): falls with
     every doubling of s, by at least 5x from s = 4 to 32, and is below 0.3% at s = 16 (measured: 1.5%, 0.83%,
@@ -137,6 +139,7 @@ def test_area_deposit_converges_towards_the_closed_form():
     assert errors[2] < rel_l1(16, "point") / 4
 
 
+@pytest.mark.slow
 def test_footprint_deposit_converges_faster_than_the_area_deposit():
     """Footprint deposit (a box with the mean and variance of each sub-beam's image along x and y), relative L1
     to the closed form on the same sinusoid: at every s at least 5x below the area deposit, below 1e-4 at
@@ -160,6 +163,7 @@ def test_footprint_deposit_conserves_energy_on_focusing_waves():
     assert stratified_reference(scene, 8, check=False).mean.mean() == pytest.approx(want, rel=1e-12)
 
 
+@pytest.mark.slow
 def test_converged_reference_bounds_its_own_error():
     """converged_reference doubles s until its per-pixel error bound (the largest change |M_s - M_(s/2)| over the
     pixel and its neighbours) is within the tolerance; against a map four times finer the true error is within
@@ -242,6 +246,7 @@ def test_gentle_waves_under_a_grazing_sun_are_valid():
 
 
 # ---------------------------------------------------------------- the two-pass method against it
+@pytest.mark.slow
 def test_two_pass_matches_the_noise_free_reference_on_gentle_waves(gl):
     """Two crossing gentle waves under a 30 degree sun, 64^2, R = 3 (largest displacement 0.32 px): the two-pass
     method's captured energy is within 1e-3 of the reference's (s = 16), and its relative L1 error is below
@@ -291,6 +296,7 @@ MITSUBA_WAVES = [(0.003, (3, 0), 0.0), (0.0015, (1, 2), 0.7)]
 MITSUBA_SPP = 4096
 
 
+@pytest.mark.mitsuba
 @pytest.mark.parametrize("waves", [MITSUBA_WAVES, ()], ids=["waves", "flat"])
 @pytest.mark.parametrize("zenith, azimuth", [(0, 0), (40, 30)])
 def test_agrees_with_mitsuba_within_standard_errors(waves, zenith, azimuth):

@@ -51,6 +51,8 @@ def test_glsl_passes_equal_footprint_gather(gl, rng, method, radius, zenith, azi
     assert err <= 1e-5 * np.max(oracle), f"max |GL - oracle| = {err:.3g}, max oracle = {np.max(oracle):.3g}"
 
 
+@pytest.mark.slow
+@pytest.mark.gl43
 def test_radius_40_three_fragment_slices_and_compute_agree(gl, rng):
     """R = 40 (81 offsets: three fragment Pass 1 draws, 81 compute layers) is still the gather, in both forms."""
     scene = scene_with_displacement(rng, 32.0, 96, 30.0, 200.0)
@@ -169,6 +171,7 @@ def test_render_cli_radius_auto_uses_the_footprint_rule(gl, tmp_path):
 
 
 # ------------------------------------------------------------------ accuracy
+@pytest.mark.slow
 def test_more_accurate_than_two_pass_on_a_focusing_scene(gl, capsys):
     """Against the noise-free reference (s = 16), everything captured: measured ratio ~0.1 (asserted < 1/3)."""
     from reference.stratified import stratified_reference
@@ -199,6 +202,7 @@ def test_converges_towards_the_sinusoid_closed_form(gl):
 
 
 # ------------------------------------------------------------------ refusals
+@pytest.mark.gl43
 def test_compute_form_refuses_a_context_without_4_3(gl):
     with pytest.raises(InputError, match="4.3"):
         REGISTRY["two-pass-footprint-compute"].check_fits(Context33(gl), 32, MethodParams(radius=2))

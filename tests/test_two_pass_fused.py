@@ -37,6 +37,7 @@ def fetch(request, monkeypatch):
     return request.param
 
 
+@pytest.mark.gl43
 @pytest.mark.parametrize("radius,n,zenith,azimuth", CASES)
 def test_fused_equals_brute_force_gather(gl, rng, fetch, radius, n, zenith, azimuth):
     """max|GL - oracle| <= 1e-5 max(oracle), displacements reaching ~0.8 R so every window row carries light
@@ -50,6 +51,7 @@ def test_fused_equals_brute_force_gather(gl, rng, fetch, radius, n, zenith, azim
     assert err <= 1e-5, f"R={radius} n={n}: max |GL - oracle| / max = {err:.3g}"
 
 
+@pytest.mark.gl43
 def test_fused_is_two_pass_compute_within_rounding(gl, rng):
     scene = scene_with_displacement(rng, 5.0, 64, 30.0, 200.0)
     f = render(scene, method="two-pass-fused", radius=6, repeats=1, pool=POOL)
@@ -57,6 +59,7 @@ def test_fused_is_two_pass_compute_within_rounding(gl, rng):
     assert np.max(np.abs(f.map - c.map)) <= 1e-6 * np.max(c.map)
 
 
+@pytest.mark.gl43
 @pytest.mark.parametrize("zenith,azimuth,radii", [(0.0, 0.0, (0, 2, 9)), (60.0, 135.0, (1, 2, 9))])
 def test_fused_flat_water_gives_cos_times_fresnel(gl, zenith, azimuth, radii):
     """(An oblique sun's flat shift is a fraction of a pixel off the search centre: R = 0 loses light there.)"""
@@ -66,6 +69,7 @@ def test_fused_flat_water_gives_cos_times_fresnel(gl, zenith, azimuth, radii):
         np.testing.assert_allclose(res.map, optics.flat_irradiance(zenith, scene.ior), rtol=2e-6, err_msg=f"R={r}")
 
 
+@pytest.mark.gl43
 @pytest.mark.parametrize("tile", ["8x1x1", "16x3x2", "32x8x8", "8x64x1", "32x128x1"])
 def test_every_tile_shape_gives_the_same_gather(gl, rng, monkeypatch, fetch, tile):
     """Forced tiles: one output row per group, more slabs than rows, rows not a multiple of the slabs,
@@ -77,6 +81,7 @@ def test_every_tile_shape_gives_the_same_gather(gl, rng, monkeypatch, fetch, til
     m.release()
 
 
+@pytest.mark.gl43
 def test_small_shared_memory_falls_back_to_a_smaller_tile(gl, rng, monkeypatch, fetch):
     """With 6 KiB of shared memory (a fifth of GL 4.3's minimum) the tile shrinks and the map stays exact."""
     monkeypatch.setattr(fused, "max_shared_bytes", lambda ctx: 6144)
@@ -100,6 +105,7 @@ def test_tile_choice_prefers_least_halo_within_the_limit():
     assert fused.choose_tile(64, 4096, min_threads=32) is None
 
 
+@pytest.mark.gl43
 def test_no_tile_fits_is_refused_in_one_line(gl, tmp_path, monkeypatch, capsys):
     monkeypatch.setenv(fused.FETCH_ENV, "staged")    # the staged beams are what outgrows shared memory at large R
     monkeypatch.setattr(fused, "max_shared_bytes", lambda ctx: 4096)
@@ -113,6 +119,7 @@ def test_no_tile_fits_is_refused_in_one_line(gl, tmp_path, monkeypatch, capsys):
     assert rc == 2 and len(err.splitlines()) == 1 and "shared memory" in err and not out.exists(), err
 
 
+@pytest.mark.gl43
 @pytest.mark.parametrize("env,bad", [("TILE_ENV", "32x32"), ("TILE_ENV", "axbxc"), ("TILE_ENV", "0x4x4"),
                                      ("FETCH_ENV", "cached")])
 def test_a_bad_forced_tile_is_bad_input(gl, monkeypatch, env, bad):
@@ -121,6 +128,7 @@ def test_a_bad_forced_tile_is_bad_input(gl, monkeypatch, env, bad):
         REGISTRY["two-pass-fused"].check_fits(gl, 32, MethodParams(radius=2))
 
 
+@pytest.mark.gl43
 def test_a_forced_tile_over_the_limit_is_refused(gl, monkeypatch):
     monkeypatch.setenv(fused.TILE_ENV, "32x128x16")
     with pytest.raises(InputError, match="GL_MAX_COMPUTE_SHARED_MEMORY_SIZE"):
@@ -135,6 +143,8 @@ def test_fused_needs_no_intermediate_memory():
         1024, MethodParams(radius=64))
 
 
+@pytest.mark.slow
+@pytest.mark.gl43
 def test_fused_at_2048_flat_water_exact(gl):
     """A large map (2048 = 32 x 64 tiles of 64 rows, 1 ms of GL per frame on a GPU): flat water still exact."""
     scene = make_scene(2048, zenith=25.0, azimuth=70.0)

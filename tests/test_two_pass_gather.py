@@ -44,6 +44,7 @@ def test_flat_water_gives_cos_times_fresnel_everywhere(gl, weight, zenith, azimu
         np.testing.assert_allclose(res.map, expect, rtol=2e-6, err_msg=f"R={r}")
 
 
+@pytest.mark.slow
 def test_radius_64_at_512_runs_and_conserves_flat_water(gl):
     """R up to 64 at 512^2 (five Pass 1 slices): flat water still exact."""
     scene = make_scene(512, zenith=25.0, azimuth=70.0)
