@@ -6,7 +6,6 @@ import os
 import signal
 import subprocess
 import sys
-import time
 from pathlib import Path
 
 import numpy as np
@@ -14,6 +13,7 @@ import pandas as pd
 import pytest
 
 from caustics.errors import InputError
+from conftest import wait_for
 from experiments.rows import PROVENANCE_COLUMNS
 from experiments.runner import run_sweep
 from experiments.sweep import load_sweep, sweep_from_dict
@@ -115,12 +115,14 @@ def test_killed_run_resumes_to_the_uninterrupted_table(tmp_path, gl):
     run = tmp_path / "killed"
     proc = subprocess.Popen([sys.executable, "-m", "caustics.cli", "sweep", str(spec_file), "--out", str(run),
                              "--no-progress"], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-    deadline = time.time() + 120
-    while time.time() < deadline and len(list((run / "cells").glob("*/row.json"))) < 2:
-        time.sleep(0.05)
-    proc.send_signal(signal.SIGKILL)
-    proc.wait(timeout=30)
-    n_done = len(list((run / "cells").glob("*/row.json")))
+    try:
+        wait_for(lambda: len(list((run / "cells").glob("*/row.json"))) >= 2, 240, "two finished cells")
+        proc.send_signal(signal.SIGSTOP)  # frozen: the count below is where the kill comes
+        n_done = len(list((run / "cells").glob("*/row.json")))
+        proc.send_signal(signal.SIGKILL)
+    finally:
+        proc.kill()
+        proc.wait(timeout=60)
     assert 2 <= n_done < 12, f"kill came at {n_done} finished cells"
     resumed = run_sweep(load_sweep(spec_file), run, progress=False)
     pd.testing.assert_frame_equal(comparable(clean), comparable(resumed))
@@ -171,16 +173,19 @@ def test_dask_worker_killed_mid_sweep_finishes_on_the_others(tmp_path, gl):
         killed = {}
 
         def kill_one_after_first_rows():
-            deadline = time.time() + 120
-            while time.time() < deadline and len(list((run / "cells").glob("*/row.json"))) < 2:
-                time.sleep(0.05)
-            killed["at"] = len(list((run / "cells").glob("*/row.json")))
-            os.kill(pids[0], signal.SIGKILL)
+            try:
+                wait_for(lambda: len(list((run / "cells").glob("*/row.json"))) >= 2, 240, "two finished cells")
+                os.kill(pids[0], signal.SIGSTOP)  # frozen at the count, then killed
+                killed["at"] = len(list((run / "cells").glob("*/row.json")))
+                os.kill(pids[0], signal.SIGKILL)
+            except BaseException as e:  # reported by the test's own thread below
+                killed["error"] = e
 
         t = threading.Thread(target=kill_one_after_first_rows)
         t.start()
         df = run_sweep(spec, run, backend="dask", scheduler=cluster.scheduler_address, progress=False)
         t.join()
+    assert "error" not in killed, killed
     assert 2 <= killed["at"] < 24, killed
     assert len(df) == 24 and (df["status"] == "ok").all()
     clean = run_sweep(spec, tmp_path / "clean", progress=False)

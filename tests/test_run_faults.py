@@ -1,10 +1,13 @@
 """A run folder under faults: one writer at a time, workers that die with their sweep, a resume
 that re-verifies the references it reuses and never loses validation.json.
 
-The process tests poll with generous deadlines instead of sleeping and hoping, so a
-busy two-core machine makes them slower, not flaky: the second sweep is started only
-once the first holds the lock, and the first is frozen (SIGSTOP) while the second
-tries, so the collision is certain.
+The process tests wait on states (a lock file naming its holder, worker processes, finished
+rows) with generous deadlines, never on a fixed sleep, and freeze (SIGSTOP) the processes
+whose state they count, so a busy two-core machine makes them slower, not flaky: the second
+sweep is started only once the first holds the lock, and the first is frozen while the
+second tries, so the collision is certain; the workers are frozen before their rows are
+counted and the sweep is killed, so nothing can be written after the count but by a
+worker that outlived it.
 """
 from __future__ import annotations
 
@@ -13,13 +16,13 @@ import os
 import signal
 import subprocess
 import sys
-import time
 from pathlib import Path
 
 import numpy as np
 import pytest
 
 from caustics.exr import read_exr, write_exr
+from conftest import wait_for
 from experiments.run_folder import reference_path
 from experiments.runner import run_sweep
 from experiments.sweep import load_sweep
@@ -45,19 +48,10 @@ radius = {radii}
 
 
 def sweep_file(tmp_path: Path, frequency="[1, 2]", radii="[0, 1, 2, 3, 4, 5, 6, 7, 8, 9]") -> Path:
+    """A 16^2 sweep against the noise-free reference (20 cells by default)."""
     p = tmp_path / "faults.toml"
     p.write_text(SWEEP.format(frequency=frequency, radii=radii))
     return p
-
-
-def wait_for(condition, timeout_s: float, what: str, poll_s: float = 0.02):
-    deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
-        value = condition()
-        if value:
-            return value
-        time.sleep(poll_s)
-    raise AssertionError(f"timed out after {timeout_s} s waiting for {what}")
 
 
 def children(pid: int) -> list[int]:
@@ -100,24 +94,37 @@ def sweep_cmd(spec: Path, run: Path, *extra) -> list[str]:
 
 @pytest.mark.timeout(400)
 def test_workers_exit_when_the_sweep_is_killed(tmp_path):
-    """SIGKILL the main process of a ``--workers 2`` sweep: both workers end within the deadline."""
+    """SIGKILL the main process of a ``--workers 2`` sweep: both workers end, and write nothing more.
+
+    60 cells (only those before the kill are computed): the workers are frozen once they have
+    finished two, so the count is taken mid-run and cannot change until the sweep is killed.
+    """
     run = tmp_path / "run"
-    main = subprocess.Popen(sweep_cmd(sweep_file(tmp_path), run, "--workers", "2"), stdout=subprocess.DEVNULL,
-                            stderr=subprocess.DEVNULL, start_new_session=True)
+    total = 60
+    main = subprocess.Popen(sweep_cmd(sweep_file(tmp_path, radii=str(list(range(total // 2)))), run, "--workers", "2"),
+                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)
+    workers = []
     try:
         workers = wait_for(lambda: (lambda w: w if len(w) >= 2 and rows(run) >= 2 else None)(
             [p for p in children(main.pid) if "spawn_main" in cmdline(p)]), 240, "two workers and two finished cells")
+        for p in workers:
+            os.kill(p, signal.SIGSTOP)
+        n = rows(run)
+        assert 2 <= n < total, f"the workers were frozen at {n} of {total} cells"
         main.send_signal(signal.SIGKILL)
         main.wait(timeout=60)
+        for p in workers:  # the kernel's SIGKILL (PR_SET_PDEATHSIG) ends them even frozen; the watcher needs them running
+            os.kill(p, signal.SIGCONT)
         wait_for(lambda: not any(alive(p) for p in workers), 60, f"workers {workers} to exit")
-        n = rows(run)
-        time.sleep(1.0)  # nothing may write any more (a check of stillness, not a wait for an event)
-        assert rows(run) == n and n < 20
+        assert rows(run) == n, "a worker wrote a row after the sweep was killed"
     finally:
         try:
             os.killpg(main.pid, signal.SIGKILL)
         except (ProcessLookupError, PermissionError):
             pass
+        for p in workers:  # only a worker of this sweep still running (never a pid reused since)
+            if alive(p) and "spawn_main" in cmdline(p):
+                os.kill(p, signal.SIGKILL)
         main.wait(timeout=60)
 
 
@@ -133,6 +140,7 @@ def test_a_second_sweep_on_the_same_folder_is_refused_and_the_first_finishes(tmp
                  poll_s=0.005)
         first.send_signal(signal.SIGSTOP)  # frozen while holding the lock: the collision is certain
         try:
+            assert lock.read_text().strip() == str(first.pid), "the first sweep had already finished"
             before = {p: p.read_bytes() for p in run.rglob("*") if p.is_file()}
             second = subprocess.run(sweep_cmd(spec, run), capture_output=True, text=True, timeout=240)
             after = {p: p.read_bytes() for p in run.rglob("*") if p.is_file()}
