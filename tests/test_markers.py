@@ -69,3 +69,15 @@ def test_the_test_session_never_touches_the_repository_cache(tmp_path_factory):
     child = subprocess.run([sys.executable, "-c", "from reference.cache import cache_dir; print(cache_dir())"],
                            capture_output=True, text=True, check=True)
     assert Path(child.stdout.strip()).resolve() == cache_dir().resolve()
+
+
+def test_the_layers_are_this_checkouts_packages():
+    """``caustics``, ``reference`` and ``experiments`` (generic top-level names, README 'Layout') resolve to one
+    checkout, so another package of the same name in the environment cannot stand in for one of them."""
+    import caustics
+    import experiments
+    import reference
+    roots = {Path(m.__file__).resolve().parent.parent for m in (caustics, reference, experiments)}
+    assert roots == {Path(__file__).resolve().parent.parent}, roots
+    assert (Path(reference.__file__).parent / "stratified.py").is_file()
+    assert (Path(experiments.__file__).parent / "runner.py").is_file()
