@@ -38,7 +38,7 @@ Every estimator returns a :class:`ReferenceResult` (:mod:`reference.result`).
                       and is not cached (it is deterministic and computed in seconds).
 ``spp``               samples per pixel over all passes (photons per pixel for ``photon``);
                       default 1024, or with a target the budget, default 65536.
-``seed``              base seed; pass ``k`` uses seeds hashed from (seed, k).
+``seed``              base seed (default 0); pass ``k`` uses seeds hashed from (seed, k).
 ``target_rel_stderr`` stop once the relative standard error of ``target_of`` (``'pixels'``, the
                       default: RMS per-pixel stderr / tile mean; ``'tile'``: the tile mean, which
                       for the photon loop is nearly exact from the first pass) is below it.
@@ -133,13 +133,17 @@ def reference_key_fields(scene: Scene, estimator: str, mesh_density: int, spp: i
             "companion_density": companion_density}
 
 
-def get_reference(scene: Scene, estimator: str = DEFAULT_ESTIMATOR, spp: int | None = None, seed: int = 0,
-                  target_rel_stderr: float | None = None, target_of: str = "pixels", passes: int = 16,
+def get_reference(scene: Scene, estimator: str = DEFAULT_ESTIMATOR, spp: int | None = None, seed: int | None = None,
+                  target_rel_stderr: float | None = None, target_of: str | None = None, passes: int | None = None,
                   mesh_density: int | None = None, variant: str | None = None, cache: bool = True,
                   progress: bool = True, estimate_bias: bool = False, cache_dir: Path | None = None,
                   mesh_extrapolation: bool = True, supersample: int | None = None,
                   tolerance=None) -> ReferenceResult:
-    """The reference caustic map of ``scene`` (see the module docstring for the arguments)."""
+    """The reference caustic map of ``scene`` (see the module docstring for the arguments).
+
+    ``seed``, ``target_of`` and ``passes`` left None mean 0, ``'pixels'`` and 16; the
+    noise-free estimator refuses any Mitsuba setting given.
+    """
     from caustics.provenance import map_attributes
     from . import cache as cache_mod, estimators, mitsuba_scene, progressive, variants
 
@@ -147,8 +151,8 @@ def get_reference(scene: Scene, estimator: str = DEFAULT_ESTIMATOR, spp: int | N
         raise InputError(f"scene: expected a caustics.scene.Scene, got {type(scene).__name__}")
     if estimator == NOISE_FREE_ESTIMATOR:
         inapplicable = [name for name, given in (
-            ("--spp", spp is not None), ("--seed", seed != 0), ("--passes", passes != 16),
-            ("--target-of", target_of != "pixels"), ("--mesh-density", mesh_density is not None),
+            ("--spp", spp is not None), ("--seed", seed is not None), ("--passes", passes is not None),
+            ("--target-of", target_of is not None), ("--mesh-density", mesh_density is not None),
             ("--variant", variant is not None), ("--bias-check", estimate_bias),
             ("--no-mesh-extrapolation", not mesh_extrapolation)) if given]
         if inapplicable:
@@ -159,6 +163,9 @@ def get_reference(scene: Scene, estimator: str = DEFAULT_ESTIMATOR, spp: int | N
         raise InputError(f"--supersample: only with --estimator {NOISE_FREE_ESTIMATOR}")
     if tolerance is not None:
         raise InputError(f"tolerance: only with estimator '{NOISE_FREE_ESTIMATOR}'")
+    seed = 0 if seed is None else seed
+    passes = 16 if passes is None else passes
+    target_of = "pixels" if target_of is None else target_of
     if spp is None:
         spp = DEFAULT_SPP if target_rel_stderr is None else DEFAULT_TARGET_BUDGET
     if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0:

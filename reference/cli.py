@@ -83,16 +83,7 @@ def run(args) -> int:
     if spp is not None and spp <= 0:
         raise InputError(f"--spp: must be > 0, got {spp}")
     noise_free = args.estimator == NOISE_FREE_ESTIMATOR
-    if noise_free:
-        given = [flag for flag, v in (("--spp", spp), ("--seed", seed), ("--passes", passes),
-                                      ("--target-of", args.target_of), ("--variant", args.variant),
-                                      ("--mesh-density", density)) if v is not None]
-        given += [flag for flag, on in (("--bias-check", args.bias_check),
-                                        ("--no-mesh-extrapolation", args.no_mesh_extrapolation)) if on]
-        if given:
-            raise InputError(f"{given[0]}: does not apply to --estimator {NOISE_FREE_ESTIMATOR} "
-                             "(a deterministic map of the continuous surface)")
-    else:
+    if not noise_free:
         variants.check_libllvm_env()
     if not args.no_cache and not noise_free:
         with warnings.catch_warnings():  # a read-only cache is get_reference's warning, said once
@@ -109,15 +100,11 @@ def run(args) -> int:
     old = warnings.showwarning
     warnings.showwarning = show
     try:
-        if noise_free:
-            ref = get_reference(scene, estimator=args.estimator, target_rel_stderr=target, supersample=supersample)
-        else:
-            ref = get_reference(scene, estimator=args.estimator, spp=spp, seed=0 if seed is None else seed,
-                                target_rel_stderr=target, target_of=args.target_of or "pixels",
-                                passes=16 if passes is None else passes, mesh_density=density, variant=args.variant,
-                                cache=not args.no_cache, progress=(not args.quiet) and sys.stderr.isatty(),
-                                estimate_bias=args.bias_check, mesh_extrapolation=not args.no_mesh_extrapolation,
-                                supersample=supersample)
+        ref = get_reference(scene, estimator=args.estimator, spp=spp, seed=seed, target_rel_stderr=target,
+                            target_of=args.target_of, passes=passes, mesh_density=density, variant=args.variant,
+                            cache=not args.no_cache, progress=(not args.quiet) and sys.stderr.isatty(),
+                            estimate_bias=args.bias_check, mesh_extrapolation=not args.no_mesh_extrapolation,
+                            supersample=supersample)
     finally:
         warnings.showwarning = old
     ref.write(out)
