@@ -92,7 +92,11 @@ def test_benchmark_rows_carry_their_roofline(gl, tmp_path):
     t_bytes = df["bytes_min"] / (df["bandwidth_gbs"] * 1e9) * 1e3
     t_flops = df["flops"] / (df["fma_gflops"] * 1e9) * 1e3
     np.testing.assert_allclose(df["roofline_ms"], np.maximum(t_bytes, t_flops), rtol=1e-3)
-    np.testing.assert_allclose(df["x_roofline"], df["frame_ms"] / df["roofline_ms"], rtol=1e-3)
+    # The CSV holds frame_ms to 4 decimals and roofline_ms and x_roofline to 5 (a 32^2 roofline is ~0.005 ms:
+    # 3 digits), so the ratio of the stored values may differ from the stored ratio by their rounding, no more.
+    ratio = df["frame_ms"] / df["roofline_ms"]
+    rounding = ratio * (0.5e-4 / df["frame_ms"] + 0.5e-5 / df["roofline_ms"]) + 0.5e-5
+    assert (np.abs(df["x_roofline"] - ratio) <= 1.001 * rounding).all(), (df["x_roofline"] - ratio, rounding)
     assert (df["bytes_min"] == 8 * 32 * 32).all()
     # One set of rounds for the resolution: 3 methods x 2 radii, scatter once, and the roofline kernels.
     assert df["repeats"].between(2, 3).all() and (df["interleaved_with"] == 7).all()
