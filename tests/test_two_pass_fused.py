@@ -27,7 +27,7 @@ def fused_error(scene, radius, pool=POOL):
 
 # Resolutions that are not multiples of any tile edge (and one smaller than a tile), both suns.
 CASES = [(0, 33, 0.0, 0.0), (1, 64, 35.0, 27.0), (3, 50, 0.0, 0.0), (7, 64, 35.0, 27.0), (7, 97, 60.0, 200.0),
-         (16, 64, 0.0, 0.0), (16, 45, 35.0, 27.0), (64, 40, 30.0, 120.0)]
+         (16, 64, 0.0, 0.0), (16, 45, 35.0, 27.0), pytest.param(64, 40, 30.0, 120.0, marks=pytest.mark.slow)]
 
 
 @pytest.fixture(params=["staged", "direct"])

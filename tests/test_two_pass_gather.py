@@ -21,7 +21,7 @@ def gl_map_and_beams(scene, radius, weight="physical"):
 
 
 @pytest.mark.parametrize("zenith,azimuth", [(0.0, 0.0), (35.0, 27.0)])
-@pytest.mark.parametrize("radius", [0, 1, 3, 7, 16, 40])
+@pytest.mark.parametrize("radius", [0, 1, 3, 7, 16, pytest.param(40, marks=pytest.mark.slow)])
 def test_glsl_passes_equal_brute_force_gather(gl, rng, radius, zenith, azimuth):
     """max|GL - oracle| <= 1e-5 max(oracle), displacements reaching ~0.8 R so every window row carries light."""
     n = 96 if radius == 40 else 64
