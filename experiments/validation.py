@@ -26,16 +26,17 @@ Once per run, flat water under the sweep's sun against ``cos(zenith) * T(zenith)
 from __future__ import annotations
 
 import json
-import math
 from pathlib import Path
 
 import numpy as np
 
 from caustics import optics, stats
 from caustics.exr import read_exr
+from caustics.outputs import atomic_write_text
 from caustics.scene import scene_from_dict
 
 from .references import NOISE_FREE_TOLERANCE, reference_for
+from .run_folder import mask_path, reference_path
 from .sweep import Sweep
 
 
@@ -87,7 +88,7 @@ def validate_run(run_dir: Path, sweep: Sweep, cells) -> list[dict]:
     seen = set()
     for c in cells:
         key = c.reference_key(spec)
-        path = run_dir / "references" / f"{key}.exr"
+        path = reference_path(run_dir, key)
         if key in seen or not path.exists():
             continue
         seen.add(key)
@@ -101,7 +102,7 @@ def validate_run(run_dir: Path, sweep: Sweep, cells) -> list[dict]:
             t = stats.MeanTest(got, float(np.sqrt(np.sum(se ** 2))) / se.size, dof, want, rel_tolerance=5e-3)
             ok = t.run()
             out.append(_entry("energy conservation", got, want, "3 standard errors and 0.5%", ok, t.message, scope, key))
-            nf = run_dir / "references" / f"{key}.noisefree.exr"
+            nf = mask_path(run_dir, key)
             if nf.exists():
                 m = read_exr(nf)
                 out.append(agreement_entry(ref.Y, se, dof, m.Y, m.channels.get("Y_error"), m.attributes, scope, key))
@@ -125,16 +126,16 @@ def validate_run(run_dir: Path, sweep: Sweep, cells) -> list[dict]:
                                         "ior": float(base["surface"]["ior"])}, "light": dict(light)})
     want = optics.flat_irradiance(flat.light.zenith, flat.ior)
     r = reference_for(flat, spec)
-    got = float(np.mean(r["mean"]))
+    got = float(np.mean(r.mean))
     scope = f"flat water, zenith {flat.light.zenith:g}, azimuth {flat.light.azimuth:g}"
-    if r.get("stderr") is not None:
-        dof = float(r["attributes"].get("stderr_dof", 15))
-        t = stats.MeanTest(got, float(np.sqrt(np.sum(r["stderr"] ** 2))) / r["stderr"].size, dof, want,
+    if r.stderr is not None:
+        dof = float(r.attributes.get("stderr_dof", 15))
+        t = stats.MeanTest(got, float(np.sqrt(np.sum(r.stderr ** 2))) / r.stderr.size, dof, want,
                            rel_tolerance=3e-3)
         out.append(_entry("flat water = cos(zenith) T(zenith)", got, want, "3 standard errors and 0.3%", t.run(),
                           t.message, scope))
     else:
-        err = float(np.max(np.abs(r["mean"] - want)) / want)
+        err = float(np.max(np.abs(r.mean - want)) / want)
         out.append(_entry("flat water = cos(zenith) T(zenith)", got, want, "1e-9 per pixel", err <= 1e-9,
                           f"largest pixel deviation {err:.2e}", scope))
     return out
@@ -151,7 +152,6 @@ def reference_status(entries: list[dict]) -> dict:
 
 
 def write_validation(run_dir: Path, sweep: Sweep, cells) -> list[dict]:
-    from .runner import atomic_write_text
     entries = validate_run(run_dir, sweep, cells)
     atomic_write_text(run_dir / "validation.json", json.dumps(entries, indent=2, default=float))
     return entries

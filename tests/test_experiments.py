@@ -6,7 +6,6 @@ import os
 import signal
 import subprocess
 import sys
-import time
 from pathlib import Path
 
 import numpy as np
@@ -14,7 +13,9 @@ import pandas as pd
 import pytest
 
 from caustics.errors import InputError
-from experiments.runner import PROVENANCE_COLUMNS, run_sweep
+from conftest import wait_for
+from experiments.rows import PROVENANCE_COLUMNS
+from experiments.runner import run_sweep
 from experiments.sweep import load_sweep, sweep_from_dict
 
 TINY = """
@@ -71,6 +72,7 @@ def test_explicit_cells_and_unknown_axis(tmp_path):
         sweep_from_dict({**d, "axes": {"ior": [0.9]}})
 
 
+@pytest.mark.slow
 def test_run_writes_table_maps_and_provenance(tmp_path, gl):
     run = tmp_path / "run"
     df = run_sweep(load_sweep(tiny(tmp_path)), run, progress=False)
@@ -91,6 +93,7 @@ def test_run_writes_table_maps_and_provenance(tmp_path, gl):
         assert np.all(np.diff(e) >= -1e-6), e
 
 
+@pytest.mark.slow
 def test_resume_redoes_only_missing_cells_and_matches(tmp_path, gl):
     spec = load_sweep(tiny(tmp_path))
     run = tmp_path / "run"
@@ -104,6 +107,7 @@ def test_resume_redoes_only_missing_cells_and_matches(tmp_path, gl):
     pd.testing.assert_frame_equal(comparable(full), comparable(again))
 
 
+@pytest.mark.slow
 def test_killed_run_resumes_to_the_uninterrupted_table(tmp_path, gl):
     """SIGKILL mid-sweep (no clean-up at all), then resume: same table as a clean run."""
     spec_file = tiny(tmp_path, radii="[0, 1, 2, 3, 4, 5]")
@@ -111,17 +115,20 @@ def test_killed_run_resumes_to_the_uninterrupted_table(tmp_path, gl):
     run = tmp_path / "killed"
     proc = subprocess.Popen([sys.executable, "-m", "caustics.cli", "sweep", str(spec_file), "--out", str(run),
                              "--no-progress"], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-    deadline = time.time() + 120
-    while time.time() < deadline and len(list((run / "cells").glob("*/row.json"))) < 2:
-        time.sleep(0.05)
-    proc.send_signal(signal.SIGKILL)
-    proc.wait(timeout=30)
-    n_done = len(list((run / "cells").glob("*/row.json")))
+    try:
+        wait_for(lambda: len(list((run / "cells").glob("*/row.json"))) >= 2, 240, "two finished cells")
+        proc.send_signal(signal.SIGSTOP)  # frozen: the count below is where the kill comes
+        n_done = len(list((run / "cells").glob("*/row.json")))
+        proc.send_signal(signal.SIGKILL)
+    finally:
+        proc.kill()
+        proc.wait(timeout=60)
     assert 2 <= n_done < 12, f"kill came at {n_done} finished cells"
     resumed = run_sweep(load_sweep(spec_file), run, progress=False)
     pd.testing.assert_frame_equal(comparable(clean), comparable(resumed))
 
 
+@pytest.mark.slow
 def test_failed_cell_is_recorded_and_sweep_goes_on(tmp_path, gl):
     """A budget that fits R = 0 but not R = 3: those cells fail with the reason, the rest finish."""
     df = run_sweep(load_sweep(tiny(tmp_path, radii="[0, 3]", budget="48KiB")), tmp_path / "run", progress=False)
@@ -130,6 +137,7 @@ def test_failed_cell_is_recorded_and_sweep_goes_on(tmp_path, gl):
     assert failed["error"].str.contains("budget").all()
 
 
+@pytest.mark.slow
 def test_two_local_spawn_workers_match_one(tmp_path, gl):
     spec = load_sweep(tiny(tmp_path, radii="[0, 2]"))
     one = run_sweep(spec, tmp_path / "one", progress=False)
@@ -138,6 +146,7 @@ def test_two_local_spawn_workers_match_one(tmp_path, gl):
     pd.testing.assert_frame_equal(comparable(one), comparable(two))
 
 
+@pytest.mark.slow
 @pytest.mark.timeout(240)
 def test_dask_local_cluster_two_cells(tmp_path, gl):
     """Dask on 127.0.0.1: a two-cell sweep on the noise-free reference, then explicit shutdown."""
@@ -148,6 +157,7 @@ def test_dask_local_cluster_two_cells(tmp_path, gl):
     pd.testing.assert_frame_equal(comparable(local), comparable(df))
 
 
+@pytest.mark.slow
 @pytest.mark.timeout(300)
 def test_dask_worker_killed_mid_sweep_finishes_on_the_others(tmp_path, gl):
     """SIGKILL one of two Dask workers mid-sweep: the sweep completes and no finished cell is lost."""
@@ -163,16 +173,19 @@ def test_dask_worker_killed_mid_sweep_finishes_on_the_others(tmp_path, gl):
         killed = {}
 
         def kill_one_after_first_rows():
-            deadline = time.time() + 120
-            while time.time() < deadline and len(list((run / "cells").glob("*/row.json"))) < 2:
-                time.sleep(0.05)
-            killed["at"] = len(list((run / "cells").glob("*/row.json")))
-            os.kill(pids[0], signal.SIGKILL)
+            try:
+                wait_for(lambda: len(list((run / "cells").glob("*/row.json"))) >= 2, 240, "two finished cells")
+                os.kill(pids[0], signal.SIGSTOP)  # frozen at the count, then killed
+                killed["at"] = len(list((run / "cells").glob("*/row.json")))
+                os.kill(pids[0], signal.SIGKILL)
+            except BaseException as e:  # reported by the test's own thread below
+                killed["error"] = e
 
         t = threading.Thread(target=kill_one_after_first_rows)
         t.start()
         df = run_sweep(spec, run, backend="dask", scheduler=cluster.scheduler_address, progress=False)
         t.join()
+    assert "error" not in killed, killed
     assert 2 <= killed["at"] < 24, killed
     assert len(df) == 24 and (df["status"] == "ok").all()
     clean = run_sweep(spec, tmp_path / "clean", progress=False)
@@ -225,6 +238,7 @@ def test_animation_input_is_checked():
             sweep_from_dict({**_animated(), "cells": [bad]})
 
 
+@pytest.mark.slow
 def test_animated_run_writes_flicker_measures(tmp_path, gl):
     df = run_sweep(sweep_from_dict(_animated()), tmp_path / "run", progress=False)
     assert len(df) == 10 and (df["status"] == "ok").all()

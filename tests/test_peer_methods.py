@@ -22,8 +22,7 @@ from caustics.errors import InputError
 from caustics.methods import REGISTRY, MethodParams
 from caustics.methods.mesh_warp import MeshWarpOptions, mesh_energy
 from caustics.render import MethodPool, render
-from conftest import make_scene
-from test_two_pass_gather import scene_with_displacement
+from conftest import Context33, make_scene, scene_with_displacement
 
 POOL = MethodPool()
 PEERS = ("naive-gather", "scatter", "mesh-warp", "two-pass-compute")
@@ -53,6 +52,7 @@ def test_gathers_equal_brute_force_gather(gl, rng, method, radius, zenith, azimu
     assert err <= 1e-5 * np.max(oracle), f"max |GL - oracle| = {err:.3g}, max oracle = {np.max(oracle):.3g}"
 
 
+@pytest.mark.gl43
 def test_two_pass_compute_is_two_pass_within_rounding(gl, rng):
     """Same pre-pass beams (compute vs fragment) and the same map, R = 40 included (81 layers, 3 fragment slices)."""
     for radius, n in ((5, 64), (40, 96)):
@@ -131,7 +131,8 @@ def focus_reference():
     return stratified_reference(make_scene(**FOCUS), supersample=32)
 
 
-@pytest.mark.parametrize("option", list(MESH_OPTIONS))
+@pytest.mark.parametrize("option", [pytest.param(o, marks=pytest.mark.gl43) if o.startswith("exact") else o
+                                    for o in MESH_OPTIONS])
 def test_mesh_warp_flat_water_exact_at_every_grid(gl, option):
     for zenith, azimuth in ((0.0, 0.0), (30.0, 20.0), (60.0, 135.0)):
         scene = make_scene(32, zenith=zenith, azimuth=azimuth)
@@ -141,6 +142,7 @@ def test_mesh_warp_flat_water_exact_at_every_grid(gl, option):
                                        err_msg=f"K={k} zenith {zenith}")
 
 
+@pytest.mark.slow
 def test_focus_scene_folds_and_focuses(gl, focus_reference):
     """What the fold tests below rely on: FOCUS is inside the model, its peaks >= 10x the mean, its grid folded."""
     ref = focus_reference
@@ -149,6 +151,7 @@ def test_focus_scene_folds_and_focuses(gl, focus_reference):
     assert folded_fraction(make_scene(**FOCUS), 4) > 0.01
 
 
+@pytest.mark.gl43
 @pytest.mark.parametrize("scene_kw", [DIVERGING, dict(WAVES, resolution=16)], ids=["diverging", "gentle"])
 @pytest.mark.parametrize("k,max_gain", [(1, None), (2, None), (1, 4.0), (3, None)])
 def test_exact_coverage_is_the_clipped_overlap(gl, scene_kw, k, max_gain):
@@ -165,6 +168,8 @@ def test_exact_coverage_is_the_clipped_overlap(gl, scene_kw, k, max_gain):
         assert max(np.ptp(np.diff(X, axis=1)), np.ptp(np.diff(Y, axis=0))) > 3
 
 
+@pytest.mark.slow
+@pytest.mark.gl43
 def test_exact_coverage_keeps_the_tile_light_at_folds(gl, capsys):
     """Exact coverage: the map's light over the tile is the mesh's own light (which is the continuous surface's)
     to 1e-5 for every K, on FOCUS's folds too; pixel-centre coverage misses it by more than 1e-3 there."""
@@ -184,12 +189,14 @@ def test_exact_coverage_keeps_the_tile_light_at_folds(gl, capsys):
     assert max(abs(e) for e in centre.values()) > 1e-3, centre
 
 
+@pytest.mark.gl43
 def test_exact_coverage_is_deterministic(gl):
     """Integer atomics add in any order to the same sums: two frames of a folded scene are bit-identical."""
     scene = make_scene(**FOCUS)
     assert np.array_equal(mesh(scene, 4).map, mesh(scene, 4).map)
 
 
+@pytest.mark.slow
 def test_pixel_centre_tile_energy_converges_from_grid_4(gl, capsys):
     """Pixel-centre coverage is a quadrature of each triangle's light: without folds its error over the tile,
     measured against the mesh's own light (float64 mirror), is <= 1e-3 from K = 4; K = 1 and 2 are reported."""
@@ -209,6 +216,8 @@ def test_pixel_centre_tile_energy_converges_from_grid_4(gl, capsys):
         assert abs(errors[name, 1]) > abs(errors[name, 4]) and abs(errors[name, 1]) > 1e-3
 
 
+@pytest.mark.slow
+@pytest.mark.gl43
 def test_catmull_rom_surface_keeps_a_coverage_bias(gl):
     """The C1 surface's curvature (so irradiance) jumps at texel centres, which land near pixel centres:
     pixel-centre coverage keeps a ~+0.4% tile energy error however fine the grid, where the C2 spline's
@@ -223,6 +232,8 @@ def test_catmull_rom_surface_keeps_a_coverage_bias(gl):
         assert abs(np.sum(mesh(scene, k, mesh_surface="catmull-rom").map) / light_cr - 1) < 1e-5
 
 
+@pytest.mark.slow
+@pytest.mark.gl43
 def test_exact_coverage_converges_to_noise_free_reference_at_folds(gl, focus_reference):
     """Relative L1 against FOCUS's converged noise-free caustic falls with every refinement K = 1, 2, 4, 8:
     by 3x from K = 1 to 2 and 2.5x from 2 to 4, then towards the reference's own error (s = 32: ~7e-4), to
@@ -237,6 +248,8 @@ def test_exact_coverage_converges_to_noise_free_reference_at_folds(gl, focus_ref
     assert errs[8] < 1.5e-3, errs
 
 
+@pytest.mark.slow
+@pytest.mark.gl43
 def test_every_mesh_option_against_noise_free_reference(gl, focus_reference, capsys):
     """Each engine choice at K = 4 on FOCUS against its converged noise-free caustic (stated tolerances,
     measured values in the comments from experiments/mesh_convergence.py against s = 64):
@@ -267,6 +280,8 @@ def test_every_mesh_option_against_noise_free_reference(gl, focus_reference, cap
     assert np.all(maps["pixel-centre overwrite"] <= maps["pixel-centre"]) and ov["captured_energy"] < 0.97
 
 
+@pytest.mark.slow
+@pytest.mark.gl43
 def test_mesh_warp_converges_to_sinusoid_closed_form(gl):
     """Exact coverage is the box filter of the mesh's irradiance, as the closed form is of the surface's: from
     K = 1 the error falls at least 2x per refinement to below 1e-4 at K = 8 (measured 8.2e-4, 3.2e-4, 1.1e-4,
@@ -284,6 +299,7 @@ def test_mesh_warp_converges_to_sinusoid_closed_form(gl):
     assert all(b < 0.7 * a for a, b in zip(seq, seq[1:])), centre
 
 
+@pytest.mark.gl43
 def test_mesh_warp_folds_add_up_or_overwrite(gl):
     """Without folds the two fold modes agree exactly. Where the refracted grid folds (focal lines before the
     ground) exact coverage keeps the tile's light to 1e-5; pixel-centre adding keeps it to a few percent
@@ -307,22 +323,11 @@ def test_mesh_warp_folds_add_up_or_overwrite(gl):
 
 
 # ------------------------------------------------------------------ refusals and bad parameters
-class _Context33:
-    """The real context, reporting OpenGL 3.3 (an NVIDIA EGL context unless 4.3 is asked for)."""
-    version_code = 330
-
-    def __init__(self, real):
-        self._real = real
-
-    def __getattr__(self, name):
-        return getattr(self._real, name)
-
-
 def test_two_pass_compute_refuses_a_context_without_4_3(gl, tmp_path, monkeypatch, capsys):
     with pytest.raises(InputError, match="4.3"):
-        REGISTRY["two-pass-compute"].check_fits(_Context33(gl), 32, MethodParams(radius=2))
+        REGISTRY["two-pass-compute"].check_fits(Context33(gl), 32, MethodParams(radius=2))
     import caustics.render
-    monkeypatch.setattr(caustics.render, "_DEFAULT_POOL", MethodPool(_Context33(gl)))
+    monkeypatch.setattr(caustics.render, "_DEFAULT_POOL", MethodPool(Context33(gl)))
     scene, out = _scene_file(tmp_path), tmp_path / "m.exr"
     assert main(["render", str(scene), "--method", "two-pass-compute", "--out", str(out), "--repeats", "1"]) == 2
     err = capsys.readouterr().err.strip()
@@ -332,8 +337,8 @@ def test_two_pass_compute_refuses_a_context_without_4_3(gl, tmp_path, monkeypatc
 def test_exact_coverage_refuses_a_context_without_4_3(gl):
     """Exact coverage is compute shaders: refused on a 3.3 context, where pixel-centre coverage still runs."""
     with pytest.raises(InputError, match="4.3"):
-        REGISTRY["mesh-warp"].check_fits(_Context33(gl), 32, MethodParams())
-    REGISTRY["mesh-warp"].check_fits(_Context33(gl), 32, MethodParams(options=MeshWarpOptions(coverage="pixel-centre")))
+        REGISTRY["mesh-warp"].check_fits(Context33(gl), 32, MethodParams())
+    REGISTRY["mesh-warp"].check_fits(Context33(gl), 32, MethodParams(options=MeshWarpOptions(coverage="pixel-centre")))
 
 
 def _scene_file(tmp_path):
@@ -378,6 +383,7 @@ def test_bad_parameters_exit_2_with_one_line(gl, tmp_path, capsys, method, args,
     assert not out.exists()
 
 
+@pytest.mark.gl43
 def test_sizes_beyond_the_context_are_refused_before_allocating(gl):
     with pytest.raises(InputError, match="LAYERS"):
         REGISTRY["two-pass-compute"].check_fits(gl, 64, MethodParams(radius=1500))
@@ -393,6 +399,7 @@ def test_sizes_beyond_the_context_are_refused_before_allocating(gl):
 
 
 # ------------------------------------------------------------------ bound, benchmark, sweeps
+@pytest.mark.gl43
 def test_bytes_bound_moves_the_bytes(gl):
     from caustics.methods.bound import BytesBound
     b = BytesBound(gl)
@@ -413,6 +420,8 @@ def test_bytes_bound_moves_the_bytes(gl):
         b.release()
 
 
+@pytest.mark.slow
+@pytest.mark.gl43
 def test_benchmark_lists_every_method_with_its_bound(gl, tmp_path):
     import pandas as pd
     from experiments.benchmark import main as bench
@@ -426,6 +435,7 @@ def test_benchmark_lists_every_method_with_its_bound(gl, tmp_path):
     assert sorted(mw["mesh_grid"].unique()) == [1, 2] and not mw["radius_applies"].any()
 
 
+@pytest.mark.gl43
 def test_sweep_axes_reach_the_method(gl, tmp_path):
     from experiments.runner import run_sweep
     from experiments.sweep import sweep_from_dict

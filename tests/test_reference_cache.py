@@ -12,13 +12,15 @@ from caustics.errors import InputError
 from caustics.exr import read_exr, write_exr
 from reference import estimators, get_reference, load_reference
 from reference.cache import CacheWarning
-from _reference_support import wave_scene
+from conftest import wave_scene
+
+pytestmark = pytest.mark.mitsuba
 
 SPP = {"photon": 64, "ptracer": 128}
 
 
 def assert_same(a, b):
-    """Issue 3: per pixel within 1e-5 relative or 1e-3 standard errors; tile mean within 1e-6 relative.
+    """The same result: per pixel within 1e-5 relative or 1e-3 standard errors; tile mean within 1e-6 relative.
 
     (LLVM variants are not bit-identical for one seed: float atomics add in any order.)"""
     close = (np.abs(a.mean - b.mean) <= 1e-5 * np.abs(b.mean)) | (np.abs(a.mean - b.mean) <= 1e-3 * b.stderr)
@@ -158,3 +160,4 @@ def test_target_error_out_of_budget_says_so(scene):
     r = get_reference(scene, spp=64, seed=1, target_rel_stderr=1e-4, target_of="pixels", cache=False,
                       progress=False)
     assert r.attributes["stopped_by"] == "budget" and r.samples == 64
+

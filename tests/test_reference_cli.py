@@ -8,21 +8,16 @@ import sys
 import numpy as np
 import pytest
 
-import test_bad_input as bad
 from caustics.cli import main
 from caustics.exr import read_exr
+from conftest import BAD_SCENES, scene_text, write_scene_inputs
 
 
 @pytest.fixture
 def scene_dir(tmp_path, monkeypatch):
     monkeypatch.setenv("CAUSTICS_CACHE", str(tmp_path / "cache"))
-    np.save(tmp_path / "h.npy", np.zeros((32, 32)))
-    np.save(tmp_path / "nan.npy", np.where(np.eye(32) > 0, np.nan, 0.0))
-    np.save(tmp_path / "inf.npy", np.where(np.eye(32) > 0, np.inf, 0.0))
-    np.save(tmp_path / "small.npy", np.zeros((16, 32)))
-    (tmp_path / "corrupt.npy").write_bytes(b"\x93NUMPY garbage")
-    (tmp_path / "corrupt.exr").write_bytes(b"v/1\x01" + b"\0" * 50)
-    (tmp_path / "ok.toml").write_text(bad.scene_text().replace("resolution = 32", "resolution = 16"))
+    write_scene_inputs(tmp_path)
+    (tmp_path / "ok.toml").write_text(scene_text().replace("resolution = 32", "resolution = 16"))
     return tmp_path
 
 
@@ -42,9 +37,9 @@ def assert_bad(code, err, needle, out_path, folder):
     assert not [p for p in folder.iterdir() if p.name.startswith(".tmp-")]
 
 
-@pytest.mark.parametrize("case", sorted(bad.CASES))
+@pytest.mark.parametrize("case", sorted(BAD_SCENES))
 def test_bad_scene_exits_2_with_one_line(case, scene_dir, capsys):
-    text, needle = bad.CASES[case]
+    text, needle = BAD_SCENES[case]
     (scene_dir / "bad.toml").write_text(text)
     out = scene_dir / "out.exr"
     code, err, _ = run_cli([str(scene_dir / "bad.toml"), "--out", str(out), "--spp", "16"], capsys)
@@ -73,6 +68,7 @@ def test_bad_options_exit_2(args, needle, scene_dir, capsys):
     assert_bad(code, err, needle, out, scene_dir)
 
 
+@pytest.mark.mitsuba
 def test_writes_reference_with_header(scene_dir, capsys):
     out = scene_dir / "ref.exr"
     code, err, stdout = run_cli([str(scene_dir / "ok.toml"), "--out", str(out), "--spp", "32", "--seed", "5"], capsys)
@@ -89,10 +85,11 @@ def test_writes_reference_with_header(scene_dir, capsys):
     assert code == 0 and "from the cache" in stdout, stdout
 
 
+@pytest.mark.mitsuba
 def test_shallow_water_falls_back_to_photon_loop_and_says_so(scene_dir, capsys):
     """depth 0.02 under a 1 m tile: the pinhole would need a ~175 degree field of view."""
     scene = scene_dir / "shallow.toml"
-    scene.write_text(bad.scene_text(waves="").replace("resolution = 32", "resolution = 16")
+    scene.write_text(scene_text(waves="").replace("resolution = 32", "resolution = 16")
                      .replace("depth = 0.25", "depth = 0.02"))
     out = scene_dir / "shallow.exr"
     code, err, stdout = run_cli([str(scene), "--out", str(out), "--spp", "32", "--estimator", "ptracer"], capsys)
@@ -102,8 +99,60 @@ def test_shallow_water_falls_back_to_photon_loop_and_says_so(scene_dir, capsys):
     assert "field of view" in a["estimator_fallback"] and "note:" in stdout
 
 
+@pytest.mark.slow
 def test_console_script_exit_status_is_2(scene_dir):
     r = subprocess.run([sys.executable, "-m", "caustics.cli", "reference", str(scene_dir / "ok.toml"),
                         "--out", str(scene_dir / "x.exr"), "--spp", "0"], capture_output=True, text=True)
     assert r.returncode == 2 and len(r.stderr.strip().splitlines()) == 1, r.stderr
     assert not (scene_dir / "x.exr").exists()
+
+
+# --------------------------------------------------------------------------- the noise-free estimator
+def test_noise_free_estimator_writes_the_flat_water_closed_form(scene_dir, capsys):
+    """``--estimator stratified`` on flat water: every pixel is cos(zenith) T(zenith), channels Y and Y_error."""
+    from caustics import optics
+    scene = scene_dir / "flat.toml"
+    scene.write_text(scene_text(waves="").replace("resolution = 32", "resolution = 16"))
+    out = scene_dir / "nf.exr"
+    code, err, stdout = run_cli([str(scene), "--out", str(out), "--estimator", "stratified", "--supersample", "2"],
+                                capsys)
+    assert code == 0, err
+    m = read_exr(out)
+    assert set(m.channels) == {"Y", "Y_error"} and m.Y.shape == (16, 16)
+    want = optics.flat_irradiance(10.0, 1.333)
+    np.testing.assert_allclose(m.Y, want, rtol=1e-6)      # float32 storage
+    assert m.attributes["valid"] == "true" and "stratified" in m.attributes["estimator"]
+    assert "noise-free" in stdout and "converged" in stdout
+
+
+def test_noise_free_estimator_is_the_sweeps_reference(scene_dir, capsys):
+    """The command and a sweep's ``estimator = "stratified"`` are one entry point: the same map, bit for bit."""
+    from caustics.scene import load_scene
+    from experiments.references import reference_for
+    from experiments.sweep import ReferenceSpec
+    out = scene_dir / "nf.exr"
+    code, err, _ = run_cli([str(scene_dir / "ok.toml"), "--out", str(out), "--estimator", "stratified",
+                            "--supersample", "4"], capsys)
+    assert code == 0, err
+    ref = reference_for(load_scene(scene_dir / "ok.toml"), ReferenceSpec(estimator="stratified", supersample=4))
+    assert ref.stderr is None and ref.dof == float("inf") and ref.converged
+    m = read_exr(out)
+    np.testing.assert_array_equal(m.Y, ref.mean.astype(np.float32))
+    np.testing.assert_array_equal(m.channels["Y_error"], ref.error.astype(np.float32))
+
+
+@pytest.mark.parametrize("args,needle", [
+    (["--estimator", "stratified", "--spp", "64"], "--spp"),
+    (["--estimator", "stratified", "--seed", "3"], "--seed"),
+    (["--estimator", "stratified", "--passes", "32"], "--passes"),
+    (["--estimator", "stratified", "--variant", "scalar_rgb"], "--variant"),
+    (["--estimator", "stratified", "--bias-check"], "--bias-check"),
+    (["--estimator", "stratified", "--supersample", "0"], "--supersample"),
+    (["--estimator", "stratified", "--supersample", "fine"], "--supersample"),
+    (["--estimator", "stratified", "--target-error", "0"], "--target-error"),
+    (["--estimator", "photon", "--supersample", "4"], "--supersample"),
+])
+def test_bad_noise_free_options_exit_2(args, needle, scene_dir, capsys):
+    out = scene_dir / "out.exr"
+    code, err, _ = run_cli([str(scene_dir / "ok.toml"), "--out", str(out), *args], capsys)
+    assert_bad(code, err, needle, out, scene_dir)

@@ -6,36 +6,12 @@ import numpy as np
 import pytest
 
 from caustics import optics
-from caustics.beams import beams_from_heights, gather_oracle, largest_displacement, search_centre
+from caustics.beams import beams_from_heights, gather_oracle, search_centre
 from caustics.methods import MethodParams
 from caustics.render import MethodPool, render
-from conftest import make_scene
+from conftest import make_scene, scene_with_displacement
 
 POOL = MethodPool()
-
-
-def random_waves(rng, count=6, max_cycles=5):
-    waves = []
-    for _ in range(count):
-        c = (0, 0)
-        while c == (0, 0):
-            c = tuple(int(v) for v in rng.integers(-max_cycles, max_cycles + 1, size=2))
-        waves.append((float(rng.uniform(0.3, 1.0)), c, float(rng.uniform(0, 2 * np.pi))))
-    return waves
-
-
-def scene_with_displacement(rng, target_px, resolution, zenith=0.0, azimuth=0.0):
-    """A random periodic wave scene scaled so its largest displacement is ``target_px``."""
-    base = random_waves(rng)
-    # Deep enough that gentle slopes (~0.3) reach the target: displacement ~ depth * slope * (1 - 1/n).
-    depth = max(0.25, target_px / resolution / (0.3 * 0.25))
-    scale = 1e-3
-    for _ in range(6):  # displacement is nearly linear in amplitude: a few secant steps suffice
-        sc = make_scene(resolution, depth=depth, waves=[(a * scale, c, p) for a, c, p in base],
-                        zenith=zenith, azimuth=azimuth)
-        d = largest_displacement(sc, beams_from_heights(sc, sc.heights()))
-        scale *= target_px / d
-    return sc
 
 
 def gl_map_and_beams(scene, radius, weight="physical"):
@@ -45,7 +21,7 @@ def gl_map_and_beams(scene, radius, weight="physical"):
 
 
 @pytest.mark.parametrize("zenith,azimuth", [(0.0, 0.0), (35.0, 27.0)])
-@pytest.mark.parametrize("radius", [0, 1, 3, 7, 16, 40])
+@pytest.mark.parametrize("radius", [0, 1, 3, 7, 16, pytest.param(40, marks=pytest.mark.slow)])
 def test_glsl_passes_equal_brute_force_gather(gl, rng, radius, zenith, azimuth):
     """max|GL - oracle| <= 1e-5 max(oracle), displacements reaching ~0.8 R so every window row carries light."""
     n = 96 if radius == 40 else 64
@@ -68,6 +44,7 @@ def test_flat_water_gives_cos_times_fresnel_everywhere(gl, weight, zenith, azimu
         np.testing.assert_allclose(res.map, expect, rtol=2e-6, err_msg=f"R={r}")
 
 
+@pytest.mark.slow
 def test_radius_64_at_512_runs_and_conserves_flat_water(gl):
     """R up to 64 at 512^2 (five Pass 1 slices): flat water still exact."""
     scene = make_scene(512, zenith=25.0, azimuth=70.0)
