@@ -12,9 +12,15 @@ reference and compares it with the noise-free map converged far below the noise:
   error bars do not explain (the bias term);
 * ``within_2se``, ``within_3se``: the fractions of pixels inside 2 and 3 standard errors.
 
-Set-ups: the photon loop as shipped (64 vertices per wavelength when it was measured, now 128, per-pass extrapolation with
-the half-density companion), the photon loop's raw mesh at the old default (32 per wavelength,
-no extrapolation), and ptracer as shipped.  Writes ``convergence.csv`` and ``convergence.png``.
+Set-ups: the photon loop as shipped (128 vertices per shortest wavelength, mesh 690 here, each pass
+extrapolated with its half-density companion, 345), the same at the previous default of 64 per
+wavelength (345 with 172: its extrapolated map keeps a bias of ~4e-4 of the mean, the mesh
+lattice's aliasing, reference/README.md), the raw mesh at 32 per wavelength (173, no
+extrapolation), and ptracer as shipped.  Writes ``convergence.csv`` and ``convergence.png``.
+
+The noise-free map is the footprint deposit at 256 x 256 sub-beams per texel: the doubling
+criterion of ``converged_reference`` (a conservative 3x3 bound) does not reach 7.5e-6 there, but
+the map moves by 3.0e-6 RMS of the mean (4.5e-5 at the worst pixel) from 256 to 512.
 """
 from __future__ import annotations
 
@@ -40,10 +46,11 @@ def focusing_scene(size: float = 1.0):
 
 SETUPS = {
     "photon (shipped)": dict(estimator="photon"),
+    "photon, 64/wavelength + companion (old default)": dict(estimator="photon", mesh_density=345),
     "photon, raw mesh 32/wavelength": dict(estimator="photon", mesh_density=173, mesh_extrapolation=False),
     "ptracer (shipped)": dict(estimator="ptracer"),
 }
-BUDGETS = {"photon": [64, 256, 1024, 4096, 16384], "ptracer": [256, 1024, 4096]}
+BUDGETS = {"photon": [64, 256, 1024, 4096, 16384, 65536], "ptracer": [256, 1024, 4096]}
 
 
 def measure(quick: bool = False):
@@ -79,7 +86,7 @@ def plot(df, path: Path) -> None:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
     fig, axes = plt.subplots(1, 2, figsize=(11, 4.2), constrained_layout=True)
-    colours = dict(zip(SETUPS, ["tab:blue", "tab:red", "tab:green"]))
+    colours = dict(zip(SETUPS, ["tab:blue", "tab:orange", "tab:red", "tab:green"]))
     for name, g in df.groupby("setup", sort=False):
         c = colours.get(name, "k")
         axes[0].loglog(g.spp, g.rms_stderr, "o-", color=c, label=f"{name}: noise (stated stderr)")

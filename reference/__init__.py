@@ -279,7 +279,8 @@ def _extrapolation_summary(pr, m: int, stderr: np.ndarray) -> dict:
             "raw_bias_pixel_rel_max": float(np.max(np.abs(c))) / mu,
             "raw_bias_tile_rel": float(np.mean(c)) / mu,
             "raw_bias_over_stderr_max": float(np.max(z)),
-            "residual": "fourth order in the vertex spacing; the estimate of the raw mesh's bias is the "
+            "residual": "the mesh lattice's aliasing: second order, not removed by the extrapolation, measured at "
+                        "0.3-0.4 of the correction (reference/README.md); the estimate of the raw mesh's bias is the "
                         "correction itself (raw = this map - correction)"}
 
 
