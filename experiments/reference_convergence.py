@@ -58,7 +58,8 @@ def measure(quick: bool = False):
     from reference import get_reference
     from reference.stratified import converged_reference
     scene = focusing_scene()
-    # Converged to 1e-5 of the tile mean: far below the smallest noise measured here (~5e-4).
+    # Refined towards 1e-5 of the tile mean; it stops at 256 sub-beams per texel (2^28 in all), within
+    # ~3e-6 RMS of the continuous surface's map: far below the smallest noise here (2.6e-4, 65536 spp).
     truth = converged_reference(scene, 1e-5 * 0.75, start=16)
     mu = float(truth.mean.mean())
     rows = []
@@ -85,23 +86,27 @@ def plot(df, path: Path) -> None:
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
-    fig, axes = plt.subplots(1, 2, figsize=(11, 4.2), constrained_layout=True)
+    from matplotlib.lines import Line2D
+    fig, axes = plt.subplots(1, 2, figsize=(11, 5), constrained_layout=True)
     colours = dict(zip(SETUPS, ["tab:blue", "tab:orange", "tab:red", "tab:green"]))
     for name, g in df.groupby("setup", sort=False):
         c = colours.get(name, "k")
-        axes[0].loglog(g.spp, g.rms_stderr, "o-", color=c, label=f"{name}: noise (stated stderr)")
-        axes[0].loglog(g.spp, np.maximum(g.rms_bias, 1e-6), "s--", color=c, label=f"{name}: bias (unexplained)")
-        axes[1].semilogx(g.spp, 100 * g.within_2se, "o-", color=c, label=f"{name}: within 2 s.e.")
-        axes[1].semilogx(g.spp, 100 * g.within_3se, "s--", color=c, label=f"{name}: within 3 s.e.")
+        axes[0].loglog(g.spp, g.rms_stderr, "o-", color=c, label=name)
+        # A bias of 0 (the error is all noise) has no place on a log axis: a gap, not a point.
+        axes[0].loglog(g.spp, np.where(g.rms_bias > 0, g.rms_bias, np.nan), "s--", color=c)
+        axes[1].semilogx(g.spp, 100 * g.within_2se, "o-", color=c)
+        axes[1].semilogx(g.spp, 100 * g.within_3se, "s--", color=c)
     axes[0].set(xlabel="samples per pixel", ylabel="RMS over pixels / tile mean",
-                title="Reference error on a focusing scene (64^2, peaks 10x the mean)")
+                title="Error on a focusing scene (64^2, peaks 10x the mean)\n"
+                      "solid: noise (stated stderr), dashed: bias (unexplained)")
     axes[1].axhline(93.6, color="grey", lw=0.8)
     axes[1].axhline(99.1, color="grey", lw=0.8)
     axes[1].set(xlabel="samples per pixel", ylabel="% of pixels", ylim=(40, 101),
-                title="Coverage (grey: the t-law's 93.6% and 99.1%)")
+                title="Coverage, solid: within 2 s.e., dashed: within 3\n(grey: the t-law's 93.6% and 99.1%)")
     for ax in axes:
-        ax.legend(fontsize=7)
         ax.grid(True, which="both", alpha=0.3)
+    handles = [Line2D([], [], color=colours.get(n, "k"), lw=2) for n in df.setup.unique()]
+    fig.legend(handles, list(df.setup.unique()), loc="outside lower center", ncol=2, fontsize=8)
     fig.savefig(path, dpi=110)
     plt.close(fig)
 
