@@ -12,9 +12,15 @@ reference and compares it with the noise-free map converged far below the noise:
   error bars do not explain (the bias term);
 * ``within_2se``, ``within_3se``: the fractions of pixels inside 2 and 3 standard errors.
 
-Set-ups: the photon loop as shipped (64 vertices per wavelength when it was measured, now 128, per-pass extrapolation with
-the half-density companion), the photon loop's raw mesh at the old default (32 per wavelength,
-no extrapolation), and ptracer as shipped.  Writes ``convergence.csv`` and ``convergence.png``.
+Set-ups: the photon loop as shipped (128 vertices per shortest wavelength, mesh 690 here, each pass
+extrapolated with its half-density companion, 345), the same at the previous default of 64 per
+wavelength (345 with 172: its extrapolated map keeps a bias of ~4e-4 of the mean, the mesh
+lattice's aliasing, reference/README.md), the raw mesh at 32 per wavelength (173, no
+extrapolation), and ptracer as shipped.  Writes ``convergence.csv`` and ``convergence.png``.
+
+The noise-free map is the footprint deposit at 256 x 256 sub-beams per texel: the doubling
+criterion of ``converged_reference`` (a conservative 3x3 bound) does not reach 7.5e-6 there, but
+the map moves by 3.0e-6 RMS of the mean (4.5e-5 at the worst pixel) from 256 to 512.
 """
 from __future__ import annotations
 
@@ -40,10 +46,11 @@ def focusing_scene(size: float = 1.0):
 
 SETUPS = {
     "photon (shipped)": dict(estimator="photon"),
+    "photon, 64/wavelength + companion (old default)": dict(estimator="photon", mesh_density=345),
     "photon, raw mesh 32/wavelength": dict(estimator="photon", mesh_density=173, mesh_extrapolation=False),
     "ptracer (shipped)": dict(estimator="ptracer"),
 }
-BUDGETS = {"photon": [64, 256, 1024, 4096, 16384], "ptracer": [256, 1024, 4096]}
+BUDGETS = {"photon": [64, 256, 1024, 4096, 16384, 65536], "ptracer": [256, 1024, 4096]}
 
 
 def measure(quick: bool = False):
@@ -51,7 +58,8 @@ def measure(quick: bool = False):
     from reference import get_reference
     from reference.stratified import converged_reference
     scene = focusing_scene()
-    # Converged to 1e-5 of the tile mean: far below the smallest noise measured here (~5e-4).
+    # Refined towards 1e-5 of the tile mean; it stops at 256 sub-beams per texel (2^28 in all), within
+    # ~3e-6 RMS of the continuous surface's map: far below the smallest noise here (2.6e-4, 65536 spp).
     truth = converged_reference(scene, 1e-5 * 0.75, start=16)
     mu = float(truth.mean.mean())
     rows = []
@@ -78,23 +86,27 @@ def plot(df, path: Path) -> None:
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
-    fig, axes = plt.subplots(1, 2, figsize=(11, 4.2), constrained_layout=True)
-    colours = dict(zip(SETUPS, ["tab:blue", "tab:red", "tab:green"]))
+    from matplotlib.lines import Line2D
+    fig, axes = plt.subplots(1, 2, figsize=(11, 5), constrained_layout=True)
+    colours = dict(zip(SETUPS, ["tab:blue", "tab:orange", "tab:red", "tab:green"]))
     for name, g in df.groupby("setup", sort=False):
         c = colours.get(name, "k")
-        axes[0].loglog(g.spp, g.rms_stderr, "o-", color=c, label=f"{name}: noise (stated stderr)")
-        axes[0].loglog(g.spp, np.maximum(g.rms_bias, 1e-6), "s--", color=c, label=f"{name}: bias (unexplained)")
-        axes[1].semilogx(g.spp, 100 * g.within_2se, "o-", color=c, label=f"{name}: within 2 s.e.")
-        axes[1].semilogx(g.spp, 100 * g.within_3se, "s--", color=c, label=f"{name}: within 3 s.e.")
+        axes[0].loglog(g.spp, g.rms_stderr, "o-", color=c, label=name)
+        # A bias of 0 (the error is all noise) has no place on a log axis: a gap, not a point.
+        axes[0].loglog(g.spp, np.where(g.rms_bias > 0, g.rms_bias, np.nan), "s--", color=c)
+        axes[1].semilogx(g.spp, 100 * g.within_2se, "o-", color=c)
+        axes[1].semilogx(g.spp, 100 * g.within_3se, "s--", color=c)
     axes[0].set(xlabel="samples per pixel", ylabel="RMS over pixels / tile mean",
-                title="Reference error on a focusing scene (64^2, peaks 10x the mean)")
+                title="Error on a focusing scene (64^2, peaks 10x the mean)\n"
+                      "solid: noise (stated stderr), dashed: bias (unexplained)")
     axes[1].axhline(93.6, color="grey", lw=0.8)
     axes[1].axhline(99.1, color="grey", lw=0.8)
     axes[1].set(xlabel="samples per pixel", ylabel="% of pixels", ylim=(40, 101),
-                title="Coverage (grey: the t-law's 93.6% and 99.1%)")
+                title="Coverage, solid: within 2 s.e., dashed: within 3\n(grey: the t-law's 93.6% and 99.1%)")
     for ax in axes:
-        ax.legend(fontsize=7)
         ax.grid(True, which="both", alpha=0.3)
+    handles = [Line2D([], [], color=colours.get(n, "k"), lw=2) for n in df.setup.unique()]
+    fig.legend(handles, list(df.setup.unique()), loc="outside lower center", ncol=2, fontsize=8)
     fig.savefig(path, dpi=110)
     plt.close(fig)
 
