@@ -891,7 +891,9 @@ def reference_convergence_figure(out: Path, folder: Path | None = None) -> Figur
            "64^2, peaks 10x the tile mean) against its noise-free map converged far below the noise. Left: the "
            "stated standard error (noise) and the RMS error it does not explain (bias), relative to the tile mean; "
            "right: the pixels within 2 and 3 standard errors against the t-law's 93.6% and 99.1%. The raw mesh at "
-           "the old density carries a bias that stops falling with the samples; the shipped references do not.")
+           "the old density carries a bias that stops falling with the samples; the shipped photon loop shows none up to "
+           "16384 spp and 7e-5 of the tile mean at 65536 spp (a quarter of its noise there: the mesh lattice's "
+           "aliasing, reference/README.md).")
     return FigureOut(key, title, cap, f"figures/{key}.png", f"figures/{key}.csv", data=data, about_run=False)
 
 
