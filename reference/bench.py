@@ -13,7 +13,7 @@ variance and rate (plus the scene build) -- right for ``ptracer``, whose error
 falls as 1/sqrt(samples).  The photon loop's stratified passes converge faster,
 so for it the time to 1% is measured: ``get_reference`` as shipped (with the
 half-density companion mesh of the per-pass extrapolation) with 16 passes of 1, 2, 3,
-4, 6, 8, ... photons per pixel until the error is below 1%.
+4, 5, 6, 7, 8, 10, ... photons per pixel until the error is below 1%.
 """
 from __future__ import annotations
 
@@ -57,7 +57,8 @@ def bench_one(scene, name, variant, samples_per_pass, passes=16):
 
 
 def photon_to_target(scene, variant, target=0.01, passes=16, max_spp_per_pass=4096):
-    """Smallest pass size (1, 2, 3, 4, 6, 8, 11, ...) whose 16 passes reach ``target`` (pixels), measured, not
+    """Smallest pass size (1, 2, 3, 4, 5, 6, 7, 8, 10, 12, ...: steps of 2^(1/4), so the time found is at most
+    ~19% above the threshold's) whose 16 passes reach ``target`` (pixels), measured, not
     extrapolated: the photon loop's lattice converges faster than 1/sqrt(samples), so an
     extrapolation from a long run would be optimistic.  Each try is a whole ``get_reference``
     as shipped (the mesh and its half-density companion, extrapolated per pass, scenes built
@@ -74,7 +75,7 @@ def photon_to_target(scene, variant, target=0.01, passes=16, max_spp_per_pass=40
                       "rel_stderr_pixels": e})
         if e <= target:
             break
-        s = max(s + 1, round(s * 1.41))
+        s = max(s + 1, round(s * 2 ** 0.25))
     return {"estimator": "photon", "resolution": scene.resolution, "mesh_density": r.mesh_density,
             "to_target": tried[-1], "tried": tried}
 
