@@ -201,6 +201,16 @@ BAD_SCENES = {
 }
 
 
+def sweep_text(name: str, surface: str, axes: str, repeats: int = 2, budget: str | None = None,
+               light: str | None = "{ zenith = 20.0, azimuth = 30.0 }",
+               reference: str = 'estimator = "stratified"\nsupersample = 4') -> str:
+    """A small sweep file's text: ``surface`` and ``light`` are TOML inline tables, ``reference``
+    and ``axes`` the lines of their sections."""
+    sweep = f'name = "{name}"\nrepeats = {repeats}\n' + (f'memory_budget = "{budget}"\n' if budget else "")
+    scene = f"surface = {surface}\n" + (f"light = {light}\n" if light else "")
+    return f"[sweep]\n{sweep}\n[scene]\n{scene}\n[reference]\n{reference}\n\n[axes]\n{axes}\n"
+
+
 def write_scene_inputs(folder):
     """The height maps :data:`BAD_SCENES` name: good (zeros), NaN, infinite, wrong shape, corrupt."""
     np.save(folder / "h.npy", np.zeros((32, 32)))

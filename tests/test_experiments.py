@@ -13,35 +13,18 @@ import pandas as pd
 import pytest
 
 from caustics.errors import InputError
-from conftest import wait_for
+from conftest import sweep_text, wait_for
 from experiments.rows import PROVENANCE_COLUMNS
 from experiments.runner import run_sweep
 from experiments.sweep import load_sweep, sweep_from_dict
 
-TINY = """
-[sweep]
-name = "tiny"
-repeats = 1
-memory_budget = "{budget}"
-
-[scene]
-surface = {{ size = 1.0, resolution = 32, depth = 0.4, ior = 1.333, waves = [
-  {{ amplitude = 0.003, cycles = [1, 0] }}, {{ amplitude = 0.0015, cycles = [0, 1], phase = 0.5 }} ] }}
-light = {{ zenith = 20.0, azimuth = 30.0 }}
-
-[reference]
-estimator = "stratified"
-supersample = 4
-
-[axes]
-frequency = [1, 3]
-radius = {radii}
-"""
+TINY_SURFACE = ("{ size = 1.0, resolution = 32, depth = 0.4, ior = 1.333, waves = [ { amplitude = 0.003, cycles = [1, 0] }, "
+                "{ amplitude = 0.0015, cycles = [0, 1], phase = 0.5 } ] }")
 
 
 def tiny(tmp_path, radii="[0, 1, 3]", budget="4GiB") -> Path:
     p = tmp_path / "tiny.toml"
-    p.write_text(TINY.format(radii=radii, budget=budget))
+    p.write_text(sweep_text("tiny", TINY_SURFACE, f"frequency = [1, 3]\nradius = {radii}", repeats=1, budget=budget))
     return p
 
 

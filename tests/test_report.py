@@ -19,33 +19,14 @@ import numpy as np
 import pandas as pd
 import pytest
 
+from conftest import sweep_text
 from experiments.report import build_report
 from experiments.report.figures import pareto_front
 from experiments.runner import assemble_table, run_sweep
 from experiments.sweep import load_sweep
 
-SWEEP = """
-[sweep]
-name = "report-test"
-repeats = 2
-memory_budget = "{budget}"
-
-[scene]
-surface = {{ size = 1.0, resolution = 32, depth = 1.0, ior = 1.333, waves = [
-  {{ amplitude = 0.004, cycles = [1, 0] }}, {{ amplitude = 0.002, cycles = [0, 1], phase = 0.5 }} ] }}
-light = {{ zenith = 20.0, azimuth = 30.0 }}
-
-[reference]
-estimator = "stratified"
-supersample = 4
-
-[axes]
-frequency = [1, 3]
-amplitude = [0.004, 0.008]
-radius = {radii}
-method = {methods}
-{extra}
-"""
+SURFACE = ("{ size = 1.0, resolution = 32, depth = 1.0, ior = 1.333, waves = [ { amplitude = 0.004, cycles = [1, 0] }, "
+           "{ amplitude = 0.002, cycles = [0, 1], phase = 0.5 } ] }")
 # A grazing sun on steep waves: texels face away from the sun (a failure case).
 GRAZING = """
 [[cells]]
@@ -72,7 +53,8 @@ METHODS = '["two-pass", "naive-gather", "mesh-warp"]'
 
 def _sweep(tmp: Path, name: str, radii='[0, 1, 3, "auto"]', budget="4GiB", extra=GRAZING, methods=METHODS):
     p = tmp / f"{name}.toml"
-    p.write_text(SWEEP.format(radii=radii, budget=budget, extra=extra, methods=methods))
+    axes = f"frequency = [1, 3]\namplitude = [0.004, 0.008]\nradius = {radii}\nmethod = {methods}\n{extra}"
+    p.write_text(sweep_text("report-test", SURFACE, axes, budget=budget))
     return load_sweep(p)
 
 
@@ -446,21 +428,9 @@ def test_monte_carlo_reference_noise_is_marked_not_counted_as_method_error(tmp_p
     page and in the heat map and never make a distribution error; overestimation allows 3 standard errors."""
     from experiments.thresholds import THRESHOLDS
     p = tmp_path / "photon.toml"
-    p.write_text("""
-[sweep]
-name = "photon-noise"
-repeats = 2
-[scene]
-surface = { size = 1.0, resolution = 16, depth = 0.5, ior = 1.333, waves = [ { amplitude = 0.002, cycles = [1, 0] } ] }
-[reference]
-estimator = "photon"
-spp = 64
-seed = 3
-supersample = 4
-[axes]
-frequency = [1, 2]
-radius = [0, 3]
-""")
+    p.write_text(sweep_text("photon-noise", "{ size = 1.0, resolution = 16, depth = 0.5, ior = 1.333, waves = "
+                            "[ { amplitude = 0.002, cycles = [1, 0] } ] }", "frequency = [1, 2]\nradius = [0, 3]",
+                            light=None, reference='estimator = "photon"\nspp = 64\nseed = 3\nsupersample = 4'))
     run = tmp_path / "run"
     df = run_sweep(load_sweep(p), run, progress=False)
     assert (df["status"] == "ok").all() and df["captured_energy_stderr"].gt(0).all()
@@ -486,20 +456,10 @@ radius = [0, 3]
 def test_resolutions_get_their_own_panels_and_fronts(tmp_path, gl):
     """Two resolutions: frame time against resolution is drawn, and speed-against-accuracy fronts never mix them."""
     p = tmp_path / "res.toml"
-    p.write_text("""
-[sweep]
-name = "resolutions"
-repeats = 2
-[scene]
-surface = { size = 1.0, resolution = 16, depth = 0.5, ior = 1.333, waves = [ { amplitude = 0.004, cycles = [2, 0] } ] }
-[reference]
-estimator = "stratified"
-supersample = 2
-[axes]
-resolution = [16, 32]
-radius = [1, 2]
-method = ["two-pass", "scatter"]
-""")
+    p.write_text(sweep_text("resolutions", "{ size = 1.0, resolution = 16, depth = 0.5, ior = 1.333, waves = "
+                            "[ { amplitude = 0.004, cycles = [2, 0] } ] }",
+                            'resolution = [16, 32]\nradius = [1, 2]\nmethod = ["two-pass", "scatter"]',
+                            light=None, reference='estimator = "stratified"\nsupersample = 2'))
     run = tmp_path / "run"
     df = run_sweep(load_sweep(p), run, progress=False, validate=False)
     index = build_report(run, tmp_path / "report")

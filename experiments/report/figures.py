@@ -666,6 +666,14 @@ def _timing_agg(df: pd.DataFrame, keys: list[str]) -> pd.DataFrame:
             .reset_index())
 
 
+def _renderer_panels(agg: pd.DataFrame):
+    """The methods of ``agg`` in report order with their styles, and one panel per renderer."""
+    methods = method_order(agg["method"])
+    rends = sorted(agg["renderer"].unique())
+    fig = _figure(max(8.6, min(6.2 * len(rends), 15)), 4.8)
+    return methods, _method_styles(methods), rends, fig, fig.subplots(1, len(rends), squeeze=False)[0]
+
+
 def frame_vs_radius(run: Run, out: Path) -> FigureOut:
     key, title = "frame_vs_radius", "Frame time against R, per method and renderer"
     df = _timing_frame(run)
@@ -673,12 +681,8 @@ def frame_vs_radius(run: Run, out: Path) -> FigureOut:
     if not len(df) or df["radius_used"].nunique() < 2:
         return FigureOut(key, title, skipped="needs timed cells at two or more fixed radii")
     agg = _timing_agg(df, ["renderer", "method", "resolution", "radius_used"])
-    methods = method_order(agg["method"])
-    ms = _method_styles(methods)
-    rends = sorted(agg["renderer"].unique())
+    methods, ms, rends, fig, axs = _renderer_panels(agg)
     res_all = sorted(agg["resolution"].unique())
-    fig = _figure(max(8.6, min(6.2 * len(rends), 15)), 4.8)
-    axs = fig.subplots(1, len(rends), squeeze=False)[0]
     for ax, rend in zip(axs, rends):
         g = agg[agg["renderer"] == rend]
         for m in methods:
@@ -744,11 +748,7 @@ def frame_vs_resolution(run: Run, out: Path) -> FigureOut:
     if not rows:
         return FigureOut(key, title, skipped="no method is timed at one R over two or more resolutions")
     agg = pd.concat(rows, ignore_index=True)
-    methods = method_order(agg["method"])
-    ms = _method_styles(methods)
-    rends = sorted(agg["renderer"].unique())
-    fig = _figure(max(8.6, min(6.2 * len(rends), 15)), 4.8)
-    axs = fig.subplots(1, len(rends), squeeze=False)[0]
+    methods, ms, rends, fig, axs = _renderer_panels(agg)
     for ax, rend in zip(axs, rends):
         g = agg[agg["renderer"] == rend]
         for m in methods:
