@@ -266,6 +266,15 @@ class GLMethod:
                                 fragment_shader=self.shader(frag, defines))
         return prog, self.ctx.vertex_array(prog, [])
 
+    def draw(self, vao, *textures, fbo=None) -> None:
+        """Run a full-screen pass of :meth:`program` into ``fbo`` (the map by default), over the
+        whole n x n grid, with ``textures`` bound to units 0, 1, ..."""
+        (fbo or self.map_fbo).use()
+        self.ctx.viewport = (0, 0, self.n, self.n)
+        for unit, t in enumerate(textures):
+            t.use(unit)
+        vao.render(vertices=3)
+
     def set_scene(self, scene: Scene) -> None:
         """Scene constants (light, depth, ior) for the pre-pass; cheap, no allocation."""
         if scene.resolution != self.n:
@@ -287,11 +296,8 @@ class GLMethod:
         self.height_tex.write(np.ascontiguousarray(heights, dtype=np.float32).tobytes())
 
     def run_prepass(self) -> None:
-        self.beam_fbo.use()
-        self.ctx.viewport = (0, 0, self.n, self.n)
-        self.height_tex.use(0)
         self.prepass_prog["u_height"].value = 0
-        self.vao.render(vertices=3)
+        self.draw(self.vao, self.height_tex, fbo=self.beam_fbo)
 
     def passes(self):
         """The method's own passes after the pre-pass: a list of (name, callable)."""

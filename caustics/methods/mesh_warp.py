@@ -231,12 +231,6 @@ class MeshWarp(GLMethod):
         if self.exact:
             self.cover_cs["u_shift"].value = tuple(int(c) for c in self.centre)
 
-    def _fullscreen(self, fbo, tex, vao):
-        fbo.use()
-        self.ctx.viewport = (0, 0, self.n, self.n)
-        tex.use(0)
-        vao.render(vertices=3)
-
     def _spline_dispatch(self, cs, src, dst):
         src.use(0)
         dst.bind_to_image(0, read=False, write=True)
@@ -248,16 +242,16 @@ class MeshWarp(GLMethod):
         if self.spline_compute:
             self._spline_dispatch(self.sx_cs, self.height_tex, self.hx_tex)
         else:
-            self._fullscreen(self.hx_fbo, self.height_tex, self.sx_vao)
+            self.draw(self.sx_vao, self.height_tex, fbo=self.hx_fbo)
 
     def spline_y(self):
         if self.spline_compute:
             self._spline_dispatch(self.sy_cs, self.hx_tex, self.surface_tex)
         else:
-            self._fullscreen(self.surface_fbo, self.hx_tex, self.sy_vao)
+            self.draw(self.sy_vao, self.hx_tex, fbo=self.surface_fbo)
 
     def surface(self):
-        self._fullscreen(self.surface_fbo, self.height_tex, self.surface_vao)
+        self.draw(self.surface_vao, self.height_tex, fbo=self.surface_fbo)
 
     def cover(self):
         groups = (self.k * self.n + TILE - 1) // TILE

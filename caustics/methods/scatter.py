@@ -44,10 +44,7 @@ class Scatter(GLMethod):
             self.splat_vao.render(mode=ctx.POINTS, vertices=n * n)
 
     def resolve(self):
-        self.map_fbo.use()
-        self.ctx.viewport = (0, 0, self.n, self.n)
-        self.padded_tex.use(0)
-        self.fold_vao.render(vertices=3)
+        self.draw(self.fold_vao, self.padded_tex)
 
     def passes(self):
         return [("splat", self.splat), ("resolve", self.resolve)]

@@ -146,9 +146,7 @@ class TwoPassFootprint(_Footprint, TwoPass):
 
     def run_prepass(self):
         super().run_prepass()          # hits and weights into beam_tex
-        self.widths_fbo.use()
-        self.beam_tex.use(0)
-        self.widths_vao.render(vertices=3)
+        self.draw(self.widths_vao, self.beam_tex, fbo=self.widths_fbo)
 
     def gl_objects(self):
         return [self.widths_fbo, self.widths_vao, self.widths_prog, self.widths_tex] + super().gl_objects()

@@ -30,10 +30,7 @@ class ScaledGather(GLMethod):
         self.gather_prog["u_centre"].value = self.centre
 
     def gather(self):
-        self.map_fbo.use()
-        self.ctx.viewport = (0, 0, self.n, self.n)
-        self.beam_tex.use(0)
-        self.gather_vao.render(vertices=3)
+        self.draw(self.gather_vao, self.beam_tex)      # a full-screen pass into the map
 
     def passes(self):
         return [("gather", self.gather)]
