@@ -43,7 +43,7 @@ Every estimator returns a :class:`ReferenceResult` (:mod:`reference.result`).
                       default: RMS per-pixel stderr / tile mean; ``'tile'``: the tile mean, which
                       for the photon loop is nearly exact from the first pass) is below it.
 ``passes``            independent passes, at least 16 (the error bars come from their spread).
-``mesh_density``      water-mesh vertices per tile edge; default max(2 x resolution, 32 per
+``mesh_density``      water-mesh vertices per tile edge; default max(4 x resolution, 128 per
                       shortest wavelength) (:func:`reference.mitsuba_scene.default_mesh_density`).
 ``variant``           Mitsuba variant; default cuda_ad_mono > llvm_ad_mono > scalar_rgb.
 ``cache``             look up / store the result in the reference cache (``$CAUSTICS_CACHE``
@@ -175,7 +175,7 @@ def get_reference(scene: Scene, estimator: str = DEFAULT_ESTIMATOR, spp: int | N
         mesh_density = mitsuba_scene.check_mesh_density(scene, mesh_density)
     elif mitsuba_scene.default_mesh_density(scene) > mitsuba_scene.MAX_MESH_DENSITY:
         raise InputError(f"surface.resolution: {scene.resolution}^2 needs a reference water mesh of "
-                         f"{mitsuba_scene.default_mesh_density(scene)} vertices per edge (2 per texel, 32 per "
+                         f"{mitsuba_scene.default_mesh_density(scene)} vertices per edge (4 per texel, 128 per "
                          f"shortest wave), above the {mitsuba_scene.MAX_MESH_DENSITY} the reference supports")
     if estimator not in estimators.ESTIMATORS:
         raise InputError(f"--estimator: unknown '{estimator}' (known: {', '.join((*estimators.ESTIMATORS, NOISE_FREE_ESTIMATOR))})")

@@ -35,7 +35,7 @@ def add_arguments(p):
     p.add_argument("--variant", default=None,
                    help="Mitsuba variant (default: cuda_ad_mono on an NVIDIA GPU, else llvm_ad_mono, else scalar_rgb)")
     p.add_argument("--mesh-density", default=None,
-                   help="water-mesh vertices per tile edge (default max(2 x resolution, 128 per shortest wavelength))")
+                   help="water-mesh vertices per tile edge (default max(4 x resolution, 128 per shortest wavelength))")
     p.add_argument("--no-mesh-extrapolation", action="store_true",
                    help="do not extrapolate each pass to the continuous surface with a half-density companion "
                         "mesh (about half the time; leaves the mesh's second-order bias in the map)")

@@ -52,6 +52,12 @@ ALBEDO = 1.0
 # 4096 spp) still failed the per-pixel check against the continuous surface (85-89% of
 # the pixels within 2 s.e.), with 128 they pass (92.7-92.8%, 98.8-98.9% within 3).
 VERTICES_PER_WAVELENGTH = 128
+# And at least 4 vertices per texel edge.  The mesh's lattice-dependent error (reference/README.md,
+# the residual at the peaks) averages out over the mesh cells a pixel spans; with 2 per texel it did
+# not on the gpu preset's 512^2, 8 cycles, 3 mm scene (86.1% / 95.9% of the pixels within 2 / 3 s.e.
+# at 4096 spp, 1024 vertices); with 4 (2048) the same reference passes (93.1% / 99.0%), in about the
+# same time.
+VERTICES_PER_TEXEL = 4
 # Where the pinhole's field of view would exceed this, the water is too shallow for
 # the camera: pixels at the border then see the ground at grazing angles, their
 # importance (and the variance) grows like 1/cos^4, and Mitsuba's perspective
@@ -157,23 +163,24 @@ MAX_MESH_DENSITY = 16384   # vertices per tile edge
 
 
 def default_mesh_density(scene: Scene) -> int:
-    """Vertices per tile edge: max(2 x texel grid, 128 per shortest wavelength), per axis.
+    """Vertices per tile edge: max(4 x texel grid, 128 per shortest wavelength), per axis.
 
     The shortest wavelength of ``waves`` is ``size / max |cycles|``.  For a height
     map it is that of the highest spectral bin whose slope amplitude exceeds
     :data:`SPECTRUM_THRESHOLD` of the strongest (at most the Nyquist wavelength of
     2 texels); the density is rounded up to an even multiple of the resolution (the FFT
     interpolation needs a multiple, the half-density companion an even one).  Flat water needs no more than twice the texel grid.
+    (:data:`VERTICES_PER_TEXEL` is a multiple of 2, so the floor is an even multiple too.)
     """
     res = scene.resolution
     if scene.heightmap_data is not None:
         kmax = min(heightmap_max_cycles(scene), res / 2)
-        m = max(2 * res, math.ceil(VERTICES_PER_WAVELENGTH * kmax))
+        m = max(VERTICES_PER_TEXEL * res, math.ceil(VERTICES_PER_WAVELENGTH * kmax))
         return int(math.ceil(m / (2 * res)) * 2 * res)  # even multiple: the half-density companion exists
     if not scene.waves:
         return 2 * res
     kmax = max(math.hypot(*w.cycles) for w in scene.waves)
-    return int(max(2 * res, math.ceil(VERTICES_PER_WAVELENGTH * kmax)))
+    return int(max(VERTICES_PER_TEXEL * res, math.ceil(VERTICES_PER_WAVELENGTH * kmax)))
 
 
 def companion_density(scene: Scene, m: int) -> int | None:
