@@ -37,6 +37,8 @@ PY
         CAUSTICS_FUSED_TILE=$tile python3 -m experiments.benchmark --methods two-pass-fused --resolutions 1024 --radii 7 --min-frames 20 --budget-s 10 --no-bound --out "$OUT/fused-tile-$tile.csv"
       done
       CAUSTICS_FUSED_FETCH=direct python3 -m experiments.benchmark --methods two-pass-fused --resolutions 1024 --radii 7 --min-frames 20 --budget-s 10 --no-bound --out "$OUT/fused-tile-direct.csv"
+      # One file for the tiles: the device returns only a few files per call (methods-gpu.csv was left out once).
+      tar -C "$OUT" -czf "$OUT/fused-tiles.tgz" $(cd "$OUT" && ls fused-tile-*.csv) && rm -f "$OUT"/fused-tile-*.csv
       ;;
     refbench)
       python3 -m reference.bench --res 128 256 --samples-per-pass 33554432 --json "$OUT/reference-gpu.json" || true

@@ -167,6 +167,7 @@ class MeshWarp(GLMethod):
         self.surface_tex = self.texture((n, n), 4)
         self._textures = [self.surface_tex]
         self._programs = []
+        self._spline_cs = []      # the spline's compute shaders, where the context has them
         if self.spline:
             taps = ", ".join(f"{v:.9e}" for v in spline_derivative_taps())
             self.hx_tex = self.texture((n, n), 2)
@@ -178,13 +179,14 @@ class MeshWarp(GLMethod):
             self.spline_compute = ctx.version_code >= 430
             if self.spline_compute:
                 self.sx_cs, self.sy_cs = (ctx.compute_shader(self.shader("mesh_spline.comp.glsl", d)) for d in axes)
-                self._spline = [self.sx_cs, self.sy_cs]
+                self._spline_cs = [self.sx_cs, self.sy_cs]
+                spline = self._spline_cs
             else:
                 self.sx_prog, self.sx_vao = self.program("mesh_spline.frag.glsl", axes[0])
                 self.sy_prog, self.sy_vao = self.program("mesh_spline.frag.glsl", axes[1])
                 self._programs += [(self.sx_prog, self.sx_vao), (self.sy_prog, self.sy_vao)]
-                self._spline = [self.sx_prog, self.sy_prog]
-            for p in self._spline:
+                spline = [self.sx_prog, self.sy_prog]
+            for p in spline:
                 p["u_in"].value = 0
         else:
             self.surface_prog, self.surface_vao = self.program("mesh_surface.frag.glsl")
@@ -224,7 +226,7 @@ class MeshWarp(GLMethod):
 
     def set_scene(self, scene):
         super().set_scene(scene)
-        for p in [p for p, _ in self._programs] + (self._spline if self.spline else []):
+        for p in [p for p, _ in self._programs] + self._spline_cs:
             if "u_texel" in p:
                 p["u_texel"].value = scene.texel
         self.set_optics_uniforms(self.cover_cs if self.exact else self.mesh_prog, scene)
@@ -291,8 +293,7 @@ class MeshWarp(GLMethod):
     def gl_objects(self):
         fbos = [self.surface_fbo] + ([self.hx_fbo] if self.spline else [])
         mesh = [self.mesh_vao, self.mesh_prog] if self.mesh_vao is not None else self._compute + [self.acc]
-        spline_cs = self._spline if self.spline and self.spline_compute else []
-        return (fbos + mesh + spline_cs + [v for _, v in self._programs] + [p for p, _ in self._programs]
+        return (fbos + mesh + self._spline_cs + [v for _, v in self._programs] + [p for p, _ in self._programs]
                 + self._textures + super().gl_objects())
 
 
