@@ -44,11 +44,21 @@ PY
       python3 -m reference.bench --res 128 256 --samples-per-pass 33554432 --json "$OUT/reference-gpu.json" || true
       ;;
     sweep)
+      # The run folder lives in the (ignored) tree so that a second call on the still-warm machine resumes
+      # it: one call is limited to 10 minutes and the sweep with its references takes about that long.
       python3 -c "import scipy, pandas, pyarrow, skimage, colour, matplotlib" || { echo "sweep skipped: packages missing"; continue; }
-      python3 -m caustics.cli sweep "${PRESET:-gpu}" --out /tmp/run --workers "${WORKERS:-4}" --no-progress && \
-      python3 -m caustics.cli report /tmp/run --out /tmp/report && \
-      tar -C /tmp -czf "$OUT/report.tgz" report && \
-      tar -C /tmp -czf "$OUT/run-tables.tgz" run/results.parquet run/results.csv run/run.json run/validation.json
+      RUN="$PWD/.gpurun/run"; mkdir -p "$RUN"
+      timeout "${SWEEP_S:-500}" python3 -m caustics.cli sweep "${PRESET:-gpu}" --out "$RUN" --workers "${WORKERS:-6}" --no-progress
+      rc=$?
+      if [ "$rc" = 0 ]; then
+        # Reported from where the sample report keeps its run, so that the page names that folder.
+        FINAL="reports/${PRESET:-gpu}/run"; rm -rf "$FINAL"; mkdir -p "$(dirname "$FINAL")"; mv "$RUN" "$FINAL"
+        rm -rf /tmp/report && python3 -m caustics.cli report "$FINAL" --out /tmp/report && \
+        tar -C /tmp -czf "$OUT/report.tgz" report && \
+        tar -C "$FINAL/.." -czf "$OUT/run-tables.tgz" run/results.parquet run/results.csv run/run.json run/validation.json
+      else
+        echo "sweep stopped (rc $rc): call again on the warm machine to resume"
+      fi
       ;;
   esac
 done
