@@ -57,6 +57,10 @@ two-pass-fused                  ``P + 9 N + 20 + S``: per window texel ax, w, te
                                 sum of S slab accumulators.  The tile's halo
                                 (Pass 1 redone for 2R rows per tile) is overhead,
                                 not need: not counted.
+two-pass-fused, scatter form    ``P + 40``: per texel clamp, floor, conversion (8),
+                                2 x-taps (5 each), 4 y-taps and products (5 each);
+                                its refraction is the pre-pass's P.  The halo
+                                (``((T + 2R) / T)^2`` texels per pixel) not counted.
 naive-gather                    ``P + 8 N^2 + N``: per window texel ax (3), w (1),
                                 ay (3), fma (1), no early out.
 two-pass-footprint(-compute)    ``P + 30 + 30 N``: five-point slopes and the widths
@@ -120,9 +124,12 @@ def bytes_min(resolution: int) -> int:
     return 8 * resolution * resolution
 
 
-def arithmetic_slots(method: str, resolution: int, radius: int, mesh_grid: int = 4, slabs: int = 1) -> float:
+def arithmetic_slots(method: str, resolution: int, radius: int, mesh_grid: int = 4, slabs: int = 1,
+                     form: str = "rows") -> float:
     """FP32 instruction slots per frame of ``method`` (the module docstring's table)."""
     N, P = 2 * radius + 1, PREPASS_SLOTS
+    if method == "two-pass-fused" and form == "scatter":
+        return float(P + 40) * resolution * resolution
     per_pixel = {
         "two-pass": P + 14 * N,
         "two-pass-compute": P + 14 * N,
@@ -142,7 +149,7 @@ def method_flops(m) -> float:
     """``flops`` of an allocated method (2 per instruction slot)."""
     tile = getattr(m, "tile", None)
     return 2.0 * arithmetic_slots(m.name, m.n, m.params.radius, mesh_grid=getattr(m.options, "mesh_grid", 4),
-                                  slabs=tile.s if tile is not None else 1)
+                                  slabs=getattr(tile, "s", 1), form=getattr(tile, "form", "rows"))
 
 
 def roofline(frame_ms: float, nbytes: float, flops: float, bandwidth_gbs: float, fma_gflops: float) -> dict:

@@ -32,40 +32,55 @@ CASES = [(0, 33, 0.0, 0.0), (1, 64, 35.0, 27.0), (3, 50, 0.0, 0.0), (7, 64, 35.0
 
 @pytest.fixture(params=["staged", "direct"])
 def fetch(request, monkeypatch):
-    """Both ways of reading beams: staged in shared memory (the GPU default) and texelFetch (llvmpipe's)."""
+    """The rows form, both ways of reading beams: staged in shared memory and texelFetch."""
+    monkeypatch.setenv(fused.FORM_ENV, "rows")
     monkeypatch.setenv(fused.FETCH_ENV, request.param)
+    return request.param
+
+
+@pytest.fixture(params=["scatter", "staged", "direct"])
+def form(request, monkeypatch):
+    """Every form: scatter (the default with float atomics, refracting in the dispatch) and rows (staged, direct)."""
+    if request.param == "scatter":
+        monkeypatch.setenv(fused.FORM_ENV, "scatter")
+    else:
+        monkeypatch.setenv(fused.FORM_ENV, "rows")
+        monkeypatch.setenv(fused.FETCH_ENV, request.param)
     return request.param
 
 
 @pytest.mark.gl43
 @pytest.mark.parametrize("radius,n,zenith,azimuth", CASES)
-def test_fused_equals_brute_force_gather(gl, rng, fetch, radius, n, zenith, azimuth):
+def test_fused_equals_brute_force_gather(gl, rng, form, radius, n, zenith, azimuth):
     """max|GL - oracle| <= 1e-5 max(oracle), displacements reaching ~0.8 R so every window row carries light
     (R = 64 on a 40^2 map: the window wraps the tile three times over)."""
     target = max(0.8 * radius, 0.4)
     scene = scene_with_displacement(rng, target, n, zenith, azimuth)
     err, res, m = fused_error(scene, radius, pool=MethodPool())
-    assert m.tile.staged == (fetch == "staged")
+    assert (str(m.tile).split()[0] == "scatter") if form == "scatter" else (m.tile.staged == (form == "staged"))
     m.release()
     assert res.largest_displacement == pytest.approx(target, rel=0.05)
     assert err <= 1e-5, f"R={radius} n={n}: max |GL - oracle| / max = {err:.3g}"
 
 
 @pytest.mark.gl43
-def test_fused_is_two_pass_compute_within_rounding(gl, rng):
+def test_fused_is_two_pass_compute_within_rounding(gl, rng, form):
     scene = scene_with_displacement(rng, 5.0, 64, 30.0, 200.0)
-    f = render(scene, method="two-pass-fused", radius=6, repeats=1, pool=POOL)
-    c = render(scene, method="two-pass-compute", radius=6, repeats=1, pool=POOL)
+    pool = MethodPool()    # per form: a pooled method keeps the form it was built with
+    f = render(scene, method="two-pass-fused", radius=6, repeats=1, pool=pool)
+    assert str(pool.get("two-pass-fused", 64, MethodParams(radius=6)).tile).startswith("scatter") == (form == "scatter")
+    c = render(scene, method="two-pass-compute", radius=6, repeats=1, pool=pool)
     assert np.max(np.abs(f.map - c.map)) <= 1e-6 * np.max(c.map)
 
 
 @pytest.mark.gl43
 @pytest.mark.parametrize("zenith,azimuth,radii", [(0.0, 0.0, (0, 2, 9)), (60.0, 135.0, (1, 2, 9))])
-def test_fused_flat_water_gives_cos_times_fresnel(gl, zenith, azimuth, radii):
+def test_fused_flat_water_gives_cos_times_fresnel(gl, zenith, azimuth, radii, form):
     """(An oblique sun's flat shift is a fraction of a pixel off the search centre: R = 0 loses light there.)"""
     scene = make_scene(40, zenith=zenith, azimuth=azimuth)
+    pool = MethodPool()
     for r in radii:
-        res = render(scene, method="two-pass-fused", radius=r, repeats=1, pool=POOL)
+        res = render(scene, method="two-pass-fused", radius=r, repeats=1, pool=pool)
         np.testing.assert_allclose(res.map, optics.flat_irradiance(zenith, scene.ior), rtol=2e-6, err_msg=f"R={r}")
 
 
@@ -107,6 +122,7 @@ def test_tile_choice_prefers_least_halo_within_the_limit():
 
 @pytest.mark.gl43
 def test_no_tile_fits_is_refused_in_one_line(gl, tmp_path, monkeypatch, capsys):
+    monkeypatch.setenv(fused.FORM_ENV, "rows")
     monkeypatch.setenv(fused.FETCH_ENV, "staged")    # the staged beams are what outgrows shared memory at large R
     monkeypatch.setattr(fused, "max_shared_bytes", lambda ctx: 4096)
     with pytest.raises(InputError, match="GL_MAX_COMPUTE_SHARED_MEMORY_SIZE 4096"):
@@ -120,19 +136,58 @@ def test_no_tile_fits_is_refused_in_one_line(gl, tmp_path, monkeypatch, capsys):
 
 
 @pytest.mark.gl43
-@pytest.mark.parametrize("env,bad", [("TILE_ENV", "32x32"), ("TILE_ENV", "axbxc"), ("TILE_ENV", "0x4x4"),
-                                     ("FETCH_ENV", "cached")])
-def test_a_bad_forced_tile_is_bad_input(gl, monkeypatch, env, bad):
+@pytest.mark.parametrize("form,env,bad", [("rows", "TILE_ENV", "32x32"), ("rows", "TILE_ENV", "axbxc"),
+                                          ("rows", "TILE_ENV", "0x4x4"), ("rows", "FETCH_ENV", "cached"),
+                                          ("scatter", "TILE_ENV", "32x16x4"), ("scatter", "TILE_ENV", "0x8"),
+                                          ("bogus", "FORM_ENV", "bogus")])
+def test_a_bad_forced_tile_is_bad_input(gl, monkeypatch, form, env, bad):
+    monkeypatch.setenv(fused.FORM_ENV, form)
     monkeypatch.setenv(getattr(fused, env), bad)
     with pytest.raises(InputError, match=getattr(fused, env)):
         REGISTRY["two-pass-fused"].check_fits(gl, 32, MethodParams(radius=2))
 
 
 @pytest.mark.gl43
-def test_a_forced_tile_over_the_limit_is_refused(gl, monkeypatch):
-    monkeypatch.setenv(fused.TILE_ENV, "32x128x16")
+@pytest.mark.parametrize("form,tile", [("rows", "32x128x16"), ("scatter", "128x8"), ("scatter", "32x64")])
+def test_a_forced_tile_over_the_limit_is_refused(gl, monkeypatch, form, tile):
+    """Over the shared memory (rows 32x128x16, scatter 128^2 floats = 64 KiB) or the invocations (64^2)."""
+    monkeypatch.setenv(fused.FORM_ENV, form)
+    monkeypatch.setenv(fused.TILE_ENV, tile)
     with pytest.raises(InputError, match="GL_MAX_COMPUTE_SHARED_MEMORY_SIZE"):
         REGISTRY["two-pass-fused"].check_fits(gl, 32, MethodParams(radius=7))
+
+
+@pytest.mark.gl43
+@pytest.mark.parametrize("tile", ["1x1", "7x3", "16x16", "64x32"])
+def test_every_scatter_tile_gives_the_same_gather(gl, rng, monkeypatch, tile):
+    """Forced scatter tiles: one pixel per group, a tile edge that divides nothing, as many invocations
+    as pixels, fewer invocations than pixels; R = 7 on a 50^2 map (tiles overhang the edge)."""
+    monkeypatch.setenv(fused.FORM_ENV, "scatter")
+    monkeypatch.setenv(fused.TILE_ENV, tile)
+    scene = scene_with_displacement(rng, 5.0, 50, 35.0, 27.0)
+    err, _, m = fused_error(scene, 7, pool=MethodPool())
+    assert str(m.tile) == f"scatter {tile}" and not m.uses_prepass and err <= 1e-5, (m.tile, err)
+    m.release()
+
+
+@pytest.mark.gl43
+def test_scatter_form_falls_back_to_a_smaller_tile(gl, monkeypatch):
+    monkeypatch.setenv(fused.FORM_ENV, "scatter")
+    monkeypatch.setattr(fused, "max_shared_bytes", lambda ctx: 2048)
+    tile = REGISTRY["two-pass-fused"].tile_for(gl, 7)
+    assert tile.shared_bytes(7) <= 2048 and tile.t >= 16
+
+
+def test_the_scatter_form_is_the_default_only_with_float_atomics(monkeypatch):
+    monkeypatch.delenv(fused.FORM_ENV, raising=False)
+
+    class Ctx:
+        info = {"GL_RENDERER": "test"}
+        def __init__(self, ext): self.extensions = ext
+    assert fused.form_for(Ctx({fused.FLOAT_ATOMICS})) == "scatter" and fused.form_for(Ctx(set())) == "rows"
+    monkeypatch.setenv(fused.FORM_ENV, "scatter")
+    with pytest.raises(InputError, match=fused.FLOAT_ATOMICS):
+        fused.form_for(Ctx(set()))
 
 
 def test_fused_needs_no_intermediate_memory():

@@ -25,7 +25,20 @@ per beam per tile instead of ``N``), or direct, each invocation fetching its ``N
 from the texture (llvmpipe's default: measured 1.5x faster there, where a shared-memory
 access costs more than a texel fetch; reports/benchmarks/NOTES.md).
 
-Shared memory per group: ``2 S (TX + 2R) 16`` bytes of staged beams (two buffers, so
+Two forms (``CAUSTICS_FUSED_FORM=scatter|rows``).  *rows* is the above.  *scatter*
+(the default where the context has ``GL_NV_shader_atomic_float``) goes one step further:
+each texel's x tent is nonzero for at most two pixel columns too, so a texel adds to
+at most four pixels of the ``N x N`` sum; a group owning a ``T x T`` tile visits the
+``(T + 2R)^2`` texels whose window reaches it, refracts each (the pre-pass's code,
+``optics.glsl``: no beam texture either) and adds its four products, each with the
+two-pass's expression and window test, into the tile's accumulator with shared-memory
+float atomics (``two_pass_fused_scatter.comp.glsl``).  ``((T + 2R) / T)^2`` texel visits
+per pixel instead of ``~2N``, and only the heights in and the map out through memory.
+The sums' order differs from the two-pass, and on a GPU between runs (atomics), so maps
+agree to float rounding, not bit for bit.  ``CAUSTICS_FUSED_TILE=TxL`` forces its tile
+(``T`` pixels per edge, ``L x L`` invocations).
+
+Shared memory per group (rows): ``2 S (TX + 2R) 16`` bytes of staged beams (two buffers, so
 one barrier per row; none when direct) and ``4 S TY TX`` of accumulators, against
 ``GL_MAX_COMPUTE_SHARED_MEMORY_SIZE`` (queried; 32 KiB, the GL 4.3 minimum, where the
 query is unavailable).  ``CAUSTICS_FUSED_TILE=TXxTYxS`` forces a tile and
@@ -45,6 +58,8 @@ GL_MAX_COMPUTE_SHARED_MEMORY_SIZE = 0x8262
 GL43_MIN_SHARED_BYTES = 32768
 TILE_ENV = "CAUSTICS_FUSED_TILE"
 FETCH_ENV = "CAUSTICS_FUSED_FETCH"
+FORM_ENV = "CAUSTICS_FUSED_FORM"
+FLOAT_ATOMICS = "GL_NV_shader_atomic_float"
 
 
 @dataclass(frozen=True)
@@ -53,6 +68,7 @@ class Tile:
     ty: int        # output rows per group
     s: int         # slabs of invocations along y (texel rows processed at once, one accumulator each)
     staged: bool = True   # beams staged in shared memory (else each invocation fetches its N from the texture)
+    form = "rows"
 
     def shared_bytes(self, radius: int) -> int:
         beams = 2 * self.s * (self.tx + 2 * radius) * 16 if self.staged else 0
@@ -64,6 +80,23 @@ class Tile:
 
     def __str__(self):
         return f"{self.tx}x{self.ty}x{self.s}" + ("" if self.staged else " direct")
+
+
+@dataclass(frozen=True)
+class ScatterTile:
+    t: int         # output pixels per tile edge (a T x T tile per group)
+    l: int         # invocations per edge (L x L per group)
+    form = "scatter"
+
+    def shared_bytes(self, radius: int) -> int:
+        return 4 * self.t * self.t
+
+    def halo_factor(self, radius: int) -> float:
+        """Texels refracted per output pixel (each once per tile whose windows it reaches)."""
+        return ((self.t + 2 * radius) / self.t) ** 2
+
+    def __str__(self):
+        return f"scatter {self.t}x{self.l}"
 
 
 def max_shared_bytes(ctx) -> int:
@@ -120,6 +153,40 @@ def parse_tile(text: str, staged: bool = True) -> Tile:
     return Tile(tx, ty, s, staged)
 
 
+def parse_scatter_tile(text: str) -> ScatterTile:
+    try:
+        t, l = (int(v) for v in text.lower().split("x"))
+    except ValueError:
+        raise InputError(f"{TILE_ENV}='{text}': the scatter form expects TxL, e.g. 32x16") from None
+    if min(t, l) < 1:
+        raise InputError(f"{TILE_ENV}='{text}': every size must be >= 1")
+    return ScatterTile(t, l)
+
+
+def form_for(ctx) -> str:
+    """scatter where the context has float atomics on shared memory, else rows; ``CAUSTICS_FUSED_FORM`` overrides."""
+    forced = os.environ.get(FORM_ENV, "").strip().lower()
+    has_atomics = FLOAT_ATOMICS in ctx.extensions
+    if forced:
+        if forced not in ("scatter", "rows"):
+            raise InputError(f"{FORM_ENV}='{forced}': expected 'scatter' or 'rows'")
+        if forced == "scatter" and not has_atomics:
+            raise InputError(f"{FORM_ENV}=scatter needs {FLOAT_ATOMICS}, which this context "
+                             f"({ctx.info['GL_RENDERER']}) lacks")
+        return forced
+    return "scatter" if has_atomics else "rows"
+
+
+def scatter_tile_for(ctx, shared_limit: int) -> ScatterTile:
+    """32 x 32 pixels, 16 x 16 invocations on a GPU (a 2.1x halo at R = 7, 1024 groups at 1024^2);
+    64 x 64 with 8 x 8 on llvmpipe, which runs a group on one core and pays for halo texels, not
+    for idle lanes (measured: reports/benchmarks/NOTES.md); halved while over ``shared_limit``."""
+    tile = ScatterTile(64, 8) if is_software(ctx) else ScatterTile(32, 16)
+    while tile.shared_bytes(0) > shared_limit and tile.t > 1:
+        tile = ScatterTile(tile.t // 2, min(tile.l, tile.t // 2))
+    return tile
+
+
 def staged_for(ctx) -> bool:
     """Stage beams in shared memory on a GPU; on llvmpipe texelFetch is the cheaper access (measured,
     reports/benchmarks/NOTES.md).  ``CAUSTICS_FUSED_FETCH=staged|direct`` overrides."""
@@ -141,9 +208,17 @@ class TwoPassFused(GLMethod):
     gl_require = 430
 
     @classmethod
-    def tile_for(cls, ctx, radius: int) -> Tile:
+    def tile_for(cls, ctx, radius: int) -> Tile | ScatterTile:
         limit = max_shared_bytes(ctx)
         max_threads = int(ctx.info.get("GL_MAX_COMPUTE_WORK_GROUP_INVOCATIONS", 1024))
+        if form_for(ctx) == "scatter":
+            forced = os.environ.get(TILE_ENV, "").strip()
+            tile = parse_scatter_tile(forced) if forced else scatter_tile_for(ctx, limit)
+            if tile.shared_bytes(radius) > limit or tile.l * tile.l > max_threads:
+                raise InputError(f"{TILE_ENV}={tile.t}x{tile.l}: needs {tile.shared_bytes(radius)} bytes of shared "
+                                 f"memory and {tile.l * tile.l} invocations; this context allows {limit} "
+                                 f"(GL_MAX_COMPUTE_SHARED_MEMORY_SIZE) and {max_threads}")
+            return tile
         staged = staged_for(ctx)
         forced = os.environ.get(TILE_ENV, "").strip()
         if forced:
@@ -171,12 +246,23 @@ class TwoPassFused(GLMethod):
         self.tile = self.tile_for(ctx, R)
         t = self.tile
         self.prepass_cs = ctx.compute_shader(self.shader("prepass.comp.glsl", self._prepass_defines()))
-        defines = {"R": R, "TX": t.tx, "TY": t.ty, "S": t.s, **({} if t.staged else {"DIRECT_FETCH": None})}
-        self.fused_cs = ctx.compute_shader(self.shader("two_pass_fused.comp.glsl", defines))
+        # The scatter form refracts in the fused dispatch itself: the frame has no pre-pass (the
+        # pre-pass shader stays for read_beams, i.e. tests and statistics).
+        self.scatter = isinstance(t, ScatterTile)
+        self.uses_prepass = not self.scatter
+        if self.scatter:
+            defines = {"R": R, "T": t.t, "L": t.l, **self._prepass_defines()}
+            self.fused_cs = ctx.compute_shader(self.shader("two_pass_fused_scatter.comp.glsl", defines))
+            self.groups = ((self.n + t.t - 1) // t.t,) * 2
+        else:
+            defines = {"R": R, "TX": t.tx, "TY": t.ty, "S": t.s, **({} if t.staged else {"DIRECT_FETCH": None})}
+            self.fused_cs = ctx.compute_shader(self.shader("two_pass_fused.comp.glsl", defines))
+            self.groups = ((self.n + t.tx - 1) // t.tx, (self.n + t.ty - 1) // t.ty)
 
     def set_scene(self, scene):
         super().set_scene(scene)
         self.set_optics_uniforms(self.prepass_cs, scene)
+        self.set_optics_uniforms(self.fused_cs, scene)
         self.fused_cs["u_centre"].value = self.centre
 
     def run_prepass(self):
@@ -186,9 +272,9 @@ class TwoPassFused(GLMethod):
         self.ctx.memory_barrier()
 
     def fused(self):
-        self.beam_tex.use(0)
+        (self.height_tex if self.scatter else self.beam_tex).use(0)
         self.map_tex.bind_to_image(0, read=False, write=True)
-        self.fused_cs.run((self.n + self.tile.tx - 1) // self.tile.tx, (self.n + self.tile.ty - 1) // self.tile.ty)
+        self.fused_cs.run(*self.groups)
         self.ctx.memory_barrier()
 
     def passes(self):
@@ -196,6 +282,8 @@ class TwoPassFused(GLMethod):
 
     def traffic(self):
         n2 = self.n * self.n
+        if self.scatter:
+            return [("fused", 4 * n2, 4 * n2)]
         return super().traffic() + [("fused", 16 * n2, 4 * n2)]
 
     def gl_objects(self):

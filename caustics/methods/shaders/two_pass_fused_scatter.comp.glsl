@@ -1,0 +1,77 @@
+#version 430
+#extension GL_NV_shader_atomic_float : require
+// two-pass-fused, scatter form: the pre-pass, Pass 1 and Pass 2 in one dispatch; neither
+// the beams nor the N = 2R+1 partial sums per pixel reach memory.
+//
+// The two-pass's map at pixel (x, y) is the sum over the window's texels (x - cx + k,
+// y - cy - jo), k and jo in [-R, R], of w * ax * ay with ax = max(0, 1 - |(k - cx) + dx|)
+// and ay = max(0, 1 - |dy - (jo + cy)|).  Each tent is nonzero for at most two pixels:
+// for texel column t, ax > 0 only at x = t + floor(dx) and x + 1 (every other integer is
+// >= 1 away, in float too).  So a texel adds to at most four pixels, and a work group
+// that owns a T x T tile of the map visits the texels whose window can reach it (the tile
+// widened by R on each side, less the flat shift (cx, cy)), refracts each one itself
+// (optics.glsl, the pre-pass's code), and adds its (up to) four products, each with the
+// two-pass's own expression and only where the window admits it (|k|, |jo| <= R), into
+// the tile's accumulator in shared memory.  Per output pixel that is ((T + 2R) / T)^2
+// texels instead of Pass 1's N and Pass 2's N.  The sums' order differs from the two-pass
+// (and between runs on a GPU: float atomics), so the map equals it to float rounding.
+// Defines: R, T (tile edge), L (invocations per edge: L x L), optionally WEIGHT_UNIT.
+#include "common.glsl"
+#include "optics.glsl"
+layout(local_size_x = L, local_size_y = L) in;
+layout(binding = 0) uniform sampler2D u_height;           // R32F heights, metres relative to the mean depth
+layout(r32f, binding = 0) writeonly uniform image2D u_map;
+uniform ivec2 u_centre;                                    // floor(o + 0.5): the flat-water shift, pixels
+#define W (T + 2 * R)                                      // texels per edge whose window reaches the tile
+shared float s_map[T * T];
+
+// Adds texel column tx's (unwrapped) share to tile column xl = x - g: the x tent of
+// pixel x, 0 where the pixel lies outside the tile or the texel outside its window.
+float x_share(int tx, int x, int g, float dx) {
+    int k = tx - x + u_centre.x;
+    int xl = x - g;
+    return (xl >= 0 && xl < T && abs(k) <= R) ? max(0.0, 1.0 - abs(float(tx - x) + dx)) : 0.0;
+}
+
+float y_share(int ty, int y, int g, float dy) {
+    int jo = y - u_centre.y - ty;
+    int yl = y - g;
+    return (yl >= 0 && yl < T && abs(jo) <= R) ? max(0.0, 1.0 - abs(dy - float(y - ty))) : 0.0;
+}
+
+void main() {
+    int n = textureSize(u_height, 0).x;
+    ivec2 g = ivec2(gl_WorkGroupID.xy) * T;
+    ivec2 l = ivec2(gl_LocalInvocationID.xy);
+    for (int i = l.y * L + l.x; i < T * T; i += L * L) s_map[i] = 0.0;
+    barrier();
+    // Texel (i, j) of the region is unwrapped texel g - centre - R + (i, j).
+    ivec2 origin = g - u_centre - ivec2(R);
+    for (int j = l.y; j < W; j += L) {
+        int ty = origin.y + j;
+        int row = wrap(ty, n);
+        for (int i = l.x; i < W; i += L) {
+            int tx = origin.x + i;
+            ivec2 p = ivec2(wrap(tx, n), row);
+            vec4 b = refract_beam(texelFetch(u_height, p, 0).r, central_slope(u_height, p));
+            if (!(b.z > 0.0)) continue;
+            // dx, dy clamped only so that int() stays defined for beams that fly far off.
+            int x0 = tx + int(floor(clamp(b.x, -1.0e9, 1.0e9)));
+            int y0 = ty + int(floor(clamp(b.y, -1.0e9, 1.0e9)));
+            for (int a = 0; a < 2; ++a) {
+                float w = b.z * x_share(tx, x0 + a, g.x, b.x);
+                if (w > 0.0) {
+                    for (int c = 0; c < 2; ++c) {
+                        float ay = y_share(ty, y0 + c, g.y, b.y);
+                        if (ay > 0.0) atomicAdd(s_map[(y0 + c - g.y) * T + (x0 + a - g.x)], w * ay);
+                    }
+                }
+            }
+        }
+    }
+    barrier();
+    for (int i = l.y * L + l.x; i < T * T; i += L * L) {
+        ivec2 q = g + ivec2(i % T, i / T);
+        if (q.x < n && q.y < n) imageStore(u_map, q, vec4(s_map[i]));
+    }
+}
