@@ -28,6 +28,8 @@ from caustics import devices; print("gpus", devices.list_gpus(), "egl->cuda", de
 PY
       ;;
     bench)
+      # The fused two-pass's maps on this driver against the float64 gather (both forms) before timing them.
+      python3 scripts/gpu_check_fused.py "$OUT/fused-check-gpu.json"
       # Every method beside its roofline (frames interleaved per cell, >= 20, adaptive; clocks recorded).
       python3 -m experiments.benchmark --methods "${METHODS:-two-pass,two-pass-compute,two-pass-fused,naive-gather,scatter,mesh-warp,two-pass-footprint,two-pass-footprint-compute}" --resolutions "${RESOLUTIONS:-512,1024,2048}" --radii "${RADII:-3,7,15}" --min-frames 20 --budget-s "${BUDGET_S:-60}" --out "$OUT/methods-gpu.csv"
       # The fused two-pass against two-pass-compute over the goal's range (512^2-4096^2, R = 3-31).

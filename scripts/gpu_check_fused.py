@@ -1,0 +1,62 @@
+"""two-pass-fused's maps on this context against the float64 N x N gather (both forms), as JSON.
+
+The pytest suite proves the fused two-pass on llvmpipe; this is the same check where the
+timings are taken (a GPU driver compiles the shaders, and orders float atomics, its own way).
+Usage: python scripts/gpu_check_fused.py OUT.json
+"""
+from __future__ import annotations
+
+import json
+import os
+import sys
+
+import numpy as np
+
+from caustics.beams import gather_oracle, search_centre
+from caustics.gl import get_context, renderer_info
+from caustics.methods import MethodParams
+from caustics.methods import two_pass_fused as fused
+from caustics.render import MethodPool, render
+from caustics.scene import scene_from_dict
+
+CASES = [(97, 0), (256, 7), (256, 31), (64, 64), (1024, 7)]
+if os.environ.get("QUICK"):
+    CASES = CASES[:2]
+
+
+def focusing_scene(n: int):
+    """Steep short waves and a deep floor: displacements of several pixels, folds, an oblique sun."""
+    return scene_from_dict({"surface": {"size": 1.0, "resolution": n, "depth": 2.0, "ior": 1.333,
+                                        "waves": [{"amplitude": 0.004, "cycles": [5, 1]},
+                                                  {"amplitude": 0.003, "cycles": [-2, 6], "phase": 0.7}]},
+                            "light": {"zenith": 35.0, "azimuth": 27.0}})
+
+
+def main(out: str) -> int:
+    rows = []
+    for form in ("scatter", "rows"):
+        os.environ[fused.FORM_ENV] = form
+        pool = MethodPool()
+        for n, radius in CASES:
+            scene = focusing_scene(n)
+            res = render(scene, method="two-pass-fused", radius=radius, repeats=1, pool=pool)
+            m = pool.get("two-pass-fused", n, MethodParams(radius=radius))
+            oracle = gather_oracle(m.read_beams(), radius, search_centre(scene))
+            again = render(scene, method="two-pass-fused", radius=radius, repeats=1, pool=pool).map
+            rows.append({"form": form, "tile": str(m.tile), "resolution": n, "radius": radius,
+                         "largest_displacement_px": res.largest_displacement,
+                         "max_err_over_max": float(np.max(np.abs(res.map - oracle)) / np.max(oracle)),
+                         "run_to_run_max_over_max": float(np.max(np.abs(again - res.map)) / np.max(oracle))})
+            print(rows[-1], flush=True)
+            m.release()
+            pool = MethodPool()
+    doc = {"renderer": renderer_info(get_context()), "tolerance": 1e-5, "cases": rows,
+           "passed": all(r["max_err_over_max"] <= 1e-5 for r in rows)}
+    with open(out, "w") as f:
+        json.dump(doc, f, indent=1)
+    print("fused check:", "passed" if doc["passed"] else "FAILED")
+    return 0 if doc["passed"] else 1
+
+
+if __name__ == "__main__":
+    sys.exit(main(sys.argv[1]))
