@@ -89,7 +89,7 @@ class ScatterTile:
     form = "scatter"
 
     def shared_bytes(self, radius: int) -> int:
-        return 4 * self.t * self.t
+        return 4 * self.t * (self.t + 1)      # rows padded by one float (bank conflicts)
 
     def halo_factor(self, radius: int) -> float:
         """Texels refracted per output pixel (each once per tile whose windows it reaches)."""

@@ -23,7 +23,10 @@ layout(binding = 0) uniform sampler2D u_height;           // R32F heights, metre
 layout(r32f, binding = 0) writeonly uniform image2D u_map;
 uniform ivec2 u_centre;                                    // floor(o + 0.5): the flat-water shift, pixels
 #define W (T + 2 * R)                                      // texels per edge whose window reaches the tile
-shared float s_map[T * T];
+// Rows padded by one float: the lanes of a warp that land in the same column of adjacent
+// rows then hit different shared-memory banks.
+#define STRIDE (T + 1)
+shared float s_map[T * STRIDE];
 
 // Adds texel column tx's (unwrapped) share to tile column xl = x - g: the x tent of
 // pixel x, 0 where the pixel lies outside the tile or the texel outside its window.
@@ -43,7 +46,7 @@ void main() {
     int n = textureSize(u_height, 0).x;
     ivec2 g = ivec2(gl_WorkGroupID.xy) * T;
     ivec2 l = ivec2(gl_LocalInvocationID.xy);
-    for (int i = l.y * L + l.x; i < T * T; i += L * L) s_map[i] = 0.0;
+    for (int i = l.y * L + l.x; i < T * STRIDE; i += L * L) s_map[i] = 0.0;
     barrier();
     // Texel (i, j) of the region is unwrapped texel g - centre - R + (i, j).
     ivec2 origin = g - u_centre - ivec2(R);
@@ -63,7 +66,7 @@ void main() {
                 if (w > 0.0) {
                     for (int c = 0; c < 2; ++c) {
                         float ay = y_share(ty, y0 + c, g.y, b.y);
-                        if (ay > 0.0) atomicAdd(s_map[(y0 + c - g.y) * T + (x0 + a - g.x)], w * ay);
+                        if (ay > 0.0) atomicAdd(s_map[(y0 + c - g.y) * STRIDE + (x0 + a - g.x)], w * ay);
                     }
                 }
             }
@@ -72,6 +75,6 @@ void main() {
     barrier();
     for (int i = l.y * L + l.x; i < T * T; i += L * L) {
         ivec2 q = g + ivec2(i % T, i / T);
-        if (q.x < n && q.y < n) imageStore(u_map, q, vec4(s_map[i]));
+        if (q.x < n && q.y < n) imageStore(u_map, q, vec4(s_map[(i / T) * STRIDE + i % T]));
     }
 }
