@@ -250,9 +250,11 @@ def spin_up(roof, seconds: float = 0.5) -> None:
         roof.ctx.finish()
 
 
-def method_frame(m, heights):
+def method_frame(m):
+    """One timed frame from the heights uploaded at allocation.  (Uploading them again every
+    frame, untimed, left a GPU idle most of the wall time where frames are short: the 2048^2
+    and 4096^2 cells of one H200 run fell to its 345 MHz idle clock mid-rounds.)"""
     def frame(timer):
-        m.upload(heights)
         m.frame(timer)
     return frame
 
@@ -383,7 +385,7 @@ def time_resolution(ctx, info, n, methods, variants, radii, a, roof, bound) -> l
                 allocated.append(m)
                 if not cls.uses_radius:
                     once[key] = len(cell)
-                cell.append((base, Timed(f"{method}{options} R={R}", method_frame(m, h), ctx), m, None))
+                cell.append((base, Timed(f"{method}{options} R={R}", method_frame(m), ctx), m, None))
     entries = [c[1] for c in cell if c[1] is not None]
     if roof is not None and entries:
         roof.reset()

@@ -178,10 +178,11 @@ def form_for(ctx) -> str:
 
 
 def scatter_tile_for(ctx, shared_limit: int) -> ScatterTile:
-    """32 x 32 pixels, 16 x 16 invocations on a GPU (a 2.1x halo at R = 7, 1024 groups at 1024^2);
-    64 x 64 with 8 x 8 on llvmpipe, which runs a group on one core and pays for halo texels, not
-    for idle lanes (measured: reports/benchmarks/NOTES.md); halved while over ``shared_limit``."""
-    tile = ScatterTile(64, 8) if is_software(ctx) else ScatterTile(32, 16)
+    """64 x 64 pixels per group: 32 x 32 invocations on a GPU (the fastest of six tiles on an H200 at
+    1024^2, R = 7, and a 1.5x halo there), 8 x 8 on llvmpipe, which runs a group on one core and pays
+    for halo texels, not for idle lanes (measured: reports/benchmarks/NOTES.md); halved while over
+    ``shared_limit``."""
+    tile = ScatterTile(64, 8) if is_software(ctx) else ScatterTile(64, 32)
     while tile.shared_bytes(0) > shared_limit and tile.t > 1:
         tile = ScatterTile(tile.t // 2, min(tile.l, tile.t // 2))
     return tile

@@ -48,15 +48,22 @@ void main() {
     ivec2 l = ivec2(gl_LocalInvocationID.xy);
     for (int i = l.y * L + l.x; i < T * STRIDE; i += L * L) s_map[i] = 0.0;
     barrier();
-    // Texel (i, j) of the region is unwrapped texel g - centre - R + (i, j).
+    // Texel (i, j) of the region is unwrapped texel g - centre - R + (i, j).  Its wrapped
+    // index and its neighbours' are stepped along (no integer division per texel: one
+    // wrap per invocation, then a subtraction while a step crosses the edge).
     ivec2 origin = g - u_centre - ivec2(R);
+    int row = wrap(origin.y + l.y, n);
+    int col0 = wrap(origin.x + l.x, n);
     for (int j = l.y; j < W; j += L) {
         int ty = origin.y + j;
-        int row = wrap(ty, n);
+        int col = col0;
         for (int i = l.x; i < W; i += L) {
             int tx = origin.x + i;
-            ivec2 p = ivec2(wrap(tx, n), row);
-            vec4 b = refract_beam(texelFetch(u_height, p, 0).r, central_slope(u_height, p));
+            ivec2 p = ivec2(col, row);
+            ivec2 lo = ivec2(p.x == 0 ? n - 1 : p.x - 1, p.y == 0 ? n - 1 : p.y - 1);
+            ivec2 hi = ivec2(p.x == n - 1 ? 0 : p.x + 1, p.y == n - 1 ? 0 : p.y + 1);
+            vec4 b = refract_beam(texelFetch(u_height, p, 0).r, central_slope_between(u_height, p, lo, hi));
+            for (col += L; col >= n; col -= n) {}
             if (!(b.z > 0.0)) continue;
             // dx, dy clamped only so that int() stays defined for beams that fly far off.
             int x0 = tx + int(floor(clamp(b.x, -1.0e9, 1.0e9)));
@@ -71,6 +78,7 @@ void main() {
                 }
             }
         }
+        for (row += L; row >= n; row -= n) {}
     }
     barrier();
     for (int i = l.y * L + l.x; i < T * T; i += L * L) {
