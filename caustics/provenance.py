@@ -31,17 +31,38 @@ def code_revision() -> str:
     except (OSError, subprocess.SubprocessError):
         pass
     try:
-        recorded = REVISION_FILE.read_text().strip()
+        lines = REVISION_FILE.read_text().split()
     except OSError:
         return "unknown"
-    return f"{recorded} (from caustics/_revision.txt, no .git)" if recorded else "unknown"
+    if not lines:
+        return "unknown"
+    recorded, tree = lines[0], lines[1] if len(lines) > 1 else None
+    if tree is not None and tree != code_hash():
+        # Written for another state of the code than this copy's (a stale file carried along).
+        return f"{recorded} (from caustics/_revision.txt, no .git; STALE: this copy's code hashes to {code_hash()[:12]}, not {tree[:12]})"
+    return f"{recorded} (from caustics/_revision.txt, no .git)"
+
+
+CODE_GLOBS = ("caustics/**/*.py", "caustics/**/*.glsl", "experiments/**/*.py", "experiments/**/*.toml",
+              "reference/**/*.py", "scripts/*")
+
+
+def code_hash() -> str:
+    """sha256 over the code's files (paths and contents), so a copy can tell whether the recorded revision is its own."""
+    import hashlib
+    root = Path(__file__).resolve().parent.parent
+    h = hashlib.sha256()
+    files = sorted({f for g in CODE_GLOBS for f in root.glob(g) if f.is_file() and "__pycache__" not in f.parts})
+    for f in files:
+        h.update(str(f.relative_to(root)).encode() + b"\0" + f.read_bytes() + b"\0")
+    return h.hexdigest()
 
 
 def write_revision_file() -> str:
-    """Record the git revision beside the package, for copies of the tree that have no ``.git``."""
+    """Record the git revision and the code's hash beside the package, for copies of the tree that have no ``.git``."""
     rev = code_revision()
     if rev != "unknown" and "_revision.txt" not in rev:
-        REVISION_FILE.write_text(rev + "\n")
+        REVISION_FILE.write_text(f"{rev}\n{code_hash()}\n")
     return rev
 
 

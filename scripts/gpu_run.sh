@@ -10,6 +10,7 @@ python3 -m pip install -q --no-index --no-deps --no-compile --no-cache-dir --upg
 export PYTHONPATH=/tmp/site:$PWD PYTHONUNBUFFERED=1
 export __EGL_VENDOR_LIBRARY_FILENAMES=/usr/local/nvidia/share/glvnd/egl_vendor.d/10_nvidia.json
 export CAUSTICS_CACHE=/tmp/cache
+echo "code revision: $(python3 -c "import sys; sys.path.insert(0, \"$PWD\"); from caustics.provenance import code_revision; print(code_revision())" 2>/dev/null)"
 for stage in "$@"; do
   case "$stage" in
     probe)

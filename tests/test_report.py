@@ -487,12 +487,19 @@ def test_code_revision_without_git_reads_the_recorded_file(tmp_path, monkeypatch
     rev = provenance.code_revision()
     assert rev != "unknown"
     monkeypatch.setattr(provenance, "REVISION_FILE", tmp_path / "_revision.txt")
-    assert provenance.write_revision_file() == rev and (tmp_path / "_revision.txt").read_text().strip() == rev
+    assert provenance.write_revision_file() == rev
+    assert (tmp_path / "_revision.txt").read_text().split() == [rev, provenance.code_hash()]
 
     def no_git(*a, **k):
         raise OSError("no git here")
     monkeypatch.setattr(sp, "run", no_git)
-    assert provenance.code_revision().startswith(rev + " (from caustics/_revision.txt")
+    assert provenance.code_revision() == rev + " (from caustics/_revision.txt, no .git)"
+    # A file written for other code (a stale copy) says so instead of vouching for this code.
+    recorded = (tmp_path / "_revision.txt").read_text().split()
+    (tmp_path / "_revision.txt").write_text(f"{recorded[0]}\n{'0' * 64}\n")
+    assert "STALE" in provenance.code_revision() and provenance.code_revision().startswith(rev)
+    monkeypatch.setattr(provenance, "code_hash", lambda: "0" * 64)
+    assert "STALE" not in provenance.code_revision()
     (tmp_path / "_revision.txt").unlink()
     assert provenance.code_revision() == "unknown"
 
