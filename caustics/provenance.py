@@ -15,8 +15,13 @@ REVISION_FILE = Path(__file__).resolve().parent / "_revision.txt"
 def code_revision() -> str:
     """The git commit of this code (``-dirty+<hash of the diff>`` when tracked files changed).
 
-    A copy without ``.git`` (a device machine's) reads ``caustics/_revision.txt``, which
-    ``python -m caustics.provenance`` writes from git before the copy is made."""
+    A copy of the tree made for another machine (a device's, with no ``.git`` or with a
+    ``.git`` of some other state) reads ``caustics/_revision.txt``, which ``python -m
+    caustics.provenance`` writes from git with the hash of the code's files: it is
+    believed when this copy's code hashes the same, else reported as STALE."""
+    recorded = _recorded_revision()
+    if recorded is not None and recorded[1] == code_hash():
+        return recorded[0]
     root = Path(__file__).resolve().parent.parent
     try:
         rev = subprocess.run(["git", "-C", str(root), "rev-parse", "--short=12", "HEAD"],
@@ -30,17 +35,22 @@ def code_revision() -> str:
             return rev
     except (OSError, subprocess.SubprocessError):
         pass
+    if recorded is None:
+        return "unknown"
+    # Written for another state of the code than this copy's (a stale file carried along).
+    return (f"{recorded[0]} (from caustics/_revision.txt, no .git; STALE: this copy's code hashes to "
+            f"{code_hash()[:12]}, not {str(recorded[1])[:12]})")
+
+
+def _recorded_revision() -> tuple[str, str | None] | None:
+    """(revision, code hash) from caustics/_revision.txt; None without one."""
     try:
-        lines = REVISION_FILE.read_text().split()
+        words = REVISION_FILE.read_text().split()
     except OSError:
-        return "unknown"
-    if not lines:
-        return "unknown"
-    recorded, tree = lines[0], lines[1] if len(lines) > 1 else None
-    if tree is not None and tree != code_hash():
-        # Written for another state of the code than this copy's (a stale file carried along).
-        return f"{recorded} (from caustics/_revision.txt, no .git; STALE: this copy's code hashes to {code_hash()[:12]}, not {tree[:12]})"
-    return f"{recorded} (from caustics/_revision.txt, no .git)"
+        return None
+    if not words:
+        return None
+    return words[0], words[1] if len(words) > 1 else None
 
 
 CODE_GLOBS = ("caustics/**/*.py", "caustics/**/*.glsl", "experiments/**/*.py", "experiments/**/*.toml",
@@ -60,6 +70,7 @@ def code_hash() -> str:
 
 def write_revision_file() -> str:
     """Record the git revision and the code's hash beside the package, for copies of the tree that have no ``.git``."""
+    REVISION_FILE.unlink(missing_ok=True)      # git's answer, not the file's
     rev = code_revision()
     if rev != "unknown" and "_revision.txt" not in rev:
         REVISION_FILE.write_text(f"{rev}\n{code_hash()}\n")

@@ -397,8 +397,9 @@ def test_timing_validation_environment_and_stability_tables(full_run):
 
 @pytest.mark.slow
 def test_committed_gpu_run_reports_its_scenes_and_unconverged_references(tmp_path):
-    """reports/gpu/run (no maps: they stayed on the device): scenes are counted once, the 120 cells over
-    failed references are marked, noise-dominated errors dotted, and the headline is the table's."""
+    """reports/gpu/run (no maps: they stayed on the device): scenes are counted once, cells over failed
+    references are marked (none since the 4-vertices-per-texel reference mesh), noise-dominated errors
+    dotted, and the headline is the table's."""
     src = Path(__file__).parent.parent / "reports" / "gpu" / "run"
     if not (src / "results.parquet").exists():
         pytest.skip("no committed GPU run data")
@@ -408,17 +409,18 @@ def test_committed_gpu_run_reports_its_scenes_and_unconverged_references(tmp_pat
     tab = pd.read_parquet(src / "results.parquet")
     checks = json.loads((src / "validation.json").read_text())
     bad = {k for k in tab["reference_key"] for v in checks if not v["passed"] and k in v["scope"]}
+    unconverged = int(tab["reference_key"].isin(bad).sum())
     assert c["scenes"] == tab["reference_key"].nunique() == 6
-    assert c["reference_not_converged_cells"] == tab["reference_key"].isin(bad).sum() == 120
-    assert c["reference_not_converged_scenes"] == len(bad)
+    assert c["reference_not_converged_cells"] == unconverged and c["reference_not_converged_scenes"] == len(bad)
     assert "gpu" in text[text.index("<h1>"):text.index("</h1>")]
-    assert "reports/gpu/run" in text and "NVIDIA H100" in text and "(GPU)" in text
+    assert "reports/gpu/run" in text and tab["renderer"].iloc[0] in text and "(GPU)" in text
+    assert "STALE" not in text and "unknown" not in json.loads((src / "run.json").read_text())["code_revision"]
     hm = pd.read_csv(tmp_path / "gpu" / "figures" / "error_heatmap.csv")
     nd = tab[tab["noise_dominated"].astype(str).str.contains("rel_l1")]
-    assert hm["noise_dominated"].sum() == len(nd) and (~hm["reference_converged"]).sum() == 120
+    assert hm["noise_dominated"].sum() == len(nd) and (~hm["reference_converged"]).sum() == unconverged
     for m in set(tab["method"]):
         assert m in set(hm["method"])
-    assert "fireflies not assessed for 180 cell(s)" in text
+    assert f"fireflies not assessed for {len(tab)} cell(s)" in text
 
 
 @pytest.mark.mitsuba
@@ -484,16 +486,16 @@ def test_code_revision_without_git_reads_the_recorded_file(tmp_path, monkeypatch
     import subprocess as sp
 
     from caustics import provenance
-    rev = provenance.code_revision()
-    assert rev != "unknown"
     monkeypatch.setattr(provenance, "REVISION_FILE", tmp_path / "_revision.txt")
+    rev = provenance.code_revision()      # from git: no file yet
+    assert rev != "unknown"
     assert provenance.write_revision_file() == rev
     assert (tmp_path / "_revision.txt").read_text().split() == [rev, provenance.code_hash()]
 
     def no_git(*a, **k):
         raise OSError("no git here")
     monkeypatch.setattr(sp, "run", no_git)
-    assert provenance.code_revision() == rev + " (from caustics/_revision.txt, no .git)"
+    assert provenance.code_revision() == rev       # the same code: the file is believed without git
     # A file written for other code (a stale copy) says so instead of vouching for this code.
     recorded = (tmp_path / "_revision.txt").read_text().split()
     (tmp_path / "_revision.txt").write_text(f"{recorded[0]}\n{'0' * 64}\n")
@@ -502,6 +504,11 @@ def test_code_revision_without_git_reads_the_recorded_file(tmp_path, monkeypatch
     assert "STALE" not in provenance.code_revision()
     (tmp_path / "_revision.txt").unlink()
     assert provenance.code_revision() == "unknown"
+    # With a .git of another state (a device's copy), the matching file wins over git's "-dirty" answer.
+    monkeypatch.undo()
+    monkeypatch.setattr(provenance, "REVISION_FILE", tmp_path / "_revision.txt")
+    (tmp_path / "_revision.txt").write_text(f"abc123\n{provenance.code_hash()}\n")
+    assert provenance.code_revision() == "abc123"
 
 
 @pytest.mark.slow
