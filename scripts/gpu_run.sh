@@ -1,7 +1,8 @@
 #!/usr/bin/env bash
 # How the GPU figures were made: runs on the device machine (an NVIDIA H100) over a
 # copy of this tree with .gl (the GL loader .debs) and .whl (cp312 wheels: a mitsuba
-# wheel repacked to cuda_ad_mono + scalar_rgb, drjit, moderngl, glcontext, OpenEXR,
+# wheel repacked to cuda_ad_mono + scalar_rgb without data/srgb.coeff (spectral variants only),
+# drjit, moderngl, glcontext, OpenEXR, colour-science without its htmlcov,
 # tomli-w, tqdm) carried.  Usage: scripts/gpu_run.sh STAGE...   (probe fused bench refbench sweep; bench includes fused)
 set -uo pipefail
 OUT="${OUT:-/tmp/out}"; mkdir -p "$OUT"

@@ -411,7 +411,9 @@ def test_committed_gpu_run_reports_its_scenes_and_unconverged_references(tmp_pat
     bad = {k for k in tab["reference_key"] for v in checks if not v["passed"] and k in v["scope"]}
     unconverged = int(tab["reference_key"].isin(bad).sum())
     assert c["scenes"] == tab["reference_key"].nunique() == 6
-    assert c["reference_not_converged_cells"] == unconverged and c["reference_not_converged_scenes"] == len(bad)
+    # (a count of zero is not printed)
+    assert c.get("reference_not_converged_cells", 0) == unconverged
+    assert c.get("reference_not_converged_scenes", 0) == len(bad)
     assert "gpu" in text[text.index("<h1>"):text.index("</h1>")]
     assert "reports/gpu/run" in text and tab["renderer"].iloc[0] in text and "(GPU)" in text
     assert "STALE" not in text and "unknown" not in json.loads((src / "run.json").read_text())["code_revision"]
@@ -420,7 +422,11 @@ def test_committed_gpu_run_reports_its_scenes_and_unconverged_references(tmp_pat
     assert hm["noise_dominated"].sum() == len(nd) and (~hm["reference_converged"]).sum() == unconverged
     for m in set(tab["method"]):
         assert m in set(hm["method"])
-    assert f"fireflies not assessed for {len(tab)} cell(s)" in text
+    missing = int(tab["firefly_peak_ratio"].isna().sum()) if "firefly_peak_ratio" in tab else len(tab)
+    if missing:
+        assert f"fireflies not assessed for {missing} cell(s)" in text
+    else:
+        assert "fireflies not assessed" not in text
 
 
 @pytest.mark.mitsuba
