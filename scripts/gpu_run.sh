@@ -42,6 +42,10 @@ PY
           CAUSTICS_FUSED_FORM=scatter CAUSTICS_FUSED_TILE=$tile python3 -m experiments.benchmark --methods two-pass-fused --resolutions 1024 --radii $R --min-frames 20 --budget-s 5 --no-bound --out "$OUT/fused-tile-scatter-$tile-R$R.csv"
         done
       done
+      # Heights staged in shared memory (an option, slower on llvmpipe; what it does on a GPU is the question).
+      for tile in 32x16 64x32; do
+        CAUSTICS_FUSED_FORM=scatter CAUSTICS_FUSED_FETCH=staged CAUSTICS_FUSED_TILE=$tile python3 -m experiments.benchmark --methods two-pass-fused --resolutions 1024 --radii 7 --min-frames 20 --budget-s 5 --no-bound --out "$OUT/fused-tile-scatter-staged-$tile-R7.csv"
+      done
       for tile in 32x64x4 32x32x4; do
         CAUSTICS_FUSED_FORM=rows CAUSTICS_FUSED_TILE=$tile python3 -m experiments.benchmark --methods two-pass-fused --resolutions 1024 --radii 7 --min-frames 20 --budget-s 5 --no-bound --out "$OUT/fused-tile-rows-$tile-R7.csv"
       done

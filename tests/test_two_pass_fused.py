@@ -158,15 +158,38 @@ def test_a_forced_tile_over_the_limit_is_refused(gl, monkeypatch, form, tile):
 
 
 @pytest.mark.gl43
+@pytest.mark.parametrize("heights", ["direct", "staged"])
 @pytest.mark.parametrize("tile", ["1x1", "7x3", "16x16", "64x32"])
-def test_every_scatter_tile_gives_the_same_gather(gl, rng, monkeypatch, tile):
+def test_every_scatter_tile_gives_the_same_gather(gl, rng, monkeypatch, tile, heights):
     """Forced scatter tiles: one pixel per group, a tile edge that divides nothing, as many invocations
-    as pixels, fewer invocations than pixels; R = 7 on a 50^2 map (tiles overhang the edge)."""
+    as pixels, fewer invocations than pixels; R = 7 on a 50^2 map (tiles overhang the edge); heights
+    fetched per texel or staged in shared memory (64x32 staged needs 41 KiB: over llvmpipe's 32 KiB,
+    refused in one line)."""
     monkeypatch.setenv(fused.FORM_ENV, "scatter")
     monkeypatch.setenv(fused.TILE_ENV, tile)
+    monkeypatch.setenv(fused.FETCH_ENV, heights)
     scene = scene_with_displacement(rng, 5.0, 50, 35.0, 27.0)
+    want = fused.ScatterTile(*(int(v) for v in tile.split("x")), staged=heights == "staged")
+    if want.shared_bytes(7) > fused.max_shared_bytes(gl):
+        with pytest.raises(InputError, match="GL_MAX_COMPUTE_SHARED_MEMORY_SIZE"):
+            REGISTRY["two-pass-fused"].check_fits(gl, 50, MethodParams(radius=7))
+        return
     err, _, m = fused_error(scene, 7, pool=MethodPool())
-    assert str(m.tile) == f"scatter {tile}" and not m.uses_prepass and err <= 1e-5, (m.tile, err)
+    assert m.tile == want and not m.uses_prepass and err <= 1e-5, (m.tile, err)
+    m.release()
+
+
+@pytest.mark.gl43
+@pytest.mark.parametrize("radius,n", [(0, 33), (16, 40), (40, 24)])
+def test_staged_heights_give_the_same_gather_at_any_radius(gl, rng, monkeypatch, radius, n):
+    """Staged heights with a window that wraps the map (R = 40 on 24^2: the staged region holds each texel
+    several times), and R = 0."""
+    monkeypatch.setenv(fused.FORM_ENV, "scatter")
+    monkeypatch.setenv(fused.FETCH_ENV, "staged")
+    monkeypatch.setenv(fused.TILE_ENV, "8x8")
+    scene = scene_with_displacement(rng, max(0.8 * radius, 0.4), n, 35.0, 27.0)
+    err, _, m = fused_error(scene, radius, pool=MethodPool())
+    assert m.tile.staged and err <= 1e-5, (m.tile, err)
     m.release()
 
 

@@ -36,7 +36,9 @@ float atomics (``two_pass_fused_scatter.comp.glsl``).  ``((T + 2R) / T)^2`` texe
 per pixel instead of ``~2N``, and only the heights in and the map out through memory.
 The sums' order differs from the two-pass, and on a GPU between runs (atomics), so maps
 agree to float rounding, not bit for bit.  ``CAUSTICS_FUSED_TILE=TxL`` forces its tile
-(``T`` pixels per edge, ``L x L`` invocations).
+(``T`` pixels per edge, ``L x L`` invocations); ``CAUSTICS_FUSED_FETCH=staged`` stages the
+region's heights in shared memory first (one texture fetch a texel instead of the five of the
+slope stencil; 1.5x slower on llvmpipe, unmeasured on a GPU, so not the default).
 
 Shared memory per group (rows): ``2 S (TX + 2R) 16`` bytes of staged beams (two buffers, so
 one barrier per row; none when direct) and ``4 S TY TX`` of accumulators, against
@@ -86,17 +88,19 @@ class Tile:
 class ScatterTile:
     t: int         # output pixels per tile edge (a T x T tile per group)
     l: int         # invocations per edge (L x L per group)
+    staged: bool = False   # the region's heights staged in shared memory (one fetch a texel instead of five)
     form = "scatter"
 
     def shared_bytes(self, radius: int) -> int:
-        return 4 * self.t * (self.t + 1)      # rows padded by one float (bank conflicts)
+        heights = 4 * (self.t + 2 * radius + 2) ** 2 if self.staged else 0
+        return heights + 4 * self.t * (self.t + 1)      # accumulator rows padded by one float (bank conflicts)
 
     def halo_factor(self, radius: int) -> float:
         """Texels refracted per output pixel (each once per tile whose windows it reaches)."""
         return ((self.t + 2 * radius) / self.t) ** 2
 
     def __str__(self):
-        return f"scatter {self.t}x{self.l}"
+        return f"scatter {self.t}x{self.l}" + (" staged" if self.staged else "")
 
 
 def max_shared_bytes(ctx) -> int:
@@ -213,11 +217,16 @@ class TwoPassFused(GLMethod):
         limit = max_shared_bytes(ctx)
         max_threads = int(ctx.info.get("GL_MAX_COMPUTE_WORK_GROUP_INVOCATIONS", 1024))
         if form_for(ctx) == "scatter":
+            # Heights are read from the texture unless staging is asked for (CAUSTICS_FUSED_FETCH=staged):
+            # an option to measure, not yet measured on a GPU (reports/benchmarks/NOTES.md).
+            staged = bool(os.environ.get(FETCH_ENV, "").strip()) and staged_for(ctx)
             forced = os.environ.get(TILE_ENV, "").strip()
             tile = parse_scatter_tile(forced) if forced else scatter_tile_for(ctx, limit)
+            tile = replace(tile, staged=staged)
             if tile.shared_bytes(radius) > limit or tile.l * tile.l > max_threads:
-                raise InputError(f"{TILE_ENV}={tile.t}x{tile.l}: needs {tile.shared_bytes(radius)} bytes of shared "
-                                 f"memory and {tile.l * tile.l} invocations; this context allows {limit} "
+                raise InputError(f"{TILE_ENV}={tile.t}x{tile.l}{' staged' if staged else ''}: needs "
+                                 f"{tile.shared_bytes(radius)} bytes of shared memory at R={radius} and "
+                                 f"{tile.l * tile.l} invocations; this context allows {limit} "
                                  f"(GL_MAX_COMPUTE_SHARED_MEMORY_SIZE) and {max_threads}")
             return tile
         staged = staged_for(ctx)
@@ -252,7 +261,8 @@ class TwoPassFused(GLMethod):
         self.scatter = isinstance(t, ScatterTile)
         self.uses_prepass = not self.scatter
         if self.scatter:
-            defines = {"R": R, "T": t.t, "L": t.l, **self._prepass_defines()}
+            defines = {"R": R, "T": t.t, "L": t.l, **({"STAGE_HEIGHTS": None} if t.staged else {}),
+                       **self._prepass_defines()}
             self.fused_cs = ctx.compute_shader(self.shader("two_pass_fused_scatter.comp.glsl", defines))
             self.groups = ((self.n + t.t - 1) // t.t,) * 2
         else:

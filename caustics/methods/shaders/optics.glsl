@@ -37,13 +37,15 @@ vec4 refract_beam(float h, vec2 slope) {
 
 // dh/dx, dh/dy by central differences with periodic wrap: a simulated surface has no
 // analytic form.  (p + n - 1) % n keeps % away from negative operands.
+// From the four neighbours' heights (x - 1, x + 1, y - 1, y + 1).
+vec2 central_slope_of(float hxm, float hxp, float hym, float hyp) {
+    return vec2(hxp - hxm, hyp - hym) / (2.0 * u_texel);
+}
+
 // lo, hi: the (wrapped) neighbours' indices, p - 1 and p + 1 per axis.
 vec2 central_slope_between(sampler2D heights, ivec2 p, ivec2 lo, ivec2 hi) {
-    float hxp = texelFetch(heights, ivec2(hi.x, p.y), 0).r;
-    float hxm = texelFetch(heights, ivec2(lo.x, p.y), 0).r;
-    float hyp = texelFetch(heights, ivec2(p.x, hi.y), 0).r;
-    float hym = texelFetch(heights, ivec2(p.x, lo.y), 0).r;
-    return vec2(hxp - hxm, hyp - hym) / (2.0 * u_texel);
+    return central_slope_of(texelFetch(heights, ivec2(lo.x, p.y), 0).r, texelFetch(heights, ivec2(hi.x, p.y), 0).r,
+                            texelFetch(heights, ivec2(p.x, lo.y), 0).r, texelFetch(heights, ivec2(p.x, hi.y), 0).r);
 }
 
 vec2 central_slope(sampler2D heights, ivec2 p) {

@@ -15,7 +15,7 @@
 // the tile's accumulator in shared memory.  Per output pixel that is ((T + 2R) / T)^2
 // texels instead of Pass 1's N and Pass 2's N.  The sums' order differs from the two-pass
 // (and between runs on a GPU: float atomics), so the map equals it to float rounding.
-// Defines: R, T (tile edge), L (invocations per edge: L x L), optionally WEIGHT_UNIT.
+// Defines: R, T (tile edge), L (invocations per edge: L x L), optionally STAGE_HEIGHTS, WEIGHT_UNIT.
 #include "common.glsl"
 #include "optics.glsl"
 layout(local_size_x = L, local_size_y = L) in;
@@ -27,6 +27,12 @@ uniform ivec2 u_centre;                                    // floor(o + 0.5): th
 // rows then hit different shared-memory banks.
 #define STRIDE (T + 1)
 shared float s_map[T * STRIDE];
+#ifdef STAGE_HEIGHTS
+// The region's heights with a one-texel border (the slopes' neighbours), staged once per group:
+// one texture fetch per texel instead of five.  Texel (i, j) of the region is s_h[(j + 1) * HW + i + 1].
+#define HW (W + 2)
+shared float s_h[HW * HW];
+#endif
 
 // Adds texel column tx's (unwrapped) share to tile column xl = x - g: the x tent of
 // pixel x, 0 where the pixel lies outside the tile or the texel outside its window.
@@ -52,6 +58,11 @@ void main() {
     // index and its neighbours' are stepped along (no integer division per texel: one
     // wrap per invocation, then a subtraction while a step crosses the edge).
     ivec2 origin = g - u_centre - ivec2(R);
+#ifdef STAGE_HEIGHTS
+    for (int i = l.y * L + l.x; i < HW * HW; i += L * L)
+        s_h[i] = texelFetch(u_height, ivec2(wrap(origin.x - 1 + i % HW, n), wrap(origin.y - 1 + i / HW, n)), 0).r;
+    barrier();
+#endif
     int row = wrap(origin.y + l.y, n);
     int col0 = wrap(origin.x + l.x, n);
     for (int j = l.y; j < W; j += L) {
@@ -59,10 +70,15 @@ void main() {
         int col = col0;
         for (int i = l.x; i < W; i += L) {
             int tx = origin.x + i;
+#ifdef STAGE_HEIGHTS
+            int si = (j + 1) * HW + i + 1;
+            vec4 b = refract_beam(s_h[si], central_slope_of(s_h[si - 1], s_h[si + 1], s_h[si - HW], s_h[si + HW]));
+#else
             ivec2 p = ivec2(col, row);
             ivec2 lo = ivec2(p.x == 0 ? n - 1 : p.x - 1, p.y == 0 ? n - 1 : p.y - 1);
             ivec2 hi = ivec2(p.x == n - 1 ? 0 : p.x + 1, p.y == n - 1 ? 0 : p.y + 1);
             vec4 b = refract_beam(texelFetch(u_height, p, 0).r, central_slope_between(u_height, p, lo, hi));
+#endif
             for (col += L; col >= n; col -= n) {}
             if (!(b.z > 0.0)) continue;
             // dx, dy clamped only so that int() stays defined for beams that fly far off.
