@@ -17,29 +17,40 @@ def code_revision() -> str:
 
     A copy of the tree made for another machine (a device's, with no ``.git`` or with a
     ``.git`` of some other state) reads ``caustics/_revision.txt``, which ``python -m
-    caustics.provenance`` writes from git with the hash of the code's files: it is
-    believed when this copy's code hashes the same, else reported as STALE."""
+    caustics.provenance`` writes from git with the hash of the code's files.  A clean git
+    answer wins (a leftover file must not name an older state of committed code); otherwise
+    the file is believed when this copy's code hashes the same, and reported as STALE when it
+    does not and git cannot answer."""
+    rev = git_revision()
+    if rev is not None and "-dirty" not in rev:
+        return rev
     recorded = _recorded_revision()
     if recorded is not None and recorded[1] == code_hash():
         return recorded[0]
-    root = Path(__file__).resolve().parent.parent
-    try:
-        rev = subprocess.run(["git", "-C", str(root), "rev-parse", "--short=12", "HEAD"],
-                             capture_output=True, text=True, timeout=5).stdout.strip()
-        if rev:
-            diff = subprocess.run(["git", "-C", str(root), "diff", "HEAD"], capture_output=True,
-                                  timeout=10).stdout
-            if diff.strip():  # the diff's hash tells two dirty trees apart
-                import hashlib
-                rev += "-dirty+" + hashlib.sha256(diff).hexdigest()[:8]
-            return rev
-    except (OSError, subprocess.SubprocessError):
-        pass
+    if rev is not None:
+        return rev
     if recorded is None:
         return "unknown"
     # Written for another state of the code than this copy's (a stale file carried along).
     return (f"{recorded[0]} (from caustics/_revision.txt, no .git; STALE: this copy's code hashes to "
             f"{code_hash()[:12]}, not {str(recorded[1])[:12]})")
+
+
+def git_revision() -> str | None:
+    """What git says of this checkout (``-dirty+<hash of the diff>`` with uncommitted changes); None without git."""
+    root = Path(__file__).resolve().parent.parent
+    try:
+        rev = subprocess.run(["git", "-C", str(root), "rev-parse", "--short=12", "HEAD"],
+                             capture_output=True, text=True, timeout=5).stdout.strip()
+        if not rev:
+            return None
+        diff = subprocess.run(["git", "-C", str(root), "diff", "HEAD"], capture_output=True, timeout=10).stdout
+        if diff.strip():  # the diff's hash tells two dirty trees apart
+            import hashlib
+            rev += "-dirty+" + hashlib.sha256(diff).hexdigest()[:8]
+        return rev
+    except (OSError, subprocess.SubprocessError):
+        return None
 
 
 def _recorded_revision() -> tuple[str, str | None] | None:
@@ -70,10 +81,10 @@ def code_hash() -> str:
 
 def write_revision_file() -> str:
     """Record the git revision and the code's hash beside the package, for copies of the tree that have no ``.git``."""
-    REVISION_FILE.unlink(missing_ok=True)      # git's answer, not the file's
-    rev = code_revision()
-    if rev != "unknown" and "_revision.txt" not in rev:
-        REVISION_FILE.write_text(f"{rev}\n{code_hash()}\n")
+    rev = git_revision()
+    if rev is None:             # no git here: leave a carried file as it is
+        return code_revision()
+    REVISION_FILE.write_text(f"{rev}\n{code_hash()}\n")
     return rev
 
 

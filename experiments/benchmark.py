@@ -57,10 +57,12 @@ two-pass-fused                  ``P + 9 N + 20 + S``: per window texel ax, w, te
                                 sum of S slab accumulators.  The tile's halo
                                 (Pass 1 redone for 2R rows per tile) is overhead,
                                 not need: not counted.
-two-pass-fused, scatter form    ``P + 40``: per texel clamp, floor, conversion (8),
-                                2 x-taps (5 each), 4 y-taps and products (5 each);
-                                its refraction is the pre-pass's P.  The halo
-                                (``((T + 2R) / T)^2`` texels per pixel) not counted.
+two-pass-fused, scatter form    ``P + 46``: per texel clamp, floor, conversion (6),
+                                2 x-taps (conversion, add, abs, 1 -, max, x weight:
+                                6 each), 4 y-taps (5 each, the product and the
+                                atomic add: 7 each); its refraction is the
+                                pre-pass's P.  The halo (``((T + 2R) / T)^2``
+                                texels per pixel) not counted.
 naive-gather                    ``P + 8 N^2 + N``: per window texel ax (3), w (1),
                                 ay (3), fma (1), no early out.
 two-pass-footprint(-compute)    ``P + 30 + 30 N``: five-point slopes and the widths
@@ -129,7 +131,7 @@ def arithmetic_slots(method: str, resolution: int, radius: int, mesh_grid: int =
     """FP32 instruction slots per frame of ``method`` (the module docstring's table)."""
     N, P = 2 * radius + 1, PREPASS_SLOTS
     if method == "two-pass-fused" and form == "scatter":
-        return float(P + 40) * resolution * resolution
+        return float(P + 46) * resolution * resolution
     per_pixel = {
         "two-pass": P + 14 * N,
         "two-pass-compute": P + 14 * N,

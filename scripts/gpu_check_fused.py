@@ -32,10 +32,16 @@ def focusing_scene(n: int):
                             "light": {"zenith": 35.0, "azimuth": 27.0}})
 
 
+# (form, the other variables): each form's default tile, and the staged heights the tile sweep times.
+VARIANTS = [("scatter", {}), ("scatter", {fused.HEIGHTS_ENV: "staged", fused.TILE_ENV: "32x16"}), ("rows", {})]
+
+
 def main(out: str) -> int:
     rows = []
-    for form in ("scatter", "rows"):
-        os.environ[fused.FORM_ENV] = form
+    for form, extra in VARIANTS:
+        for name in (fused.FORM_ENV, fused.TILE_ENV, fused.FETCH_ENV, fused.HEIGHTS_ENV):
+            os.environ.pop(name, None)      # nothing inherited from the caller's environment
+        os.environ.update({fused.FORM_ENV: form, **extra})
         pool = MethodPool()
         for n, radius in CASES:
             scene = focusing_scene(n)

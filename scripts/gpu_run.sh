@@ -32,7 +32,7 @@ PY
     fused|bench)
       # In order of what the open goals need first (a call may be cut at 10 minutes).
       # The fused two-pass's maps on this driver against the float64 gather (both forms) before timing them.
-      python3 scripts/gpu_check_fused.py "$OUT/fused-check-gpu.json"
+      python3 scripts/gpu_check_fused.py "$OUT/fused-check-gpu.json" || echo "FUSED CHECK FAILED: its timings below are of wrong maps"
       # The fused two-pass against two-pass-compute over the goal's range (512^2-4096^2, R = 3-31).
       python3 -m experiments.benchmark --methods two-pass-compute,two-pass-fused --resolutions 512,1024,2048,4096 --radii 3,7,15,31 --min-frames 20 --budget-s 20 --no-bound --out "$OUT/fused-gpu.csv"
       # Its tiles at 1024^2, R = 7 and 31: the scatter form (TxL, the default with float atomics) and the
@@ -44,7 +44,7 @@ PY
       done
       # Heights staged in shared memory (an option, slower on llvmpipe; what it does on a GPU is the question).
       for tile in 32x16 64x32; do
-        CAUSTICS_FUSED_FORM=scatter CAUSTICS_FUSED_FETCH=staged CAUSTICS_FUSED_TILE=$tile python3 -m experiments.benchmark --methods two-pass-fused --resolutions 1024 --radii 7 --min-frames 20 --budget-s 5 --no-bound --out "$OUT/fused-tile-scatter-staged-$tile-R7.csv"
+        CAUSTICS_FUSED_FORM=scatter CAUSTICS_FUSED_HEIGHTS=staged CAUSTICS_FUSED_TILE=$tile python3 -m experiments.benchmark --methods two-pass-fused --resolutions 1024 --radii 7 --min-frames 20 --budget-s 5 --no-bound --out "$OUT/fused-tile-scatter-staged-$tile-R7.csv"
       done
       for tile in 32x64x4 32x32x4; do
         CAUSTICS_FUSED_FORM=rows CAUSTICS_FUSED_TILE=$tile python3 -m experiments.benchmark --methods two-pass-fused --resolutions 1024 --radii 7 --min-frames 20 --budget-s 5 --no-bound --out "$OUT/fused-tile-rows-$tile-R7.csv"

@@ -510,11 +510,18 @@ def test_code_revision_without_git_reads_the_recorded_file(tmp_path, monkeypatch
     assert "STALE" not in provenance.code_revision()
     (tmp_path / "_revision.txt").unlink()
     assert provenance.code_revision() == "unknown"
-    # With a .git of another state (a device's copy), the matching file wins over git's "-dirty" answer.
+    # With a .git of another state (a device's copy: git says "-dirty"), the matching file wins;
+    # a clean git answer wins over a leftover file (it may name an older state of committed code).
     monkeypatch.undo()
     monkeypatch.setattr(provenance, "REVISION_FILE", tmp_path / "_revision.txt")
     (tmp_path / "_revision.txt").write_text(f"abc123\n{provenance.code_hash()}\n")
+    monkeypatch.setattr(provenance, "git_revision", lambda: "0123456789ab-dirty+deadbeef")
     assert provenance.code_revision() == "abc123"
+    monkeypatch.setattr(provenance, "git_revision", lambda: "0123456789ab")
+    assert provenance.code_revision() == "0123456789ab"
+    # Without git, writing the file leaves a carried one as it is.
+    monkeypatch.setattr(provenance, "git_revision", lambda: None)
+    assert provenance.write_revision_file() == "abc123" and "abc123" in (tmp_path / "_revision.txt").read_text()
 
 
 @pytest.mark.slow

@@ -139,7 +139,7 @@ def test_no_tile_fits_is_refused_in_one_line(gl, tmp_path, monkeypatch, capsys):
 @pytest.mark.parametrize("form,env,bad", [("rows", "TILE_ENV", "32x32"), ("rows", "TILE_ENV", "axbxc"),
                                           ("rows", "TILE_ENV", "0x4x4"), ("rows", "FETCH_ENV", "cached"),
                                           ("scatter", "TILE_ENV", "32x16x4"), ("scatter", "TILE_ENV", "0x8"),
-                                          ("bogus", "FORM_ENV", "bogus")])
+                                          ("scatter", "HEIGHTS_ENV", "cached"), ("bogus", "FORM_ENV", "bogus")])
 def test_a_bad_forced_tile_is_bad_input(gl, monkeypatch, form, env, bad):
     monkeypatch.setenv(fused.FORM_ENV, form)
     monkeypatch.setenv(getattr(fused, env), bad)
@@ -167,7 +167,7 @@ def test_every_scatter_tile_gives_the_same_gather(gl, rng, monkeypatch, tile, he
     refused in one line)."""
     monkeypatch.setenv(fused.FORM_ENV, "scatter")
     monkeypatch.setenv(fused.TILE_ENV, tile)
-    monkeypatch.setenv(fused.FETCH_ENV, heights)
+    monkeypatch.setenv(fused.HEIGHTS_ENV, heights)
     scene = scene_with_displacement(rng, 5.0, 50, 35.0, 27.0)
     want = fused.ScatterTile(*(int(v) for v in tile.split("x")), staged=heights == "staged")
     if want.shared_bytes(7) > fused.max_shared_bytes(gl):
@@ -185,7 +185,7 @@ def test_staged_heights_give_the_same_gather_at_any_radius(gl, rng, monkeypatch,
     """Staged heights with a window that wraps the map (R = 40 on 24^2: the staged region holds each texel
     several times), and R = 0."""
     monkeypatch.setenv(fused.FORM_ENV, "scatter")
-    monkeypatch.setenv(fused.FETCH_ENV, "staged")
+    monkeypatch.setenv(fused.HEIGHTS_ENV, "staged")
     monkeypatch.setenv(fused.TILE_ENV, "8x8")
     scene = scene_with_displacement(rng, max(0.8 * radius, 0.4), n, 35.0, 27.0)
     err, _, m = fused_error(scene, radius, pool=MethodPool())
@@ -199,6 +199,16 @@ def test_scatter_form_falls_back_to_a_smaller_tile(gl, monkeypatch):
     monkeypatch.setattr(fused, "max_shared_bytes", lambda ctx: 2048)
     tile = REGISTRY["two-pass-fused"].tile_for(gl, 7)
     assert tile.shared_bytes(7) <= 2048 and tile.t >= 16
+    # Staged heights grow with R: the default tile shrinks until they fit, at every R the window allows.
+    monkeypatch.undo()
+    monkeypatch.setenv(fused.FORM_ENV, "scatter")
+    monkeypatch.setenv(fused.HEIGHTS_ENV, "staged")
+    limit = fused.max_shared_bytes(gl)
+    for radius in (0, 7, 31):
+        tile = REGISTRY["two-pass-fused"].tile_for(gl, radius)
+        assert tile.staged and tile.shared_bytes(radius) <= limit, (radius, tile)
+    with pytest.raises(InputError, match="two-pass-fused .* with staged heights"):
+        REGISTRY["two-pass-fused"].tile_for(gl, 128)      # (2R + 3)^2 floats alone exceed the limit
 
 
 def test_the_scatter_form_is_the_default_only_with_float_atomics(monkeypatch):

@@ -36,7 +36,7 @@ float atomics (``two_pass_fused_scatter.comp.glsl``).  ``((T + 2R) / T)^2`` texe
 per pixel instead of ``~2N``, and only the heights in and the map out through memory.
 The sums' order differs from the two-pass, and on a GPU between runs (atomics), so maps
 agree to float rounding, not bit for bit.  ``CAUSTICS_FUSED_TILE=TxL`` forces its tile
-(``T`` pixels per edge, ``L x L`` invocations); ``CAUSTICS_FUSED_FETCH=staged`` stages the
+(``T`` pixels per edge, ``L x L`` invocations); ``CAUSTICS_FUSED_HEIGHTS=staged`` stages the
 region's heights in shared memory first (one texture fetch a texel instead of the five of the
 slope stencil; 1.5x slower on llvmpipe, unmeasured on a GPU, so not the default).
 
@@ -61,6 +61,7 @@ GL43_MIN_SHARED_BYTES = 32768
 TILE_ENV = "CAUSTICS_FUSED_TILE"
 FETCH_ENV = "CAUSTICS_FUSED_FETCH"
 FORM_ENV = "CAUSTICS_FUSED_FORM"
+HEIGHTS_ENV = "CAUSTICS_FUSED_HEIGHTS"
 FLOAT_ATOMICS = "GL_NV_shader_atomic_float"
 
 
@@ -181,15 +182,25 @@ def form_for(ctx) -> str:
     return "scatter" if has_atomics else "rows"
 
 
-def scatter_tile_for(ctx, shared_limit: int) -> ScatterTile:
+def scatter_tile_for(ctx, radius: int, shared_limit: int, max_threads: int, staged: bool = False) -> ScatterTile:
     """64 x 64 pixels per group: 32 x 32 invocations on a GPU (the fastest of six tiles on an H200 at
     1024^2, R = 7, and a 1.5x halo there), 8 x 8 on llvmpipe, which runs a group on one core and pays
     for halo texels, not for idle lanes (measured: reports/benchmarks/NOTES.md); halved while over
-    ``shared_limit``."""
-    tile = ScatterTile(64, 8) if is_software(ctx) else ScatterTile(64, 32)
-    while tile.shared_bytes(0) > shared_limit and tile.t > 1:
-        tile = ScatterTile(tile.t // 2, min(tile.l, tile.t // 2))
+    ``shared_limit`` at this R (staged heights grow with it) or ``max_threads``."""
+    tile = ScatterTile(64, 8, staged) if is_software(ctx) else ScatterTile(64, 32, staged)
+    while tile.shared_bytes(radius) > shared_limit and tile.t > 1:
+        tile = ScatterTile(tile.t // 2, min(tile.l, tile.t // 2), staged)
+    while tile.l * tile.l > max_threads and tile.l > 1:
+        tile = ScatterTile(tile.t, tile.l // 2, staged)
     return tile
+
+
+def heights_staged() -> bool:
+    """``CAUSTICS_FUSED_HEIGHTS=staged|direct`` (the scatter form; default direct)."""
+    forced = os.environ.get(HEIGHTS_ENV, "").strip().lower()
+    if forced and forced not in ("staged", "direct"):
+        raise InputError(f"{HEIGHTS_ENV}='{forced}': expected 'staged' or 'direct'")
+    return forced == "staged"
 
 
 def staged_for(ctx) -> bool:
@@ -217,14 +228,15 @@ class TwoPassFused(GLMethod):
         limit = max_shared_bytes(ctx)
         max_threads = int(ctx.info.get("GL_MAX_COMPUTE_WORK_GROUP_INVOCATIONS", 1024))
         if form_for(ctx) == "scatter":
-            # Heights are read from the texture unless staging is asked for (CAUSTICS_FUSED_FETCH=staged):
+            # Heights are read from the texture unless staging is asked for (CAUSTICS_FUSED_HEIGHTS=staged):
             # an option to measure, not yet measured on a GPU (reports/benchmarks/NOTES.md).
-            staged = bool(os.environ.get(FETCH_ENV, "").strip()) and staged_for(ctx)
+            staged = heights_staged()
             forced = os.environ.get(TILE_ENV, "").strip()
-            tile = parse_scatter_tile(forced) if forced else scatter_tile_for(ctx, limit)
-            tile = replace(tile, staged=staged)
+            tile = (replace(parse_scatter_tile(forced), staged=staged) if forced
+                    else scatter_tile_for(ctx, radius, limit, max_threads, staged))
             if tile.shared_bytes(radius) > limit or tile.l * tile.l > max_threads:
-                raise InputError(f"{TILE_ENV}={tile.t}x{tile.l}{' staged' if staged else ''}: needs "
+                what = f"{TILE_ENV}={tile.t}x{tile.l}" if forced else f"two-pass-fused ({tile})"
+                raise InputError(f"{what}{' with staged heights' if staged else ''}: needs "
                                  f"{tile.shared_bytes(radius)} bytes of shared memory at R={radius} and "
                                  f"{tile.l * tile.l} invocations; this context allows {limit} "
                                  f"(GL_MAX_COMPUTE_SHARED_MEMORY_SIZE) and {max_threads}")
