@@ -417,6 +417,8 @@ def test_committed_gpu_run_reports_its_scenes_and_unconverged_references(tmp_pat
     assert "gpu" in text[text.index("<h1>"):text.index("</h1>")]
     assert "reports/gpu/run" in text and tab["renderer"].iloc[0] in text and "(GPU)" in text
     assert "STALE" not in text and "unknown" not in json.loads((src / "run.json").read_text())["code_revision"]
+    workers = json.loads((src / "run.json").read_text())["workers"]
+    assert workers > 1 and f"timed by {workers} worker processes at once" in plain(text)
     hm = pd.read_csv(tmp_path / "gpu" / "figures" / "error_heatmap.csv")
     nd = tab[tab["noise_dominated"].astype(str).str.contains("rel_l1")]
     assert hm["noise_dominated"].sum() == len(nd) and (~hm["reference_converged"]).sum() == unconverged

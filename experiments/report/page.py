@@ -283,8 +283,23 @@ def timings_tables(run: Run) -> list[Table]:
                 "is the wall clock around ctx.finish() (GL timer queries are not trustworthy there); on a GPU "
                 f"driver, GL timer queries. {n_warn} workload(s) carry a spread warning (fewer than "
                 f"{THRESHOLDS.min_timed_frames} frames per cell, or cell medians spread by more than "
-                f"{THRESHOLDS.timing_spread:.0%}).", empty="No finished cell, so no timings.")
+                f"{THRESHOLDS.timing_spread:.0%})."
+                + (f" Cells were {shared_timing_note(run)}." if shared_timing_note(run) else ""),
+                empty="No finished cell, so no timings.")
     return [agg, per_cell_timings_table(run)]
+
+
+def shared_timing_note(run: Run) -> str:
+    """Said wherever timings are shown when several worker processes ran cells at once: their frames
+    contended for the same GPU or CPU cores, so a cell's time is not the method's alone."""
+    try:
+        workers = int(run.info.get("workers") or 1)
+    except (TypeError, ValueError):
+        return ""
+    if workers <= 1:
+        return ""
+    return (f"timed by {workers} worker processes at once on one machine (they share its GPU or CPU cores, so "
+            "frame times contend; reports/benchmarks/ has single-process, interleaved timings)")
 
 
 def per_cell_timings_table(run: Run) -> Table:
@@ -568,6 +583,9 @@ def glance(run: Run, cases: pd.DataFrame) -> list[list]:
             nw = int((g["warning"] != "").sum())
             if nw:
                 parts += ["; timing spread warning on ", _count(f"timing_warnings.{rend}", nw), " (see Speed)"]
+            shared = shared_timing_note(run)
+            if shared:
+                parts += ["; ", shared]
             out.append(parts + ["."])
     if len(ok) and ok["captured_energy"].notna().any():
         conv = ok[[v is not False for v in ok["reference_converged"]]]
