@@ -686,7 +686,7 @@ def test_run_with_no_finished_cell_lists_every_cell_as_missing(tmp_path):
     assert all(f'data-cell="{c.cell_id}"' in miss for c in cells)
     # Only the committed figures (benchmarks, the reference's convergence), not the run's, are drawn.
     assert text.count("Not drawn for this run") >= 5 and sorted(s for _, s in Page(text).imgs) == [
-        "figures/benchmarks.png", "figures/reference_convergence.png"]
+        "figures/benchmarks.png", "figures/reference_convergence.png", "figures/roofline.png"]
 
 
 ANIMATED = """
@@ -758,3 +758,23 @@ def test_animated_run_reports_flicker_figures_animation_and_kind(tmp_path, gl):
     # The stills see a sequence once, by its first frame: 2 scenes; every frame counts as finished.
     assert page.counts["scenes"] == 2 and page.counts["finished"] == len(df)
     assert "flicker" in text and "Thresholds" in text and "flicker_change_ratio" in text
+
+
+def test_roofline_figure_plots_every_committed_file_that_measured_it(tmp_path):
+    """The speed section's x_roofline figure: every committed benchmark CSV with x_roofline is a panel, and each
+    plotted x_roofline is that row's frame time over its roofline (recomputed here from the CSV's own columns)."""
+    from experiments.report.figures import roofline_figure
+    folder = Path(__file__).parent.parent / "reports" / "benchmarks"
+    want = set()
+    for f in folder.glob("*.csv"):
+        t = pd.read_csv(f)
+        if "x_roofline" in t.columns and t["x_roofline"].notna().any():
+            want.add(f.name)
+    if not want:
+        pytest.skip("no committed benchmark with x_roofline")
+    fo = roofline_figure(tmp_path, folder)
+    plotted = pd.read_csv(tmp_path / fo.csv)
+    assert set(plotted["source"]) == want
+    # roofline_ms is stored to 5 decimals and frame_ms to 4 (0.00097 ms at 512^2 on the H200: 0.5% of rounding).
+    bound = 0.5e-5 / plotted["roofline_ms"] + 0.5e-4 / plotted["frame_ms"] + 1e-4
+    assert (np.abs(plotted["x_roofline"] / (plotted["frame_ms"] / plotted["roofline_ms"]) - 1) <= 1.05 * bound).all()

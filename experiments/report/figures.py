@@ -848,6 +848,8 @@ def _benchmark_figure(out: Path, folder: Path, files: list[Path]) -> FigureOut:
                 ax.plot(c["radius"], c["frame_ms"], color=vs[v][0], marker=vs[v][1], ms=4, lw=1.2)
                 if "bound_ms" in c.columns and c["bound_ms"].notna().any():
                     ax.plot(c["radius"], c["bound_ms"], color=vs[v][0], lw=0.8, ls="--")
+                if "roofline_ms" in c.columns and c["roofline_ms"].notna().any():
+                    ax.plot(c["radius"], c["roofline_ms"], color=vs[v][0], lw=0.8, ls=":")
             ax.axhline(THRESHOLDS.frame_budget_ms, color="crimson", lw=0.9, ls=":")
             ax.set_yscale("log")
             ax.grid(alpha=0.3, which="both")
@@ -859,17 +861,69 @@ def _benchmark_figure(out: Path, folder: Path, files: list[Path]) -> FigureOut:
     handles = [(Line2D([], [], color=vs[v][0], marker=vs[v][1]), v + ("" if uses_radius(v.split(" ")[0])
                                                                       else " (R has no effect)")) for v in variants]
     handles += [(Line2D([], [], color="black", ls="--"), "bytes-moving bound (same colour)"),
-                (Line2D([], [], color="crimson", ls=":"), "60 Hz budget")]
+                (Line2D([], [], color="black", ls=":"), "roofline (same colour)"),
+                (Line2D([], [], color="crimson", ls=":", lw=0.9), "60 Hz budget")]
     _bottom_legend(fig, handles, ncol=4)
-    fig.suptitle("reports/benchmarks: frame time and its bytes-moving bound", fontsize=10)
-    png, csv = _save(fig, out, key, data[[c for c in ("source", "method", "variant", "resolution", "radius",
-                                                      "frame_ms", "bound_ms", "x_bound", "repeats", "clock",
-                                                      "renderer") if c in data.columns]])
+    fig.suptitle("reports/benchmarks: frame time, its bytes-moving bound and its roofline", fontsize=10)
+    png, csv = _save(fig, out, key, data[[c for c in BENCHMARK_COLUMNS if c in data.columns]])
     cap = ("The committed per-method benchmarks (python -m experiments.benchmark; not part of this run), side by side: "
            "one column per file (" + ", ".join(t["source"].iloc[0] for t in tabs) + "), one row per resolution. "
            "Solid: the median frame time; dashed, same colour: the time of compute passes that only read and write "
-           "each pass's bytes (the bytes-moving bound, same clock). The gap between the two is what the "
-           "implementation leaves on the table; on the CPU rasteriser both are CPU time.")
+           "each pass's bytes (the bytes-moving bound, same clock); dotted, same colour: the roofline, the larger of "
+           "the heights in and the map out over the measured copy bandwidth and the method's arithmetic over the "
+           "measured FMA rate (same rounds). The gap between solid and dotted is what the implementation leaves on "
+           "the table; on the CPU rasteriser all three are CPU time.")
+    return FigureOut(key, title, cap, png, csv, data=data, about_run=False)
+
+
+BENCHMARK_COLUMNS = ("source", "method", "variant", "resolution", "radius", "frame_ms", "bound_ms", "x_bound",
+                     "roofline_ms", "x_roofline", "roofline_limit", "repeats", "clock", "renderer", "method_config")
+
+
+def roofline_figure(out: Path, folder: Path | None = None) -> FigureOut:
+    """``x_roofline`` (frame time over the roofline) of every method in every committed benchmark file that has it."""
+    key, title = "roofline", "How far each method runs from its roofline (committed benchmarks)"
+    bench = benchmark_figure(out, folder)
+    data = bench.data if bench.data is not None else pd.DataFrame()
+    if not len(data) or "x_roofline" not in data.columns or not data["x_roofline"].notna().any():
+        return FigureOut(key, title, skipped="no committed benchmark file with x_roofline", about_run=False)
+    data = data[data["x_roofline"].notna()].copy()
+    sources = list(dict.fromkeys(data["source"]))
+    variants = [v for m in method_order(data["method"])
+                for v in sorted(data.loc[data["method"] == m, "variant"].unique())]
+    vs = _method_styles(variants)
+    styles = ["-", "--", ":", "-."]
+    fig = _figure(4.6 * len(sources) + 0.5, 4.2)
+    axs = fig.subplots(1, len(sources), squeeze=False)[0]
+    res_all = sorted(data["resolution"].unique())
+    for ax, src in zip(axs, sources):
+        g = data[data["source"] == src]
+        for v in variants:
+            for k, res in enumerate(res_all):
+                c = g[(g["variant"] == v) & (g["resolution"] == res)].sort_values("radius")
+                if len(c):
+                    ax.plot(c["radius"], c["x_roofline"], color=vs[v][0], marker=vs[v][1], ms=3.5, lw=1.0,
+                            ls=styles[k % len(styles)])
+        for y, lab in ((2.0, "2x"), (3.0, "3x")):
+            ax.axhline(y, color="grey", lw=0.8, ls=":")
+            ax.annotate(lab, (1.0, y), xycoords=("axes fraction", "data"), fontsize=7, ha="right", va="bottom")
+        ax.set_yscale("log")
+        ax.grid(alpha=0.3, which="both")
+        rend = str(g["renderer"].iloc[0])
+        ax.set_title(f"{src}\n{rend[:48]} ({renderer_kind(rend)})", fontsize=7.5)
+        ax.set_xlabel("R (pixels)")
+    axs[0].set_ylabel("frame time / roofline (x_roofline)")
+    handles = [(Line2D([], [], color=vs[v][0], marker=vs[v][1]), v) for v in variants]
+    handles += [(Line2D([], [], color="black", ls=styles[k % len(styles)]), f"{int(r)}²") for k, r in enumerate(res_all)]
+    _bottom_legend(fig, handles, ncol=5)
+    fig.suptitle("x_roofline per method, R and resolution", fontsize=10)
+    png, csv = _save(fig, out, key, data[[c for c in BENCHMARK_COLUMNS if c in data.columns]])
+    cap = ("Each committed benchmark file that measured the roofline (" + ", ".join(sources) + "): the method's "
+           "median frame time over its roofline (1 = as fast as the device's measured copy bandwidth or FMA rate "
+           "allows for the heights in, the map out and the method's own arithmetic), one curve per method and "
+           "resolution (line style). Dotted: 2x and 3x. A method far above its line is limited by something the "
+           "roofline does not count (texel fetches, atomics, rasterisation, latency); reports/benchmarks/NOTES.md "
+           "says which, per method.")
     return FigureOut(key, title, cap, png, csv, data=data, about_run=False)
 
 
@@ -1402,6 +1456,7 @@ def all_figures(run: Run, out: Path) -> dict:
         "frame_vs_radius": frame_vs_radius(run, out),
         "frame_vs_resolution": frame_vs_resolution(run, out),
         "benchmarks": benchmark_figure(out),
+        "roofline": roofline_figure(out),
         "reference_convergence": reference_convergence_figure(out),
         "flicker_vs_radius": flicker_vs_radius(run, out),
         "flicker_vs_texels": flicker_vs_texels(run, out),

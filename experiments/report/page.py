@@ -740,7 +740,7 @@ def figure_md(f: FigureOut) -> str:
 
 
 ACCURACY_FIGURES = ("energy_vs_radius", "underestimation", "energy_collapse", "error_heatmap")
-SPEED_FIGURES = ("speed_vs_accuracy", "frame_vs_radius", "frame_vs_resolution", "benchmarks")
+SPEED_FIGURES = ("speed_vs_accuracy", "frame_vs_radius", "frame_vs_resolution", "benchmarks", "roofline")
 FLICKER_FIGURES = ("flicker_vs_radius", "flicker_vs_texels")
 
 
