@@ -155,11 +155,19 @@ def write_run_json(run_dir: Path, sweep: Sweep, cells: list[Cell], backend: str,
     from caustics.provenance import code_revision
     path = run_dir / "run.json"
     prev = previous_run(run_dir, sweep)
+    # A resumed run keeps the revisions it ran under, each from when it took over (cells carry their
+    # start times), so cells finished before a resume are not credited to the code that resumed them.
+    history = prev.get("code_revisions") or ([{"revision": prev["code_revision"], "from": prev.get("started")}]
+                                              if prev.get("code_revision") else [])
+    rev, started = code_revision(), prev.get("started", now())
+    if not history or history[-1]["revision"] != rev:
+        history = history + [{"revision": rev, "from": now() if history else started}]
     info = {"sweep": sweep.to_dict(), "source": sweep.source, "cells": [c.cell_id for c in cells],
-            "axes_order": list(sweep.axes), "software": software_versions(), "code_revision": code_revision(),
+            "axes_order": list(sweep.axes), "software": software_versions(),
+            "code_revision": " -> ".join(h["revision"] for h in history), "code_revisions": history,
             "host": socket.gethostname(), "platform": platform.platform(), "backend": backend, "workers": workers,
             "provenance_columns": PROVENANCE_COLUMNS,
-            "started": prev.get("started", now()), "resumed": prev.get("resumed", []) + ([now()] if prev else [])}
+            "started": started, "resumed": prev.get("resumed", []) + ([now()] if prev else [])}
     atomic_write_text(path, json.dumps(info, indent=2, sort_keys=True, default=str))
 
 

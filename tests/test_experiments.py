@@ -236,3 +236,25 @@ def test_animated_run_writes_flicker_measures(tmp_path, gl):
                 "pop_pixels", "flicker", "captured_energy_spread", "rel_l1_spread"):
         assert col in fl.columns and pd.notna(r[col]), col
     assert r["reference_change_mean"] > 0 and r["cell_id_first"] == df.sort_values("time")["cell_id"].iloc[0]
+
+
+def test_a_resumed_run_keeps_the_revisions_it_ran_under(tmp_path, monkeypatch):
+    """run.json credits cells finished before a resume to the code that ran them: the revision history
+    grows only when the code changed, and code_revision names every revision in order."""
+    from caustics import provenance
+    from experiments.run_folder import write_run_json
+    sweep = load_sweep(tiny(tmp_path))
+    cells = sweep.expand()
+    run = tmp_path / "run"
+    run.mkdir()
+    monkeypatch.setattr(provenance, "code_revision", lambda: "aaaa")
+    write_run_json(run, sweep, cells, "local", 1)
+    write_run_json(run, sweep, cells, "local", 1)          # resumed by the same code
+    info = json.loads((run / "run.json").read_text())
+    assert info["code_revision"] == "aaaa" and [h["revision"] for h in info["code_revisions"]] == ["aaaa"]
+    monkeypatch.setattr(provenance, "code_revision", lambda: "bbbb")
+    write_run_json(run, sweep, cells, "local", 1)          # resumed by other code
+    info = json.loads((run / "run.json").read_text())
+    assert info["code_revision"] == "aaaa -> bbbb" and len(info["resumed"]) == 2
+    assert [h["revision"] for h in info["code_revisions"]] == ["aaaa", "bbbb"]
+    assert info["code_revisions"][0]["from"] == info["started"] <= info["code_revisions"][1]["from"]
