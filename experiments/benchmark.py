@@ -38,6 +38,10 @@ rate; integer index arithmetic, texture fetches and loop control are not counted
     roofline_ms = max(bytes_min / bandwidth, flops / fma rate)
     x_roofline  = frame_ms / roofline_ms           (roofline_limit: which term is larger)
 
+``roofline_dispatch_ms`` is the time of an empty compute dispatch in the same rounds: a frame
+of k dispatches cannot take less than about k times that, however few its bytes and flops
+(not folded into ``roofline_ms``, so that the roofline stays the device's rates).
+
 FP32 instruction slots per pixel (``N = 2R + 1``; ``P = 60``, the pre-pass's
 refraction: central slope 4, normalise 7, Snell 19, hit 8, Fresnel 13, weight 6,
 selects 3; hand count of ``optics.glsl``):
@@ -407,6 +411,7 @@ def time_resolution(ctx, info, n, methods, variants, radii, a, roof, bound) -> l
         copy_ms, fma_ms = rt["copy"]["median_ms"], rt["fma"]["median_ms"]
         rates = {"bandwidth_gbs": roof.bytes_moved / (copy_ms * 1e-3) / 1e9,
                  "fma_gflops": roof.fma_flops / (fma_ms * 1e-3) / 1e9,
+                 "dispatch_ms": rt["dispatch"]["median_ms"],
                  "copy_ms": copy_ms, "copy_iqr_ms": rt["copy"]["iqr_ms"],
                  "fma_ms": fma_ms, "fma_iqr_ms": rt["fma"]["iqr_ms"]}
     paired = {c[0]["radius"]: c[1] for c in cell if c[1] is not None and c[0]["method"] == "two-pass-compute"}
@@ -461,8 +466,9 @@ def cell_row(m, timed: Timed, converged: bool, info: dict, rates: dict, bound, m
     if rates:
         row["bandwidth_gbs"] = round(rates["bandwidth_gbs"], 3)
         row["fma_gflops"] = round(rates["fma_gflops"], 3)
-        for k in ("copy_ms", "copy_iqr_ms", "fma_ms", "fma_iqr_ms"):
-            row[f"roofline_{k}"] = round(rates[k], 4)
+        for k in ("copy_ms", "copy_iqr_ms", "fma_ms", "fma_iqr_ms", "dispatch_ms"):
+            if k in rates:
+                row[f"roofline_{k}"] = round(rates[k], 5)
         rl = roofline(float(med), row["bytes_min"], row["flops"], rates["bandwidth_gbs"], rates["fma_gflops"])
         row.update({k: (round(v, 5) if isinstance(v, float) else v) for k, v in rl.items()})
     if bound is not None:

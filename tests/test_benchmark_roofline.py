@@ -74,6 +74,8 @@ def test_roofline_kernels_copy_and_count(gl):
         assert r.bytes_moved == 2 * r.copy_bytes and r.fma_flops == 2 * 32 * 8 * 512
         rates = r.rates(drop_first=False)
         assert rates["bandwidth_gbs"] > 0 and rates["fma_gflops"] > 0
+        # The empty dispatch (one group, no work) is timed beside them (its size is not asserted: timings vary).
+        assert rates["dispatch_ms"] > 0 and len(r.timer.samples["dispatch"]) == 2
     finally:
         r.release()
 
@@ -87,8 +89,10 @@ def test_benchmark_rows_carry_their_roofline(gl, tmp_path):
                 "--min-frames", "2", "--max-frames", "3", "--no-bound", "--out", str(out)])
     df = pd.read_csv(out)
     assert len(df) == 8 and (df["status"] == "ok").all()
-    for col in ("x_roofline", "roofline_ms", "bytes_min", "flops", "bandwidth_gbs", "fma_gflops", "renderer"):
+    for col in ("x_roofline", "roofline_ms", "bytes_min", "flops", "bandwidth_gbs", "fma_gflops", "renderer",
+                "roofline_dispatch_ms"):
         assert df[col].notna().all(), col
+    assert (df["roofline_dispatch_ms"] > 0).all() and df["roofline_dispatch_ms"].nunique() == 1   # one set of rounds
     t_bytes = df["bytes_min"] / (df["bandwidth_gbs"] * 1e9) * 1e3
     t_flops = df["flops"] / (df["fma_gflops"] * 1e9) * 1e3
     np.testing.assert_allclose(df["roofline_ms"], np.maximum(t_bytes, t_flops), rtol=1e-3)

@@ -9,6 +9,9 @@ around ``ctx.finish()`` on llvmpipe):
   llvmpipe), so the rate is memory's.  Bandwidth = (read + written bytes) / time.
 * FMA (``roofline_fma.comp.glsl``): 8 independent vec4 multiply-add chains per
   invocation over enough invocations to fill the device.  Rate = 2 flops per FMA.
+* empty (``roofline_empty.comp.glsl``): one work group that does nothing: the time of a
+  dispatch itself, a floor under any frame of compute dispatches that no byte or flop
+  count sees (where a roofline of a few microseconds is not reachable, this says why).
 
 A method's roofline time is then ``max(bytes / bandwidth, flops / fma rate)``
 (:mod:`experiments.benchmark` says what bytes and flops each method needs).
@@ -50,6 +53,7 @@ class Roofline:
         self.fma_cs["u_iterations"].value = self.fma_iterations
         self.fma_cs["u_a"].value = 0.999999
         self.fma_cs["u_b"].value = 1e-6
+        self.empty_cs = ctx.compute_shader(shader_source("roofline_empty.comp.glsl"))
         self.src = ctx.buffer(reserve=self.copy_bytes)
         self.src.write(np.arange(self.copy_bytes // 4, dtype=np.float32).tobytes())
         self.dst = ctx.buffer(reserve=self.copy_bytes)
@@ -75,11 +79,15 @@ class Roofline:
         self.fma_cs.run(self.fma_invocations // GROUP)
         self.ctx.memory_barrier()
 
+    def empty(self):
+        self.empty_cs.run(1)
+
     def frame(self, timer: PassTimer | None = None) -> None:
-        """One timed copy and one timed FMA dispatch (into this object's timer unless one is given)."""
+        """One timed copy, FMA and empty dispatch (into this object's timer unless one is given)."""
         t = timer or self.timer
         t.measure("copy", self.copy)
         t.measure("fma", self.fma)
+        t.measure("dispatch", self.empty)
 
     def rates(self, drop_first: bool = True) -> dict:
         """Median copy and FMA times so far and the rates they give: ``bandwidth_gbs``, ``fma_gflops``."""
@@ -88,11 +96,12 @@ class Roofline:
         return {"copy_ms": copy_ms, "fma_ms": fma_ms, "copy_iqr_ms": s["copy"]["iqr_ms"], "fma_iqr_ms": s["fma"]["iqr_ms"],
                 "bandwidth_gbs": self.bytes_moved / (copy_ms * 1e-3) / 1e9,
                 "fma_gflops": self.fma_flops / (fma_ms * 1e-3) / 1e9, "frames": s["copy"]["repeats"],
+                "dispatch_ms": s["dispatch"]["median_ms"],
                 "clock": self.timer.clock}
 
     def reset(self) -> None:
         self.timer = PassTimer(self.ctx)
 
     def release(self):
-        for obj in (self.src, self.dst, self.out, self.copy_cs, self.fma_cs):
+        for obj in (self.src, self.dst, self.out, self.copy_cs, self.fma_cs, self.empty_cs):
             obj.release()
