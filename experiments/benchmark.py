@@ -467,8 +467,7 @@ def cell_row(m, timed: Timed, converged: bool, info: dict, rates: dict, bound, m
         row["bandwidth_gbs"] = round(rates["bandwidth_gbs"], 3)
         row["fma_gflops"] = round(rates["fma_gflops"], 3)
         for k in ("copy_ms", "copy_iqr_ms", "fma_ms", "fma_iqr_ms", "dispatch_ms"):
-            if k in rates:
-                row[f"roofline_{k}"] = round(rates[k], 5)
+            row[f"roofline_{k}"] = round(rates[k], 5)
         rl = roofline(float(med), row["bytes_min"], row["flops"], rates["bandwidth_gbs"], rates["fma_gflops"])
         row.update({k: (round(v, 5) if isinstance(v, float) else v) for k, v in rl.items()})
     if bound is not None:

@@ -42,8 +42,8 @@ def main(out: str) -> int:
         for name in (fused.FORM_ENV, fused.TILE_ENV, fused.FETCH_ENV, fused.HEIGHTS_ENV):
             os.environ.pop(name, None)      # nothing inherited from the caller's environment
         os.environ.update({fused.FORM_ENV: form, **extra})
-        pool = MethodPool()
         for n, radius in CASES:
+            pool = MethodPool()             # one method at a time, freed after its case
             scene = focusing_scene(n)
             res = render(scene, method="two-pass-fused", radius=radius, repeats=1, pool=pool)
             m = pool.get("two-pass-fused", n, MethodParams(radius=radius))
@@ -55,7 +55,6 @@ def main(out: str) -> int:
                          "run_to_run_max_over_max": float(np.max(np.abs(again - res.map)) / np.max(oracle))})
             print(rows[-1], flush=True)
             m.release()
-            pool = MethodPool()
     doc = {"renderer": renderer_info(get_context()), "tolerance": 1e-5, "cases": rows,
            "passed": all(r["max_err_over_max"] <= 1e-5 for r in rows)}
     with open(out, "w") as f:

@@ -73,6 +73,10 @@ class Tile:
     staged: bool = True   # beams staged in shared memory (else each invocation fetches its N from the texture)
     form = "rows"
 
+    @property
+    def invocations(self) -> int:
+        return self.tx * self.s
+
     def shared_bytes(self, radius: int) -> int:
         beams = 2 * self.s * (self.tx + 2 * radius) * 16 if self.staged else 0
         return beams + 4 * self.s * self.ty * self.tx
@@ -91,6 +95,10 @@ class ScatterTile:
     l: int         # invocations per edge (L x L per group)
     staged: bool = False   # the region's heights staged in shared memory (one fetch a texel instead of five)
     form = "scatter"
+
+    @property
+    def invocations(self) -> int:
+        return self.l * self.l
 
     def shared_bytes(self, radius: int) -> int:
         heights = 4 * (self.t + 2 * radius + 2) ** 2 if self.staged else 0
@@ -190,28 +198,39 @@ def scatter_tile_for(ctx, radius: int, shared_limit: int, max_threads: int, stag
     tile = ScatterTile(64, 8, staged) if is_software(ctx) else ScatterTile(64, 32, staged)
     while tile.shared_bytes(radius) > shared_limit and tile.t > 1:
         tile = ScatterTile(tile.t // 2, min(tile.l, tile.t // 2), staged)
-    while tile.l * tile.l > max_threads and tile.l > 1:
+    while tile.invocations > max_threads and tile.l > 1:
         tile = ScatterTile(tile.t, tile.l // 2, staged)
     return tile
 
 
+def staged_choice(env: str) -> bool | None:
+    """``env=staged|direct`` as True / False; None where unset."""
+    forced = os.environ.get(env, "").strip().lower()
+    if not forced:
+        return None
+    if forced not in ("staged", "direct"):
+        raise InputError(f"{env}='{forced}': expected 'staged' or 'direct'")
+    return forced == "staged"
+
+
 def heights_staged() -> bool:
     """``CAUSTICS_FUSED_HEIGHTS=staged|direct`` (the scatter form; default direct)."""
-    forced = os.environ.get(HEIGHTS_ENV, "").strip().lower()
-    if forced and forced not in ("staged", "direct"):
-        raise InputError(f"{HEIGHTS_ENV}='{forced}': expected 'staged' or 'direct'")
-    return forced == "staged"
+    return staged_choice(HEIGHTS_ENV) is True
 
 
 def staged_for(ctx) -> bool:
     """Stage beams in shared memory on a GPU; on llvmpipe texelFetch is the cheaper access (measured,
     reports/benchmarks/NOTES.md).  ``CAUSTICS_FUSED_FETCH=staged|direct`` overrides."""
-    forced = os.environ.get(FETCH_ENV, "").strip().lower()
-    if forced:
-        if forced not in ("staged", "direct"):
-            raise InputError(f"{FETCH_ENV}='{forced}': expected 'staged' or 'direct'")
-        return forced == "staged"
-    return not is_software(ctx)
+    forced = staged_choice(FETCH_ENV)
+    return (not is_software(ctx)) if forced is None else forced
+
+
+def refuse_if_over(tile, label: str, radius: int, limit: int, max_threads: int) -> None:
+    """One line naming ``label`` where ``tile`` needs more shared memory or invocations than the context has."""
+    if tile.shared_bytes(radius) > limit or tile.invocations > max_threads:
+        raise InputError(f"{label}: needs {tile.shared_bytes(radius)} bytes of shared memory at R={radius} and "
+                         f"{tile.invocations} invocations; this context allows {limit} "
+                         f"(GL_MAX_COMPUTE_SHARED_MEMORY_SIZE) and {max_threads}")
 
 
 def min_threads_for(ctx) -> int:
@@ -234,21 +253,14 @@ class TwoPassFused(GLMethod):
             forced = os.environ.get(TILE_ENV, "").strip()
             tile = (replace(parse_scatter_tile(forced), staged=staged) if forced
                     else scatter_tile_for(ctx, radius, limit, max_threads, staged))
-            if tile.shared_bytes(radius) > limit or tile.l * tile.l > max_threads:
-                what = f"{TILE_ENV}={tile.t}x{tile.l}" if forced else f"two-pass-fused ({tile})"
-                raise InputError(f"{what}{' with staged heights' if staged else ''}: needs "
-                                 f"{tile.shared_bytes(radius)} bytes of shared memory at R={radius} and "
-                                 f"{tile.l * tile.l} invocations; this context allows {limit} "
-                                 f"(GL_MAX_COMPUTE_SHARED_MEMORY_SIZE) and {max_threads}")
+            what = f"{TILE_ENV}={tile.t}x{tile.l}" if forced else f"two-pass-fused ({tile})"
+            refuse_if_over(tile, what + (" with staged heights" if staged else ""), radius, limit, max_threads)
             return tile
         staged = staged_for(ctx)
         forced = os.environ.get(TILE_ENV, "").strip()
         if forced:
             tile = parse_tile(forced, staged)
-            if tile.shared_bytes(radius) > limit or tile.tx * tile.s > max_threads:
-                raise InputError(f"{TILE_ENV}={tile}: needs {tile.shared_bytes(radius)} bytes of shared memory and "
-                                 f"{tile.tx * tile.s} invocations; this context allows {limit} "
-                                 f"(GL_MAX_COMPUTE_SHARED_MEMORY_SIZE) and {max_threads}")
+            refuse_if_over(tile, f"{TILE_ENV}={tile}", radius, limit, max_threads)
             return tile
         tile = choose_tile(radius, limit, min_threads_for(ctx), max_threads, staged, many_threads=not is_software(ctx))
         if tile is None:

@@ -880,10 +880,11 @@ BENCHMARK_COLUMNS = ("source", "method", "variant", "resolution", "radius", "fra
                      "roofline_ms", "x_roofline", "roofline_limit", "repeats", "clock", "renderer", "method_config")
 
 
-def roofline_figure(out: Path, folder: Path | None = None) -> FigureOut:
-    """``x_roofline`` (frame time over the roofline) of every method in every committed benchmark file that has it."""
+def roofline_figure(out: Path, folder: Path | None = None, bench: FigureOut | None = None) -> FigureOut:
+    """``x_roofline`` (frame time over the roofline) of every method in every committed benchmark file that has it
+    (from ``bench``, the benchmark figure's rows, when it is already drawn)."""
     key, title = "roofline", "How far each method runs from its roofline (committed benchmarks)"
-    bench = benchmark_figure(out, folder)
+    bench = bench or benchmark_figure(out, folder)
     data = bench.data if bench.data is not None else pd.DataFrame()
     if not len(data) or "x_roofline" not in data.columns or not data["x_roofline"].notna().any():
         return FigureOut(key, title, skipped="no committed benchmark file with x_roofline", about_run=False)
@@ -1447,6 +1448,7 @@ def stability_panels(run: Run, out: Path) -> tuple[pd.DataFrame, list[FigureOut]
 
 
 def all_figures(run: Run, out: Path) -> dict:
+    bench = benchmark_figure(out)
     return {
         "energy_vs_radius": energy_vs_radius(run, out),
         "underestimation": underestimation(run, out),
@@ -1455,8 +1457,8 @@ def all_figures(run: Run, out: Path) -> dict:
         "speed_vs_accuracy": speed_vs_accuracy(run, out),
         "frame_vs_radius": frame_vs_radius(run, out),
         "frame_vs_resolution": frame_vs_resolution(run, out),
-        "benchmarks": benchmark_figure(out),
-        "roofline": roofline_figure(out),
+        "benchmarks": bench,
+        "roofline": roofline_figure(out, bench=bench),
         "reference_convergence": reference_convergence_figure(out),
         "flicker_vs_radius": flicker_vs_radius(run, out),
         "flicker_vs_texels": flicker_vs_texels(run, out),

@@ -275,6 +275,7 @@ def timings_tables(run: Run) -> list[Table]:
                      C(g["warning"], cls="bad" if g["warning"] else "txt")])
     renderers = sorted({x for x in ok.get("renderer", []) if x}) if len(ok) else []
     n_warn = int((tg["warning"] != "").sum()) if len(tg) else 0
+    shared = shared_timing_note(run)
     agg = Table("table-timings", "Frame and pass times per method, R and resolution", head, rows,
                 "Per workload (method, R, resolution, renderer): the median over its cells of each cell's median frame "
                 "time (the warm-up frame dropped), the range of the cells' medians (the same workload timed in several "
@@ -284,7 +285,7 @@ def timings_tables(run: Run) -> list[Table]:
                 f"driver, GL timer queries. {n_warn} workload(s) carry a spread warning (fewer than "
                 f"{THRESHOLDS.min_timed_frames} frames per cell, or cell medians spread by more than "
                 f"{THRESHOLDS.timing_spread:.0%})."
-                + (f" Cells were {shared_timing_note(run)}." if shared_timing_note(run) else ""),
+                + (f" Cells were {shared}." if shared else ""),
                 empty="No finished cell, so no timings.")
     return [agg, per_cell_timings_table(run)]
 
