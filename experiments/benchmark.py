@@ -134,7 +134,7 @@ def arithmetic_slots(method: str, resolution: int, radius: int, mesh_grid: int =
                      form: str = "rows") -> float:
     """FP32 instruction slots per frame of ``method`` (the module docstring's table)."""
     N, P = 2 * radius + 1, PREPASS_SLOTS
-    if method == "two-pass-fused" and form == "scatter":
+    if method == "two-pass-fused" and form in ("scatter", "texel"):
         return float(P + 46) * resolution * resolution
     per_pixel = {
         "two-pass": P + 14 * N,

@@ -1,4 +1,4 @@
-"""two-pass-fused's maps on this context against the float64 N x N gather (both forms), as JSON.
+"""two-pass-fused's maps on this context against the float64 N x N gather (every form), as JSON.
 
 The pytest suite proves the fused two-pass on llvmpipe; this is the same check where the
 timings are taken (a GPU driver compiles the shaders, and orders float atomics, its own way).
@@ -33,16 +33,19 @@ def focusing_scene(n: int):
 
 
 # (form, the other variables): each form's default tile, and the staged heights the tile sweep times.
-VARIANTS = [("scatter", {}), ("scatter", {fused.HEIGHTS_ENV: "staged", fused.TILE_ENV: "32x16"}), ("rows", {})]
+VARIANTS = [("scatter", {}), ("scatter", {fused.HEIGHTS_ENV: "staged", fused.TILE_ENV: "32x16"}),
+            ("texel", {fused.ACCUM_ENV: "shared"}), ("texel", {fused.ACCUM_ENV: "global"}), ("rows", {})]
 
 
 def main(out: str) -> int:
     rows = []
     for form, extra in VARIANTS:
-        for name in (fused.FORM_ENV, fused.TILE_ENV, fused.FETCH_ENV, fused.HEIGHTS_ENV):
+        for name in (fused.FORM_ENV, fused.TILE_ENV, fused.FETCH_ENV, fused.HEIGHTS_ENV, fused.ACCUM_ENV):
             os.environ.pop(name, None)      # nothing inherited from the caller's environment
         os.environ.update({fused.FORM_ENV: form, **extra})
         for n, radius in CASES:
+            if form == "texel" and extra[fused.ACCUM_ENV] == "shared" and radius == 64:
+                continue                    # the accumulator does not fit at R = 64 (refused; the global one runs)
             pool = MethodPool()             # one method at a time, freed after its case
             scene = focusing_scene(n)
             res = render(scene, method="two-pass-fused", radius=radius, repeats=1, pool=pool)

@@ -35,6 +35,16 @@ PY
       python3 scripts/gpu_check_fused.py "$OUT/fused-check-gpu.json" || echo "FUSED CHECK FAILED: its timings below are of wrong maps"
       # The fused two-pass against two-pass-compute over the goal's range (512^2-4096^2, R = 3-31).
       python3 -m experiments.benchmark --methods two-pass-compute,two-pass-fused --resolutions 512,1024,2048,4096 --radii 3,7,15,31 --min-frames 20 --budget-s 20 --no-bound --out "$OUT/fused-gpu.csv"
+      # The texel form (each texel refracted once, products to the map with atomics, through a shared
+      # accumulator or straight), beside two-pass-compute for the paired ratio, over the same range.
+      for acc in shared global; do
+        CAUSTICS_FUSED_FORM=texel CAUSTICS_FUSED_ACCUM=$acc python3 -m experiments.benchmark --methods two-pass-compute,two-pass-fused --resolutions 512,1024,2048,4096 --radii 3,7,15,31 --min-frames 20 --budget-s 8 --no-bound --out "$OUT/fused-texel-$acc-gpu.csv"
+      done
+      for acc in shared global; do
+        for tile in 16x16 32x16 32x32 64x16 64x32; do
+          CAUSTICS_FUSED_FORM=texel CAUSTICS_FUSED_ACCUM=$acc CAUSTICS_FUSED_TILE=$tile python3 -m experiments.benchmark --methods two-pass-fused --resolutions 1024 --radii 7 --min-frames 20 --budget-s 3 --no-bound --out "$OUT/fused-tile-texel-$acc-$tile-R7.csv"
+        done
+      done
       # Its tiles at 1024^2, R = 7 and 31: the scatter form (TxL, the default with float atomics) and the
       # rows form (TXxTYxS); a tile over the shared-memory limit is a refused row.
       for R in 7 31; do

@@ -38,11 +38,16 @@ def fetch(request, monkeypatch):
     return request.param
 
 
-@pytest.fixture(params=["scatter", "staged", "direct"])
+@pytest.fixture(params=["scatter", "texel", "texel-global", "staged", "direct"])
 def form(request, monkeypatch):
-    """Every form: scatter (the default with float atomics, refracting in the dispatch) and rows (staged, direct)."""
-    if request.param == "scatter":
-        monkeypatch.setenv(fused.FORM_ENV, "scatter")
+    """Every form: scatter (the default with float atomics, refracting in the dispatch), texel (each texel
+    refracted once, its products into a shared accumulator where it fits, else map atomics; and map
+    atomics forced) and rows (staged, direct)."""
+    if request.param in ("scatter", "texel"):
+        monkeypatch.setenv(fused.FORM_ENV, request.param)
+    elif request.param == "texel-global":
+        monkeypatch.setenv(fused.FORM_ENV, "texel")
+        monkeypatch.setenv(fused.ACCUM_ENV, "global")
     else:
         monkeypatch.setenv(fused.FORM_ENV, "rows")
         monkeypatch.setenv(fused.FETCH_ENV, request.param)
@@ -57,7 +62,9 @@ def test_fused_equals_brute_force_gather(gl, rng, form, radius, n, zenith, azimu
     target = max(0.8 * radius, 0.4)
     scene = scene_with_displacement(rng, target, n, zenith, azimuth)
     err, res, m = fused_error(scene, radius, pool=MethodPool())
-    assert (str(m.tile).split()[0] == "scatter") if form == "scatter" else (m.tile.staged == (form == "staged"))
+    assert m.tile.form == form.split("-")[0] if m.tile.form != "rows" else m.tile.staged == (form == "staged")
+    if form == "texel-global":
+        assert not m.tile.shared
     m.release()
     assert res.largest_displacement == pytest.approx(target, rel=0.05)
     assert err <= 1e-5, f"R={radius} n={n}: max |GL - oracle| / max = {err:.3g}"
@@ -68,7 +75,8 @@ def test_fused_is_two_pass_compute_within_rounding(gl, rng, form):
     scene = scene_with_displacement(rng, 5.0, 64, 30.0, 200.0)
     pool = MethodPool()    # per form: a pooled method keeps the form it was built with
     f = render(scene, method="two-pass-fused", radius=6, repeats=1, pool=pool)
-    assert str(pool.get("two-pass-fused", 64, MethodParams(radius=6)).tile).startswith("scatter") == (form == "scatter")
+    assert pool.get("two-pass-fused", 64, MethodParams(radius=6)).tile.form == {"scatter": "scatter", "texel": "texel",
+                                                                             "texel-global": "texel"}.get(form, "rows")
     c = render(scene, method="two-pass-compute", radius=6, repeats=1, pool=pool)
     assert np.max(np.abs(f.map - c.map)) <= 1e-6 * np.max(c.map)
 
@@ -139,7 +147,8 @@ def test_no_tile_fits_is_refused_in_one_line(gl, tmp_path, monkeypatch, capsys):
 @pytest.mark.parametrize("form,env,bad", [("rows", "TILE_ENV", "32x32"), ("rows", "TILE_ENV", "axbxc"),
                                           ("rows", "TILE_ENV", "0x4x4"), ("rows", "FETCH_ENV", "cached"),
                                           ("scatter", "TILE_ENV", "32x16x4"), ("scatter", "TILE_ENV", "0x8"),
-                                          ("scatter", "HEIGHTS_ENV", "cached"), ("bogus", "FORM_ENV", "bogus")])
+                                          ("scatter", "HEIGHTS_ENV", "cached"), ("bogus", "FORM_ENV", "bogus"),
+                                          ("texel", "TILE_ENV", "16"), ("texel", "ACCUM_ENV", "l2")])
 def test_a_bad_forced_tile_is_bad_input(gl, monkeypatch, form, env, bad):
     monkeypatch.setenv(fused.FORM_ENV, form)
     monkeypatch.setenv(getattr(fused, env), bad)
@@ -211,6 +220,45 @@ def test_scatter_form_falls_back_to_a_smaller_tile(gl, monkeypatch):
         REGISTRY["two-pass-fused"].tile_for(gl, 128)      # (2R + 3)^2 floats alone exceed the limit
 
 
+@pytest.mark.gl43
+@pytest.mark.parametrize("accum", ["shared", "global"])
+@pytest.mark.parametrize("tile", ["1x1", "7x3", "16x16", "32x8", "64x8"])
+def test_every_texel_tile_gives_the_same_gather(gl, rng, monkeypatch, tile, accum):
+    """Forced texel tiles: one texel per group, an edge that divides nothing, one texel per invocation,
+    several; R = 7 on a 50^2 map (tiles overhang the edge, the accumulator wraps it); products through the
+    shared accumulator or straight to the map.  Two frames in a row give the same map: each clears it."""
+    monkeypatch.setenv(fused.FORM_ENV, "texel")
+    monkeypatch.setenv(fused.TILE_ENV, tile)
+    monkeypatch.setenv(fused.ACCUM_ENV, accum)
+    scene = scene_with_displacement(rng, 5.0, 50, 35.0, 27.0)
+    err, _, m = fused_error(scene, 7, pool=MethodPool())
+    want = fused.TexelTile(*(int(v) for v in tile.split("x")), shared=accum == "shared")
+    assert m.tile == want and not m.uses_prepass and err <= 1e-5, (m.tile, err)
+    first = m.read_map()
+    m.frame()
+    np.testing.assert_allclose(m.read_map(), first, rtol=1e-6, atol=1e-7 * first.max())
+    m.release()
+
+
+@pytest.mark.gl43
+def test_texel_form_accumulator_falls_back_to_map_atomics(gl, rng, monkeypatch):
+    """Where the shared accumulator does not fit at this R it is left out (exact still), unless it is
+    asked for, which is refused in one line."""
+    monkeypatch.setenv(fused.FORM_ENV, "texel")
+    limit = fused.max_shared_bytes(gl)
+    tile = REGISTRY["two-pass-fused"].tile_for(gl, 7)
+    assert tile.shared and tile.shared_bytes(7) <= limit
+    big = REGISTRY["two-pass-fused"].tile_for(gl, 64)
+    assert not big.shared and fused.TexelTile(16, 8).shared_bytes(64) > limit
+    scene = scene_with_displacement(rng, 30.0, 40, 30.0, 120.0)
+    err, _, m = fused_error(scene, 64, pool=MethodPool())
+    assert not m.tile.shared and err <= 1e-5, (m.tile, err)
+    m.release()
+    monkeypatch.setenv(fused.ACCUM_ENV, "shared")
+    with pytest.raises(InputError, match="GL_MAX_COMPUTE_SHARED_MEMORY_SIZE"):
+        REGISTRY["two-pass-fused"].check_fits(gl, 40, MethodParams(radius=64))
+
+
 def test_the_scatter_form_is_the_default_only_with_float_atomics(monkeypatch):
     monkeypatch.delenv(fused.FORM_ENV, raising=False)
 
@@ -218,9 +266,10 @@ def test_the_scatter_form_is_the_default_only_with_float_atomics(monkeypatch):
         info = {"GL_RENDERER": "test"}
         def __init__(self, ext): self.extensions = ext
     assert fused.form_for(Ctx({fused.FLOAT_ATOMICS})) == "scatter" and fused.form_for(Ctx(set())) == "rows"
-    monkeypatch.setenv(fused.FORM_ENV, "scatter")
-    with pytest.raises(InputError, match=fused.FLOAT_ATOMICS):
-        fused.form_for(Ctx(set()))
+    for forced in ("scatter", "texel"):
+        monkeypatch.setenv(fused.FORM_ENV, forced)
+        with pytest.raises(InputError, match=fused.FLOAT_ATOMICS):
+            fused.form_for(Ctx(set()))
 
 
 def test_fused_needs_no_intermediate_memory():

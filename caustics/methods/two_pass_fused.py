@@ -40,6 +40,16 @@ agree to float rounding, not bit for bit.  ``CAUSTICS_FUSED_TILE=TxL`` forces it
 region's heights in shared memory first (one texture fetch a texel instead of the five of the
 slope stencil; 1.5x slower on llvmpipe, unmeasured on a GPU, so not the default).
 
+A third form, *texel* (``CAUSTICS_FUSED_FORM=texel``, float atomics too), moves the scatter
+form's halo from the input to the output: a group owns a ``T x T`` tile of *texels*, refracts
+each exactly once, and adds the same four products to the map (cleared first, in the frame)
+with image float atomics, either gathered first in a shared accumulator over the
+``(T + 2R)^2`` pixels the tile's windows reach (one atomic per nonzero entry;
+``CAUSTICS_FUSED_ACCUM=shared``, the default where it fits at this R) or each product its own
+atomic (``global``; no shared memory, any R).  On llvmpipe it is 1.2-1.6x slower than the
+scatter form (image atomics cost more there than refracting the halo); on a GPU it is the
+candidate for the large-R halo (``two_pass_fused_texel.comp.glsl``).
+
 Shared memory per group (rows): ``2 S (TX + 2R) 16`` bytes of staged beams (two buffers, so
 one barrier per row; none when direct) and ``4 S TY TX`` of accumulators, against
 ``GL_MAX_COMPUTE_SHARED_MEMORY_SIZE`` (queried; 32 KiB, the GL 4.3 minimum, where the
@@ -62,6 +72,8 @@ TILE_ENV = "CAUSTICS_FUSED_TILE"
 FETCH_ENV = "CAUSTICS_FUSED_FETCH"
 FORM_ENV = "CAUSTICS_FUSED_FORM"
 HEIGHTS_ENV = "CAUSTICS_FUSED_HEIGHTS"
+ACCUM_ENV = "CAUSTICS_FUSED_ACCUM"
+FORMS = ("scatter", "texel", "rows")
 FLOAT_ATOMICS = "GL_NV_shader_atomic_float"
 
 
@@ -110,6 +122,29 @@ class ScatterTile:
 
     def __str__(self):
         return f"scatter {self.t}x{self.l}" + (" staged" if self.staged else "")
+
+
+@dataclass(frozen=True)
+class TexelTile:
+    t: int         # texels per tile edge (a T x T tile of texels per group, each refracted once)
+    l: int         # invocations per edge (L x L per group)
+    shared: bool = True   # products gathered in a shared accumulator first (else each is a map atomic)
+    form = "texel"
+
+    @property
+    def invocations(self) -> int:
+        return self.l * self.l
+
+    def shared_bytes(self, radius: int) -> int:
+        w = self.t + 2 * radius
+        return 4 * w * (w + 1) if self.shared else 0
+
+    def halo_factor(self, radius: int) -> float:
+        """Accumulator entries flushed per texel (shared), or 1: each texel is refracted once."""
+        return ((self.t + 2 * radius) / self.t) ** 2 if self.shared else 1.0
+
+    def __str__(self):
+        return f"texel {self.t}x{self.l} " + ("shared" if self.shared else "global")
 
 
 def max_shared_bytes(ctx) -> int:
@@ -166,14 +201,14 @@ def parse_tile(text: str, staged: bool = True) -> Tile:
     return Tile(tx, ty, s, staged)
 
 
-def parse_scatter_tile(text: str) -> ScatterTile:
+def parse_scatter_tile(text: str, form: str = "scatter") -> ScatterTile | TexelTile:
     try:
         t, l = (int(v) for v in text.lower().split("x"))
     except ValueError:
-        raise InputError(f"{TILE_ENV}='{text}': the scatter form expects TxL, e.g. 32x16") from None
+        raise InputError(f"{TILE_ENV}='{text}': the {form} form expects TxL, e.g. 32x16") from None
     if min(t, l) < 1:
         raise InputError(f"{TILE_ENV}='{text}': every size must be >= 1")
-    return ScatterTile(t, l)
+    return ScatterTile(t, l) if form == "scatter" else TexelTile(t, l)
 
 
 def form_for(ctx) -> str:
@@ -181,10 +216,10 @@ def form_for(ctx) -> str:
     forced = os.environ.get(FORM_ENV, "").strip().lower()
     has_atomics = FLOAT_ATOMICS in ctx.extensions
     if forced:
-        if forced not in ("scatter", "rows"):
-            raise InputError(f"{FORM_ENV}='{forced}': expected 'scatter' or 'rows'")
-        if forced == "scatter" and not has_atomics:
-            raise InputError(f"{FORM_ENV}=scatter needs {FLOAT_ATOMICS}, which this context "
+        if forced not in FORMS:
+            raise InputError(f"{FORM_ENV}='{forced}': expected one of {', '.join(FORMS)}")
+        if forced != "rows" and not has_atomics:
+            raise InputError(f"{FORM_ENV}={forced} needs {FLOAT_ATOMICS}, which this context "
                              f"({ctx.info['GL_RENDERER']}) lacks")
         return forced
     return "scatter" if has_atomics else "rows"
@@ -203,6 +238,22 @@ def scatter_tile_for(ctx, radius: int, shared_limit: int, max_threads: int, stag
     return tile
 
 
+def texel_tile_for(ctx, radius: int, shared_limit: int, max_threads: int, shared: bool | None) -> TexelTile:
+    """The texel form's tile: 32 x 32 texels by 16 x 16 invocations (8 x 8 on llvmpipe, one core a group),
+    with the shared accumulator where it fits at this R with >= 16 texels a side (else, or where
+    ``shared`` is False, each product is a map atomic).  Unmeasured on a GPU (reports/benchmarks/NOTES.md)."""
+    l = 8 if is_software(ctx) else 16
+    while l * l > max_threads and l > 1:
+        l //= 2
+    tile = TexelTile(32, l, shared is not False)
+    if tile.shared:
+        while tile.shared_bytes(radius) > shared_limit and tile.t > 16:
+            tile = replace(tile, t=tile.t // 2, l=min(l, tile.t // 2))
+        if tile.shared_bytes(radius) > shared_limit and shared is None:
+            tile = TexelTile(32, l, False)
+    return tile
+
+
 def staged_choice(env: str) -> bool | None:
     """``env=staged|direct`` as True / False; None where unset."""
     forced = os.environ.get(env, "").strip().lower()
@@ -211,6 +262,16 @@ def staged_choice(env: str) -> bool | None:
     if forced not in ("staged", "direct"):
         raise InputError(f"{env}='{forced}': expected 'staged' or 'direct'")
     return forced == "staged"
+
+
+def accumulator_shared() -> bool | None:
+    """``CAUSTICS_FUSED_ACCUM=shared|global`` (the texel form) as True / False; None where unset."""
+    forced = os.environ.get(ACCUM_ENV, "").strip().lower()
+    if not forced:
+        return None
+    if forced not in ("shared", "global"):
+        raise InputError(f"{ACCUM_ENV}='{forced}': expected 'shared' or 'global'")
+    return forced == "shared"
 
 
 def heights_staged() -> bool:
@@ -246,7 +307,16 @@ class TwoPassFused(GLMethod):
     def tile_for(cls, ctx, radius: int) -> Tile | ScatterTile:
         limit = max_shared_bytes(ctx)
         max_threads = int(ctx.info.get("GL_MAX_COMPUTE_WORK_GROUP_INVOCATIONS", 1024))
-        if form_for(ctx) == "scatter":
+        form = form_for(ctx)
+        if form == "texel":
+            shared = accumulator_shared()
+            forced = os.environ.get(TILE_ENV, "").strip()
+            tile = (replace(parse_scatter_tile(forced, "texel"), shared=shared is not False) if forced
+                    else texel_tile_for(ctx, radius, limit, max_threads, shared))
+            what = f"{TILE_ENV}={tile.t}x{tile.l}" if forced else f"two-pass-fused ({tile})"
+            refuse_if_over(tile, what, radius, limit, max_threads)
+            return tile
+        if form == "scatter":
             # Heights are read from the texture unless staging is asked for (CAUSTICS_FUSED_HEIGHTS=staged):
             # an option to measure, not yet measured on a GPU (reports/benchmarks/NOTES.md).
             staged = heights_staged()
@@ -282,9 +352,14 @@ class TwoPassFused(GLMethod):
         self.prepass_cs = ctx.compute_shader(self.shader("prepass.comp.glsl", self._prepass_defines()))
         # The scatter form refracts in the fused dispatch itself: the frame has no pre-pass (the
         # pre-pass shader stays for read_beams, i.e. tests and statistics).
-        self.scatter = isinstance(t, ScatterTile)
+        self.scatter = isinstance(t, (ScatterTile, TexelTile))
         self.uses_prepass = not self.scatter
-        if self.scatter:
+        if isinstance(t, TexelTile):
+            defines = {"R": R, "T": t.t, "L": t.l, **({"SHARED_ACCUM": None} if t.shared else {}),
+                       **self._prepass_defines()}
+            self.fused_cs = ctx.compute_shader(self.shader("two_pass_fused_texel.comp.glsl", defines))
+            self.groups = ((self.n + t.t - 1) // t.t,) * 2
+        elif self.scatter:
             defines = {"R": R, "T": t.t, "L": t.l, **({"STAGE_HEIGHTS": None} if t.staged else {}),
                        **self._prepass_defines()}
             self.fused_cs = ctx.compute_shader(self.shader("two_pass_fused_scatter.comp.glsl", defines))
@@ -308,7 +383,10 @@ class TwoPassFused(GLMethod):
 
     def fused(self):
         (self.height_tex if self.scatter else self.beam_tex).use(0)
-        self.map_tex.bind_to_image(0, read=False, write=True)
+        texel = isinstance(self.tile, TexelTile)
+        if texel:
+            self.map_fbo.clear(0.0, 0.0, 0.0, 0.0)   # the texel form adds into the map: part of its frame
+        self.map_tex.bind_to_image(0, read=texel, write=True)
         self.fused_cs.run(*self.groups)
         self.ctx.memory_barrier()
 
