@@ -242,12 +242,15 @@ def test_every_texel_tile_gives_the_same_gather(gl, rng, monkeypatch, tile, accu
 
 @pytest.mark.gl43
 def test_texel_form_accumulator_falls_back_to_map_atomics(gl, rng, monkeypatch):
-    """Where the shared accumulator does not fit at this R it is left out (exact still), unless it is
-    asked for, which is refused in one line."""
+    """Where the shared accumulator would flush more than 4 entries a texel (2R > T) or does not fit at
+    this R it is left out (exact still), unless it is asked for, which is refused in one line where it
+    cannot fit."""
     monkeypatch.setenv(fused.FORM_ENV, "texel")
     limit = fused.max_shared_bytes(gl)
     tile = REGISTRY["two-pass-fused"].tile_for(gl, 7)
     assert tile.shared and tile.shared_bytes(7) <= limit
+    assert REGISTRY["two-pass-fused"].tile_for(gl, tile.t // 2).shared
+    assert not REGISTRY["two-pass-fused"].tile_for(gl, tile.t // 2 + 1).shared
     big = REGISTRY["two-pass-fused"].tile_for(gl, 64)
     assert not big.shared and fused.TexelTile(16, 8).shared_bytes(64) > limit
     scene = scene_with_displacement(rng, 30.0, 40, 30.0, 120.0)

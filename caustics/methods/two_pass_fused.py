@@ -45,10 +45,11 @@ form's halo from the input to the output: a group owns a ``T x T`` tile of *texe
 each exactly once, and adds the same four products to the map (cleared first, in the frame)
 with image float atomics, either gathered first in a shared accumulator over the
 ``(T + 2R)^2`` pixels the tile's windows reach (one atomic per nonzero entry;
-``CAUSTICS_FUSED_ACCUM=shared``, the default where it fits at this R) or each product its own
-atomic (``global``; no shared memory, any R).  On llvmpipe it is 1.2-1.6x slower than the
-scatter form (image atomics cost more there than refracting the halo); on a GPU it is the
-candidate for the large-R halo (``two_pass_fused_texel.comp.glsl``).
+``CAUSTICS_FUSED_ACCUM=shared``, the default while 2R <= T) or each product its own atomic
+(``global``: no shared memory, a cost that does not grow with R).  On llvmpipe (512^2) it is
+1.3-1.4x slower than the scatter form at R <= 15 (image atomics cost more there than refracting
+the halo) and as fast at R = 31 (``reports/benchmarks/fused-forms-llvmpipe.csv``); on a GPU
+it is the candidate for the large-R halo (``two_pass_fused_texel.comp.glsl``).
 
 Shared memory per group (rows): ``2 S (TX + 2R) 16`` bytes of staged beams (two buffers, so
 one barrier per row; none when direct) and ``4 S TY TX`` of accumulators, against
@@ -239,18 +240,20 @@ def scatter_tile_for(ctx, radius: int, shared_limit: int, max_threads: int, stag
 
 
 def texel_tile_for(ctx, radius: int, shared_limit: int, max_threads: int, shared: bool | None) -> TexelTile:
-    """The texel form's tile: 32 x 32 texels by 16 x 16 invocations (8 x 8 on llvmpipe, one core a group),
-    with the shared accumulator where it fits at this R with >= 16 texels a side (else, or where
-    ``shared`` is False, each product is a map atomic).  Unmeasured on a GPU (reports/benchmarks/NOTES.md)."""
+    """The texel form's tile: 32 x 32 texels by 16 x 16 invocations (8 x 8 on llvmpipe, one core a group).
+    Unless ``shared`` says, the shared accumulator is used while its flush is at most 4 entries a texel
+    (2R <= T) and it fits; beyond, each product is a map atomic, whose cost does not grow with R
+    (llvmpipe, 512^2: 13.5 ms at R = 15 and 31, against 13.3 and 42.7 ms through the accumulator).
+    Asked for (``shared`` True), the accumulator's tile halves down to 16 texels to fit."""
     l = 8 if is_software(ctx) else 16
     while l * l > max_threads and l > 1:
         l //= 2
     tile = TexelTile(32, l, shared is not False)
-    if tile.shared:
+    if shared is None:
+        return tile if 2 * radius <= tile.t and tile.shared_bytes(radius) <= shared_limit else replace(tile, shared=False)
+    if shared:
         while tile.shared_bytes(radius) > shared_limit and tile.t > 16:
             tile = replace(tile, t=tile.t // 2, l=min(l, tile.t // 2))
-        if tile.shared_bytes(radius) > shared_limit and shared is None:
-            tile = TexelTile(32, l, False)
     return tile
 
 
