@@ -40,7 +40,10 @@ rate; integer index arithmetic, texture fetches and loop control are not counted
 
 ``roofline_dispatch_ms`` is the time of an empty compute dispatch in the same rounds: a frame
 of k dispatches cannot take less than about k times that, however few its bytes and flops
-(not folded into ``roofline_ms``, so that the roofline stays the device's rates).
+(not folded into ``roofline_ms``, so that the roofline stays the device's rates); ``floor_ms =
+max(roofline_ms, passes x roofline_dispatch_ms)`` folds it in (``passes``: the frame's timed
+dispatches) and ``x_floor = frame_ms / floor_ms`` says how far a method is from what any frame of
+that many dispatches can reach here.
 
 FP32 instruction slots per pixel (``N = 2R + 1``; ``P = 60``, the pre-pass's
 refraction: central slope 4, normalise 7, Snell 19, hit 8, Fresnel 13, weight 6,
@@ -166,6 +169,14 @@ def roofline(frame_ms: float, nbytes: float, flops: float, bandwidth_gbs: float,
     return {"roofline_ms": r, "x_roofline": frame_ms / r if r > 0 else math.nan,
             "roofline_bytes_ms": t_bytes, "roofline_flops_ms": t_flops,
             "roofline_limit": "bandwidth" if t_bytes >= t_flops else "arithmetic"}
+
+
+def dispatch_floor(frame_ms: float, roofline_ms: float, passes: int, dispatch_ms: float) -> dict:
+    """``floor_ms = max(roofline_ms, passes x dispatch_ms)``: what a frame of ``passes`` timed dispatches can
+    reach on this device, and ``x_floor = frame_ms / floor_ms`` (equal to ``x_roofline`` wherever the bytes
+    or the flops outweigh the dispatches)."""
+    floor = max(roofline_ms, passes * dispatch_ms)
+    return {"passes": passes, "floor_ms": floor, "x_floor": frame_ms / floor if floor > 0 else math.nan}
 
 
 # ------------------------------------------------------------------ clocks and load
@@ -469,6 +480,7 @@ def cell_row(m, timed: Timed, converged: bool, info: dict, rates: dict, bound, m
         for k in ("copy_ms", "copy_iqr_ms", "fma_ms", "fma_iqr_ms", "dispatch_ms"):
             row[f"roofline_{k}"] = round(rates[k], 5)
         rl = roofline(float(med), row["bytes_min"], row["flops"], rates["bandwidth_gbs"], rates["fma_gflops"])
+        rl.update(dispatch_floor(float(med), rl["roofline_ms"], len(s), rates["dispatch_ms"]))
         row.update({k: (round(v, 5) if isinstance(v, float) else v) for k, v in rl.items()})
     if bound is not None:
         b = bound.time(traffic, repeats=max(3, min(min_frames, 10)))

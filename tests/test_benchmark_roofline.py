@@ -43,6 +43,13 @@ def test_roofline_is_the_larger_of_the_two_times():
     assert r["roofline_ms"] == pytest.approx(8.0) and r["roofline_limit"] == "bandwidth"
 
 
+def test_dispatch_floor_is_the_larger_of_roofline_and_dispatches():
+    r = bench.dispatch_floor(frame_ms=0.03, roofline_ms=0.001, passes=3, dispatch_ms=0.005)
+    assert r["floor_ms"] == pytest.approx(0.015) and r["x_floor"] == pytest.approx(2.0) and r["passes"] == 3
+    r = bench.dispatch_floor(frame_ms=0.5, roofline_ms=0.1, passes=1, dispatch_ms=0.005)
+    assert r["floor_ms"] == pytest.approx(0.1) and r["x_floor"] == pytest.approx(5.0)
+
+
 def test_median_interval_width():
     assert bench.median_ci([2.0] * 20) == 0.0
     a = np.array([1.0, 2.0, 3.0, 4.0, 5.0] * 4)     # IQR 2 around a median of 3 over 20 samples
@@ -102,6 +109,12 @@ def test_benchmark_rows_carry_their_roofline(gl, tmp_path):
     rounding = ratio * (0.5e-4 / df["frame_ms"] + 0.5e-5 / df["roofline_ms"]) + 0.5e-5
     assert (np.abs(df["x_roofline"] - ratio) <= 1.001 * rounding).all(), (df["x_roofline"] - ratio, rounding)
     assert (df["bytes_min"] == 8 * 32 * 32).all()
+    # The dispatch floor: one timed dispatch per pass (two-pass: pre-pass, Pass 1, Pass 2; fused: one).
+    passes = df["method"].map({"two-pass": 3, "two-pass-compute": 3, "two-pass-fused": 1, "scatter": 3})
+    assert (df["passes"] == passes).all(), df[["method", "passes"]]
+    np.testing.assert_allclose(df["floor_ms"], np.maximum(df["roofline_ms"], df["passes"] * df["roofline_dispatch_ms"]),
+                               rtol=1e-3, atol=1e-5)
+    assert (df["x_floor"] <= df["x_roofline"] * 1.001).all()
     # One set of rounds for the resolution: 3 methods x 2 radii, scatter once, and the roofline kernels.
     assert df["repeats"].between(2, 3).all() and (df["interleaved_with"] == 7).all()
     assert (df.loc[df["method"] == "two-pass-compute", "vs_two_pass_compute"] == 1.0).all()
