@@ -877,7 +877,8 @@ def _benchmark_figure(out: Path, folder: Path, files: list[Path]) -> FigureOut:
 
 
 BENCHMARK_COLUMNS = ("source", "method", "variant", "resolution", "radius", "frame_ms", "bound_ms", "x_bound",
-                     "roofline_ms", "x_roofline", "roofline_limit", "repeats", "clock", "renderer", "method_config")
+                     "roofline_ms", "x_roofline", "roofline_limit", "floor_ms", "x_floor", "repeats", "clock", "renderer",
+                     "method_config")
 
 
 def roofline_figure(out: Path, folder: Path | None = None, bench: FigureOut | None = None) -> FigureOut:
@@ -905,6 +906,11 @@ def roofline_figure(out: Path, folder: Path | None = None, bench: FigureOut | No
                 if len(c):
                     ax.plot(c["radius"], c["x_roofline"], color=vs[v][0], marker=vs[v][1], ms=3.5, lw=1.0,
                             ls=styles[k % len(styles)])
+                    # Where the frame's dispatches outweigh its bytes and flops, x_floor (open marks) is lower.
+                    f = c[c["x_floor"].notna() & (c["x_floor"] < 0.99 * c["x_roofline"])] if "x_floor" in c else c[:0]
+                    if len(f):
+                        ax.plot(f["radius"], f["x_floor"], color=vs[v][0], marker=vs[v][1], ms=4, mfc="none", lw=0.6,
+                                ls=styles[k % len(styles)], alpha=0.8)
         for y, lab in ((2.0, "2x"), (3.0, "3x")):
             ax.axhline(y, color="grey", lw=0.8, ls=":")
             ax.annotate(lab, (1.0, y), xycoords=("axes fraction", "data"), fontsize=7, ha="right", va="bottom")
@@ -916,13 +922,19 @@ def roofline_figure(out: Path, folder: Path | None = None, bench: FigureOut | No
     axs[0].set_ylabel("frame time / roofline (x_roofline)")
     handles = [(Line2D([], [], color=vs[v][0], marker=vs[v][1]), v) for v in variants]
     handles += [(Line2D([], [], color="black", ls=styles[k % len(styles)]), f"{int(r)}²") for k, r in enumerate(res_all)]
+    if "x_floor" in data and (data["x_floor"] < 0.99 * data["x_roofline"]).any():
+        handles.append((Line2D([], [], color="black", marker="o", mfc="none", lw=0.6),
+                        "x_floor: over max(roofline, passes x empty dispatch)"))
     _bottom_legend(fig, handles, ncol=5)
     fig.suptitle("x_roofline per method, R and resolution", fontsize=10)
     png, csv = _save(fig, out, key, data[[c for c in BENCHMARK_COLUMNS if c in data.columns]])
     cap = ("Each committed benchmark file that measured the roofline (" + ", ".join(sources) + "): the method's "
            "median frame time over its roofline (1 = as fast as the device's measured copy bandwidth or FMA rate "
            "allows for the heights in, the map out and the method's own arithmetic), one curve per method and "
-           "resolution (line style). Dotted: 2x and 3x. A method far above its line is limited by something the "
+           "resolution (line style). Open marks, where a file has them and they differ: x_floor, the frame time over "
+           "the larger of the roofline and the frame's timed dispatches times an empty dispatch's time (what any "
+           "frame of that many dispatches can reach there). Dotted: 2x and 3x. A method far above its line is "
+           "limited by something the "
            "roofline does not count (texel fetches, atomics, rasterisation, latency); reports/benchmarks/NOTES.md "
            "says which, per method.")
     return FigureOut(key, title, cap, png, csv, data=data, about_run=False)
