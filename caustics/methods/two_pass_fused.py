@@ -257,35 +257,30 @@ def texel_tile_for(ctx, radius: int, shared_limit: int, max_threads: int, shared
     return tile
 
 
-def staged_choice(env: str) -> bool | None:
-    """``env=staged|direct`` as True / False; None where unset."""
+def env_choice(env: str, yes: str = "staged", no: str = "direct") -> bool | None:
+    """``env=yes|no`` as True / False; None where unset; anything else is InputError naming ``env``."""
     forced = os.environ.get(env, "").strip().lower()
     if not forced:
         return None
-    if forced not in ("staged", "direct"):
-        raise InputError(f"{env}='{forced}': expected 'staged' or 'direct'")
-    return forced == "staged"
+    if forced not in (yes, no):
+        raise InputError(f"{env}='{forced}': expected '{yes}' or '{no}'")
+    return forced == yes
 
 
 def accumulator_shared() -> bool | None:
     """``CAUSTICS_FUSED_ACCUM=shared|global`` (the texel form) as True / False; None where unset."""
-    forced = os.environ.get(ACCUM_ENV, "").strip().lower()
-    if not forced:
-        return None
-    if forced not in ("shared", "global"):
-        raise InputError(f"{ACCUM_ENV}='{forced}': expected 'shared' or 'global'")
-    return forced == "shared"
+    return env_choice(ACCUM_ENV, "shared", "global")
 
 
 def heights_staged() -> bool:
     """``CAUSTICS_FUSED_HEIGHTS=staged|direct`` (the scatter form; default direct)."""
-    return staged_choice(HEIGHTS_ENV) is True
+    return env_choice(HEIGHTS_ENV) is True
 
 
 def staged_for(ctx) -> bool:
     """Stage beams in shared memory on a GPU; on llvmpipe texelFetch is the cheaper access (measured,
     reports/benchmarks/NOTES.md).  ``CAUSTICS_FUSED_FETCH=staged|direct`` overrides."""
-    forced = staged_choice(FETCH_ENV)
+    forced = env_choice(FETCH_ENV)
     return (not is_software(ctx)) if forced is None else forced
 
 
