@@ -6,3 +6,7 @@ int wrap(int a, int n) { return a >= 0 ? a % n : (n - 1) - ((-a - 1) % n); }
 // Periodic index of a within one period of [0, n) (stencils' p +- 1, p +- 2 for n >= 2):
 // no integer division, which llvmpipe cannot vectorise.
 int wrap_near(int a, int n) { return a < 0 ? a + n : (a >= n ? a - n : a); }
+
+// Periodic index of a >= 0 that is usually < 2n (a wrapped base plus a small offset): subtractions
+// instead of a division by the runtime n, which costs tens of instructions on a GPU.
+int wrap_up(int a, int n) { while (a >= n) a -= n; return a; }

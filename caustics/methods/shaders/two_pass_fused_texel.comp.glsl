@@ -30,12 +30,13 @@ uniform ivec2 u_centre;                                    // floor(o + 0.5): th
 shared float s_map[W * STRIDE];
 #endif
 
-void add_product(ivec2 pixel, ivec2 origin, float v, int n) {
+// q: the pixel less the group's origin, in [0, T + 2R) on both axes (the window test bounds it);
+// base: the origin wrapped into the map, so the pixel wraps with subtractions, not a division.
+void add_product(ivec2 q, ivec2 base, float v, int n) {
 #ifdef SHARED_ACCUM
-    ivec2 q = pixel - origin;                              // in [0, W): the window test bounds it
     atomicAdd(s_map[q.y * STRIDE + q.x], v);
 #else
-    imageAtomicAdd(u_map, ivec2(wrap(pixel.x, n), wrap(pixel.y, n)), v);
+    imageAtomicAdd(u_map, ivec2(wrap_up(base.x + q.x, n), wrap_up(base.y + q.y, n)), v);
 #endif
 }
 
@@ -45,6 +46,7 @@ void main() {
     ivec2 l = ivec2(gl_LocalInvocationID.xy);
     // Pixel (unwrapped) of the accumulator's first entry: texel g's window starts R left of g + centre.
     ivec2 origin = g + u_centre - ivec2(R);
+    ivec2 base = ivec2(wrap(origin.x, n), wrap(origin.y, n));
 #ifdef SHARED_ACCUM
     for (int i = l.y * L + l.x; i < W * STRIDE; i += L * L) s_map[i] = 0.0;
     barrier();
@@ -71,7 +73,7 @@ void main() {
                     int y = y0 + c;
                     if (abs(y - u_centre.y - ty) > R) continue;
                     float ay = max(0.0, 1.0 - abs(b.y - float(y - ty)));
-                    if (ay > 0.0) add_product(ivec2(x, y), origin, w * ay, n);
+                    if (ay > 0.0) add_product(ivec2(x, y) - origin, base, w * ay, n);
                 }
             }
         }
@@ -80,7 +82,7 @@ void main() {
     barrier();
     for (int i = l.y * L + l.x; i < W * W; i += L * L) {
         float v = s_map[(i / W) * STRIDE + i % W];
-        if (v != 0.0) imageAtomicAdd(u_map, ivec2(wrap(origin.x + i % W, n), wrap(origin.y + i / W, n)), v);
+        if (v != 0.0) imageAtomicAdd(u_map, ivec2(wrap_up(base.x + i % W, n), wrap_up(base.y + i / W, n)), v);
     }
 #endif
 }
