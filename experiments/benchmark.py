@@ -111,6 +111,7 @@ from caustics.gl import PassTimer, get_context, renderer_info
 from caustics.methods import METHOD_NAMES, REGISTRY, MethodParams
 from caustics.methods.mesh_warp import MeshWarpOptions
 from caustics.methods.options import option_fields
+from caustics.provenance import code_revision
 from caustics.scene import scene_from_dict
 
 PREPASS_SLOTS = 60
@@ -307,7 +308,7 @@ def main(argv=None):
             p.error(f"unknown method '{m}' (known: {', '.join(METHOD_NAMES)})")
     radii = _ints(a.radii)
     ctx = get_context()
-    info = renderer_info(ctx)
+    info = {**renderer_info(ctx), "code_revision": code_revision()}
     bound = roof = None
     if not a.no_bound:
         from caustics.methods.bound import BytesBound
@@ -464,7 +465,7 @@ def cell_row(m, timed: Timed, converged: bool, info: dict, rates: dict, bound, m
            "frame_min_ms": round(float(tot.min()), 4), "frame_median_ci": round(median_ci(tot), 4),
            "repeats": int(tot.size), "converged": converged, "clock": timed.timer.clock,
            "renderer": info["renderer"], "gl_version": info["gl_version"], "cpu": info.get("cpu", ""),
-           "lp_num_threads": info.get("lp_num_threads", ""),
+           "lp_num_threads": info.get("lp_num_threads", ""), "code_revision": info.get("code_revision", ""),
            "method_config": str(getattr(m, "tile", "")) and f"tile {m.tile}"}
     for name, t in s.items():
         row[f"{name}_median_ms"] = round(t["median_ms"], 4)

@@ -125,3 +125,5 @@ def test_benchmark_rows_carry_their_roofline(gl, tmp_path):
     assert sorted(sc["radius"]) == [1, 2] and sc["frame_ms"].nunique() == 1
     assert df.loc[df["method"] == "two-pass-fused", "method_config"].str.startswith("tile ").all()
     assert {"load_avg_1m_start", "load_avg_1m_end", "clock"} <= set(df.columns)
+    from caustics.provenance import code_revision
+    assert (df["code_revision"] == code_revision()).all()     # which code the timings are of
