@@ -3,7 +3,7 @@
 # copy of this tree with .gl (the GL loader .debs) and .whl (cp312 wheels: a mitsuba
 # wheel repacked to cuda_ad_mono + scalar_rgb without data/srgb.coeff (spectral variants only),
 # drjit, moderngl, glcontext, OpenEXR, colour-science without its htmlcov,
-# tomli-w, tqdm) carried.  Usage: scripts/gpu_run.sh STAGE...   (probe fused bench refbench sweep; bench includes fused)
+# tomli-w, tqdm) carried.  Usage: scripts/gpu_run.sh STAGE...   (probe fused methods meshwarp bench refbench sweep; bench = fused methods meshwarp)
 set -uo pipefail
 OUT="${OUT:-/tmp/out}"; mkdir -p "$OUT"
 for f in .gl/*.deb; do dpkg -x "$f" /; done; ldconfig
@@ -31,42 +31,40 @@ PY
       ;;
     fused|bench)
       # In order of what the open goals need first (a call may be cut at 10 minutes).
-      # The fused two-pass's maps on this driver against the float64 gather (both forms) before timing them.
+      # The fused two-pass's maps on this driver against the float64 gather (every form) before timing them.
       python3 scripts/gpu_check_fused.py "$OUT/fused-check-gpu.json" || echo "FUSED CHECK FAILED: its timings below are of wrong maps"
-      # The fused two-pass against two-pass-compute over the goal's range (512^2-4096^2, R = 3-31).
-      python3 -m experiments.benchmark --methods two-pass-compute,two-pass-fused --resolutions 512,1024,2048,4096 --radii 3,7,15,31 --min-frames 20 --budget-s 20 --no-bound --out "$OUT/fused-gpu.csv"
-      # The texel form (each texel refracted once, products to the map with atomics, through a shared
-      # accumulator or straight), beside two-pass-compute for the paired ratio, over the same range.
+      # Each form against two-pass-compute (the paired ratio) over the goal's range (512^2-4096^2, R = 3-31):
+      # scatter (the default), texel through its shared accumulator, texel with map atomics only.
+      python3 -m experiments.benchmark --methods two-pass-compute,two-pass-fused --resolutions 512,1024,2048,4096 --radii 3,7,15,31 --min-frames 20 --budget-s 12 --no-bound --out "$OUT/fused-gpu.csv"
       for acc in shared global; do
         CAUSTICS_FUSED_FORM=texel CAUSTICS_FUSED_ACCUM=$acc python3 -m experiments.benchmark --methods two-pass-compute,two-pass-fused --resolutions 512,1024,2048,4096 --radii 3,7,15,31 --min-frames 20 --budget-s 8 --no-bound --out "$OUT/fused-texel-$acc-gpu.csv"
       done
+      # Tiles at 1024^2 (a tile over the shared-memory limit is a refused row): the texel form's at R = 7,
+      # the scatter form's at R = 31 (whether a larger tile cuts the halo) and with staged heights at R = 7.
       for acc in shared global; do
-        for tile in 16x16 32x16 32x32 64x16 64x32; do
-          CAUSTICS_FUSED_FORM=texel CAUSTICS_FUSED_ACCUM=$acc CAUSTICS_FUSED_TILE=$tile python3 -m experiments.benchmark --methods two-pass-fused --resolutions 1024 --radii 7 --min-frames 20 --budget-s 3 --no-bound --out "$OUT/fused-tile-texel-$acc-$tile-R7.csv"
+        for tile in 16x16 32x16 32x32 64x16; do
+          CAUSTICS_FUSED_FORM=texel CAUSTICS_FUSED_ACCUM=$acc CAUSTICS_FUSED_TILE=$tile python3 -m experiments.benchmark --methods two-pass-fused --resolutions 1024 --radii 7 --min-frames 20 --budget-s 2 --no-bound --out "$OUT/fused-tile-texel-$acc-$tile-R7.csv"
         done
       done
-      # Its tiles at 1024^2, R = 7 and 31: the scatter form (TxL, the default with float atomics) and the
-      # rows form (TXxTYxS); a tile over the shared-memory limit is a refused row.
-      for R in 7 31; do
-        for tile in 32x16 32x32 64x16 64x32 96x32 128x32; do
-          CAUSTICS_FUSED_FORM=scatter CAUSTICS_FUSED_TILE=$tile python3 -m experiments.benchmark --methods two-pass-fused --resolutions 1024 --radii $R --min-frames 20 --budget-s 5 --no-bound --out "$OUT/fused-tile-scatter-$tile-R$R.csv"
-        done
+      for tile in 32x16 64x32 96x32; do
+        CAUSTICS_FUSED_FORM=scatter CAUSTICS_FUSED_TILE=$tile python3 -m experiments.benchmark --methods two-pass-fused --resolutions 1024 --radii 31 --min-frames 20 --budget-s 3 --no-bound --out "$OUT/fused-tile-scatter-$tile-R31.csv"
       done
-      # Heights staged in shared memory (an option, slower on llvmpipe; what it does on a GPU is the question).
       for tile in 32x16 64x32; do
-        CAUSTICS_FUSED_FORM=scatter CAUSTICS_FUSED_HEIGHTS=staged CAUSTICS_FUSED_TILE=$tile python3 -m experiments.benchmark --methods two-pass-fused --resolutions 1024 --radii 7 --min-frames 20 --budget-s 5 --no-bound --out "$OUT/fused-tile-scatter-staged-$tile-R7.csv"
+        CAUSTICS_FUSED_FORM=scatter CAUSTICS_FUSED_HEIGHTS=staged CAUSTICS_FUSED_TILE=$tile python3 -m experiments.benchmark --methods two-pass-fused --resolutions 1024 --radii 7 --min-frames 20 --budget-s 3 --no-bound --out "$OUT/fused-tile-scatter-staged-$tile-R7.csv"
       done
-      for tile in 32x64x4 32x32x4; do
-        CAUSTICS_FUSED_FORM=rows CAUSTICS_FUSED_TILE=$tile python3 -m experiments.benchmark --methods two-pass-fused --resolutions 1024 --radii 7 --min-frames 20 --budget-s 5 --no-bound --out "$OUT/fused-tile-rows-$tile-R7.csv"
-      done
-      # One file for the tiles: the device returns only a few files per call (methods-gpu.csv was left out once).
+      # One file for the tiles: the device returns at most 8 files a call.
       tar -C "$OUT" -czf "$OUT/fused-tiles.tgz" $(cd "$OUT" && ls fused-tile-*.csv) && rm -f "$OUT"/fused-tile-*.csv
-      [ "$stage" = fused ] && continue
+      [ "$stage" = bench ] || continue
+      ;&
+    methods)
+      # Every method beside its roofline and dispatch floor (frames interleaved per cell, >= 20, adaptive; clocks recorded).
+      python3 -m experiments.benchmark --methods "${METHODS:-two-pass,two-pass-compute,two-pass-fused,naive-gather,scatter,mesh-warp,two-pass-footprint,two-pass-footprint-compute}" --resolutions "${RESOLUTIONS:-512,1024,2048}" --radii "${RADII:-3,7,15}" --min-frames 20 --budget-s "${BUDGET_S:-15}" --out "$OUT/methods-gpu.csv"
+      [ "$stage" = bench ] || continue
+      ;&
+    meshwarp)
       # Every mesh-warp option at 1024^2 beside two-pass-compute at R = 7 (#14's goal: K = 4 exact within 20x).
       python3 -m experiments.benchmark --methods two-pass-compute,mesh-warp --resolutions 1024 --radii 7 --mesh-grid 4 --coverage exact,pixel-centre --fold add,overwrite --mesh-surface spline,catmull-rom --max-gain none,10 --min-frames 20 --budget-s 40 --no-bound --out "$OUT/mesh-warp-options-gpu.csv"
       python3 -m experiments.benchmark --methods two-pass-compute,mesh-warp --resolutions 1024 --radii 7 --mesh-grid 1,2,8 --min-frames 20 --budget-s 20 --no-bound --out "$OUT/mesh-warp-grid-gpu.csv"
-      # Every method beside its roofline (frames interleaved per cell, >= 20, adaptive; clocks recorded).
-      python3 -m experiments.benchmark --methods "${METHODS:-two-pass,two-pass-compute,two-pass-fused,naive-gather,scatter,mesh-warp,two-pass-footprint,two-pass-footprint-compute}" --resolutions "${RESOLUTIONS:-512,1024,2048}" --radii "${RADII:-3,7,15}" --min-frames 20 --budget-s "${BUDGET_S:-30}" --out "$OUT/methods-gpu.csv"
       ;;
     refbench)
       python3 -m reference.bench --res 128 256 --samples-per-pass 33554432 --json "$OUT/reference-gpu.json" || true
