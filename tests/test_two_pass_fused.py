@@ -269,6 +269,13 @@ def test_the_scatter_form_is_the_default_only_with_float_atomics(monkeypatch):
         info = {"GL_RENDERER": "test"}
         def __init__(self, ext): self.extensions = ext
     assert fused.form_for(Ctx({fused.FLOAT_ATOMICS})) == "scatter" and fused.form_for(Ctx(set())) == "rows"
+    # By R: on llvmpipe the texel form once the scatter form's halo passes 1.6 texels a pixel (R = 15, 31 at
+    # the 64-pixel tile), on a GPU the scatter form at every R; without float atomics rows, whatever R.
+    soft = Ctx({fused.FLOAT_ATOMICS})
+    soft.info = {"GL_RENDERER": "llvmpipe (LLVM 15.0.6, 256 bits)"}
+    assert [fused.form_for(soft, r) for r in (0, 3, 7, 15, 31)] == ["scatter"] * 3 + ["texel"] * 2
+    assert {fused.form_for(Ctx({fused.FLOAT_ATOMICS}), r) for r in (0, 7, 31, 64)} == {"scatter"}
+    assert fused.form_for(Ctx(set()), 31) == "rows"
     for forced in ("scatter", "texel"):
         monkeypatch.setenv(fused.FORM_ENV, forced)
         with pytest.raises(InputError, match=fused.FLOAT_ATOMICS):

@@ -49,7 +49,8 @@ with image float atomics, either gathered first in a shared accumulator over the
 (``global``: no shared memory, a cost that does not grow with R).  On llvmpipe (512^2) it is
 1.3-1.4x slower than the scatter form at R <= 15 (image atomics cost more there than refracting
 the halo) and as fast at R = 31 (``reports/benchmarks/fused-forms-llvmpipe.csv``); on a GPU
-it is the candidate for the large-R halo (``two_pass_fused_texel.comp.glsl``).
+it is the candidate for the large-R halo (``two_pass_fused_texel.comp.glsl``).  llvmpipe's default
+form is therefore chosen by R (:func:`form_for`): scatter up to R = 8, texel from R = 9.
 
 Shared memory per group (rows): ``2 S (TX + 2R) 16`` bytes of staged beams (two buffers, so
 one barrier per row; none when direct) and ``4 S TY TX`` of accumulators, against
@@ -212,8 +213,17 @@ def parse_scatter_tile(text: str, form: str = "scatter") -> ScatterTile | TexelT
     return ScatterTile(t, l) if form == "scatter" else TexelTile(t, l)
 
 
-def form_for(ctx) -> str:
-    """scatter where the context has float atomics on shared memory, else rows; ``CAUSTICS_FUSED_FORM`` overrides."""
+# llvmpipe: the scatter form while its input halo is at most this many texels a pixel, the texel form
+# (map atomics, a cost flat in R) beyond.  Measured at 512^2 with the 64-pixel tile
+# (fused-forms-llvmpipe.csv): scatter faster at R = 3, 7 (halo 1.2, 1.5), level at R = 15 (2.2:
+# 10.2 vs 9.8 ms), texel 1.45x faster at R = 31 (3.9).
+SOFTWARE_SCATTER_HALO = 1.6
+
+
+def form_for(ctx, radius: int | None = None) -> str:
+    """scatter where the context has float atomics, else rows; on llvmpipe the texel form where the
+    scatter form's halo at this R exceeds SOFTWARE_SCATTER_HALO (on a GPU scatter, the measured
+    default, until the texel form is measured there); ``CAUSTICS_FUSED_FORM`` overrides."""
     forced = os.environ.get(FORM_ENV, "").strip().lower()
     has_atomics = FLOAT_ATOMICS in ctx.extensions
     if forced:
@@ -223,7 +233,13 @@ def form_for(ctx) -> str:
             raise InputError(f"{FORM_ENV}={forced} needs {FLOAT_ATOMICS}, which this context "
                              f"({ctx.info['GL_RENDERER']}) lacks")
         return forced
-    return "scatter" if has_atomics else "rows"
+    if not has_atomics:
+        return "rows"
+    if radius is not None and is_software(ctx):
+        t = ScatterTile(64, 8).t
+        if ((t + 2 * radius) / t) ** 2 > SOFTWARE_SCATTER_HALO:
+            return "texel"
+    return "scatter"
 
 
 def scatter_tile_for(ctx, radius: int, shared_limit: int, max_threads: int, staged: bool = False) -> ScatterTile:
@@ -305,7 +321,7 @@ class TwoPassFused(GLMethod):
     def tile_for(cls, ctx, radius: int) -> Tile | ScatterTile:
         limit = max_shared_bytes(ctx)
         max_threads = int(ctx.info.get("GL_MAX_COMPUTE_WORK_GROUP_INVOCATIONS", 1024))
-        form = form_for(ctx)
+        form = form_for(ctx, radius)
         if form == "texel":
             shared = accumulator_shared()
             forced = os.environ.get(TILE_ENV, "").strip()
