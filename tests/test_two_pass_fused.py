@@ -38,16 +38,16 @@ def fetch(request, monkeypatch):
     return request.param
 
 
-@pytest.fixture(params=["scatter", "texel", "texel-global", "staged", "direct"])
+@pytest.fixture(params=["scatter", "texel-global", "texel-shared", "staged", "direct"])
 def form(request, monkeypatch):
     """Every form: scatter (the default with float atomics, refracting in the dispatch), texel (each texel
-    refracted once, its products into a shared accumulator where it fits, else map atomics; and map
-    atomics forced) and rows (staged, direct)."""
-    if request.param in ("scatter", "texel"):
+    refracted once, its products to the map with atomics: straight, llvmpipe's default, or through the
+    shared accumulator) and rows (staged, direct)."""
+    if request.param == "scatter":
         monkeypatch.setenv(fused.FORM_ENV, request.param)
-    elif request.param == "texel-global":
+    elif request.param.startswith("texel"):
         monkeypatch.setenv(fused.FORM_ENV, "texel")
-        monkeypatch.setenv(fused.ACCUM_ENV, "global")
+        monkeypatch.setenv(fused.ACCUM_ENV, request.param.split("-")[1])
     else:
         monkeypatch.setenv(fused.FORM_ENV, "rows")
         monkeypatch.setenv(fused.FETCH_ENV, request.param)
@@ -61,10 +61,16 @@ def test_fused_equals_brute_force_gather(gl, rng, form, radius, n, zenith, azimu
     (R = 64 on a 40^2 map: the window wraps the tile three times over)."""
     target = max(0.8 * radius, 0.4)
     scene = scene_with_displacement(rng, target, n, zenith, azimuth)
+    if form == "texel-shared" and fused.TexelTile(16, 8).shared_bytes(radius) > fused.max_shared_bytes(gl):
+        with pytest.raises(InputError, match="GL_MAX_COMPUTE_SHARED_MEMORY_SIZE"):   # R = 64: too large a reach
+            REGISTRY["two-pass-fused"].check_fits(gl, n, MethodParams(radius=radius))
+        return
     err, res, m = fused_error(scene, radius, pool=MethodPool())
-    assert m.tile.form == form.split("-")[0] if m.tile.form != "rows" else m.tile.staged == (form == "staged")
-    if form == "texel-global":
-        assert not m.tile.shared
+    assert m.tile.form == {"scatter": "scatter", "texel-shared": "texel", "texel-global": "texel"}.get(form, "rows")
+    if m.tile.form == "rows":
+        assert m.tile.staged == (form == "staged")
+    if m.tile.form == "texel":
+        assert m.tile.shared == (form == "texel-shared")
     m.release()
     assert res.largest_displacement == pytest.approx(target, rel=0.05)
     assert err <= 1e-5, f"R={radius} n={n}: max |GL - oracle| / max = {err:.3g}"
@@ -75,8 +81,8 @@ def test_fused_is_two_pass_compute_within_rounding(gl, rng, form):
     scene = scene_with_displacement(rng, 5.0, 64, 30.0, 200.0)
     pool = MethodPool()    # per form: a pooled method keeps the form it was built with
     f = render(scene, method="two-pass-fused", radius=6, repeats=1, pool=pool)
-    assert pool.get("two-pass-fused", 64, MethodParams(radius=6)).tile.form == {"scatter": "scatter", "texel": "texel",
-                                                                             "texel-global": "texel"}.get(form, "rows")
+    assert pool.get("two-pass-fused", 64, MethodParams(radius=6)).tile.form == {
+        "scatter": "scatter", "texel-shared": "texel", "texel-global": "texel"}.get(form, "rows")
     c = render(scene, method="two-pass-compute", radius=6, repeats=1, pool=pool)
     assert np.max(np.abs(f.map - c.map)) <= 1e-6 * np.max(c.map)
 
@@ -242,17 +248,22 @@ def test_every_texel_tile_gives_the_same_gather(gl, rng, monkeypatch, tile, accu
 
 @pytest.mark.gl43
 def test_texel_form_accumulator_falls_back_to_map_atomics(gl, rng, monkeypatch):
-    """Where the shared accumulator would flush more than 4 entries a texel (2R > T) or does not fit at
-    this R it is left out (exact still), unless it is asked for, which is refused in one line where it
-    cannot fit."""
+    """On llvmpipe the texel form's default is map atomics at every R (forced tiles too); on a GPU the
+    shared accumulator while it flushes at most 4 entries a texel (2R <= T) and fits.  At R = 64 map
+    atomics are exact; the accumulator asked for there is refused in one line."""
     monkeypatch.setenv(fused.FORM_ENV, "texel")
     limit = fused.max_shared_bytes(gl)
-    tile = REGISTRY["two-pass-fused"].tile_for(gl, 7)
-    assert tile.shared and tile.shared_bytes(7) <= limit
-    assert REGISTRY["two-pass-fused"].tile_for(gl, tile.t // 2).shared
-    assert not REGISTRY["two-pass-fused"].tile_for(gl, tile.t // 2 + 1).shared
-    big = REGISTRY["two-pass-fused"].tile_for(gl, 64)
-    assert not big.shared and fused.TexelTile(16, 8).shared_bytes(64) > limit
+    assert not any(REGISTRY["two-pass-fused"].tile_for(gl, r).shared for r in (0, 7, 16, 64))
+    monkeypatch.setenv(fused.TILE_ENV, "32x8")
+    assert not REGISTRY["two-pass-fused"].tile_for(gl, 7).shared
+    monkeypatch.delenv(fused.TILE_ENV)
+
+    class Gpu:
+        info = {"GL_RENDERER": "NVIDIA H100 80GB HBM3/PCIe/SSE2"}
+    t = fused.TexelTile(32, 16)
+    assert fused.default_shared(Gpu(), t, 16, 49152) and not fused.default_shared(Gpu(), t, 17, 49152)
+    assert not fused.default_shared(Gpu(), t, 7, 4096)                 # 46 x 47 floats do not fit 4 KiB
+    assert fused.TexelTile(16, 8).shared_bytes(64) > limit
     scene = scene_with_displacement(rng, 30.0, 40, 30.0, 120.0)
     err, _, m = fused_error(scene, 64, pool=MethodPool())
     assert not m.tile.shared and err <= 1e-5, (m.tile, err)
@@ -269,11 +280,14 @@ def test_the_scatter_form_is_the_default_only_with_float_atomics(monkeypatch):
         info = {"GL_RENDERER": "test"}
         def __init__(self, ext): self.extensions = ext
     assert fused.form_for(Ctx({fused.FLOAT_ATOMICS})) == "scatter" and fused.form_for(Ctx(set())) == "rows"
-    # By R: on llvmpipe the texel form once the scatter form's halo passes 1.6 texels a pixel (R = 15, 31 at
+    # By R: on llvmpipe the texel form once the scatter form's halo passes 2.2 texels a pixel (R = 16, 31 at
     # the 64-pixel tile), on a GPU the scatter form at every R; without float atomics rows, whatever R.
     soft = Ctx({fused.FLOAT_ATOMICS})
     soft.info = {"GL_RENDERER": "llvmpipe (LLVM 15.0.6, 256 bits)"}
-    assert [fused.form_for(soft, r) for r in (0, 3, 7, 15, 31)] == ["scatter"] * 3 + ["texel"] * 2
+    assert [fused.form_for(soft, r) for r in (0, 3, 7, 15, 16, 31)] == ["scatter"] * 4 + ["texel"] * 2
+    monkeypatch.setenv(fused.TILE_ENV, "32x8")       # a forced tile without a form is the scatter form's
+    assert fused.form_for(soft, 31) == "scatter"
+    monkeypatch.delenv(fused.TILE_ENV)
     assert {fused.form_for(Ctx({fused.FLOAT_ATOMICS}), r) for r in (0, 7, 31, 64)} == {"scatter"}
     assert fused.form_for(Ctx(set()), 31) == "rows"
     for forced in ("scatter", "texel"):

@@ -45,12 +45,13 @@ form's halo from the input to the output: a group owns a ``T x T`` tile of *texe
 each exactly once, and adds the same four products to the map (cleared first, in the frame)
 with image float atomics, either gathered first in a shared accumulator over the
 ``(T + 2R)^2`` pixels the tile's windows reach (one atomic per nonzero entry;
-``CAUSTICS_FUSED_ACCUM=shared``, the default while 2R <= T) or each product its own atomic
-(``global``: no shared memory, a cost that does not grow with R).  On llvmpipe (512^2) it is
-1.3-1.4x slower than the scatter form at R <= 15 (image atomics cost more there than refracting
-the halo) and as fast at R = 31 (``reports/benchmarks/fused-forms-llvmpipe.csv``); on a GPU
-it is the candidate for the large-R halo (``two_pass_fused_texel.comp.glsl``).  llvmpipe's default
-form is therefore chosen by R (:func:`form_for`): scatter up to R = 8, texel from R = 9.
+``CAUSTICS_FUSED_ACCUM=shared``; on a GPU the default while 2R <= T) or each product its own
+atomic (``global``: no shared memory, a cost that does not grow with R; llvmpipe's default).  On
+llvmpipe (512^2) the texel form with map atomics is 1.3x slower than the scatter form at R = 3
+(image atomics cost more there than refracting a 1.2x halo), level at R = 15 and 1.45x faster at
+R = 31 (``reports/benchmarks/fused-forms-llvmpipe.csv``), so llvmpipe's default form is chosen
+by R (:func:`form_for`): scatter up to R = 15, texel from R = 16.  On a GPU it is the candidate
+for the large-R halo, unmeasured there (``two_pass_fused_texel.comp.glsl``).
 
 Shared memory per group (rows): ``2 S (TX + 2R) 16`` bytes of staged beams (two buffers, so
 one barrier per row; none when direct) and ``4 S TY TX`` of accumulators, against
@@ -214,16 +215,18 @@ def parse_scatter_tile(text: str, form: str = "scatter") -> ScatterTile | TexelT
 
 
 # llvmpipe: the scatter form while its input halo is at most this many texels a pixel, the texel form
-# (map atomics, a cost flat in R) beyond.  Measured at 512^2 with the 64-pixel tile
-# (fused-forms-llvmpipe.csv): scatter faster at R = 3, 7 (halo 1.2, 1.5), level at R = 15 (2.2:
-# 10.2 vs 9.8 ms), texel 1.45x faster at R = 31 (3.9).
-SOFTWARE_SCATTER_HALO = 1.6
+# with map atomics (a cost flat in R) beyond.  Measured at 512^2 with the 64-pixel tile (frame ms,
+# scatter / texel-global; fused-forms-llvmpipe.csv and a run at R = 9-18): R = 7 8.6 / 9.7, R = 12
+# 9.0 / 9.7, R = 15 9.7 / 9.7 (halo 2.16), R = 18 10.5 / 9.7, R = 31 14.1 / 9.7.
+SOFTWARE_SCATTER_HALO = 2.2
 
 
 def form_for(ctx, radius: int | None = None) -> str:
     """scatter where the context has float atomics, else rows; on llvmpipe the texel form where the
     scatter form's halo at this R exceeds SOFTWARE_SCATTER_HALO (on a GPU scatter, the measured
-    default, until the texel form is measured there); ``CAUSTICS_FUSED_FORM`` overrides."""
+    default, until the texel form is measured there); ``CAUSTICS_FUSED_FORM`` overrides.  A tile or
+    heights forced without a form (``CAUSTICS_FUSED_TILE``, ``CAUSTICS_FUSED_HEIGHTS``) keep the
+    scatter form at every R: they are its variables."""
     forced = os.environ.get(FORM_ENV, "").strip().lower()
     has_atomics = FLOAT_ATOMICS in ctx.extensions
     if forced:
@@ -235,11 +238,16 @@ def form_for(ctx, radius: int | None = None) -> str:
         return forced
     if not has_atomics:
         return "rows"
-    if radius is not None and is_software(ctx):
-        t = ScatterTile(64, 8).t
+    scatter_vars = any(os.environ.get(v, "").strip() for v in (TILE_ENV, HEIGHTS_ENV))
+    if radius is not None and is_software(ctx) and not scatter_vars:
+        t = SOFTWARE_SCATTER_TILE.t
         if ((t + 2 * radius) / t) ** 2 > SOFTWARE_SCATTER_HALO:
             return "texel"
     return "scatter"
+
+
+SOFTWARE_SCATTER_TILE = ScatterTile(64, 8)
+GPU_SCATTER_TILE = ScatterTile(64, 32)
 
 
 def scatter_tile_for(ctx, radius: int, shared_limit: int, max_threads: int, staged: bool = False) -> ScatterTile:
@@ -247,7 +255,7 @@ def scatter_tile_for(ctx, radius: int, shared_limit: int, max_threads: int, stag
     1024^2, R = 7, and a 1.5x halo there), 8 x 8 on llvmpipe, which runs a group on one core and pays
     for halo texels, not for idle lanes (measured: reports/benchmarks/NOTES.md); halved while over
     ``shared_limit`` at this R (staged heights grow with it) or ``max_threads``."""
-    tile = ScatterTile(64, 8, staged) if is_software(ctx) else ScatterTile(64, 32, staged)
+    tile = replace(SOFTWARE_SCATTER_TILE if is_software(ctx) else GPU_SCATTER_TILE, staged=staged)
     while tile.shared_bytes(radius) > shared_limit and tile.t > 1:
         tile = ScatterTile(tile.t // 2, min(tile.l, tile.t // 2), staged)
     while tile.invocations > max_threads and tile.l > 1:
@@ -255,18 +263,26 @@ def scatter_tile_for(ctx, radius: int, shared_limit: int, max_threads: int, stag
     return tile
 
 
+def default_shared(ctx, tile: TexelTile, radius: int, shared_limit: int) -> bool:
+    """The texel form's accumulator where none is asked for.  llvmpipe: map atomics, faster at every R
+    measured (512^2: 8.1 / 9.7 / 9.8 / 9.7 ms at R = 3 / 7 / 15 / 31 against 8.5 / 10.8 / 12.7 / 35.4
+    through the accumulator).  A GPU (unmeasured): the shared accumulator while its flush is at most 4
+    entries a texel (2R <= T) and it fits, map atomics beyond (their cost does not grow with R)."""
+    if is_software(ctx):
+        return False
+    return 2 * radius <= tile.t and replace(tile, shared=True).shared_bytes(radius) <= shared_limit
+
+
 def texel_tile_for(ctx, radius: int, shared_limit: int, max_threads: int, shared: bool | None) -> TexelTile:
-    """The texel form's tile: 32 x 32 texels by 16 x 16 invocations (8 x 8 on llvmpipe, one core a group).
-    Unless ``shared`` says, the shared accumulator is used while its flush is at most 4 entries a texel
-    (2R <= T) and it fits; beyond, each product is a map atomic, whose cost does not grow with R
-    (llvmpipe, 512^2: 13.5 ms at R = 15 and 31, against 13.3 and 42.7 ms through the accumulator).
-    Asked for (``shared`` True), the accumulator's tile halves down to 16 texels to fit."""
+    """The texel form's tile: 32 x 32 texels by 16 x 16 invocations (8 x 8 on llvmpipe, one core a group),
+    its accumulator as ``shared`` says or else :func:`default_shared`.  Asked for (``shared`` True), the
+    accumulator's tile halves down to 16 texels to fit."""
     l = 8 if is_software(ctx) else 16
     while l * l > max_threads and l > 1:
         l //= 2
     tile = TexelTile(32, l, shared is not False)
     if shared is None:
-        return tile if 2 * radius <= tile.t and tile.shared_bytes(radius) <= shared_limit else replace(tile, shared=False)
+        return replace(tile, shared=default_shared(ctx, tile, radius, shared_limit))
     if shared:
         while tile.shared_bytes(radius) > shared_limit and tile.t > 16:
             tile = replace(tile, t=tile.t // 2, l=min(l, tile.t // 2))
@@ -325,8 +341,11 @@ class TwoPassFused(GLMethod):
         if form == "texel":
             shared = accumulator_shared()
             forced = os.environ.get(TILE_ENV, "").strip()
-            tile = (replace(parse_scatter_tile(forced, "texel"), shared=shared is not False) if forced
-                    else texel_tile_for(ctx, radius, limit, max_threads, shared))
+            if forced:
+                tile = parse_scatter_tile(forced, "texel")
+                tile = replace(tile, shared=default_shared(ctx, tile, radius, limit) if shared is None else shared)
+            else:
+                tile = texel_tile_for(ctx, radius, limit, max_threads, shared)
             what = f"{TILE_ENV}={tile.t}x{tile.l}" if forced else f"two-pass-fused ({tile})"
             refuse_if_over(tile, what, radius, limit, max_threads)
             return tile
