@@ -21,7 +21,7 @@ from caustics.scene import scene_from_dict
 
 CASES = [(97, 0), (256, 7), (256, 31), (64, 64), (1024, 7)]
 if os.environ.get("QUICK"):
-    CASES = CASES[:2]
+    CASES = CASES[:3]
 
 
 def focusing_scene(n: int):

@@ -3,7 +3,7 @@
 # copy of this tree with .gl (the GL loader .debs) and .whl (cp312 wheels: a mitsuba
 # wheel repacked to cuda_ad_mono + scalar_rgb without data/srgb.coeff (spectral variants only),
 # drjit, moderngl, glcontext, OpenEXR, colour-science without its htmlcov,
-# tomli-w, tqdm) carried.  Usage: scripts/gpu_run.sh STAGE...   (probe fused methods meshwarp bench refbench sweep; bench = fused methods meshwarp)
+# tomli-w, tqdm) carried.  Usage: scripts/gpu_run.sh STAGE...   (probe quick fused methods meshwarp bench refbench sweep; bench = fused methods meshwarp)
 set -uo pipefail
 OUT="${OUT:-/tmp/out}"; mkdir -p "$OUT"
 for f in .gl/*.deb; do dpkg -x "$f" /; done; ldconfig
@@ -12,6 +12,10 @@ export PYTHONPATH=/tmp/site:$PWD PYTHONUNBUFFERED=1
 export __EGL_VENDOR_LIBRARY_FILENAMES=/usr/local/nvidia/share/glvnd/egl_vendor.d/10_nvidia.json
 export CAUSTICS_CACHE=/tmp/cache
 echo "code revision: $(python3 -c "import sys; sys.path.insert(0, \"$PWD\"); from caustics.provenance import code_revision; print(code_revision())" 2>/dev/null)"
+# Every method beside its roofline and dispatch floor (frames interleaved per cell, >= 20, adaptive; clocks recorded).
+methods_benchmark() {
+  python3 -m experiments.benchmark --methods "${METHODS:-two-pass,two-pass-compute,two-pass-fused,naive-gather,scatter,mesh-warp,two-pass-footprint,two-pass-footprint-compute}" --resolutions "${RESOLUTIONS:-512,1024,2048}" --radii "${RADII:-3,7,15}" --min-frames 20 --budget-s "${BUDGET_S:-15}" --out "$OUT/methods-gpu.csv"
+}
 for stage in "$@"; do
   case "$stage" in
     probe)
@@ -28,6 +32,16 @@ print(renderer_info(get_context()))
 import mitsuba as mi; mi.set_variant("cuda_ad_mono"); print("mitsuba variant", mi.variant())
 from caustics import devices; print("gpus", devices.list_gpus(), "egl->cuda", devices.egl_devices_cuda_ordinals())
 PY
+      ;;
+    quick)
+      # What a short lease can hold (~200 s): the forms' maps on this driver (3 cases), each form against
+      # two-pass-compute over the goal's range, and every method beside its roofline and dispatch floor.
+      QUICK=1 python3 scripts/gpu_check_fused.py "$OUT/fused-check-gpu.json" || echo "FUSED CHECK FAILED: its timings below are of wrong maps"
+      for form in scatter texel:shared texel:global; do
+        acc=${form#*:}; [ "$acc" = "$form" ] && acc=
+        CAUSTICS_FUSED_FORM=${form%%:*} CAUSTICS_FUSED_ACCUM=$acc python3 -m experiments.benchmark --methods two-pass-compute,two-pass-fused --resolutions 512,1024,2048,4096 --radii 3,7,15,31 --min-frames 20 --budget-s 5 --no-bound --out "$OUT/fused-${form/:/-}-gpu.csv"
+      done
+      BUDGET_S=${BUDGET_S:-6} methods_benchmark
       ;;
     fused|bench)
       # In order of what the open goals need first (a call may be cut at 10 minutes).
@@ -57,8 +71,7 @@ PY
       [ "$stage" = bench ] || continue
       ;&
     methods)
-      # Every method beside its roofline and dispatch floor (frames interleaved per cell, >= 20, adaptive; clocks recorded).
-      python3 -m experiments.benchmark --methods "${METHODS:-two-pass,two-pass-compute,two-pass-fused,naive-gather,scatter,mesh-warp,two-pass-footprint,two-pass-footprint-compute}" --resolutions "${RESOLUTIONS:-512,1024,2048}" --radii "${RADII:-3,7,15}" --min-frames 20 --budget-s "${BUDGET_S:-15}" --out "$OUT/methods-gpu.csv"
+      methods_benchmark
       [ "$stage" = bench ] || continue
       ;&
     meshwarp)
