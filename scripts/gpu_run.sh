@@ -39,9 +39,10 @@ PY
       QUICK=1 python3 scripts/gpu_check_fused.py "$OUT/fused-check-gpu.json" || echo "FUSED CHECK FAILED: its timings below are of wrong maps"
       for form in scatter texel:shared texel:global; do
         acc=${form#*:}; [ "$acc" = "$form" ] && acc=
-        CAUSTICS_FUSED_FORM=${form%%:*} CAUSTICS_FUSED_ACCUM=$acc python3 -m experiments.benchmark --methods two-pass-compute,two-pass-fused --resolutions 512,1024,2048,4096 --radii 3,7,15,31 --min-frames 20 --budget-s 5 --no-bound --out "$OUT/fused-${form/:/-}-gpu.csv"
+        CAUSTICS_FUSED_FORM=${form%%:*} CAUSTICS_FUSED_ACCUM=$acc python3 -m experiments.benchmark --methods two-pass-compute,two-pass-fused --resolutions 512,1024,2048,4096 --radii 3,7,15,31 --min-frames 20 --budget-s "${QUICK_BUDGET_S:-5}" --no-bound --out "$OUT/fused-${form/:/-}-gpu.csv"
       done
-      BUDGET_S=${BUDGET_S:-6} methods_benchmark
+      # (The fused files have the roofline kernels and the empty dispatch too; QUICK_METHODS=0 skips this.)
+      [ "${QUICK_METHODS:-1}" = 0 ] || BUDGET_S=${BUDGET_S:-6} methods_benchmark
       ;;
     fused|bench)
       # In order of what the open goals need first (a call may be cut at 10 minutes).
