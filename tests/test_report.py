@@ -778,3 +778,31 @@ def test_roofline_figure_plots_every_committed_file_that_measured_it(tmp_path):
     # roofline_ms is stored to 5 decimals and frame_ms to 4 (0.00097 ms at 512^2 on the H200: 0.5% of rounding).
     bound = 0.5e-5 / plotted["roofline_ms"] + 0.5e-4 / plotted["frame_ms"] + 1e-4
     assert (np.abs(plotted["x_roofline"] / (plotted["frame_ms"] / plotted["roofline_ms"]) - 1) <= 1.05 * bound).all()
+
+
+def test_benchmark_curves_are_one_per_form_and_repeats_their_median(tmp_path):
+    """A file with two-pass-fused in three forms, each run beside its own two-pass-compute: one curve per form
+    (named from method_config), and two-pass-compute's three runs drawn at their median, not as a zigzag."""
+    from experiments.report.figures import benchmark_figure, benchmark_variant
+    assert benchmark_variant("two-pass-fused", None, "tile scatter 64x8") == "two-pass-fused scatter"
+    assert benchmark_variant("two-pass-fused", None, "tile texel 32x8 global") == "two-pass-fused texel global"
+    assert benchmark_variant("two-pass-fused", None, "tile 32x64x4 direct") == "two-pass-fused rows"
+    assert benchmark_variant("mesh-warp", 4.0, None) == "mesh-warp K=4" and benchmark_variant("naive-gather") == "naive-gather"
+    rows = []
+    for run, (form, fused_ms) in enumerate([("scatter 64x8", 6.0), ("texel 32x8 shared", 8.0), ("texel 32x8 global", 9.0)]):
+        for r in (3, 7):
+            rows.append({"method": "two-pass-compute", "resolution": 512, "radius": r, "frame_ms": 20.0 + run + r,
+                         "status": "ok", "renderer": "llvmpipe (LLVM 15.0.6, 256 bits)"})
+            rows.append({"method": "two-pass-fused", "resolution": 512, "radius": r, "frame_ms": fused_ms + r,
+                         "status": "ok", "renderer": "llvmpipe (LLVM 15.0.6, 256 bits)", "method_config": f"tile {form}"})
+    folder = tmp_path / "bench"
+    folder.mkdir()
+    pd.DataFrame(rows).to_csv(folder / "forms-llvmpipe.csv", index=False)
+    fo = benchmark_figure(tmp_path / "out", folder)
+    got = pd.read_csv(tmp_path / "out" / fo.csv)
+    assert sorted(got["variant"].unique()) == ["two-pass-compute", "two-pass-fused scatter",
+                                               "two-pass-fused texel global", "two-pass-fused texel shared"]
+    tpc = got[got["variant"] == "two-pass-compute"].set_index("radius")["frame_ms"]
+    assert len(tpc) == 2 and tpc[3] == 24.0 and tpc[7] == 28.0           # the median of 23, 24, 25 and 27, 28, 29
+    texel = got[got["variant"] == "two-pass-fused texel global"].set_index("radius")["frame_ms"]
+    assert list(texel.sort_index()) == [12.0, 16.0]

@@ -802,6 +802,39 @@ def benchmark_figure(out: Path, folder: Path | None = None) -> FigureOut:
     return fo
 
 
+def benchmark_variant(method: str, mesh_grid=None, config=None) -> str:
+    """What a benchmark row's curve is: the method, mesh-warp with its grid, two-pass-fused with its form
+    (read from ``method_config``, "tile scatter 64x8", "tile texel 32x8 global", "tile 32x64x4" for rows)."""
+    if method == "mesh-warp" and mesh_grid is not None and finite(mesh_grid):
+        return f"mesh-warp K={int(mesh_grid)}"
+    if method == "two-pass-fused" and isinstance(config, str) and config.startswith("tile "):
+        words = config.split()[1:]
+        if words and words[0] == "texel":
+            return "two-pass-fused texel " + (words[2] if len(words) > 2 else "")
+        if words and words[0] == "scatter":
+            return "two-pass-fused scatter" + (" staged" if "staged" in words else "")
+        return "two-pass-fused rows"
+    return method
+
+
+def _median_of_repeats(data: pd.DataFrame, keys: list[str]) -> pd.DataFrame:
+    """One row per ``keys`` (and per configuration: ``method_config`` and mesh-warp's options, where present):
+    a file that timed the same configuration in several runs (each form of two-pass-fused beside its own
+    two-pass-compute) is drawn at the median of its runs, numbers by median, the rest from the first."""
+    keys = keys + [c for c in ("method_config", "coverage", "fold", "mesh_surface", "max_gain") if c in data.columns]
+    if not data.duplicated(keys).any():
+        return data
+    num = [c for c in data.columns if c not in keys and pd.api.types.is_numeric_dtype(data[c])
+           and not pd.api.types.is_bool_dtype(data[c])]
+    agg = {c: ("median" if c in num else "first") for c in data.columns if c not in keys}
+    data = data.groupby(keys, as_index=False, sort=False, dropna=False).agg(agg)
+    # Ratios of medians, so that a drawn x_roofline stays its row's frame time over its roofline.
+    for ratio, over in (("x_roofline", "roofline_ms"), ("x_floor", "floor_ms"), ("x_bound", "bound_ms")):
+        if ratio in data.columns and over in data.columns:
+            data[ratio] = data["frame_ms"] / data[over]
+    return data
+
+
 def _benchmark_figure(out: Path, folder: Path, files: list[Path]) -> FigureOut:
     key, title = "benchmarks", "Committed benchmarks: every method on the GPU and the CPU rasteriser, with bounds"
     tabs = []
@@ -825,8 +858,10 @@ def _benchmark_figure(out: Path, folder: Path, files: list[Path]) -> FigureOut:
             t["renderer"] = "unknown renderer"
     tabs.sort(key=lambda t: (renderer_kind(str(t["renderer"].iloc[0])) != "GPU", t["source"].iloc[0]))
     data = pd.concat(tabs, ignore_index=True)
-    data["variant"] = [m + (f" K={int(k)}" if finite(k) and m == "mesh-warp" else "")
-                       for m, k in zip(data["method"], data.get("mesh_grid", pd.Series([np.nan] * len(data))))]
+    none = pd.Series([None] * len(data))
+    data["variant"] = [benchmark_variant(m, k, c) for m, k, c in
+                       zip(data["method"], data.get("mesh_grid", none), data.get("method_config", none))]
+    data = _median_of_repeats(data, ["source", "variant", "resolution", "radius"])
     variants = method_order(data["method"])
     variants = [v for m in variants for v in sorted(data.loc[data["method"] == m, "variant"].unique())]
     vs = _method_styles(variants)
@@ -872,7 +907,9 @@ def _benchmark_figure(out: Path, folder: Path, files: list[Path]) -> FigureOut:
            "each pass's bytes (the bytes-moving bound, same clock); dotted, same colour: the roofline, the larger of "
            "the heights in and the map out over the measured copy bandwidth and the method's arithmetic over the "
            "measured FMA rate (same rounds). The gap between solid and dotted is what the implementation leaves on "
-           "the table; on the CPU rasteriser all three are CPU time.")
+           "the table; on the CPU rasteriser all three are CPU time. Where a file timed one configuration in several "
+           "runs (two-pass-compute beside each form of two-pass-fused), the curve is their median; two-pass-fused's "
+           "curves are per form (scatter, texel with its accumulator, rows).")
     return FigureOut(key, title, cap, png, csv, data=data, about_run=False)
 
 
