@@ -16,6 +16,15 @@ echo "code revision: $(python3 -c "import sys; sys.path.insert(0, \"$PWD\"); fro
 methods_benchmark() {
   python3 -m experiments.benchmark --methods "${METHODS:-two-pass,two-pass-compute,two-pass-fused,naive-gather,scatter,mesh-warp,two-pass-footprint,two-pass-footprint-compute}" --resolutions "${RESOLUTIONS:-512,1024,2048}" --radii "${RADII:-3,7,15}" --min-frames 20 --budget-s "${BUDGET_S:-15}" --out "$OUT/methods-gpu.csv"
 }
+# Each form of the fused two-pass against two-pass-compute (the paired ratio) over the goal's range
+# (512^2-4096^2, R = 3-31): scatter (the GPU default), texel through its shared accumulator, texel
+# with map atomics only; $1 seconds of rounds per resolution.
+forms_benchmark() {
+  for form in scatter texel:shared texel:global; do
+    acc=${form#*:}; [ "$acc" = "$form" ] && acc=
+    CAUSTICS_FUSED_FORM=${form%%:*} CAUSTICS_FUSED_ACCUM=$acc python3 -m experiments.benchmark --methods two-pass-compute,two-pass-fused --resolutions 512,1024,2048,4096 --radii 3,7,15,31 --min-frames 20 --budget-s "$1" --no-bound --out "$OUT/fused-${form/:/-}-gpu.csv"
+  done
+}
 for stage in "$@"; do
   case "$stage" in
     probe)
@@ -37,10 +46,7 @@ PY
       # What a short lease can hold (~200 s): the forms' maps on this driver (3 cases), each form against
       # two-pass-compute over the goal's range, and every method beside its roofline and dispatch floor.
       QUICK=1 python3 scripts/gpu_check_fused.py "$OUT/fused-check-gpu.json" || echo "FUSED CHECK FAILED: its timings below are of wrong maps"
-      for form in scatter texel:shared texel:global; do
-        acc=${form#*:}; [ "$acc" = "$form" ] && acc=
-        CAUSTICS_FUSED_FORM=${form%%:*} CAUSTICS_FUSED_ACCUM=$acc python3 -m experiments.benchmark --methods two-pass-compute,two-pass-fused --resolutions 512,1024,2048,4096 --radii 3,7,15,31 --min-frames 20 --budget-s "${QUICK_BUDGET_S:-5}" --no-bound --out "$OUT/fused-${form/:/-}-gpu.csv"
-      done
+      forms_benchmark "${QUICK_BUDGET_S:-5}"
       # (The fused files have the roofline kernels and the empty dispatch too; QUICK_METHODS=0 skips this.)
       [ "${QUICK_METHODS:-1}" = 0 ] || BUDGET_S=${BUDGET_S:-6} methods_benchmark
       ;;
@@ -48,12 +54,7 @@ PY
       # In order of what the open goals need first (a call may be cut at 10 minutes).
       # The fused two-pass's maps on this driver against the float64 gather (every form) before timing them.
       python3 scripts/gpu_check_fused.py "$OUT/fused-check-gpu.json" || echo "FUSED CHECK FAILED: its timings below are of wrong maps"
-      # Each form against two-pass-compute (the paired ratio) over the goal's range (512^2-4096^2, R = 3-31):
-      # scatter (the default), texel through its shared accumulator, texel with map atomics only.
-      python3 -m experiments.benchmark --methods two-pass-compute,two-pass-fused --resolutions 512,1024,2048,4096 --radii 3,7,15,31 --min-frames 20 --budget-s 12 --no-bound --out "$OUT/fused-gpu.csv"
-      for acc in shared global; do
-        CAUSTICS_FUSED_FORM=texel CAUSTICS_FUSED_ACCUM=$acc python3 -m experiments.benchmark --methods two-pass-compute,two-pass-fused --resolutions 512,1024,2048,4096 --radii 3,7,15,31 --min-frames 20 --budget-s 8 --no-bound --out "$OUT/fused-texel-$acc-gpu.csv"
-      done
+      forms_benchmark 10
       # Tiles at 1024^2 (a tile over the shared-memory limit is a refused row): the texel form's at R = 7,
       # the scatter form's at R = 31 (whether a larger tile cuts the halo) and with staged heights at R = 7.
       for acc in shared global; do

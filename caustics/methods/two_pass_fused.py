@@ -338,29 +338,27 @@ class TwoPassFused(GLMethod):
         limit = max_shared_bytes(ctx)
         max_threads = int(ctx.info.get("GL_MAX_COMPUTE_WORK_GROUP_INVOCATIONS", 1024))
         form = form_for(ctx, radius)
-        if form == "texel":
-            shared = accumulator_shared()
-            forced = os.environ.get(TILE_ENV, "").strip()
-            if forced:
-                tile = parse_scatter_tile(forced, "texel")
-                tile = replace(tile, shared=default_shared(ctx, tile, radius, limit) if shared is None else shared)
+        forced = os.environ.get(TILE_ENV, "").strip()
+        if form in ("texel", "scatter"):
+            extra = ""
+            if form == "texel":
+                shared = accumulator_shared()
+                if forced:
+                    tile = parse_scatter_tile(forced, "texel")
+                    tile = replace(tile, shared=default_shared(ctx, tile, radius, limit) if shared is None else shared)
+                else:
+                    tile = texel_tile_for(ctx, radius, limit, max_threads, shared)
             else:
-                tile = texel_tile_for(ctx, radius, limit, max_threads, shared)
+                # Heights are read from the texture unless staging is asked for (CAUSTICS_FUSED_HEIGHTS=staged):
+                # an option to measure, not yet measured on a GPU (reports/benchmarks/NOTES.md).
+                staged = heights_staged()
+                tile = (replace(parse_scatter_tile(forced), staged=staged) if forced
+                        else scatter_tile_for(ctx, radius, limit, max_threads, staged))
+                extra = " with staged heights" if staged else ""
             what = f"{TILE_ENV}={tile.t}x{tile.l}" if forced else f"two-pass-fused ({tile})"
-            refuse_if_over(tile, what, radius, limit, max_threads)
-            return tile
-        if form == "scatter":
-            # Heights are read from the texture unless staging is asked for (CAUSTICS_FUSED_HEIGHTS=staged):
-            # an option to measure, not yet measured on a GPU (reports/benchmarks/NOTES.md).
-            staged = heights_staged()
-            forced = os.environ.get(TILE_ENV, "").strip()
-            tile = (replace(parse_scatter_tile(forced), staged=staged) if forced
-                    else scatter_tile_for(ctx, radius, limit, max_threads, staged))
-            what = f"{TILE_ENV}={tile.t}x{tile.l}" if forced else f"two-pass-fused ({tile})"
-            refuse_if_over(tile, what + (" with staged heights" if staged else ""), radius, limit, max_threads)
+            refuse_if_over(tile, what + extra, radius, limit, max_threads)
             return tile
         staged = staged_for(ctx)
-        forced = os.environ.get(TILE_ENV, "").strip()
         if forced:
             tile = parse_tile(forced, staged)
             refuse_if_over(tile, f"{TILE_ENV}={tile}", radius, limit, max_threads)
@@ -387,15 +385,13 @@ class TwoPassFused(GLMethod):
         # pre-pass shader stays for read_beams, i.e. tests and statistics).
         self.scatter = isinstance(t, (ScatterTile, TexelTile))
         self.uses_prepass = not self.scatter
-        if isinstance(t, TexelTile):
-            defines = {"R": R, "T": t.t, "L": t.l, **({"SHARED_ACCUM": None} if t.shared else {}),
-                       **self._prepass_defines()}
-            self.fused_cs = ctx.compute_shader(self.shader("two_pass_fused_texel.comp.glsl", defines))
-            self.groups = ((self.n + t.t - 1) // t.t,) * 2
-        elif self.scatter:
-            defines = {"R": R, "T": t.t, "L": t.l, **({"STAGE_HEIGHTS": None} if t.staged else {}),
-                       **self._prepass_defines()}
-            self.fused_cs = ctx.compute_shader(self.shader("two_pass_fused_scatter.comp.glsl", defines))
+        # The texel form adds into the map, so its frame clears it first.
+        self.clears_map = isinstance(t, TexelTile)
+        if self.scatter:
+            flag = ("SHARED_ACCUM" if t.shared else None) if self.clears_map else ("STAGE_HEIGHTS" if t.staged else None)
+            source = "two_pass_fused_texel.comp.glsl" if self.clears_map else "two_pass_fused_scatter.comp.glsl"
+            defines = {"R": R, "T": t.t, "L": t.l, **({flag: None} if flag else {}), **self._prepass_defines()}
+            self.fused_cs = ctx.compute_shader(self.shader(source, defines))
             self.groups = ((self.n + t.t - 1) // t.t,) * 2
         else:
             defines = {"R": R, "TX": t.tx, "TY": t.ty, "S": t.s, **({} if t.staged else {"DIRECT_FETCH": None})}
@@ -416,10 +412,9 @@ class TwoPassFused(GLMethod):
 
     def fused(self):
         (self.height_tex if self.scatter else self.beam_tex).use(0)
-        texel = isinstance(self.tile, TexelTile)
-        if texel:
-            self.map_fbo.clear(0.0, 0.0, 0.0, 0.0)   # the texel form adds into the map: part of its frame
-        self.map_tex.bind_to_image(0, read=texel, write=True)
+        if self.clears_map:
+            self.map_fbo.clear(0.0, 0.0, 0.0, 0.0)   # part of the frame: its products are added to the map
+        self.map_tex.bind_to_image(0, read=self.clears_map, write=True)
         self.fused_cs.run(*self.groups)
         self.ctx.memory_barrier()
 

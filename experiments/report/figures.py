@@ -810,7 +810,7 @@ def benchmark_variant(method: str, mesh_grid=None, config=None) -> str:
     if method == "two-pass-fused" and isinstance(config, str) and config.startswith("tile "):
         words = config.split()[1:]
         if words and words[0] == "texel":
-            return "two-pass-fused texel " + (words[2] if len(words) > 2 else "")
+            return " ".join(["two-pass-fused texel"] + words[2:3])
         if words and words[0] == "scatter":
             return "two-pass-fused scatter" + (" staged" if "staged" in words else "")
         return "two-pass-fused rows"
