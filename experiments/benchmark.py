@@ -88,14 +88,18 @@ With an OpenGL 4.3 context it also times each method's bytes-moving bound
 (:mod:`caustics.methods.bound`: compute passes that only read and write as many
 bytes as the method's passes, on the same clock): ``bound_ms`` and ``x_bound`` =
 ``frame_ms / bound_ms``.  ``reference_implementation`` marks the paper's own form
-(the fragment-shader two-pass).  mesh-warp's options (``--mesh-grid``, ``--coverage``,
-``--fold``, ``--mesh-surface``, ``--max-gain``) take comma-separated lists, timed over
-every valid combination.
+(the fragment-shader two-pass).  Each method's own options (its ``Options`` fields as flags:
+mesh-warp's ``--mesh-grid``, ``--coverage``, ``--fold``, ``--mesh-surface``, ``--max-gain``;
+two-pass-fused's ``--form``, ``--accumulator``, ``--stage-heights``, ``--fetch``, ``--tile``) take
+comma-separated lists: every valid combination of a method's own lists is timed, interleaved with
+the rest of the cell, one row each (the options in columns by their names); an invalid combination
+is left out with a note, and a flag none of the methods has is an error.
 """
 from __future__ import annotations
 
 import argparse
 import csv
+import dataclasses
 import itertools
 import math
 import os
@@ -109,8 +113,7 @@ import numpy as np
 from caustics.errors import InputError
 from caustics.gl import PassTimer, get_context, renderer_info
 from caustics.methods import METHOD_NAMES, REGISTRY, MethodParams
-from caustics.methods.mesh_warp import MeshWarpOptions
-from caustics.methods.options import option_fields
+from caustics.methods.options import build_options, option_fields, parse_text
 from caustics.provenance import code_revision
 from caustics.scene import scene_from_dict
 
@@ -287,11 +290,7 @@ def main(argv=None):
     p.add_argument("--repeats", type=int, default=None, help="exactly this many timed frames per method (no adaptive stop)")
     p.add_argument("--target-spread", type=float, default=0.03,
                    help="stop adding frames once the median's 95%% interval is within this fraction (default 0.03)")
-    p.add_argument("--mesh-grid", default="4", help="mesh-warp grid factors K, comma-separated (default 4)")
-    p.add_argument("--fold", default="add", help="mesh-warp fold modes, comma-separated: add, overwrite")
-    p.add_argument("--mesh-surface", default="spline", help="mesh-warp surfaces, comma-separated: spline, catmull-rom")
-    p.add_argument("--coverage", default="exact", help="mesh-warp coverages, comma-separated: exact, pixel-centre")
-    p.add_argument("--max-gain", default="none", help="mesh-warp clamped area ratios, comma-separated ('none': no clamp)")
+    add_option_list_flags(p)
     p.add_argument("--budget-s", type=float, default=120.0,
                    help="seconds of interleaved rounds per resolution at most (default 120; 0: no limit)")
     p.add_argument("--no-bound", action="store_true", help="skip the bytes-moving bound")
@@ -322,14 +321,15 @@ def main(argv=None):
             roof = Roofline(ctx)
         except InputError as e:
             print(f"no roofline: {e}", file=sys.stderr)
-    variants = {}
-    mesh_variants = mesh_options(p, a)
-    for method in methods:
-        cls = REGISTRY[method]
-        variants[method] = mesh_variants if cls.Options is MeshWarpOptions else [{}]
+    try:
+        variants = option_variants(methods, given_option_lists(a))
+    except InputError as e:
+        p.error(str(e))
+    columns = [f.name for m in methods for f in option_fields(REGISTRY[m].Options)]
+    columns = [c for i, c in enumerate(columns) if c not in columns[:i]]
     rows = []
     for n in _ints(a.resolutions):
-        rows += time_resolution(ctx, info, n, methods, variants, radii, a, roof, bound)
+        rows += time_resolution(ctx, info, n, methods, variants, radii, a, roof, bound, columns)
     fields = []
     for r in rows:
         fields += [k for k in r if k not in fields]
@@ -344,37 +344,58 @@ def main(argv=None):
             obj.release()
 
 
-MESH_COLUMNS = ("mesh_grid", "fold", "mesh_surface", "coverage", "max_gain")
+def add_option_list_flags(p) -> None:
+    """A flag per option field of every registered method (``--mesh-grid``, ``--form``, ...), taking a
+    comma-separated list; absent: the method's default."""
+    seen = set()
+    for name in METHOD_NAMES:
+        for f in option_fields(REGISTRY[name].Options):
+            if f.name in seen:
+                continue
+            seen.add(f.name)
+            choices = f" ({' | '.join(str(c) for c in f.choices)})" if f.choices else ""
+            p.add_argument(f.flag, dest=f"option_{f.name}", default=None, metavar="LIST",
+                           help=f"{name}: {f.doc}{choices}; comma-separated (default {f.default})")
 
 
-def mesh_options(p, a) -> list[dict]:
-    """Every valid combination of mesh-warp's comma-separated options (invalid ones, e.g.
-    overwrite with exact coverage, are left out with a note)."""
-    lists = {"fold": a.fold.split(","), "mesh_surface": a.mesh_surface.split(","), "coverage": a.coverage.split(",")}
-    choices = {f.name: f.choices for f in option_fields(MeshWarpOptions)}
-    for name in lists:
-        allowed = choices[name]
-        for v in lists[name]:
-            if v not in allowed:
-                p.error(f"--{name.replace('_', '-')}: unknown '{v}' (known: {', '.join(allowed)})")
-    try:
-        gains = [None if v.strip() == "none" else float(v) for v in a.max_gain.split(",")]
-    except ValueError:
-        p.error(f"--max-gain: expected numbers or 'none', got '{a.max_gain}'")
-    out = []
-    for k, cov, fold, surf, gain in itertools.product(_ints(a.mesh_grid), lists["coverage"], lists["fold"],
-                                                      lists["mesh_surface"], gains):
-        opts = {"mesh_grid": k, "coverage": cov, "fold": fold, "mesh_surface": surf, "max_gain": gain}
-        try:
-            MeshWarpOptions(**opts)
-        except InputError as e:
-            print(f"mesh-warp {opts}: left out ({e})", file=sys.stderr)
-            continue
-        out.append(opts)
+def given_option_lists(a) -> dict[str, list[str]]:
+    """The option lists given on the command line, by field name."""
+    return {k[len("option_"):]: [v.strip() for v in text.split(",")]
+            for k, text in vars(a).items() if k.startswith("option_") and text is not None}
+
+
+def option_variants(methods, lists: dict[str, list[str]]) -> dict[str, list[dict]]:
+    """Each method's option combinations to time: the product of its own fields' lists (checked by its
+    ``Options``: a bad value is InputError, a combination its ``check`` refuses is left out with a note);
+    one combination, its defaults, for a method none of the lists reach.  A list that no method has is
+    InputError."""
+    own = {m: {f.name for f in option_fields(REGISTRY[m].Options)} for m in methods}
+    stray = sorted(set(lists) - set().union(*own.values()))
+    if stray:
+        raise InputError(f"--{stray[0].replace('_', '-')}: not an option of {', '.join(methods)}")
+    out = {}
+    for m in methods:
+        cls = REGISTRY[m]
+        names = [n for n in lists if n in own[m]]
+        fields = {f.name: f for f in option_fields(cls.Options)}
+        for n in names:      # each value on its own first: a typo is an error, not a left-out combination
+            for v in lists[n]:
+                parse_text(fields[n], v, f"--{n.replace('_', '-')}")
+        out[m] = []
+        for combo in itertools.product(*(lists[n] for n in names)):
+            values = dict(zip(names, combo))
+            try:
+                opts = build_options(cls.Options, values, label=lambda k: f"--{k.replace('_', '-')}", text=True)
+            except InputError as e:
+                print(f"{m} {values}: left out ({e})", file=sys.stderr)
+                continue
+            out[m].append(opts)
+        if not out[m]:
+            raise InputError(f"{m}: no valid combination of its options given")
     return out
 
 
-def time_resolution(ctx, info, n, methods, variants, radii, a, roof, bound) -> list[dict]:
+def time_resolution(ctx, info, n, methods, variants, radii, a, roof, bound, columns=()) -> list[dict]:
     """Every (method, R) of one resolution, frames interleaved in one set of rounds; one row each."""
     scene = bench_scene(n)
     h = scene.heights()
@@ -382,16 +403,17 @@ def time_resolution(ctx, info, n, methods, variants, radii, a, roof, bound) -> l
     for R in radii:
         for method in methods:
             cls = REGISTRY[method]
-            for options in variants[method]:
-                key = (method, tuple(sorted(options.items())))
+            for options in variants.get(method, [cls.Options()]):
+                key = (method, options)
+                values = dataclasses.asdict(options)
                 base = {"method": method, "resolution": n, "radius": R, "radius_applies": cls.uses_radius,
-                        **{k: options.get(k, "") for k in MESH_COLUMNS},
+                        **{k: "" if values.get(k) is None else values.get(k, "") for k in columns},
                         "reference_implementation": bool(getattr(cls, "reference_implementation", False))}
                 if not cls.uses_radius and key in once:
                     cell.append((base, None, None, once[key]))    # timed at the first R, listed here too
                     continue
                 try:
-                    m = cls(ctx, n, MethodParams(radius=R, options=cls.Options(**options)))
+                    m = cls(ctx, n, MethodParams(radius=R, options=options))
                 except InputError as e:
                     msg = " ".join(str(e).split())
                     print(f"{method:28s} {n:5d}^2 R={R:3d}: refused: {msg}", file=sys.stderr)
@@ -403,7 +425,7 @@ def time_resolution(ctx, info, n, methods, variants, radii, a, roof, bound) -> l
                 allocated.append(m)
                 if not cls.uses_radius:
                     once[key] = len(cell)
-                cell.append((base, Timed(f"{method}{options} R={R}", method_frame(m), ctx), m, None))
+                cell.append((base, Timed(f"{method}{values} R={R}", method_frame(m), ctx), m, None))
     entries = [c[1] for c in cell if c[1] is not None]
     if roof is not None and entries:
         roof.reset()

@@ -32,27 +32,24 @@ def focusing_scene(n: int):
                             "light": {"zenith": 35.0, "azimuth": 27.0}})
 
 
-# (form, the other variables): each form's default tile, and the staged heights the tile sweep times.
-VARIANTS = [("scatter", {}), ("scatter", {fused.HEIGHTS_ENV: "staged", fused.TILE_ENV: "32x16"}),
-            ("texel", {fused.ACCUM_ENV: "shared"}), ("texel", {fused.ACCUM_ENV: "global"}), ("rows", {})]
+# Each form's default tile as two-pass-fused's options, and the staged heights the tile sweep times.
+VARIANTS = [{"form": "scatter"}, {"form": "scatter", "stage_heights": True, "tile": "32x16"},
+            {"form": "texel", "accumulator": "shared"}, {"form": "texel", "accumulator": "global"}, {"form": "rows"}]
 
 
 def main(out: str) -> int:
     rows = []
-    for form, extra in VARIANTS:
-        for name in (fused.FORM_ENV, fused.TILE_ENV, fused.FETCH_ENV, fused.HEIGHTS_ENV, fused.ACCUM_ENV):
-            os.environ.pop(name, None)      # nothing inherited from the caller's environment
-        os.environ.update({fused.FORM_ENV: form, **extra})
+    for options in VARIANTS:
         for n, radius in CASES:
-            if form == "texel" and extra[fused.ACCUM_ENV] == "shared" and radius == 64:
+            if options.get("accumulator") == "shared" and radius == 64:
                 continue                    # the accumulator does not fit at R = 64 (refused; the global one runs)
             pool = MethodPool()             # one method at a time, freed after its case
             scene = focusing_scene(n)
-            res = render(scene, method="two-pass-fused", radius=radius, repeats=1, pool=pool)
-            m = pool.get("two-pass-fused", n, MethodParams(radius=radius))
+            res = render(scene, method="two-pass-fused", radius=radius, repeats=1, pool=pool, **options)
+            m = pool.get("two-pass-fused", n, MethodParams(radius=radius, options=fused.FusedOptions(**options)))
             oracle = gather_oracle(m.read_beams(), radius, search_centre(scene))
-            again = render(scene, method="two-pass-fused", radius=radius, repeats=1, pool=pool).map
-            rows.append({"form": form, "tile": str(m.tile), "resolution": n, "radius": radius,
+            again = render(scene, method="two-pass-fused", radius=radius, repeats=1, pool=pool, **options).map
+            rows.append({"form": options["form"], "tile": str(m.tile), "resolution": n, "radius": radius,
                          "largest_displacement_px": res.largest_displacement,
                          "max_err_over_max": float(np.max(np.abs(res.map - oracle)) / np.max(oracle)),
                          "run_to_run_max_over_max": float(np.max(np.abs(again - res.map)) / np.max(oracle))})

@@ -16,14 +16,12 @@ echo "code revision: $(python3 -c "import sys; sys.path.insert(0, \"$PWD\"); fro
 methods_benchmark() {
   python3 -m experiments.benchmark --methods "${METHODS:-two-pass,two-pass-compute,two-pass-fused,naive-gather,scatter,mesh-warp,two-pass-footprint,two-pass-footprint-compute}" --resolutions "${RESOLUTIONS:-512,1024,2048}" --radii "${RADII:-3,7,15}" --min-frames 20 --budget-s "${BUDGET_S:-15}" --out "$OUT/methods-gpu.csv"
 }
-# Each form of the fused two-pass against two-pass-compute (the paired ratio) over the goal's range
-# (512^2-4096^2, R = 3-31): scatter (the GPU default), texel through its shared accumulator, texel
-# with map atomics only; $1 seconds of rounds per resolution.
+# Each form of the fused two-pass beside two-pass-compute over the goal's range (512^2-4096^2, R = 3-31),
+# all interleaved in one set of rounds per resolution: scatter (the GPU default), texel through its
+# shared accumulator, texel with map atomics only, texel as its default picks; $1 seconds of rounds
+# per resolution.
 forms_benchmark() {
-  for form in scatter texel:shared texel:global; do
-    acc=${form#*:}; [ "$acc" = "$form" ] && acc=
-    CAUSTICS_FUSED_FORM=${form%%:*} CAUSTICS_FUSED_ACCUM=$acc python3 -m experiments.benchmark --methods two-pass-compute,two-pass-fused --resolutions 512,1024,2048,4096 --radii 3,7,15,31 --min-frames 20 --budget-s "$1" --no-bound --out "$OUT/fused-${form/:/-}-gpu.csv"
-  done
+  python3 -m experiments.benchmark --methods two-pass-compute,two-pass-fused --form scatter,texel --accumulator auto,shared,global --resolutions 512,1024,2048,4096 --radii 3,7,15,31 --min-frames 20 --budget-s "$1" --no-bound --out "$OUT/fused-forms-gpu.csv"
 }
 for stage in "$@"; do
   case "$stage" in
@@ -57,17 +55,9 @@ PY
       forms_benchmark 10
       # Tiles at 1024^2 (a tile over the shared-memory limit is a refused row): the texel form's at R = 7,
       # the scatter form's at R = 31 (whether a larger tile cuts the halo) and with staged heights at R = 7.
-      for acc in shared global; do
-        for tile in 16x16 32x16 32x32 64x16; do
-          CAUSTICS_FUSED_FORM=texel CAUSTICS_FUSED_ACCUM=$acc CAUSTICS_FUSED_TILE=$tile python3 -m experiments.benchmark --methods two-pass-fused --resolutions 1024 --radii 7 --min-frames 20 --budget-s 2 --no-bound --out "$OUT/fused-tile-texel-$acc-$tile-R7.csv"
-        done
-      done
-      for tile in 32x16 64x32 96x32; do
-        CAUSTICS_FUSED_FORM=scatter CAUSTICS_FUSED_TILE=$tile python3 -m experiments.benchmark --methods two-pass-fused --resolutions 1024 --radii 31 --min-frames 20 --budget-s 3 --no-bound --out "$OUT/fused-tile-scatter-$tile-R31.csv"
-      done
-      for tile in 32x16 64x32; do
-        CAUSTICS_FUSED_FORM=scatter CAUSTICS_FUSED_HEIGHTS=staged CAUSTICS_FUSED_TILE=$tile python3 -m experiments.benchmark --methods two-pass-fused --resolutions 1024 --radii 7 --min-frames 20 --budget-s 3 --no-bound --out "$OUT/fused-tile-scatter-staged-$tile-R7.csv"
-      done
+      python3 -m experiments.benchmark --methods two-pass-fused --form texel --accumulator shared,global --tile 16x16,32x16,32x32,64x16 --resolutions 1024 --radii 7 --min-frames 20 --budget-s 8 --no-bound --out "$OUT/fused-tile-texel-R7.csv"
+      python3 -m experiments.benchmark --methods two-pass-fused --form scatter --tile 32x16,64x32,96x32 --resolutions 1024 --radii 31 --min-frames 20 --budget-s 5 --no-bound --out "$OUT/fused-tile-scatter-R31.csv"
+      python3 -m experiments.benchmark --methods two-pass-fused --form scatter --stage-heights false,true --tile 32x16,64x32 --resolutions 1024 --radii 7 --min-frames 20 --budget-s 5 --no-bound --out "$OUT/fused-tile-scatter-staged-R7.csv"
       # One file for the tiles: the device returns at most 8 files a call.
       tar -C "$OUT" -czf "$OUT/fused-tiles.tgz" $(cd "$OUT" && ls fused-tile-*.csv) && rm -f "$OUT"/fused-tile-*.csv
       [ "$stage" = bench ] || continue

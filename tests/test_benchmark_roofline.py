@@ -127,3 +127,29 @@ def test_benchmark_rows_carry_their_roofline(gl, tmp_path):
     assert {"load_avg_1m_start", "load_avg_1m_end", "clock"} <= set(df.columns)
     from caustics.provenance import code_revision
     assert (df["code_revision"] == code_revision()).all()     # which code the timings are of
+
+
+@pytest.mark.gl43
+def test_a_methods_options_are_timed_side_by_side(gl, tmp_path, capsys):
+    """two-pass-fused's forms as option lists: every valid combination one row of the same rounds (scatter
+    with an accumulator is the texel form's option: left out with a note), its options in columns, and its
+    tile naming the form it ran; a flag no method has, or a value its field refuses, is an error."""
+    import pandas as pd
+    out = tmp_path / "b.csv"
+    bench.main(["--methods", "two-pass-compute,two-pass-fused", "--resolutions", "32", "--radii", "2",
+                "--form", "scatter,texel", "--accumulator", "auto,shared", "--repeats", "2", "--no-bound",
+                "--no-roofline", "--out", str(out)])
+    assert "two-pass-fused {'form': 'scatter', 'accumulator': 'shared'}: left out" in capsys.readouterr().err
+    df = pd.read_csv(out, keep_default_na=False)
+    fused = df[df["method"] == "two-pass-fused"]
+    assert sorted(zip(fused["form"], fused["accumulator"])) == [("scatter", "auto"), ("texel", "auto"), ("texel", "shared")]
+    assert (df["interleaved_with"] == 3).all() and (df["status"] == "ok").all()
+    config = dict(zip(zip(fused["form"], fused["accumulator"]), fused["method_config"]))
+    assert config[("scatter", "auto")].startswith("tile scatter") and config[("texel", "shared")].endswith("shared")
+    assert (df.loc[df["method"] == "two-pass-compute", "form"] == "").all()   # not its option
+    for argv, match in [(["--methods", "two-pass", "--form", "texel"], "--form: not an option of two-pass"),
+                        (["--methods", "two-pass-fused", "--form", "tiled"], "--form: expected auto"),
+                        (["--methods", "two-pass-fused", "--form", "scatter", "--fetch", "staged"], "no valid combination")]:
+        with pytest.raises(SystemExit):
+            bench.main(argv + ["--resolutions", "16", "--out", str(tmp_path / "x.csv")])
+        assert match in capsys.readouterr().err

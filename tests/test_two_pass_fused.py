@@ -17,10 +17,15 @@ from conftest import make_scene, scene_with_displacement
 POOL = MethodPool()
 
 
-def fused_error(scene, radius, pool=POOL):
+def params(radius, **options):
+    """two-pass-fused's MethodParams at ``radius`` with these options."""
+    return MethodParams(radius=radius, options=fused.FusedOptions(**options))
+
+
+def fused_error(scene, radius, pool=POOL, **options):
     """max |fused - oracle| / max(oracle), the oracle on the method's own pre-pass beams."""
-    res = render(scene, method="two-pass-fused", radius=radius, repeats=1, pool=pool)
-    m = pool.get("two-pass-fused", scene.resolution, MethodParams(radius=radius))
+    res = render(scene, method="two-pass-fused", radius=radius, repeats=1, pool=pool, **options)
+    m = pool.get("two-pass-fused", scene.resolution, params(radius, **options))
     oracle = gather_oracle(m.read_beams(), radius, search_centre(scene))
     return float(np.max(np.abs(res.map - oracle)) / np.max(oracle)), res, m
 
@@ -31,26 +36,21 @@ CASES = [(0, 33, 0.0, 0.0), (1, 64, 35.0, 27.0), (3, 50, 0.0, 0.0), (7, 64, 35.0
 
 
 @pytest.fixture(params=["staged", "direct"])
-def fetch(request, monkeypatch):
-    """The rows form, both ways of reading beams: staged in shared memory and texelFetch."""
-    monkeypatch.setenv(fused.FORM_ENV, "rows")
-    monkeypatch.setenv(fused.FETCH_ENV, request.param)
-    return request.param
+def fetch(request):
+    """The rows form, both ways of reading beams: staged in shared memory and texelFetch (its options)."""
+    return {"form": "rows", "fetch": request.param}
 
 
-@pytest.fixture(params=["scatter", "texel-global", "texel-shared", "staged", "direct"])
-def form(request, monkeypatch):
-    """Every form: scatter (the default with float atomics, refracting in the dispatch), texel (each texel
-    refracted once, its products to the map with atomics: straight, llvmpipe's default, or through the
-    shared accumulator) and rows (staged, direct)."""
-    if request.param == "scatter":
-        monkeypatch.setenv(fused.FORM_ENV, request.param)
-    elif request.param.startswith("texel"):
-        monkeypatch.setenv(fused.FORM_ENV, "texel")
-        monkeypatch.setenv(fused.ACCUM_ENV, request.param.split("-")[1])
-    else:
-        monkeypatch.setenv(fused.FORM_ENV, "rows")
-        monkeypatch.setenv(fused.FETCH_ENV, request.param)
+FORM_OPTIONS = {"scatter": {"form": "scatter"}, "texel-global": {"form": "texel", "accumulator": "global"},
+                "texel-shared": {"form": "texel", "accumulator": "shared"},
+                "staged": {"form": "rows", "fetch": "staged"}, "direct": {"form": "rows", "fetch": "direct"}}
+
+
+@pytest.fixture(params=list(FORM_OPTIONS))
+def form(request):
+    """Every form, as its options: scatter (the default with float atomics, refracting in the dispatch),
+    texel (each texel refracted once, its products to the map with atomics: straight, llvmpipe's default,
+    or through the shared accumulator) and rows (staged, direct)."""
     return request.param
 
 
@@ -63,9 +63,9 @@ def test_fused_equals_brute_force_gather(gl, rng, form, radius, n, zenith, azimu
     scene = scene_with_displacement(rng, target, n, zenith, azimuth)
     if form == "texel-shared" and fused.TexelTile(16, 8).shared_bytes(radius) > fused.max_shared_bytes(gl):
         with pytest.raises(InputError, match="GL_MAX_COMPUTE_SHARED_MEMORY_SIZE"):   # R = 64: too large a reach
-            REGISTRY["two-pass-fused"].check_fits(gl, n, MethodParams(radius=radius))
+            REGISTRY["two-pass-fused"].check_fits(gl, n, params(radius, **FORM_OPTIONS[form]))
         return
-    err, res, m = fused_error(scene, radius, pool=MethodPool())
+    err, res, m = fused_error(scene, radius, pool=MethodPool(), **FORM_OPTIONS[form])
     assert m.tile.form == {"scatter": "scatter", "texel-shared": "texel", "texel-global": "texel"}.get(form, "rows")
     if m.tile.form == "rows":
         assert m.tile.staged == (form == "staged")
@@ -79,9 +79,9 @@ def test_fused_equals_brute_force_gather(gl, rng, form, radius, n, zenith, azimu
 @pytest.mark.gl43
 def test_fused_is_two_pass_compute_within_rounding(gl, rng, form):
     scene = scene_with_displacement(rng, 5.0, 64, 30.0, 200.0)
-    pool = MethodPool()    # per form: a pooled method keeps the form it was built with
-    f = render(scene, method="two-pass-fused", radius=6, repeats=1, pool=pool)
-    assert pool.get("two-pass-fused", 64, MethodParams(radius=6)).tile.form == {
+    pool = MethodPool()
+    f = render(scene, method="two-pass-fused", radius=6, repeats=1, pool=pool, **FORM_OPTIONS[form])
+    assert pool.get("two-pass-fused", 64, params(6, **FORM_OPTIONS[form])).tile.form == {
         "scatter": "scatter", "texel-shared": "texel", "texel-global": "texel"}.get(form, "rows")
     c = render(scene, method="two-pass-compute", radius=6, repeats=1, pool=pool)
     assert np.max(np.abs(f.map - c.map)) <= 1e-6 * np.max(c.map)
@@ -94,18 +94,17 @@ def test_fused_flat_water_gives_cos_times_fresnel(gl, zenith, azimuth, radii, fo
     scene = make_scene(40, zenith=zenith, azimuth=azimuth)
     pool = MethodPool()
     for r in radii:
-        res = render(scene, method="two-pass-fused", radius=r, repeats=1, pool=pool)
+        res = render(scene, method="two-pass-fused", radius=r, repeats=1, pool=pool, **FORM_OPTIONS[form])
         np.testing.assert_allclose(res.map, optics.flat_irradiance(zenith, scene.ior), rtol=2e-6, err_msg=f"R={r}")
 
 
 @pytest.mark.gl43
 @pytest.mark.parametrize("tile", ["8x1x1", "16x3x2", "32x8x8", "8x64x1", "32x128x1"])
-def test_every_tile_shape_gives_the_same_gather(gl, rng, monkeypatch, fetch, tile):
+def test_every_tile_shape_gives_the_same_gather(gl, rng, fetch, tile):
     """Forced tiles: one output row per group, more slabs than rows, rows not a multiple of the slabs,
     a tile taller than the map."""
-    monkeypatch.setenv(fused.TILE_ENV, tile)
     scene = scene_with_displacement(rng, 5.0, 50, 35.0, 27.0)
-    err, _, m = fused_error(scene, 7, pool=MethodPool())
+    err, _, m = fused_error(scene, 7, pool=MethodPool(), tile=tile, **fetch)
     assert str(m.tile).split()[0] == tile and err <= 1e-5, (m.tile, err)
     m.release()
 
@@ -114,11 +113,11 @@ def test_every_tile_shape_gives_the_same_gather(gl, rng, monkeypatch, fetch, til
 def test_small_shared_memory_falls_back_to_a_smaller_tile(gl, rng, monkeypatch, fetch):
     """With 6 KiB of shared memory (a fifth of GL 4.3's minimum) the tile shrinks and the map stays exact."""
     monkeypatch.setattr(fused, "max_shared_bytes", lambda ctx: 6144)
-    tile = REGISTRY["two-pass-fused"].tile_for(gl, 16)
+    tile = REGISTRY["two-pass-fused"].tile_for(gl, 16, fused.FusedOptions(**fetch))
     roomy = fused.choose_tile(16, 32768, fused.min_threads_for(gl), staged=tile.staged, many_threads=False)
     assert tile.shared_bytes(16) <= 6144 < roomy.shared_bytes(16)
     scene = scene_with_displacement(rng, 12.0, 48, 0.0, 0.0)
-    err, _, m = fused_error(scene, 16, pool=MethodPool())
+    err, _, m = fused_error(scene, 16, pool=MethodPool(), **fetch)
     assert m.tile == tile and err <= 1e-5, (m.tile, err)
     m.release()
 
@@ -136,108 +135,121 @@ def test_tile_choice_prefers_least_halo_within_the_limit():
 
 @pytest.mark.gl43
 def test_no_tile_fits_is_refused_in_one_line(gl, tmp_path, monkeypatch, capsys):
-    monkeypatch.setenv(fused.FORM_ENV, "rows")
-    monkeypatch.setenv(fused.FETCH_ENV, "staged")    # the staged beams are what outgrows shared memory at large R
     monkeypatch.setattr(fused, "max_shared_bytes", lambda ctx: 4096)
-    with pytest.raises(InputError, match="GL_MAX_COMPUTE_SHARED_MEMORY_SIZE 4096"):
-        REGISTRY["two-pass-fused"].check_fits(gl, 32, MethodParams(radius=64))
+    with pytest.raises(InputError, match="GL_MAX_COMPUTE_SHARED_MEMORY_SIZE 4096"):   # the staged beams outgrow it
+        REGISTRY["two-pass-fused"].check_fits(gl, 32, params(64, form="rows", fetch="staged"))
     scene, out = tmp_path / "s.toml", tmp_path / "m.exr"
     scene.write_text("[surface]\nsize = 1.0\nresolution = 16\ndepth = 0.25\nior = 1.333\n"
                      "[[surface.waves]]\namplitude = 0.002\ncycles = [1, 1]\n")
-    rc = main(["render", str(scene), "--method", "two-pass-fused", "--radius", "64", "--out", str(out), "--repeats", "1"])
+    rc = main(["render", str(scene), "--method", "two-pass-fused", "--radius", "64", "--out", str(out), "--repeats", "1",
+               "--form", "rows", "--fetch", "staged"])
     err = capsys.readouterr().err.strip()
     assert rc == 2 and len(err.splitlines()) == 1 and "shared memory" in err and not out.exists(), err
 
 
+@pytest.mark.parametrize("options,match", [
+    ({"form": "rows", "tile": "32x32"}, "tile '32x32': the rows form expects TXxTYxS"),
+    ({"form": "rows", "tile": "axbxc"}, "tile 'axbxc'"), ({"form": "rows", "tile": "0x4x4"}, ">= 1"),
+    ({"form": "rows", "fetch": "cached"}, "fetch: expected auto | staged | direct"),
+    ({"form": "scatter", "tile": "32x16x4"}, "the scatter form expects TxL"), ({"form": "scatter", "tile": "0x8"}, ">= 1"),
+    ({"form": "scatter", "stage_heights": "cached"}, "stage_heights: expected true | false"), ({"form": "bogus"}, "form: expected auto"),
+    ({"form": "texel", "tile": "16"}, "the texel form expects TxL"), ({"form": "texel", "accumulator": "l2"}, "accumulator"),
+    # An option of another form is refused, not ignored: with a form, or two forms' options together.
+    ({"form": "scatter", "accumulator": "shared"}, "accumulator: an option of the texel form, not of form scatter"),
+    ({"form": "texel", "fetch": "staged"}, "fetch: an option of the rows form"),
+    ({"form": "rows", "stage_heights": True}, "stage_heights: an option of the scatter form"),
+    ({"accumulator": "global", "stage_heights": True}, "options of different forms")])
+def test_bad_options_are_bad_input(options, match):
+    with pytest.raises(InputError, match=match):
+        fused.FusedOptions(**options)
+
+
 @pytest.mark.gl43
-@pytest.mark.parametrize("form,env,bad", [("rows", "TILE_ENV", "32x32"), ("rows", "TILE_ENV", "axbxc"),
-                                          ("rows", "TILE_ENV", "0x4x4"), ("rows", "FETCH_ENV", "cached"),
-                                          ("scatter", "TILE_ENV", "32x16x4"), ("scatter", "TILE_ENV", "0x8"),
-                                          ("scatter", "HEIGHTS_ENV", "cached"), ("bogus", "FORM_ENV", "bogus"),
-                                          ("texel", "TILE_ENV", "16"), ("texel", "ACCUM_ENV", "l2")])
-def test_a_bad_forced_tile_is_bad_input(gl, monkeypatch, form, env, bad):
-    monkeypatch.setenv(fused.FORM_ENV, form)
-    monkeypatch.setenv(getattr(fused, env), bad)
-    with pytest.raises(InputError, match=getattr(fused, env)):
-        REGISTRY["two-pass-fused"].check_fits(gl, 32, MethodParams(radius=2))
+def test_a_bad_option_on_the_command_line_is_one_line(gl, tmp_path, capsys):
+    scene, out = tmp_path / "s.toml", tmp_path / "m.exr"
+    scene.write_text("[surface]\nsize = 1.0\nresolution = 16\ndepth = 0.25\nior = 1.333\n")
+    rc = main(["render", str(scene), "--method", "two-pass-fused", "--out", str(out), "--form", "scatter",
+               "--accumulator", "shared"])
+    err = capsys.readouterr().err.strip()
+    assert rc == 2 and len(err.splitlines()) == 1 and "texel form" in err and not out.exists(), err
+
+
+def test_options_pin_their_form():
+    """form auto with another form's option is that form; a tile alone is the scatter form's (TxL) or the
+    rows form's (TXxTYxS)."""
+    class Ctx:
+        info = {"GL_RENDERER": "llvmpipe (LLVM 15.0.6, 256 bits)"}
+        extensions = {fused.FLOAT_ATOMICS}
+    for options, want in [({"accumulator": "shared"}, "texel"), ({"stage_heights": True}, "scatter"),
+                          ({"fetch": "direct"}, "rows"), ({"tile": "32x8"}, "scatter"), ({"tile": "32x8x4"}, "rows"),
+                          ({"tile": "32x8", "accumulator": "global"}, "texel"), ({}, "texel")]:
+        assert fused.form_for(Ctx(), 31, fused.FusedOptions(**options)) == want, options
 
 
 @pytest.mark.gl43
 @pytest.mark.parametrize("form,tile", [("rows", "32x128x16"), ("scatter", "128x8"), ("scatter", "32x64")])
-def test_a_forced_tile_over_the_limit_is_refused(gl, monkeypatch, form, tile):
+def test_a_forced_tile_over_the_limit_is_refused(gl, form, tile):
     """Over the shared memory (rows 32x128x16, scatter 128^2 floats = 64 KiB) or the invocations (64^2)."""
-    monkeypatch.setenv(fused.FORM_ENV, form)
-    monkeypatch.setenv(fused.TILE_ENV, tile)
     with pytest.raises(InputError, match="GL_MAX_COMPUTE_SHARED_MEMORY_SIZE"):
-        REGISTRY["two-pass-fused"].check_fits(gl, 32, MethodParams(radius=7))
+        REGISTRY["two-pass-fused"].check_fits(gl, 32, params(7, form=form, tile=tile))
 
 
 @pytest.mark.gl43
 @pytest.mark.parametrize("heights", ["direct", "staged"])
 @pytest.mark.parametrize("tile", ["1x1", "7x3", "16x16", "64x32"])
-def test_every_scatter_tile_gives_the_same_gather(gl, rng, monkeypatch, tile, heights):
+def test_every_scatter_tile_gives_the_same_gather(gl, rng, tile, heights):
     """Forced scatter tiles: one pixel per group, a tile edge that divides nothing, as many invocations
     as pixels, fewer invocations than pixels; R = 7 on a 50^2 map (tiles overhang the edge); heights
     fetched per texel or staged in shared memory (64x32 staged needs 41 KiB: over llvmpipe's 32 KiB,
     refused in one line)."""
-    monkeypatch.setenv(fused.FORM_ENV, "scatter")
-    monkeypatch.setenv(fused.TILE_ENV, tile)
-    monkeypatch.setenv(fused.HEIGHTS_ENV, heights)
+    options = {"form": "scatter", "tile": tile, "stage_heights": heights == "staged"}
     scene = scene_with_displacement(rng, 5.0, 50, 35.0, 27.0)
     want = fused.ScatterTile(*(int(v) for v in tile.split("x")), staged=heights == "staged")
     if want.shared_bytes(7) > fused.max_shared_bytes(gl):
         with pytest.raises(InputError, match="GL_MAX_COMPUTE_SHARED_MEMORY_SIZE"):
-            REGISTRY["two-pass-fused"].check_fits(gl, 50, MethodParams(radius=7))
+            REGISTRY["two-pass-fused"].check_fits(gl, 50, params(7, **options))
         return
-    err, _, m = fused_error(scene, 7, pool=MethodPool())
+    err, _, m = fused_error(scene, 7, pool=MethodPool(), **options)
     assert m.tile == want and not m.uses_prepass and err <= 1e-5, (m.tile, err)
     m.release()
 
 
 @pytest.mark.gl43
 @pytest.mark.parametrize("radius,n", [(0, 33), (16, 40), (40, 24)])
-def test_staged_heights_give_the_same_gather_at_any_radius(gl, rng, monkeypatch, radius, n):
+def test_staged_heights_give_the_same_gather_at_any_radius(gl, rng, radius, n):
     """Staged heights with a window that wraps the map (R = 40 on 24^2: the staged region holds each texel
     several times), and R = 0."""
-    monkeypatch.setenv(fused.FORM_ENV, "scatter")
-    monkeypatch.setenv(fused.HEIGHTS_ENV, "staged")
-    monkeypatch.setenv(fused.TILE_ENV, "8x8")
     scene = scene_with_displacement(rng, max(0.8 * radius, 0.4), n, 35.0, 27.0)
-    err, _, m = fused_error(scene, radius, pool=MethodPool())
+    err, _, m = fused_error(scene, radius, pool=MethodPool(), form="scatter", stage_heights=True, tile="8x8")
     assert m.tile.staged and err <= 1e-5, (m.tile, err)
     m.release()
 
 
 @pytest.mark.gl43
 def test_scatter_form_falls_back_to_a_smaller_tile(gl, monkeypatch):
-    monkeypatch.setenv(fused.FORM_ENV, "scatter")
     monkeypatch.setattr(fused, "max_shared_bytes", lambda ctx: 2048)
-    tile = REGISTRY["two-pass-fused"].tile_for(gl, 7)
+    tile = REGISTRY["two-pass-fused"].tile_for(gl, 7, fused.FusedOptions(form="scatter"))
     assert tile.shared_bytes(7) <= 2048 and tile.t >= 16
     # Staged heights grow with R: the default tile shrinks until they fit, at every R the window allows.
     monkeypatch.undo()
-    monkeypatch.setenv(fused.FORM_ENV, "scatter")
-    monkeypatch.setenv(fused.HEIGHTS_ENV, "staged")
+    staged = fused.FusedOptions(form="scatter", stage_heights=True)
     limit = fused.max_shared_bytes(gl)
     for radius in (0, 7, 31):
-        tile = REGISTRY["two-pass-fused"].tile_for(gl, radius)
+        tile = REGISTRY["two-pass-fused"].tile_for(gl, radius, staged)
         assert tile.staged and tile.shared_bytes(radius) <= limit, (radius, tile)
     with pytest.raises(InputError, match="two-pass-fused .* with staged heights"):
-        REGISTRY["two-pass-fused"].tile_for(gl, 128)      # (2R + 3)^2 floats alone exceed the limit
+        REGISTRY["two-pass-fused"].tile_for(gl, 128, staged)      # (2R + 3)^2 floats alone exceed the limit
 
 
 @pytest.mark.gl43
 @pytest.mark.parametrize("accum", ["shared", "global"])
 @pytest.mark.parametrize("tile", ["1x1", "7x3", "16x16", "32x8", "64x8"])
-def test_every_texel_tile_gives_the_same_gather(gl, rng, monkeypatch, tile, accum):
+def test_every_texel_tile_gives_the_same_gather(gl, rng, tile, accum):
     """Forced texel tiles: one texel per group, an edge that divides nothing, one texel per invocation,
     several; R = 7 on a 50^2 map (tiles overhang the edge, the accumulator wraps it); products through the
     shared accumulator or straight to the map.  Two frames in a row give the same map: each clears it."""
-    monkeypatch.setenv(fused.FORM_ENV, "texel")
-    monkeypatch.setenv(fused.TILE_ENV, tile)
-    monkeypatch.setenv(fused.ACCUM_ENV, accum)
     scene = scene_with_displacement(rng, 5.0, 50, 35.0, 27.0)
-    err, _, m = fused_error(scene, 7, pool=MethodPool())
+    err, _, m = fused_error(scene, 7, pool=MethodPool(), form="texel", tile=tile, accumulator=accum)
     want = fused.TexelTile(*(int(v) for v in tile.split("x")), shared=accum == "shared")
     assert m.tile == want and not m.uses_prepass and err <= 1e-5, (m.tile, err)
     first = m.read_map()
@@ -247,16 +259,14 @@ def test_every_texel_tile_gives_the_same_gather(gl, rng, monkeypatch, tile, accu
 
 
 @pytest.mark.gl43
-def test_texel_form_accumulator_falls_back_to_map_atomics(gl, rng, monkeypatch):
+def test_texel_form_accumulator_falls_back_to_map_atomics(gl, rng):
     """On llvmpipe the texel form's default is map atomics at every R (forced tiles too); on a GPU the
     shared accumulator while it flushes at most 4 entries a texel (2R <= T) and fits.  At R = 64 map
     atomics are exact; the accumulator asked for there is refused in one line."""
-    monkeypatch.setenv(fused.FORM_ENV, "texel")
+    texel = fused.FusedOptions(form="texel")
     limit = fused.max_shared_bytes(gl)
-    assert not any(REGISTRY["two-pass-fused"].tile_for(gl, r).shared for r in (0, 7, 16, 64))
-    monkeypatch.setenv(fused.TILE_ENV, "32x8")
-    assert not REGISTRY["two-pass-fused"].tile_for(gl, 7).shared
-    monkeypatch.delenv(fused.TILE_ENV)
+    assert not any(REGISTRY["two-pass-fused"].tile_for(gl, r, texel).shared for r in (0, 7, 16, 64))
+    assert not REGISTRY["two-pass-fused"].tile_for(gl, 7, fused.FusedOptions(form="texel", tile="32x8")).shared
 
     class Gpu:
         info = {"GL_RENDERER": "NVIDIA H100 80GB HBM3/PCIe/SSE2"}
@@ -265,17 +275,14 @@ def test_texel_form_accumulator_falls_back_to_map_atomics(gl, rng, monkeypatch):
     assert not fused.default_shared(Gpu(), t, 7, 4096)                 # 46 x 47 floats do not fit 4 KiB
     assert fused.TexelTile(16, 8).shared_bytes(64) > limit
     scene = scene_with_displacement(rng, 30.0, 40, 30.0, 120.0)
-    err, _, m = fused_error(scene, 64, pool=MethodPool())
+    err, _, m = fused_error(scene, 64, pool=MethodPool(), form="texel")
     assert not m.tile.shared and err <= 1e-5, (m.tile, err)
     m.release()
-    monkeypatch.setenv(fused.ACCUM_ENV, "shared")
     with pytest.raises(InputError, match="GL_MAX_COMPUTE_SHARED_MEMORY_SIZE"):
-        REGISTRY["two-pass-fused"].check_fits(gl, 40, MethodParams(radius=64))
+        REGISTRY["two-pass-fused"].check_fits(gl, 40, params(64, form="texel", accumulator="shared"))
 
 
-def test_the_scatter_form_is_the_default_only_with_float_atomics(monkeypatch):
-    monkeypatch.delenv(fused.FORM_ENV, raising=False)
-
+def test_the_scatter_form_is_the_default_only_with_float_atomics():
     class Ctx:
         info = {"GL_RENDERER": "test"}
         def __init__(self, ext): self.extensions = ext
@@ -285,15 +292,12 @@ def test_the_scatter_form_is_the_default_only_with_float_atomics(monkeypatch):
     soft = Ctx({fused.FLOAT_ATOMICS})
     soft.info = {"GL_RENDERER": "llvmpipe (LLVM 15.0.6, 256 bits)"}
     assert [fused.form_for(soft, r) for r in (0, 3, 7, 15, 16, 31)] == ["scatter"] * 4 + ["texel"] * 2
-    monkeypatch.setenv(fused.TILE_ENV, "32x8")       # a forced tile without a form is the scatter form's
-    assert fused.form_for(soft, 31) == "scatter"
-    monkeypatch.delenv(fused.TILE_ENV)
+    assert fused.form_for(soft, 31, fused.FusedOptions(tile="32x8")) == "scatter"   # a forced tile alone: scatter's
     assert {fused.form_for(Ctx({fused.FLOAT_ATOMICS}), r) for r in (0, 7, 31, 64)} == {"scatter"}
     assert fused.form_for(Ctx(set()), 31) == "rows"
     for forced in ("scatter", "texel"):
-        monkeypatch.setenv(fused.FORM_ENV, forced)
         with pytest.raises(InputError, match=fused.FLOAT_ATOMICS):
-            fused.form_for(Ctx(set()))
+            fused.form_for(Ctx(set()), options=fused.FusedOptions(form=forced))
 
 
 def test_fused_needs_no_intermediate_memory():

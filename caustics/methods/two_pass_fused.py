@@ -25,7 +25,7 @@ per beam per tile instead of ``N``), or direct, each invocation fetching its ``N
 from the texture (llvmpipe's default: measured 1.5x faster there, where a shared-memory
 access costs more than a texel fetch; reports/benchmarks/NOTES.md).
 
-Two forms (``CAUSTICS_FUSED_FORM=scatter|rows``).  *rows* is the above.  *scatter*
+Forms (option ``form``: ``--form`` on the command line, a sweep axis ``form``).  Two first:  *rows* is the above.  *scatter*
 (the default where the context has ``GL_NV_shader_atomic_float``) goes one step further:
 each texel's x tent is nonzero for at most two pixel columns too, so a texel adds to
 at most four pixels of the ``N x N`` sum; a group owning a ``T x T`` tile visits the
@@ -35,17 +35,17 @@ two-pass's expression and window test, into the tile's accumulator with shared-m
 float atomics (``two_pass_fused_scatter.comp.glsl``).  ``((T + 2R) / T)^2`` texel visits
 per pixel instead of ``~2N``, and only the heights in and the map out through memory.
 The sums' order differs from the two-pass, and on a GPU between runs (atomics), so maps
-agree to float rounding, not bit for bit.  ``CAUSTICS_FUSED_TILE=TxL`` forces its tile
-(``T`` pixels per edge, ``L x L`` invocations); ``CAUSTICS_FUSED_HEIGHTS=staged`` stages the
+agree to float rounding, not bit for bit.  ``tile = "TxL"`` forces its tile
+(``T`` pixels per edge, ``L x L`` invocations); ``stage_heights = true`` stages the
 region's heights in shared memory first (one texture fetch a texel instead of the five of the
 slope stencil; 1.5x slower on llvmpipe, unmeasured on a GPU, so not the default).
 
-A third form, *texel* (``CAUSTICS_FUSED_FORM=texel``, float atomics too), moves the scatter
+A third form, *texel* (``form = "texel"``, float atomics too), moves the scatter
 form's halo from the input to the output: a group owns a ``T x T`` tile of *texels*, refracts
 each exactly once, and adds the same four products to the map (cleared first, in the frame)
 with image float atomics, either gathered first in a shared accumulator over the
 ``(T + 2R)^2`` pixels the tile's windows reach (one atomic per nonzero entry;
-``CAUSTICS_FUSED_ACCUM=shared``; on a GPU the default while 2R <= T) or each product its own
+``accumulator = "shared"``; on a GPU the default while 2R <= T) or each product its own
 atomic (``global``: no shared memory, a cost that does not grow with R; llvmpipe's default).  On
 llvmpipe (512^2) the texel form with map atomics is 1.3x slower than the scatter form at R = 3
 (image atomics cost more there than refracting a 1.2x halo), level at R = 15 and 1.45x faster at
@@ -56,28 +56,67 @@ for the large-R halo, unmeasured there (``two_pass_fused_texel.comp.glsl``).
 Shared memory per group (rows): ``2 S (TX + 2R) 16`` bytes of staged beams (two buffers, so
 one barrier per row; none when direct) and ``4 S TY TX`` of accumulators, against
 ``GL_MAX_COMPUTE_SHARED_MEMORY_SIZE`` (queried; 32 KiB, the GL 4.3 minimum, where the
-query is unavailable).  ``CAUSTICS_FUSED_TILE=TXxTYxS`` forces a tile and
-``CAUSTICS_FUSED_FETCH=staged|direct`` the beam reads (tile sweeps on a GPU).
+query is unavailable).  ``tile = "TXxTYxS"`` forces a tile and
+``fetch = "staged" | "direct"`` the beam reads (tile sweeps on a GPU).
+
+The options are :class:`FusedOptions`; each names the form it belongs to, and one given for
+another form is refused (an option that would be silently ignored is a wrong benchmark row).
 """
 from __future__ import annotations
 
 import ctypes
-import os
 from dataclasses import dataclass, replace
+from typing import Literal
 
 from ..errors import InputError
 from ..gl import is_software
 from .base import GLMethod, MethodParams, register
+from .options import MethodOptions
 
 GL_MAX_COMPUTE_SHARED_MEMORY_SIZE = 0x8262
 GL43_MIN_SHARED_BYTES = 32768
-TILE_ENV = "CAUSTICS_FUSED_TILE"
-FETCH_ENV = "CAUSTICS_FUSED_FETCH"
-FORM_ENV = "CAUSTICS_FUSED_FORM"
-HEIGHTS_ENV = "CAUSTICS_FUSED_HEIGHTS"
-ACCUM_ENV = "CAUSTICS_FUSED_ACCUM"
 FORMS = ("scatter", "texel", "rows")
 FLOAT_ATOMICS = "GL_NV_shader_atomic_float"
+
+
+@dataclass(frozen=True)
+class FusedOptions(MethodOptions):
+    """two-pass-fused's options (``--form``, ``--accumulator``, ... on the command line; sweep axes by these names)."""
+    form: Literal["auto", "scatter", "texel", "rows"] = "auto"
+    """scatter: a group per map tile refracts every texel reaching it; texel: each texel refracted once, its products added to the map; rows: Pass 1 rows in shared memory; auto: by context and R"""
+    accumulator: Literal["auto", "shared", "global"] = "auto"
+    """texel form: products gathered in a shared accumulator first, or each its own map atomic; auto: by context and R"""
+    stage_heights: bool = False
+    """scatter form: stage the region's heights in shared memory first (else fetched from the texture)"""
+    fetch: Literal["auto", "staged", "direct"] = "auto"
+    """rows form: beams staged in shared memory or fetched from the texture; auto: staged on a GPU"""
+    tile: str | None = None
+    """a forced tile: TxL (scatter, texel: T pixels or texels per edge, L x L invocations) or TXxTYxS (rows); none: chosen for the context and R"""
+
+    def check(self) -> None:
+        # An option of another form would be ignored without a word: refused instead.  With form auto
+        # each is allowed and pins the form it belongs to (FORM_OF_OPTION).
+        given = [name for name, default in NON_DEFAULT.items() if getattr(self, name) != default]
+        forms = {FORM_OF_OPTION[name] for name in given if name != "tile"}
+        if self.form != "auto" and forms - {self.form}:
+            name = next(n for n in given if n != "tile" and FORM_OF_OPTION[n] != self.form)
+            raise InputError(f"{name}: an option of the {FORM_OF_OPTION[name]} form, not of form {self.form}")
+        if len(forms) > 1:
+            raise InputError(f"{' and '.join(sorted(given))}: options of different forms ({', '.join(sorted(forms))})")
+        if self.tile is not None:
+            parse_any_tile(self.tile, self.pinned_form())
+
+    def pinned_form(self) -> str | None:
+        """The form these options ask for: ``form``, or the form of the other options given; None: auto."""
+        if self.form != "auto":
+            return self.form
+        return next((FORM_OF_OPTION[n] for n, d in NON_DEFAULT.items() if n != "tile" and getattr(self, n) != d), None)
+
+
+# Each form's own options, at the value that asks for nothing (a tile alone is the scatter form's,
+# or the rows form's where it has three sizes).
+NON_DEFAULT = {"accumulator": "auto", "stage_heights": False, "fetch": "auto", "tile": None}
+FORM_OF_OPTION = {"accumulator": "texel", "stage_heights": "scatter", "fetch": "rows"}
 
 
 @dataclass(frozen=True)
@@ -198,9 +237,9 @@ def parse_tile(text: str, staged: bool = True) -> Tile:
     try:
         tx, ty, s = (int(v) for v in text.lower().split("x"))
     except ValueError:
-        raise InputError(f"{TILE_ENV}='{text}': expected TXxTYxS, e.g. 32x32x4") from None
+        raise InputError(f"tile '{text}': the rows form expects TXxTYxS, e.g. 32x32x4") from None
     if min(tx, ty, s) < 1:
-        raise InputError(f"{TILE_ENV}='{text}': every size must be >= 1")
+        raise InputError(f"tile '{text}': every size must be >= 1")
     return Tile(tx, ty, s, staged)
 
 
@@ -208,10 +247,21 @@ def parse_scatter_tile(text: str, form: str = "scatter") -> ScatterTile | TexelT
     try:
         t, l = (int(v) for v in text.lower().split("x"))
     except ValueError:
-        raise InputError(f"{TILE_ENV}='{text}': the {form} form expects TxL, e.g. 32x16") from None
+        raise InputError(f"tile '{text}': the {form} form expects TxL, e.g. 32x16") from None
     if min(t, l) < 1:
-        raise InputError(f"{TILE_ENV}='{text}': every size must be >= 1")
+        raise InputError(f"tile '{text}': every size must be >= 1")
     return ScatterTile(t, l) if form == "scatter" else TexelTile(t, l)
+
+
+def tile_form(text: str) -> str:
+    """The form a tile given alone (form auto) belongs to: rows for TXxTYxS, else scatter."""
+    return "rows" if text.lower().count("x") == 2 else "scatter"
+
+
+def parse_any_tile(text: str, form: str | None):
+    """``text`` as the tile of ``form`` (None, form auto: of the form :func:`tile_form` says)."""
+    form = form or tile_form(text)
+    return parse_tile(text) if form == "rows" else parse_scatter_tile(text, form)
 
 
 # llvmpipe: the scatter form while its input halo is at most this many texels a pixel, the texel form
@@ -221,25 +271,24 @@ def parse_scatter_tile(text: str, form: str = "scatter") -> ScatterTile | TexelT
 SOFTWARE_SCATTER_HALO = 2.2
 
 
-def form_for(ctx, radius: int | None = None) -> str:
-    """scatter where the context has float atomics, else rows; on llvmpipe the texel form where the
-    scatter form's halo at this R exceeds SOFTWARE_SCATTER_HALO (on a GPU scatter, the measured
-    default, until the texel form is measured there); ``CAUSTICS_FUSED_FORM`` overrides.  A tile or
-    heights forced without a form (``CAUSTICS_FUSED_TILE``, ``CAUSTICS_FUSED_HEIGHTS``) keep the
-    scatter form at every R: they are its variables."""
-    forced = os.environ.get(FORM_ENV, "").strip().lower()
+def form_for(ctx, radius: int | None = None, options: FusedOptions | None = None) -> str:
+    """The form ``options`` ask for (``form``, or the form of the other options given; a tile alone,
+    the scatter form's, or the rows form's where it has three sizes); otherwise scatter where the
+    context has float atomics, else rows, and on llvmpipe the texel form where the scatter form's
+    halo at this R exceeds SOFTWARE_SCATTER_HALO (on a GPU scatter, the measured default)."""
+    o = options or FusedOptions()
     has_atomics = FLOAT_ATOMICS in ctx.extensions
-    if forced:
-        if forced not in FORMS:
-            raise InputError(f"{FORM_ENV}='{forced}': expected one of {', '.join(FORMS)}")
+    forced = o.pinned_form()
+    if forced is None and o.tile is not None:
+        forced = tile_form(o.tile)
+    if forced is not None:
         if forced != "rows" and not has_atomics:
-            raise InputError(f"{FORM_ENV}={forced} needs {FLOAT_ATOMICS}, which this context "
+            raise InputError(f"two-pass-fused: form {forced} needs {FLOAT_ATOMICS}, which this context "
                              f"({ctx.info['GL_RENDERER']}) lacks")
         return forced
     if not has_atomics:
         return "rows"
-    scatter_vars = any(os.environ.get(v, "").strip() for v in (TILE_ENV, HEIGHTS_ENV))
-    if radius is not None and is_software(ctx) and not scatter_vars:
+    if radius is not None and is_software(ctx):
         t = SOFTWARE_SCATTER_TILE.t
         if ((t + 2 * radius) / t) ** 2 > SOFTWARE_SCATTER_HALO:
             return "texel"
@@ -289,31 +338,10 @@ def texel_tile_for(ctx, radius: int, shared_limit: int, max_threads: int, shared
     return tile
 
 
-def env_choice(env: str, yes: str = "staged", no: str = "direct") -> bool | None:
-    """``env=yes|no`` as True / False; None where unset; anything else is InputError naming ``env``."""
-    forced = os.environ.get(env, "").strip().lower()
-    if not forced:
-        return None
-    if forced not in (yes, no):
-        raise InputError(f"{env}='{forced}': expected '{yes}' or '{no}'")
-    return forced == yes
-
-
-def accumulator_shared() -> bool | None:
-    """``CAUSTICS_FUSED_ACCUM=shared|global`` (the texel form) as True / False; None where unset."""
-    return env_choice(ACCUM_ENV, "shared", "global")
-
-
-def heights_staged() -> bool:
-    """``CAUSTICS_FUSED_HEIGHTS=staged|direct`` (the scatter form; default direct)."""
-    return env_choice(HEIGHTS_ENV) is True
-
-
-def staged_for(ctx) -> bool:
+def staged_for(ctx, fetch: str = "auto") -> bool:
     """Stage beams in shared memory on a GPU; on llvmpipe texelFetch is the cheaper access (measured,
-    reports/benchmarks/NOTES.md).  ``CAUSTICS_FUSED_FETCH=staged|direct`` overrides."""
-    forced = env_choice(FETCH_ENV)
-    return (not is_software(ctx)) if forced is None else forced
+    reports/benchmarks/NOTES.md).  ``fetch`` (staged | direct) overrides."""
+    return (not is_software(ctx)) if fetch == "auto" else fetch == "staged"
 
 
 def refuse_if_over(tile, label: str, radius: int, limit: int, max_threads: int) -> None:
@@ -333,35 +361,38 @@ def min_threads_for(ctx) -> int:
 class TwoPassFused(GLMethod):
     gl_require = 430
 
+    Options = FusedOptions
+
     @classmethod
-    def tile_for(cls, ctx, radius: int) -> Tile | ScatterTile:
+    def tile_for(cls, ctx, radius: int, options: FusedOptions | None = None) -> Tile | ScatterTile | TexelTile:
+        o = options or FusedOptions()
         limit = max_shared_bytes(ctx)
         max_threads = int(ctx.info.get("GL_MAX_COMPUTE_WORK_GROUP_INVOCATIONS", 1024))
-        form = form_for(ctx, radius)
-        forced = os.environ.get(TILE_ENV, "").strip()
+        form = form_for(ctx, radius, o)
+        forced = o.tile
         if form in ("texel", "scatter"):
             extra = ""
             if form == "texel":
-                shared = accumulator_shared()
+                shared = {"shared": True, "global": False}.get(o.accumulator)
                 if forced:
                     tile = parse_scatter_tile(forced, "texel")
                     tile = replace(tile, shared=default_shared(ctx, tile, radius, limit) if shared is None else shared)
                 else:
                     tile = texel_tile_for(ctx, radius, limit, max_threads, shared)
             else:
-                # Heights are read from the texture unless staging is asked for (CAUSTICS_FUSED_HEIGHTS=staged):
+                # Heights are read from the texture unless staging is asked for (stage_heights):
                 # an option to measure, not yet measured on a GPU (reports/benchmarks/NOTES.md).
-                staged = heights_staged()
+                staged = o.stage_heights
                 tile = (replace(parse_scatter_tile(forced), staged=staged) if forced
                         else scatter_tile_for(ctx, radius, limit, max_threads, staged))
                 extra = " with staged heights" if staged else ""
-            what = f"{TILE_ENV}={tile.t}x{tile.l}" if forced else f"two-pass-fused ({tile})"
+            what = f"tile {tile.t}x{tile.l}" if forced else f"two-pass-fused ({tile})"
             refuse_if_over(tile, what + extra, radius, limit, max_threads)
             return tile
-        staged = staged_for(ctx)
+        staged = staged_for(ctx, o.fetch)
         if forced:
             tile = parse_tile(forced, staged)
-            refuse_if_over(tile, f"{TILE_ENV}={tile}", radius, limit, max_threads)
+            refuse_if_over(tile, f"tile {tile}", radius, limit, max_threads)
             return tile
         tile = choose_tile(radius, limit, min_threads_for(ctx), max_threads, staged, many_threads=not is_software(ctx))
         if tile is None:
@@ -373,12 +404,12 @@ class TwoPassFused(GLMethod):
     @classmethod
     def check_fits(cls, ctx, resolution, params):
         super().check_fits(ctx, resolution, params)   # the GL version, texture size and budget first
-        cls.tile_for(ctx, params.radius)
+        cls.tile_for(ctx, params.radius, cls.options_of(params))
 
     def __init__(self, ctx, resolution, params: MethodParams):
         super().__init__(ctx, resolution, params)
         R = params.radius
-        self.tile = self.tile_for(ctx, R)
+        self.tile = self.tile_for(ctx, R, self.options)
         t = self.tile
         self.prepass_cs = ctx.compute_shader(self.shader("prepass.comp.glsl", self._prepass_defines()))
         # The scatter form refracts in the fused dispatch itself: the frame has no pre-pass (the
