@@ -52,3 +52,17 @@ vec2 central_slope(sampler2D heights, ivec2 p) {
     ivec2 n = textureSize(heights, 0);
     return central_slope_between(heights, p, (p + n - 1) % n, (p + 1) % n);
 }
+
+// The beam of texel p (in [0, n)^2 of an n x n map), its neighbours wrapped by comparisons, not a
+// division (integer division is a long sequence on a GPU and is not vectorised by llvmpipe).
+vec4 refract_texel(sampler2D heights, ivec2 p, int n) {
+    ivec2 lo = ivec2(p.x == 0 ? n - 1 : p.x - 1, p.y == 0 ? n - 1 : p.y - 1);
+    ivec2 hi = ivec2(p.x == n - 1 ? 0 : p.x + 1, p.y == n - 1 ? 0 : p.y + 1);
+    return refract_beam(texelFetch(heights, p, 0).r, central_slope_between(heights, p, lo, hi));
+}
+
+// The first of the (up to) two pixels per axis a beam of texel t reaches: t + floor(d), d clamped
+// only so that int() stays defined for beams that fly far off.
+ivec2 first_pixel(ivec2 t, vec4 b) {
+    return t + ivec2(floor(clamp(b.xy, -1.0e9, 1.0e9)));
+}

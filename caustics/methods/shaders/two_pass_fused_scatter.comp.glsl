@@ -74,22 +74,17 @@ void main() {
             int si = (j + 1) * HW + i + 1;
             vec4 b = refract_beam(s_h[si], central_slope_of(s_h[si - 1], s_h[si + 1], s_h[si - HW], s_h[si + HW]));
 #else
-            ivec2 p = ivec2(col, row);
-            ivec2 lo = ivec2(p.x == 0 ? n - 1 : p.x - 1, p.y == 0 ? n - 1 : p.y - 1);
-            ivec2 hi = ivec2(p.x == n - 1 ? 0 : p.x + 1, p.y == n - 1 ? 0 : p.y + 1);
-            vec4 b = refract_beam(texelFetch(u_height, p, 0).r, central_slope_between(u_height, p, lo, hi));
+            vec4 b = refract_texel(u_height, ivec2(col, row), n);
 #endif
             for (col += L; col >= n; col -= n) {}
             if (!(b.z > 0.0)) continue;
-            // dx, dy clamped only so that int() stays defined for beams that fly far off.
-            int x0 = tx + int(floor(clamp(b.x, -1.0e9, 1.0e9)));
-            int y0 = ty + int(floor(clamp(b.y, -1.0e9, 1.0e9)));
+            ivec2 p0 = first_pixel(ivec2(tx, ty), b);
             for (int a = 0; a < 2; ++a) {
-                float w = b.z * x_share(tx, x0 + a, g.x, b.x);
+                float w = b.z * x_share(tx, p0.x + a, g.x, b.x);
                 if (w > 0.0) {
                     for (int c = 0; c < 2; ++c) {
-                        float ay = y_share(ty, y0 + c, g.y, b.y);
-                        if (ay > 0.0) atomicAdd(s_map[(y0 + c - g.y) * STRIDE + (x0 + a - g.x)], w * ay);
+                        float ay = y_share(ty, p0.y + c, g.y, b.y);
+                        if (ay > 0.0) atomicAdd(s_map[(p0.y + c - g.y) * STRIDE + (p0.x + a - g.x)], w * ay);
                     }
                 }
             }

@@ -55,22 +55,17 @@ void main() {
         int ty = g.y + j;
         for (int i = l.x; i < T && g.x + i < n; i += L) {
             int tx = g.x + i;
-            ivec2 p = ivec2(tx, ty);
-            ivec2 lo = ivec2(tx == 0 ? n - 1 : tx - 1, ty == 0 ? n - 1 : ty - 1);
-            ivec2 hi = ivec2(tx == n - 1 ? 0 : tx + 1, ty == n - 1 ? 0 : ty + 1);
-            vec4 b = refract_beam(texelFetch(u_height, p, 0).r, central_slope_between(u_height, p, lo, hi));
+            vec4 b = refract_texel(u_height, ivec2(tx, ty), n);
             if (!(b.z > 0.0)) continue;
-            // dx, dy clamped only so that int() stays defined for beams that fly far off.
-            int x0 = tx + int(floor(clamp(b.x, -1.0e9, 1.0e9)));
-            int y0 = ty + int(floor(clamp(b.y, -1.0e9, 1.0e9)));
+            ivec2 p0 = first_pixel(ivec2(tx, ty), b);
             for (int a = 0; a < 2; ++a) {
-                int x = x0 + a;
+                int x = p0.x + a;
                 // The two-pass's x tent of pixel x for this texel, inside its window only.
                 if (abs(tx - x + u_centre.x) > R) continue;
                 float w = b.z * max(0.0, 1.0 - abs(float(tx - x) + b.x));
                 if (!(w > 0.0)) continue;
                 for (int c = 0; c < 2; ++c) {
-                    int y = y0 + c;
+                    int y = p0.y + c;
                     if (abs(y - u_centre.y - ty) > R) continue;
                     float ay = max(0.0, 1.0 - abs(b.y - float(y - ty)));
                     if (ay > 0.0) add_product(ivec2(x, y) - origin, base, w * ay, n);
