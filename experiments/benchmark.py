@@ -468,7 +468,8 @@ def time_resolution(ctx, info, n, methods, variants, radii, a, roof, bound, colu
                                                                / np.asarray(ref.totals[:k]))), 4)
         timed_rows[i] = row
         rows.append(row)
-        print(f"{base['method']:28s} {n:5d}^2 R={base['radius']:3d}: frame {row['frame_ms']:9.3f} ms "
+        label = base["method"] + (f" ({row['method_config']})" if row.get("method_config") else "")
+        print(f"{label:44s} {n:5d}^2 R={base['radius']:3d}: frame {row['frame_ms']:9.3f} ms "
               f"(n={row['repeats']}, IQR {row['frame_iqr_ms']:.3f}, ci {row['frame_median_ci']:.3f})"
               + (f" | roofline {row['roofline_ms']:.3f} ms x{row['x_roofline']:.1f} ({row['roofline_limit']})"
                  if "roofline_ms" in row else "")
