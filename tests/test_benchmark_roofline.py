@@ -102,7 +102,8 @@ def test_benchmark_rows_carry_their_roofline(gl, tmp_path):
     assert (df["roofline_dispatch_ms"] > 0).all() and df["roofline_dispatch_ms"].nunique() == 1   # one set of rounds
     t_bytes = df["bytes_min"] / (df["bandwidth_gbs"] * 1e9) * 1e3
     t_flops = df["flops"] / (df["fma_gflops"] * 1e9) * 1e3
-    np.testing.assert_allclose(df["roofline_ms"], np.maximum(t_bytes, t_flops), rtol=1e-3)
+    # roofline_ms is stored to 5 decimals: a 32^2 roofline (~0.004 ms) rounds by up to 0.5e-5 ms, 1.3e-3 of it.
+    np.testing.assert_allclose(df["roofline_ms"], np.maximum(t_bytes, t_flops), rtol=1e-3, atol=0.5e-5)
     # The CSV holds frame_ms to 4 decimals and roofline_ms and x_roofline to 5 (a 32^2 roofline is ~0.005 ms:
     # 3 digits), so the ratio of the stored values may differ from the stored ratio by their rounding, no more.
     ratio = df["frame_ms"] / df["roofline_ms"]
