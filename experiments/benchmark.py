@@ -392,6 +392,11 @@ def option_variants(methods, lists: dict[str, list[str]]) -> dict[str, list[dict
             out[m].append(opts)
         if not out[m]:
             raise InputError(f"{m}: no valid combination of its options given")
+        for n in names:      # a value in no valid combination (a tile's typo, say) is an error too
+            used = {getattr(o, n) for o in out[m]}
+            for v in lists[n]:
+                if parse_text(fields[n], v, n) not in used:
+                    raise InputError(f"--{n.replace('_', '-')} {v}: in no valid combination of {m}'s options")
     return out
 
 

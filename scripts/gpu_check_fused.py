@@ -13,6 +13,7 @@ import sys
 import numpy as np
 
 from caustics.beams import gather_oracle, search_centre
+from caustics.errors import InputError
 from caustics.gl import get_context, renderer_info
 from caustics.methods import MethodParams
 from caustics.methods import two_pass_fused as fused
@@ -41,22 +42,27 @@ def main(out: str) -> int:
     rows = []
     for options in VARIANTS:
         for n, radius in CASES:
-            if options.get("accumulator") == "shared" and radius == 64:
-                continue                    # the accumulator does not fit at R = 64 (refused; the global one runs)
             pool = MethodPool()             # one method at a time, freed after its case
             scene = focusing_scene(n)
-            res = render(scene, method="two-pass-fused", radius=radius, repeats=1, pool=pool, **options)
+            try:
+                res = render(scene, method="two-pass-fused", radius=radius, repeats=1, pool=pool, **options)
+            except InputError as e:         # e.g. staged heights over this context's shared memory at large R
+                rows.append({**options, "resolution": n, "radius": radius, "refused": " ".join(str(e).split())})
+                print(rows[-1], flush=True)
+                continue
             m = pool.get("two-pass-fused", n, MethodParams(radius=radius, options=fused.FusedOptions(**options)))
             oracle = gather_oracle(m.read_beams(), radius, search_centre(scene))
             again = render(scene, method="two-pass-fused", radius=radius, repeats=1, pool=pool, **options).map
-            rows.append({"form": options["form"], "tile": str(m.tile), "resolution": n, "radius": radius,
+            rows.append({**options, "tile": str(m.tile), "resolution": n, "radius": radius,
                          "largest_displacement_px": res.largest_displacement,
                          "max_err_over_max": float(np.max(np.abs(res.map - oracle)) / np.max(oracle)),
                          "run_to_run_max_over_max": float(np.max(np.abs(again - res.map)) / np.max(oracle))})
             print(rows[-1], flush=True)
             m.release()
     doc = {"renderer": renderer_info(get_context()), "tolerance": 1e-5, "cases": rows,
-           "passed": all(r["max_err_over_max"] <= 1e-5 for r in rows)}
+           "passed": any("refused" not in r for r in rows)
+                     and all(r["max_err_over_max"] <= 1e-5 for r in rows if "refused" not in r),
+           "refused": sum("refused" in r for r in rows)}
     with open(out, "w") as f:
         json.dump(doc, f, indent=1)
     print("fused check:", "passed" if doc["passed"] else "FAILED")

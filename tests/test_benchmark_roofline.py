@@ -150,7 +150,8 @@ def test_a_methods_options_are_timed_side_by_side(gl, tmp_path, capsys):
     assert (df.loc[df["method"] == "two-pass-compute", "form"] == "").all()   # not its option
     for argv, match in [(["--methods", "two-pass", "--form", "texel"], "--form: not an option of two-pass"),
                         (["--methods", "two-pass-fused", "--form", "tiled"], "--form: expected auto"),
-                        (["--methods", "two-pass-fused", "--form", "scatter", "--fetch", "staged"], "no valid combination")]:
+                        (["--methods", "two-pass-fused", "--form", "scatter", "--fetch", "staged"], "no valid combination"),
+                        (["--methods", "two-pass-fused", "--tile", "64x8,64y8"], "--tile 64y8: in no valid combination")]:
         with pytest.raises(SystemExit):
             bench.main(argv + ["--resolutions", "16", "--out", str(tmp_path / "x.csv")])
         assert match in capsys.readouterr().err

@@ -174,6 +174,13 @@ def test_a_bad_option_on_the_command_line_is_one_line(gl, tmp_path, capsys):
     assert rc == 2 and len(err.splitlines()) == 1 and "texel form" in err and not out.exists(), err
 
 
+def test_tile_none_on_the_command_line_is_the_default_tile():
+    """'none' is the None of ``tile: str | None``, not a tile named 'none' (flags, sweep axes, benchmark lists)."""
+    from caustics.methods.options import build_options
+    assert build_options(fused.FusedOptions, {"tile": "none", "form": "texel"}, text=True) == fused.FusedOptions(form="texel")
+    assert build_options(fused.FusedOptions, {"tile": "32x8"}, text=True).tile == "32x8"
+
+
 def test_options_pin_their_form():
     """form auto with another form's option is that form; a tile alone is the scatter form's (TxL) or the
     rows form's (TXxTYxS)."""

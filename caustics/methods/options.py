@@ -164,9 +164,9 @@ def _in_range(field: OptionField, v, label: str):
 def parse_text(field: OptionField, text: str, label: str):
     """A value of ``field`` from command-line text ('none' for None, true/false for booleans)."""
     t = text.strip()
+    if None in field.kinds and t.lower() == "none":
+        return None          # before any str kind, which would take 'none' as text
     for k in field.kinds:
-        if k is None and t.lower() == "none":
-            return None
         if isinstance(k, tuple) and t in k:
             return t
         if k is bool and t.lower() in ("true", "false"):
