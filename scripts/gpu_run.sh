@@ -1,9 +1,9 @@
 #!/usr/bin/env bash
 # How the GPU figures were made: runs on the device machine (an NVIDIA H100) over a
-# copy of this tree with .gl (the GL loader .debs) and .whl (cp312 wheels: a mitsuba
-# wheel repacked to cuda_ad_mono + scalar_rgb without data/srgb.coeff (spectral variants only),
-# drjit, moderngl, glcontext, OpenEXR, colour-science without its htmlcov,
-# tomli-w, tqdm) carried.  Usage: scripts/gpu_run.sh STAGE...   (probe quick fused methods meshwarp bench refbench sweep; bench = fused methods meshwarp)
+# copy of this tree with .gl (the GL loader .debs) and .whl (cp312 wheels: moderngl, glcontext,
+# OpenEXR, colour-science, tomli-w, tqdm, and for refbench and sweep a Mitsuba cut to what the
+# references load, and Dr.Jit) carried, both made by `python scripts/device_wheels.py [--mitsuba]`.
+# Usage: scripts/gpu_run.sh STAGE...   (probe quick fused methods meshwarp bench refbench sweep; bench = fused methods meshwarp)
 set -uo pipefail
 OUT="${OUT:-/tmp/out}"; mkdir -p "$OUT"
 for f in .gl/*.deb; do dpkg -x "$f" /; done; ldconfig
