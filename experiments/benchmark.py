@@ -376,27 +376,26 @@ def option_variants(methods, lists: dict[str, list[str]]) -> dict[str, list[dict
     out = {}
     for m in methods:
         cls = REGISTRY[m]
-        names = [n for n in lists if n in own[m]]
         fields = {f.name: f for f in option_fields(cls.Options)}
-        for n in names:      # each value on its own first: a typo is an error, not a left-out combination
-            for v in lists[n]:
-                parse_text(fields[n], v, f"--{n.replace('_', '-')}")
+        # Each value parsed on its own first: a typo is an error, not a left-out combination.
+        parsed = {n: [parse_text(fields[n], v, f"--{n.replace('_', '-')}") for v in vs]
+                  for n, vs in lists.items() if n in own[m]}
         out[m] = []
-        for combo in itertools.product(*(lists[n] for n in names)):
-            values = dict(zip(names, combo))
+        for combo in itertools.product(*parsed.values()):
+            values = dict(zip(parsed, combo))
             try:
-                opts = build_options(cls.Options, values, label=lambda k: f"--{k.replace('_', '-')}", text=True)
+                opts = build_options(cls.Options, values, label=lambda k: f"--{k.replace('_', '-')}")
             except InputError as e:
                 print(f"{m} {values}: left out ({e})", file=sys.stderr)
                 continue
             out[m].append(opts)
         if not out[m]:
             raise InputError(f"{m}: no valid combination of its options given")
-        for n in names:      # a value in no valid combination (a tile's typo, say) is an error too
+        for n, vs in parsed.items():      # a value in no valid combination (a tile's typo, say) is an error too
             used = {getattr(o, n) for o in out[m]}
-            for v in lists[n]:
-                if parse_text(fields[n], v, n) not in used:
-                    raise InputError(f"--{n.replace('_', '-')} {v}: in no valid combination of {m}'s options")
+            for text, v in zip(lists[n], vs):
+                if v not in used:
+                    raise InputError(f"--{n.replace('_', '-')} {text}: in no valid combination of {m}'s options")
     return out
 
 

@@ -75,7 +75,6 @@ from .options import MethodOptions
 
 GL_MAX_COMPUTE_SHARED_MEMORY_SIZE = 0x8262
 GL43_MIN_SHARED_BYTES = 32768
-FORMS = ("scatter", "texel", "rows")
 FLOAT_ATOMICS = "GL_NV_shader_atomic_float"
 
 
@@ -95,28 +94,35 @@ class FusedOptions(MethodOptions):
 
     def check(self) -> None:
         # An option of another form would be ignored without a word: refused instead.  With form auto
-        # each is allowed and pins the form it belongs to (FORM_OF_OPTION).
-        given = [name for name, default in NON_DEFAULT.items() if getattr(self, name) != default]
-        forms = {FORM_OF_OPTION[name] for name in given if name != "tile"}
+        # each is allowed and pins the form it belongs to (FORM_OPTIONS).
+        asked = self.form_options_given()
+        forms = set(asked.values())
         if self.form != "auto" and forms - {self.form}:
-            name = next(n for n in given if n != "tile" and FORM_OF_OPTION[n] != self.form)
-            raise InputError(f"{name}: an option of the {FORM_OF_OPTION[name]} form, not of form {self.form}")
+            name = next(n for n, f in asked.items() if f != self.form)
+            raise InputError(f"{name}: an option of the {asked[name]} form, not of form {self.form}")
         if len(forms) > 1:
-            raise InputError(f"{' and '.join(sorted(given))}: options of different forms ({', '.join(sorted(forms))})")
+            given = sorted([*asked, *(["tile"] if self.tile is not None else [])])
+            raise InputError(f"{' and '.join(given)}: options of different forms ({', '.join(sorted(forms))})")
         if self.tile is not None:
             parse_any_tile(self.tile, self.pinned_form())
 
+    def form_options_given(self) -> dict[str, str]:
+        """The form-specific options set away from their default, each with the form it belongs to."""
+        return {n: form for n, (form, default) in FORM_OPTIONS.items() if getattr(self, n) != default}
+
     def pinned_form(self) -> str | None:
-        """The form these options ask for: ``form``, or the form of the other options given; None: auto."""
+        """The form these options ask for: ``form``; else the form of the other options given; else, for a
+        tile alone, the form its sizes say (:func:`tile_form`); None: auto."""
         if self.form != "auto":
             return self.form
-        return next((FORM_OF_OPTION[n] for n, d in NON_DEFAULT.items() if n != "tile" and getattr(self, n) != d), None)
+        asked = self.form_options_given()
+        if asked:
+            return next(iter(asked.values()))
+        return tile_form(self.tile) if self.tile is not None else None
 
 
-# Each form's own options, at the value that asks for nothing (a tile alone is the scatter form's,
-# or the rows form's where it has three sizes).
-NON_DEFAULT = {"accumulator": "auto", "stage_heights": False, "fetch": "auto", "tile": None}
-FORM_OF_OPTION = {"accumulator": "texel", "stage_heights": "scatter", "fetch": "rows"}
+# Each form's own options: (the form, the value that asks for nothing).  A tile is every form's.
+FORM_OPTIONS = {"accumulator": ("texel", "auto"), "stage_heights": ("scatter", False), "fetch": ("rows", "auto")}
 
 
 @dataclass(frozen=True)
@@ -258,9 +264,8 @@ def tile_form(text: str) -> str:
     return "rows" if text.lower().count("x") == 2 else "scatter"
 
 
-def parse_any_tile(text: str, form: str | None):
-    """``text`` as the tile of ``form`` (None, form auto: of the form :func:`tile_form` says)."""
-    form = form or tile_form(text)
+def parse_any_tile(text: str, form: str):
+    """``text`` as the tile of ``form``."""
     return parse_tile(text) if form == "rows" else parse_scatter_tile(text, form)
 
 
@@ -279,8 +284,6 @@ def form_for(ctx, radius: int | None = None, options: FusedOptions | None = None
     o = options or FusedOptions()
     has_atomics = FLOAT_ATOMICS in ctx.extensions
     forced = o.pinned_form()
-    if forced is None and o.tile is not None:
-        forced = tile_form(o.tile)
     if forced is not None:
         if forced != "rows" and not has_atomics:
             raise InputError(f"two-pass-fused: form {forced} needs {FLOAT_ATOMICS}, which this context "
