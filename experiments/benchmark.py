@@ -70,7 +70,7 @@ two-pass-fused, scatter form    ``P + 46``: per texel clamp, floor, conversion (
                                 atomic add: 7 each); its refraction is the
                                 pre-pass's P.  The halo (``((T + 2R) / T)^2``
                                 texels per pixel) not counted.
-naive-gather                    ``P + 8 N^2 + N``: per window texel ax (3), w (1),
+naive-gather(-compute)          ``P + 8 N^2 + N``: per window texel ax (3), w (1),
                                 ay (3), fma (1), no early out.
 two-pass-footprint(-compute)    ``P + 30 + 30 N``: five-point slopes and the widths
                                 pass (~30); Pass 1 per texel the x box (11), per
@@ -78,6 +78,8 @@ two-pass-footprint(-compute)    ``P + 30 + 30 N``: five-point slopes and the wid
                                 Pass 2 N adds.
 scatter                         ``P + 57``: vertex 12, 4 fragments x 10, 4 blend
                                 adds, resolve 1.
+scatter-compute                 ``P + 46``: the fused scatter form's products
+                                without its window tests (integer, not counted).
 mesh-warp (grid K)              ``~124 + 150 K^2``: spline or Catmull-Rom surface
                                 data ~124 per texel; per lattice vertex (K^2 per
                                 texel) bicubic Hermite ~70, refraction ~56, two
@@ -141,13 +143,14 @@ def arithmetic_slots(method: str, resolution: int, radius: int, mesh_grid: int =
                      form: str = "rows") -> float:
     """FP32 instruction slots per frame of ``method`` (the module docstring's table)."""
     N, P = 2 * radius + 1, PREPASS_SLOTS
-    if method == "two-pass-fused" and form in ("scatter", "texel"):
+    if (method == "two-pass-fused" and form in ("scatter", "texel")) or method == "scatter-compute":
         return float(P + 46) * resolution * resolution
     per_pixel = {
         "two-pass": P + 14 * N,
         "two-pass-compute": P + 14 * N,
         "two-pass-fused": P + 9 * N + 20 + slabs,
         "naive-gather": P + 8 * N * N + N,
+        "naive-gather-compute": P + 8 * N * N + N,
         "two-pass-footprint": P + 30 + 30 * N,
         "two-pass-footprint-compute": P + 30 + 30 * N,
         "scatter": P + 57,

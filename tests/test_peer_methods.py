@@ -1,7 +1,8 @@
-"""The peer methods: naive-gather, scatter, mesh-warp, two-pass-compute, and the bytes-moving bound.
+"""The peer methods: naive-gather(-compute), scatter(-compute), mesh-warp, two-pass-compute, and the bytes-moving bound.
 
-naive-gather and two-pass-compute are the brute-force gather (float64 oracle) to
-the two-pass tolerance; scatter is two-pass once R covers every displacement;
+naive-gather, its compute form and two-pass-compute are the brute-force gather (float64
+oracle) to the two-pass tolerance; scatter is two-pass once R covers every displacement,
+and scatter-compute is scatter up to the order of its float sums;
 mesh-warp is exact on flat water; with exact coverage it is the float64 clipped
 overlap pixel by pixel, keeps the tile's light to 1e-5 at folds for every grid and
 converges towards the noise-free reference and the closed form as its grid is
@@ -25,7 +26,7 @@ from caustics.render import MethodPool, render
 from conftest import Context33, make_scene, scene_with_displacement
 
 POOL = MethodPool()
-PEERS = ("naive-gather", "scatter", "mesh-warp", "two-pass-compute")
+PEERS = ("naive-gather", "naive-gather-compute", "scatter", "scatter-compute", "mesh-warp", "two-pass-compute")
 
 
 def beams_of(method, scene, radius, **options):
@@ -38,7 +39,7 @@ def rel_l1(m, r):
 
 
 # ------------------------------------------------------------------ gathers
-@pytest.mark.parametrize("method", ["naive-gather", "two-pass-compute"])
+@pytest.mark.parametrize("method", ["naive-gather", "naive-gather-compute", "two-pass-compute"])
 @pytest.mark.parametrize("zenith,azimuth", [(0.0, 0.0), (35.0, 27.0)])
 @pytest.mark.parametrize("radius", [0, 1, 3, 7, 16])
 def test_gathers_equal_brute_force_gather(gl, rng, method, radius, zenith, azimuth):
@@ -90,6 +91,29 @@ def test_scatter_equals_two_pass_once_radius_covers_every_displacement(gl, rng, 
     # Below the displacement the gather loses light that scatter keeps.
     small = render(scene, method="two-pass", radius=max(0, math.floor(sc.largest_displacement) - 2), repeats=1, pool=POOL)
     assert np.sum(small.map) < np.sum(sc.map) * (1 - 1e-4)
+
+
+@pytest.mark.gl43
+@pytest.mark.parametrize("disp,n", [(3.0, 64), (6.0, 48), (150.0, 64)])
+def test_scatter_compute_is_scatter_up_to_the_sums_order(gl, rng, disp, n):
+    """The same tent products, atomics instead of blending: <= 1e-6 of the max apart (float sums in another
+    order), the light of every beam kept; 150 px (more than two periods of a 64-texel map) checks the wrap."""
+    scene = scene_with_displacement(rng, disp, n, 40.0, 250.0)
+    raster = render(scene, method="scatter", repeats=1, pool=POOL)
+    comp = render(scene, method="scatter-compute", repeats=1, pool=POOL)
+    assert comp.largest_displacement == pytest.approx(disp, rel=0.05)
+    assert np.max(np.abs(comp.map - raster.map)) <= 1e-6 * np.max(raster.map)
+    assert np.sum(comp.map) == pytest.approx(np.sum(beams_of("scatter-compute", scene, 7).weight), rel=1e-6)
+
+
+def test_scatter_compute_refuses_a_context_without_float_atomics(gl):
+    from caustics.methods.base import FLOAT_ATOMICS
+
+    class NoAtomics(Context33):
+        version_code = 430
+        extensions = set()
+    with pytest.raises(InputError, match=f"scatter-compute needs {FLOAT_ATOMICS}"):
+        REGISTRY["scatter-compute"].check_fits(NoAtomics(gl), 32, MethodParams())
 
 
 # ------------------------------------------------------------------ mesh-warp

@@ -32,6 +32,7 @@ from .options import DEFAULTS, MethodOptions, NoOptions
 
 REGISTRY: dict[str, type["GLMethod"]] = {}   # the methods of this package, by name
 ENTRY_POINT_GROUP = "caustics.methods"      # installed packages name their methods here: name = "pkg.module:Class"
+FLOAT_ATOMICS = "GL_NV_shader_atomic_float"  # image float atomics (imageAtomicAdd on r32f): NVIDIA's and Mesa's
 
 
 def register(name: str):
@@ -346,3 +347,27 @@ class GLMethod:
             if id(obj) not in seen:
                 seen.add(id(obj))
                 obj.release()
+
+
+class ComputePrepass(GLMethod):
+    """Base of the methods whose passes are compute shaders: the pre-pass is one too
+    (``prepass.comp.glsl``: the same ``optics.glsl``, beams written by imageStore, 16 x 16
+    invocations a group), so a frame never switches pipelines."""
+    gl_require = 430
+
+    def __init__(self, ctx, resolution: int, params: MethodParams):
+        super().__init__(ctx, resolution, params)
+        self.prepass_cs = ctx.compute_shader(self.shader("prepass.comp.glsl", self._prepass_defines()))
+
+    def set_scene(self, scene: Scene) -> None:
+        super().set_scene(scene)
+        self.set_optics_uniforms(self.prepass_cs, scene)
+
+    def run_prepass(self) -> None:
+        self.height_tex.use(0)
+        self.beam_tex.bind_to_image(0, read=False, write=True)
+        self.prepass_cs.run((self.n + 15) // 16, (self.n + 15) // 16)
+        self.ctx.memory_barrier()
+
+    def gl_objects(self) -> list:
+        return [self.prepass_cs] + super().gl_objects()

@@ -3,11 +3,13 @@ separable split of ``two-pass`` is measured against.
 
 Same window, search centre and tent as :func:`caustics.beams.gather_oracle` and
 ``two-pass``; it reads ``N^2`` beam texels per pixel where the two passes read
-``2N``, and needs no intermediate targets.
+``2N``, and needs no intermediate targets.  ``naive-gather-compute`` is the same gather
+(``naive_gather.glsl``) as a compute shader after a compute pre-pass: on GPUs where
+only a few units run fragment shaders, the fair speed figure of the naive gather.
 """
 from __future__ import annotations
 
-from .base import GLMethod, MethodParams, register
+from .base import ComputePrepass, GLMethod, MethodParams, register
 
 
 @register("naive-gather")
@@ -35,3 +37,32 @@ class NaiveGather(GLMethod):
 
     def gl_objects(self):
         return [self.gather_vao, self.gather_prog] + super().gl_objects()
+
+
+@register("naive-gather-compute")
+class NaiveGatherCompute(ComputePrepass):
+    """The gather as one compute dispatch, 16 x 16 pixels a group, each window texel fetched."""
+
+    def __init__(self, ctx, resolution, params: MethodParams):
+        super().__init__(ctx, resolution, params)
+        self.gather_cs = ctx.compute_shader(self.shader("naive.comp.glsl", {"R": params.radius}))
+
+    def set_scene(self, scene):
+        super().set_scene(scene)
+        self.gather_cs["u_centre"].value = self.centre
+
+    def gather(self):
+        self.beam_tex.use(0)
+        self.map_tex.bind_to_image(0, read=False, write=True)
+        self.gather_cs.run((self.n + 15) // 16, (self.n + 15) // 16)
+        self.ctx.memory_barrier()
+
+    def passes(self):
+        return [("gather", self.gather)]
+
+    def traffic(self):
+        n2 = self.n * self.n
+        return super().traffic() + [("gather", 16 * n2, 4 * n2)]
+
+    def gl_objects(self):
+        return [self.gather_cs] + super().gl_objects()

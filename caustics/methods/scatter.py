@@ -9,10 +9,18 @@ target is ``(n+1)^2`` and a resolve pass folds its last row and column onto row
 and column 0.  Nothing is
 lost to R (R has no effect), so it equals ``two-pass`` once R covers every
 displacement (``R >= D + 1.5`` with the search centre's rounding).
+
+``scatter-compute`` is the same splat as one compute dispatch (``scatter.comp.glsl``):
+each invocation refracts its texel and adds the four tent products to the map with
+image float atomics (``GL_NV_shader_atomic_float``).  No rasteriser, no blending, no
+padded target and no resolve, and the refraction is in the same dispatch, so a frame
+moves only the heights in and the map out.  The map is scatter's up to the order of
+the float sums.
 """
 from __future__ import annotations
 
-from .base import GLMethod, MethodParams, register
+from ..errors import InputError
+from .base import FLOAT_ATOMICS, GLMethod, MethodParams, register
 
 
 @register("scatter")
@@ -56,3 +64,42 @@ class Scatter(GLMethod):
     def gl_objects(self):
         return ([self.padded_fbo, self.splat_vao, self.fold_vao, self.splat_prog, self.fold_prog, self.padded_tex]
                 + super().gl_objects())
+
+
+@register("scatter-compute")
+class ScatterCompute(GLMethod):
+    gl_require = 430
+    uses_radius = False
+    uses_prepass = False     # the splat refracts its own texels (the pre-pass stays for read_beams)
+
+    @classmethod
+    def check_fits(cls, ctx, resolution, params):
+        super().check_fits(ctx, resolution, params)   # the GL version first
+        if FLOAT_ATOMICS not in ctx.extensions:
+            raise InputError(f"{cls.name} needs {FLOAT_ATOMICS} (image float atomics), which this context "
+                             f"({ctx.info['GL_RENDERER']}) lacks")
+
+    def __init__(self, ctx, resolution, params: MethodParams):
+        super().__init__(ctx, resolution, params)
+        self.splat_cs = ctx.compute_shader(self.shader("scatter.comp.glsl", self._prepass_defines()))
+
+    def set_scene(self, scene):
+        super().set_scene(scene)
+        self.set_optics_uniforms(self.splat_cs, scene)
+
+    def splat(self):
+        self.map_fbo.clear(0.0, 0.0, 0.0, 0.0)   # part of the frame: the splat adds into the map
+        self.height_tex.use(0)
+        self.map_tex.bind_to_image(0, read=True, write=True)
+        self.splat_cs.run((self.n + 15) // 16, (self.n + 15) // 16)
+        self.ctx.memory_barrier()
+
+    def passes(self):
+        return [("splat", self.splat)]
+
+    def traffic(self):
+        n2 = self.n * self.n
+        return [("splat", 4 * n2, 4 * n2)]
+
+    def gl_objects(self):
+        return [self.splat_cs] + super().gl_objects()

@@ -12,7 +12,7 @@ shaders (an NVIDIA H100 is one) this is the fair speed figure of the algorithm.
 from __future__ import annotations
 
 from ..errors import InputError
-from .base import GLMethod, MethodParams, register
+from .base import ComputePrepass, MethodParams, register
 
 TX, TY = 64, 4                 # Pass 1 tile; Pass 2 and the pre-pass use the same or 16 x 16
 MIN_SHARED_BYTES = 32768       # GL_MAX_COMPUTE_SHARED_MEMORY_SIZE is at least this in every GL 4.3 context
@@ -24,8 +24,7 @@ def tile_rows(radius: int, beam_bytes: int = 16) -> int:
 
 
 @register("two-pass-compute")
-class TwoPassCompute(GLMethod):
-    gl_require = 430
+class TwoPassCompute(ComputePrepass):
     beam_bytes = 16        # what Pass 1 stages in shared memory per beam: (dx, dy, weight, facing_away)
     pass1_defines: dict = {}   # beyond R and the tile (two-pass-footprint-compute: FOOTPRINT)
 
@@ -48,7 +47,6 @@ class TwoPassCompute(GLMethod):
         super().__init__(ctx, resolution, params)
         n, R = resolution, params.radius
         self.ty = tile_rows(R, self.beam_bytes)
-        self.prepass_cs = ctx.compute_shader(self.shader("prepass.comp.glsl", self._prepass_defines()))
         self.pass1_cs = ctx.compute_shader(self.shader("pass1.comp.glsl",
                                                        {"R": R, "TX": TX, "TY": self.ty, **self.pass1_defines}))
         self.pass2_cs = ctx.compute_shader(self.shader("pass2.comp.glsl", {"R": R, "TX": TX, "TY": TY}))
@@ -57,18 +55,11 @@ class TwoPassCompute(GLMethod):
 
     def set_scene(self, scene):
         super().set_scene(scene)
-        self.set_optics_uniforms(self.prepass_cs, scene)
         self.pass1_cs["u_centre"].value = self.centre
         self.pass2_cs["u_centre"].value = self.centre
 
     def _groups(self, tx, ty):
         return (self.n + tx - 1) // tx, (self.n + ty - 1) // ty
-
-    def run_prepass(self):
-        self.height_tex.use(0)
-        self.beam_tex.bind_to_image(0, read=False, write=True)
-        self.prepass_cs.run(*self._groups(16, 16))
-        self.ctx.memory_barrier()
 
     def pass1(self):
         self.beam_tex.use(0)
@@ -90,4 +81,4 @@ class TwoPassCompute(GLMethod):
         return super().traffic() + [("pass1", 16 * n2, 4 * N * n2), ("pass2", 4 * N * n2, 4 * n2)]
 
     def gl_objects(self):
-        return [self.prepass_cs, self.pass1_cs, self.pass2_cs, self.rows_tex] + super().gl_objects()
+        return [self.pass1_cs, self.pass2_cs, self.rows_tex] + super().gl_objects()

@@ -70,12 +70,11 @@ from typing import Literal
 
 from ..errors import InputError
 from ..gl import is_software
-from .base import GLMethod, MethodParams, register
+from .base import FLOAT_ATOMICS, ComputePrepass, MethodParams, register
 from .options import MethodOptions
 
 GL_MAX_COMPUTE_SHARED_MEMORY_SIZE = 0x8262
 GL43_MIN_SHARED_BYTES = 32768
-FLOAT_ATOMICS = "GL_NV_shader_atomic_float"
 
 
 @dataclass(frozen=True)
@@ -361,9 +360,7 @@ def min_threads_for(ctx) -> int:
 
 
 @register("two-pass-fused")
-class TwoPassFused(GLMethod):
-    gl_require = 430
-
+class TwoPassFused(ComputePrepass):
     Options = FusedOptions
 
     @classmethod
@@ -414,7 +411,6 @@ class TwoPassFused(GLMethod):
         R = params.radius
         self.tile = self.tile_for(ctx, R, self.options)
         t = self.tile
-        self.prepass_cs = ctx.compute_shader(self.shader("prepass.comp.glsl", self._prepass_defines()))
         # The scatter form refracts in the fused dispatch itself: the frame has no pre-pass (the
         # pre-pass shader stays for read_beams, i.e. tests and statistics).
         self.scatter = isinstance(t, (ScatterTile, TexelTile))
@@ -434,15 +430,8 @@ class TwoPassFused(GLMethod):
 
     def set_scene(self, scene):
         super().set_scene(scene)
-        self.set_optics_uniforms(self.prepass_cs, scene)
         self.set_optics_uniforms(self.fused_cs, scene)
         self.fused_cs["u_centre"].value = self.centre
-
-    def run_prepass(self):
-        self.height_tex.use(0)
-        self.beam_tex.bind_to_image(0, read=False, write=True)
-        self.prepass_cs.run((self.n + 15) // 16, (self.n + 15) // 16)
-        self.ctx.memory_barrier()
 
     def fused(self):
         (self.height_tex if self.scatter else self.beam_tex).use(0)
@@ -462,4 +451,4 @@ class TwoPassFused(GLMethod):
         return super().traffic() + [("fused", 16 * n2, 4 * n2)]
 
     def gl_objects(self):
-        return [self.prepass_cs, self.fused_cs] + super().gl_objects()
+        return [self.fused_cs] + super().gl_objects()

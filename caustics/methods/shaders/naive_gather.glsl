@@ -1,0 +1,25 @@
+// The N x N gather (N = 2R+1) at pixel p, for naive-gather's fragment and compute forms.
+// Pixel p sums, over the texels t = p - centre + k, k in [-R, R]^2 (wrapped), the beam's
+// weight times the overlap of a unit square at its hit with the pixel
+// (caustics.beams.gather_oracle): N^2 texel reads per pixel, where the two passes need 2N.
+// Needs: R defined, common.glsl.
+float naive_gather(sampler2D beams, ivec2 p, ivec2 centre) {
+    int n = textureSize(beams, 0).x;
+    int tx0 = wrap(p.x - centre.x - R, n);
+    int ty = wrap(p.y - centre.y - R, n);
+    float sum = 0.0;
+    for (int ky = -R; ky <= R; ++ky) {
+        float oy = float(ky - centre.y);
+        int tx = tx0;
+        for (int kx = -R; kx <= R; ++kx) {
+            vec4 b = texelFetch(beams, ivec2(tx, ty), 0);
+            // Texel (unwrapped) is p - c + k, so hit - pixel = k - c + (dx, dy), as in Pass 1.
+            float ax = max(0.0, 1.0 - abs(float(kx - centre.x) + b.x));
+            float w = b.z * ax;
+            sum += w * max(0.0, 1.0 - abs(oy + b.y));
+            tx = (tx + 1 == n) ? 0 : tx + 1;
+        }
+        ty = (ty + 1 == n) ? 0 : ty + 1;
+    }
+    return sum;
+}
