@@ -806,3 +806,23 @@ def test_benchmark_curves_are_one_per_form_and_repeats_their_median(tmp_path):
     assert len(tpc) == 2 and tpc[3] == 24.0 and tpc[7] == 28.0           # the median of 23, 24, 25 and 27, 28, 29
     texel = got[got["variant"] == "two-pass-fused texel global"].set_index("radius")["frame_ms"]
     assert list(texel.sort_index()) == [12.0, 16.0]
+
+
+def test_benchmark_curves_split_where_one_file_timed_several_tiles_of_a_form(tmp_path):
+    """A tile sweep (two scatter tiles in the same cells) and a mesh-warp option sweep: a curve per tile and per
+    coverage, labelled by what differs; the form with one tile per cell keeps its short label."""
+    from experiments.report.figures import benchmark_figure
+    rend = "NVIDIA H100 80GB HBM3/PCIe/SSE2"
+    rows = [{"method": "two-pass-fused", "resolution": 1024, "radius": r, "frame_ms": ms + r, "status": "ok",
+             "renderer": rend, "method_config": f"tile {cfg}"}
+            for r in (3, 7) for cfg, ms in (("scatter 32x16", 1.0), ("scatter 64x32", 2.0), ("texel 32x8 global", 3.0))]
+    rows += [{"method": "mesh-warp", "resolution": 1024, "radius": 7, "frame_ms": ms, "status": "ok", "renderer": rend,
+              "mesh_grid": 4, "coverage": cov} for cov, ms in (("exact", 1.5), ("pixel-centre", 134.0))]
+    folder = tmp_path / "bench"
+    folder.mkdir()
+    pd.DataFrame(rows).to_csv(folder / "tiles-gpu.csv", index=False)
+    got = pd.read_csv(tmp_path / "out" / benchmark_figure(tmp_path / "out", folder).csv)
+    curves = got.groupby("variant")["frame_ms"].apply(lambda c: sorted(c)).to_dict()
+    assert curves == {"two-pass-fused scatter (scatter 32x16)": [4.0, 8.0], "two-pass-fused scatter (scatter 64x32)": [5.0, 9.0],
+                      "two-pass-fused texel global": [6.0, 10.0],
+                      "mesh-warp K=4 (coverage exact)": [1.5], "mesh-warp K=4 (coverage pixel-centre)": [134.0]}

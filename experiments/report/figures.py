@@ -817,11 +817,34 @@ def benchmark_variant(method: str, mesh_grid=None, config=None) -> str:
     return method
 
 
+CONFIG_COLUMNS = ("method_config", "coverage", "fold", "mesh_surface", "max_gain")   # what sets one row apart
+
+
+def _split_variants(data: pd.DataFrame) -> pd.DataFrame:
+    """Give each configuration a curve of its own where one file timed several of one variant in the same cell
+    (two-pass-fused's tiles or fetches, mesh-warp's coverage or surface): the label gains the settings that
+    differ within that variant, so no curve joins two configurations.  Run after the repeats are merged."""
+    cols = [c for c in CONFIG_COLUMNS if c in data.columns]
+    clash = data.duplicated(["source", "variant", "resolution", "radius"], keep=False)
+    if not cols or not clash.any():
+        return data
+    data = data.copy()
+    for (src, v), g in data[clash].groupby(["source", "variant"], sort=False):
+        rows = data.index[(data["source"] == src) & (data["variant"] == v)]
+        differ = [c for c in cols if data.loc[rows, c].astype(str).nunique() > 1]
+
+        def says(c, x):
+            return str(x).removeprefix("tile ") if c == "method_config" else f"{c} {x}"
+        data.loc[rows, "variant"] = [f"{v} ({', '.join(says(c, r[c]) for c in differ)})"
+                                     for _, r in data.loc[rows].iterrows()]
+    return data
+
+
 def _median_of_repeats(data: pd.DataFrame, keys: list[str]) -> pd.DataFrame:
     """One row per ``keys`` (and per configuration: ``method_config`` and mesh-warp's options, where present):
     a file that timed the same configuration in several runs (each form of two-pass-fused beside its own
     two-pass-compute) is drawn at the median of its runs, numbers by median, the rest from the first."""
-    keys = keys + [c for c in ("method_config", "coverage", "fold", "mesh_surface", "max_gain") if c in data.columns]
+    keys = keys + [c for c in CONFIG_COLUMNS if c in data.columns]
     if not data.duplicated(keys).any():
         return data
     num = [c for c in data.columns if c not in keys and pd.api.types.is_numeric_dtype(data[c])
@@ -861,7 +884,7 @@ def _benchmark_figure(out: Path, folder: Path, files: list[Path]) -> FigureOut:
     none = pd.Series([None] * len(data))
     data["variant"] = [benchmark_variant(m, k, c) for m, k, c in
                        zip(data["method"], data.get("mesh_grid", none), data.get("method_config", none))]
-    data = _median_of_repeats(data, ["source", "variant", "resolution", "radius"])
+    data = _split_variants(_median_of_repeats(data, ["source", "variant", "resolution", "radius"]))
     variants = method_order(data["method"])
     variants = [v for m in variants for v in sorted(data.loc[data["method"] == m, "variant"].unique())]
     vs = _method_styles(variants)
@@ -909,7 +932,9 @@ def _benchmark_figure(out: Path, folder: Path, files: list[Path]) -> FigureOut:
            "measured FMA rate (same rounds). The gap between solid and dotted is what the implementation leaves on "
            "the table; on the CPU rasteriser all three are CPU time. Where a file timed one configuration in several "
            "runs (two-pass-compute beside each form of two-pass-fused), the curve is their median; two-pass-fused's "
-           "curves are per form (scatter, texel with its accumulator, rows).")
+           "curves are per form (scatter, texel with its accumulator, rows), and where a file timed several tiles, "
+           "fetches or mesh-warp options of one of them in the same cell, each has its own curve, labelled by what "
+           "differs.")
     return FigureOut(key, title, cap, png, csv, data=data, about_run=False)
 
 
