@@ -76,6 +76,9 @@ two-pass-footprint(-compute)    ``P + 30 + 30 N``: five-point slopes and the wid
                                 pass (~30); Pass 1 per texel the x box (11), per
                                 receiving row the y box (9) for ~2 texels per row;
                                 Pass 2 N adds.
+two-pass-footprint-fused        ``P + 30 + 66``: slopes and widths (~30); per texel
+                                ~2 columns of its box (x box 11 each), each with
+                                ~2 rows (y box 9, product and atomic add: 11).
 scatter                         ``P + 57``: vertex 12, 4 fragments x 10, 4 blend
                                 adds, resolve 1.
 scatter-compute                 ``P + 46``: the fused scatter form's products
@@ -153,6 +156,7 @@ def arithmetic_slots(method: str, resolution: int, radius: int, mesh_grid: int =
         "naive-gather-compute": P + 8 * N * N + N,
         "two-pass-footprint": P + 30 + 30 * N,
         "two-pass-footprint-compute": P + 30 + 30 * N,
+        "two-pass-footprint-fused": P + 30 + 66,
         "scatter": P + 57,
         "mesh-warp": 124 + 150 * mesh_grid ** 2,
     }

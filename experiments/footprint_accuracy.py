@@ -137,7 +137,8 @@ def stability_rows(pool: MethodPool, log=sys.stderr):
 
 
 TIMED = (("two-pass", "two-pass"), ("two-pass-footprint", "two-pass"),
-         ("two-pass-compute", "two-pass-compute"), ("two-pass-footprint-compute", "two-pass-compute"))
+         ("two-pass-compute", "two-pass-compute"), ("two-pass-footprint-compute", "two-pass-compute"),
+         ("two-pass-footprint-fused", "two-pass-compute"))
 
 
 def timing_rows(resolution: int, radius: int, frames: int, pool: MethodPool, log=sys.stderr):

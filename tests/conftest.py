@@ -80,7 +80,7 @@ def gl43_skip_reason(ctx) -> str | None:
 #: The methods that need OpenGL 4.3 at their defaults (compute shaders; mesh-warp's exact coverage).
 #: A test parametrized over ``method`` is ``gl43`` for these values (pinned by tests/test_markers.py).
 GL43_METHODS = ("two-pass-compute", "two-pass-fused", "two-pass-footprint-compute", "mesh-warp", "scatter-compute",
-                "naive-gather-compute")
+                "naive-gather-compute", "two-pass-footprint-fused")
 
 
 def pytest_collection_modifyitems(config, items):

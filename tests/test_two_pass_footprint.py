@@ -1,4 +1,4 @@
-"""two-pass-footprint (fragment and compute): its passes are the float64 footprint gather, its
+"""two-pass-footprint (fragment, compute and fused): its passes are the float64 footprint gather, its
 pre-pass is the float64 mirror, it is exact on flat water, keeps all the light once the window
 holds every box (and --radius auto knows when that is), and it is more accurate than the two-pass
 against the noise-free reference and the sinusoid's closed form."""
@@ -19,7 +19,7 @@ from caustics.render import MethodPool, render
 from conftest import Context33, make_scene, scene_with_displacement
 
 POOL = MethodPool()
-FORMS = ("two-pass-footprint", "two-pass-footprint-compute")
+FORMS = ("two-pass-footprint", "two-pass-footprint-compute", "two-pass-footprint-fused")
 # Focal lines just below the ground: boxes from ~0.1 px (focused) to ~2 px (spread) wide, R = 3 holds them all.
 FOCUSING = dict(resolution=64, depth=0.6, zenith=20.0, azimuth=30.0,
                 waves=[(0.008, (4, 0), 0.0), (0.004, (0, 4), 1.0), (0.002, (3, 5), 0.5)])
@@ -54,7 +54,7 @@ def test_glsl_passes_equal_footprint_gather(gl, rng, method, radius, zenith, azi
 @pytest.mark.slow
 @pytest.mark.gl43
 def test_radius_40_three_fragment_slices_and_compute_agree(gl, rng):
-    """R = 40 (81 offsets: three fragment Pass 1 draws, 81 compute layers) is still the gather, in both forms."""
+    """R = 40 (81 offsets: three fragment Pass 1 draws, 81 compute layers) is still the gather, in every form."""
     scene = scene_with_displacement(rng, 32.0, 96, 30.0, 200.0)
     maps = {}
     for method in FORMS:
@@ -62,7 +62,8 @@ def test_radius_40_three_fragment_slices_and_compute_agree(gl, rng):
         oracle = footprint.gather_oracle(beams, 40, search_centre(scene))
         assert np.max(np.abs(res.map - oracle)) <= 1e-5 * np.max(oracle), method
         maps[method] = res.map
-    assert np.max(np.abs(maps[FORMS[0]] - maps[FORMS[1]])) <= 1e-6 * np.max(maps[FORMS[0]])
+    for other in FORMS[1:]:
+        assert np.max(np.abs(maps[FORMS[0]] - maps[other])) <= 1e-6 * np.max(maps[FORMS[0]]), other
 
 
 @pytest.mark.parametrize("method", FORMS)
@@ -203,9 +204,16 @@ def test_converges_towards_the_sinusoid_closed_form(gl):
 
 # ------------------------------------------------------------------ refusals
 @pytest.mark.gl43
-def test_compute_form_refuses_a_context_without_4_3(gl):
-    with pytest.raises(InputError, match="4.3"):
-        REGISTRY["two-pass-footprint-compute"].check_fits(Context33(gl), 32, MethodParams(radius=2))
+def test_compute_forms_refuse_a_context_without_4_3_or_float_atomics(gl):
+    for name in FORMS[1:]:
+        with pytest.raises(InputError, match="4.3"):
+            REGISTRY[name].check_fits(Context33(gl), 32, MethodParams(radius=2))
+
+    class NoAtomics(Context33):
+        version_code = 430
+        extensions = set()
+    with pytest.raises(InputError, match="two-pass-footprint-fused needs GL_NV_shader_atomic_float"):
+        REGISTRY["two-pass-footprint-fused"].check_fits(NoAtomics(gl), 32, MethodParams(radius=2))
     for name in FORMS:
         with pytest.raises(InputError, match="budget"):
             REGISTRY[name].check_fits(gl, 4096, MethodParams(radius=15, memory_budget=2**20))

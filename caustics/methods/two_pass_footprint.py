@@ -3,7 +3,9 @@
 Same structure as ``two-pass`` (pre-pass, Pass 1 over x, Pass 2 over y, the same
 ``N = 2R+1`` window, the same intermediates and the same Pass 2 shaders), with the
 one-texel square each beam lands as replaced by a box the size of its refracted
-image.  ``two-pass-footprint-compute`` is the same arithmetic as compute shaders.
+image.  ``two-pass-footprint-compute`` is the same arithmetic as compute shaders, and
+``two-pass-footprint-fused`` the same products added straight to the map (each texel's
+box covers ~(W + 1)^2 pixels, so the N sums per pixel are never formed).
 Float64 mirror: :mod:`caustics.footprint`.
 
 Derivation
@@ -96,7 +98,8 @@ from __future__ import annotations
 import numpy as np
 
 from .. import footprint
-from .base import MethodParams, register
+from ..errors import InputError
+from .base import FLOAT_ATOMICS, ComputePrepass, MethodParams, register
 from .two_pass import TwoPass
 from .two_pass_compute import TwoPassCompute
 
@@ -170,3 +173,53 @@ class TwoPassFootprintCompute(_Footprint, TwoPassCompute):
 
     def gl_objects(self):
         return [self.widths_cs, self.widths_tex] + super().gl_objects()
+
+
+@register("two-pass-footprint-fused")
+class TwoPassFootprintFused(_Footprint, ComputePrepass):
+    """The five-point pre-pass, then one dispatch (``footprint_fused.comp.glsl``): each texel computes its
+    box widths from its neighbours' hits and adds the products of its box with the pixels it covers,
+    inside its window, to the map with image float atomics (``GL_NV_shader_atomic_float``)."""
+
+    @classmethod
+    def check_fits(cls, ctx, resolution, params):
+        super().check_fits(ctx, resolution, params)   # the GL version first
+        if FLOAT_ATOMICS not in ctx.extensions:
+            raise InputError(f"{cls.name} needs {FLOAT_ATOMICS} (image float atomics), which this context "
+                             f"({ctx.info['GL_RENDERER']}) lacks")
+
+    def __init__(self, ctx, resolution, params: MethodParams):
+        super().__init__(ctx, resolution, params)
+        self.deposit_cs = ctx.compute_shader(self.shader("footprint_fused.comp.glsl",
+                                                         {"R": params.radius, "FOOTPRINT": None}))
+        # Widths for read_footprint_beams only (tests, statistics): the frame computes them in the deposit.
+        self.widths_cs = ctx.compute_shader(self.shader("footprint_widths.comp.glsl"))
+        self.widths_tex = self.texture((self.n, self.n), 2)
+
+    def set_scene(self, scene):
+        super().set_scene(scene)
+        self.deposit_cs["u_centre"].value = self.centre
+
+    def deposit(self):
+        self.map_fbo.clear(0.0, 0.0, 0.0, 0.0)   # part of the frame: the deposit adds into the map
+        self.beam_tex.use(0)
+        self.map_tex.bind_to_image(0, read=True, write=True)
+        self.deposit_cs.run((self.n + 15) // 16, (self.n + 15) // 16)
+        self.ctx.memory_barrier()
+
+    def passes(self):
+        return [("deposit", self.deposit)]
+
+    def read_footprint_beams(self) -> footprint.FootprintBeams:
+        self.beam_tex.use(0)
+        self.widths_tex.bind_to_image(0, read=False, write=True)
+        self.widths_cs.run((self.n + 15) // 16, (self.n + 15) // 16)
+        self.ctx.memory_barrier()
+        return super().read_footprint_beams()
+
+    def traffic(self):
+        n2 = self.n * self.n
+        return [("prepass", 4 * n2, 16 * n2), ("deposit", 16 * n2, 4 * n2)]
+
+    def gl_objects(self):
+        return [self.deposit_cs, self.widths_cs, self.widths_tex] + super().gl_objects()

@@ -10,3 +10,7 @@ int wrap_near(int a, int n) { return a < 0 ? a + n : (a >= n ? a - n : a); }
 // Periodic index of a >= 0 that is usually < 2n (a wrapped base plus a small offset): subtractions
 // instead of a division by the runtime n, which costs tens of instructions on a GPU.
 int wrap_up(int a, int n) { while (a >= n) a -= n; return a; }
+
+// Periodic index of any a: subtractions for the usual case (within a period of [0, n)), a division
+// only for what lands further (a beam displaced by more than a period).
+int wrap_pixel(int a, int n) { return (a >= -n && a < 2 * n) ? wrap_near(a, n) : wrap(a, n); }

@@ -14,10 +14,6 @@ layout(local_size_x = 16, local_size_y = 16) in;
 layout(binding = 0) uniform sampler2D u_height;           // R32F heights, metres relative to the mean depth
 layout(r32f, binding = 0) uniform image2D u_map;          // zero before the dispatch; products added atomically
 
-// Pixel a wrapped into [0, n): subtractions for the usual case, a division only for beams
-// displaced by more than a period.
-int wrap_pixel(int a, int n) { return (a >= -n && a < 2 * n) ? wrap_near(a, n) : wrap(a, n); }
-
 void main() {
     ivec2 t = ivec2(gl_GlobalInvocationID.xy);
     int n = textureSize(u_height, 0).x;
