@@ -62,6 +62,11 @@ class MethodPool:
             m = self._pool[key] = cls(ctx, resolution, params)
         return m
 
+    def release(self) -> None:
+        """Free every method held (their GPU resources); the pool stays usable."""
+        while self._pool:
+            self._pool.popitem()[1].release()
+
 
 _DEFAULT_POOL = MethodPool()
 

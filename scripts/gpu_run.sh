@@ -43,7 +43,7 @@ PY
     quick)
       # What a short lease can hold (~200 s): the forms' maps on this driver (3 cases), each form against
       # two-pass-compute over the goal's range, and every method beside its roofline and dispatch floor.
-      QUICK=1 python3 scripts/gpu_check_fused.py "$OUT/fused-check-gpu.json" || echo "FUSED CHECK FAILED: its timings below are of wrong maps"
+      QUICK=1 python3 scripts/gpu_check_maps.py "$OUT/maps-check-gpu.json" || echo "MAP CHECK FAILED: its timings below are of wrong maps"
       forms_benchmark "${QUICK_BUDGET_S:-5}"
       # (The fused files have the roofline kernels and the empty dispatch too; QUICK_METHODS=0 skips this.)
       [ "${QUICK_METHODS:-1}" = 0 ] || BUDGET_S=${BUDGET_S:-6} methods_benchmark
@@ -51,7 +51,7 @@ PY
     fused|bench)
       # In order of what the open goals need first (a call may be cut at 10 minutes).
       # The fused two-pass's maps on this driver against the float64 gather (every form) before timing them.
-      python3 scripts/gpu_check_fused.py "$OUT/fused-check-gpu.json" || echo "FUSED CHECK FAILED: its timings below are of wrong maps"
+      python3 scripts/gpu_check_maps.py "$OUT/maps-check-gpu.json" || echo "MAP CHECK FAILED: its timings below are of wrong maps"
       forms_benchmark 10
       # Tiles at 1024^2 (a tile over the shared-memory limit is a refused row): the texel form's at R = 7,
       # the scatter form's at R = 31 (whether a larger tile cuts the halo) and with staged heights at R = 7.
