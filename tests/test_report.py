@@ -818,11 +818,14 @@ def test_benchmark_curves_split_where_one_file_timed_several_tiles_of_a_form(tmp
             for r in (3, 7) for cfg, ms in (("scatter 32x16", 1.0), ("scatter 64x32", 2.0), ("texel 32x8 global", 3.0))]
     rows += [{"method": "mesh-warp", "resolution": 1024, "radius": 7, "frame_ms": ms, "status": "ok", "renderer": rend,
               "mesh_grid": 4, "coverage": cov} for cov, ms in (("exact", 1.5), ("pixel-centre", 134.0))]
+    rows += [{"method": "mesh-warp", "resolution": 1024, "radius": 7, "frame_ms": ms, "status": "ok", "renderer": rend,
+              "mesh_grid": 2, "coverage": "exact", "max_gain": gain} for gain, ms in ((None, 0.5), (10.0, 0.6))]
     folder = tmp_path / "bench"
     folder.mkdir()
     pd.DataFrame(rows).to_csv(folder / "tiles-gpu.csv", index=False)
     got = pd.read_csv(tmp_path / "out" / benchmark_figure(tmp_path / "out", folder).csv)
-    curves = got.groupby("variant")["frame_ms"].apply(lambda c: sorted(c)).to_dict()
+    curves = got.groupby("variant")["frame_ms"].apply(lambda c: sorted(round(v, 6) for v in c)).to_dict()
     assert curves == {"two-pass-fused scatter (scatter 32x16)": [4.0, 8.0], "two-pass-fused scatter (scatter 64x32)": [5.0, 9.0],
                       "two-pass-fused texel global": [6.0, 10.0],
-                      "mesh-warp K=4 (coverage exact)": [1.5], "mesh-warp K=4 (coverage pixel-centre)": [134.0]}
+                      "mesh-warp K=4 (exact)": [1.5], "mesh-warp K=4 (pixel-centre)": [134.0],
+                      "mesh-warp K=2 (defaults)": [0.5], "mesh-warp K=2 (max gain 10)": [0.6]}

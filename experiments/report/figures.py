@@ -833,9 +833,13 @@ def _split_variants(data: pd.DataFrame) -> pd.DataFrame:
         rows = data.index[(data["source"] == src) & (data["variant"] == v)]
         differ = [c for c in cols if data.loc[rows, c].astype(str).nunique() > 1]
 
-        def says(c, x):
-            return str(x).removeprefix("tile ") if c == "method_config" else f"{c} {x}"
-        data.loc[rows, "variant"] = [f"{v} ({', '.join(says(c, r[c]) for c in differ)})"
+        def says(c, x):   # "scatter 32x16", "pixel-centre", "max gain 10"; an unset option says nothing
+            if pd.isna(x):
+                return None
+            if c == "max_gain":
+                return f"max gain {float(x):g}"
+            return str(x).removeprefix("tile ") if c == "method_config" else str(x)
+        data.loc[rows, "variant"] = [f"{v} ({', '.join(w for w in (says(c, r[c]) for c in differ) if w) or 'defaults'})"
                                      for _, r in data.loc[rows].iterrows()]
     return data
 
