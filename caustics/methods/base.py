@@ -293,6 +293,10 @@ class GLMethod:
             if name in p:
                 p[name].value = value
 
+    def groups(self, size: int = 16) -> tuple[int, int]:
+        """Compute work groups of ``size x size`` invocations that cover the ``n x n`` grid (one invocation a texel)."""
+        return ((self.n + size - 1) // size,) * 2
+
     def upload(self, heights: np.ndarray) -> None:
         self.height_tex.write(np.ascontiguousarray(heights, dtype=np.float32).tobytes())
 
@@ -366,8 +370,31 @@ class ComputePrepass(GLMethod):
     def run_prepass(self) -> None:
         self.height_tex.use(0)
         self.beam_tex.bind_to_image(0, read=False, write=True)
-        self.prepass_cs.run((self.n + 15) // 16, (self.n + 15) // 16)
+        self.prepass_cs.run(*self.groups())
         self.ctx.memory_barrier()
 
     def gl_objects(self) -> list:
         return [self.prepass_cs] + super().gl_objects()
+
+
+class AddsToMap:
+    """For a compute method that adds its products to the map with image float atomics
+    (``GL_NV_shader_atomic_float``): a context without them is refused in one line, and
+    :meth:`add_to_map` clears the map inside the frame and runs the dispatch that adds into it.
+    Put it before the method's GLMethod base (``class M(AddsToMap, ComputePrepass)``)."""
+
+    @classmethod
+    def check_fits(cls, ctx, resolution, params):
+        super().check_fits(ctx, resolution, params)   # the GL version first
+        if FLOAT_ATOMICS not in ctx.extensions:
+            raise InputError(f"{cls.name} needs {FLOAT_ATOMICS} (image float atomics), which this context "
+                             f"({ctx.info['GL_RENDERER']}) lacks")
+
+    def add_to_map(self, cs, source) -> None:
+        """Clear the map, then run ``cs`` (one invocation a texel, 16 x 16 a group) with ``source`` on texture
+        unit 0 and the map as image 0."""
+        self.map_fbo.clear(0.0, 0.0, 0.0, 0.0)
+        source.use(0)
+        self.map_tex.bind_to_image(0, read=True, write=True)
+        cs.run(*self.groups())
+        self.ctx.memory_barrier()

@@ -54,7 +54,7 @@ class NaiveGatherCompute(ComputePrepass):
     def gather(self):
         self.beam_tex.use(0)
         self.map_tex.bind_to_image(0, read=False, write=True)
-        self.gather_cs.run((self.n + 15) // 16, (self.n + 15) // 16)
+        self.gather_cs.run(*self.groups())
         self.ctx.memory_barrier()
 
     def passes(self):

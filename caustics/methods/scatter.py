@@ -19,8 +19,7 @@ the float sums.
 """
 from __future__ import annotations
 
-from ..errors import InputError
-from .base import FLOAT_ATOMICS, GLMethod, MethodParams, register
+from .base import AddsToMap, GLMethod, MethodParams, register
 
 
 @register("scatter")
@@ -67,17 +66,10 @@ class Scatter(GLMethod):
 
 
 @register("scatter-compute")
-class ScatterCompute(GLMethod):
+class ScatterCompute(AddsToMap, GLMethod):
     gl_require = 430
     uses_radius = False
     uses_prepass = False     # the splat refracts its own texels (the pre-pass stays for read_beams)
-
-    @classmethod
-    def check_fits(cls, ctx, resolution, params):
-        super().check_fits(ctx, resolution, params)   # the GL version first
-        if FLOAT_ATOMICS not in ctx.extensions:
-            raise InputError(f"{cls.name} needs {FLOAT_ATOMICS} (image float atomics), which this context "
-                             f"({ctx.info['GL_RENDERER']}) lacks")
 
     def __init__(self, ctx, resolution, params: MethodParams):
         super().__init__(ctx, resolution, params)
@@ -88,11 +80,7 @@ class ScatterCompute(GLMethod):
         self.set_optics_uniforms(self.splat_cs, scene)
 
     def splat(self):
-        self.map_fbo.clear(0.0, 0.0, 0.0, 0.0)   # part of the frame: the splat adds into the map
-        self.height_tex.use(0)
-        self.map_tex.bind_to_image(0, read=True, write=True)
-        self.splat_cs.run((self.n + 15) // 16, (self.n + 15) // 16)
-        self.ctx.memory_barrier()
+        self.add_to_map(self.splat_cs, self.height_tex)
 
     def passes(self):
         return [("splat", self.splat)]

@@ -98,8 +98,7 @@ from __future__ import annotations
 import numpy as np
 
 from .. import footprint
-from ..errors import InputError
-from .base import FLOAT_ATOMICS, ComputePrepass, MethodParams, register
+from .base import AddsToMap, ComputePrepass, MethodParams, register
 from .two_pass import TwoPass
 from .two_pass_compute import TwoPassCompute
 
@@ -176,17 +175,10 @@ class TwoPassFootprintCompute(_Footprint, TwoPassCompute):
 
 
 @register("two-pass-footprint-fused")
-class TwoPassFootprintFused(_Footprint, ComputePrepass):
+class TwoPassFootprintFused(AddsToMap, _Footprint, ComputePrepass):
     """The five-point pre-pass, then one dispatch (``footprint_fused.comp.glsl``): each texel computes its
     box widths from its neighbours' hits and adds the products of its box with the pixels it covers,
     inside its window, to the map with image float atomics (``GL_NV_shader_atomic_float``)."""
-
-    @classmethod
-    def check_fits(cls, ctx, resolution, params):
-        super().check_fits(ctx, resolution, params)   # the GL version first
-        if FLOAT_ATOMICS not in ctx.extensions:
-            raise InputError(f"{cls.name} needs {FLOAT_ATOMICS} (image float atomics), which this context "
-                             f"({ctx.info['GL_RENDERER']}) lacks")
 
     def __init__(self, ctx, resolution, params: MethodParams):
         super().__init__(ctx, resolution, params)
@@ -201,11 +193,7 @@ class TwoPassFootprintFused(_Footprint, ComputePrepass):
         self.deposit_cs["u_centre"].value = self.centre
 
     def deposit(self):
-        self.map_fbo.clear(0.0, 0.0, 0.0, 0.0)   # part of the frame: the deposit adds into the map
-        self.beam_tex.use(0)
-        self.map_tex.bind_to_image(0, read=True, write=True)
-        self.deposit_cs.run((self.n + 15) // 16, (self.n + 15) // 16)
-        self.ctx.memory_barrier()
+        self.add_to_map(self.deposit_cs, self.beam_tex)
 
     def passes(self):
         return [("deposit", self.deposit)]
@@ -213,7 +201,7 @@ class TwoPassFootprintFused(_Footprint, ComputePrepass):
     def read_footprint_beams(self) -> footprint.FootprintBeams:
         self.beam_tex.use(0)
         self.widths_tex.bind_to_image(0, read=False, write=True)
-        self.widths_cs.run((self.n + 15) // 16, (self.n + 15) // 16)
+        self.widths_cs.run(*self.groups())
         self.ctx.memory_barrier()
         return super().read_footprint_beams()
 

@@ -422,11 +422,11 @@ class TwoPassFused(ComputePrepass):
             source = "two_pass_fused_texel.comp.glsl" if self.clears_map else "two_pass_fused_scatter.comp.glsl"
             defines = {"R": R, "T": t.t, "L": t.l, **({flag: None} if flag else {}), **self._prepass_defines()}
             self.fused_cs = ctx.compute_shader(self.shader(source, defines))
-            self.groups = ((self.n + t.t - 1) // t.t,) * 2
+            self.fused_groups = self.groups(t.t)
         else:
             defines = {"R": R, "TX": t.tx, "TY": t.ty, "S": t.s, **({} if t.staged else {"DIRECT_FETCH": None})}
             self.fused_cs = ctx.compute_shader(self.shader("two_pass_fused.comp.glsl", defines))
-            self.groups = ((self.n + t.tx - 1) // t.tx, (self.n + t.ty - 1) // t.ty)
+            self.fused_groups = ((self.n + t.tx - 1) // t.tx, (self.n + t.ty - 1) // t.ty)
 
     def set_scene(self, scene):
         super().set_scene(scene)
@@ -438,7 +438,7 @@ class TwoPassFused(ComputePrepass):
         if self.clears_map:
             self.map_fbo.clear(0.0, 0.0, 0.0, 0.0)   # part of the frame: its products are added to the map
         self.map_tex.bind_to_image(0, read=self.clears_map, write=True)
-        self.fused_cs.run(*self.groups)
+        self.fused_cs.run(*self.fused_groups)
         self.ctx.memory_barrier()
 
     def passes(self):
