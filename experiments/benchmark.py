@@ -500,7 +500,7 @@ def cell_row(m, timed: Timed, converged: bool, info: dict, rates: dict, bound, m
            "repeats": int(tot.size), "converged": converged, "clock": timed.timer.clock,
            "renderer": info["renderer"], "gl_version": info["gl_version"], "cpu": info.get("cpu", ""),
            "lp_num_threads": info.get("lp_num_threads", ""), "code_revision": info.get("code_revision", ""),
-           "method_config": str(getattr(m, "tile", "")) and f"tile {m.tile}"}
+           "method_config": m.config}
     for name, t in s.items():
         row[f"{name}_median_ms"] = round(t["median_ms"], 4)
         row[f"{name}_iqr_ms"] = round(t["iqr_ms"], 4)

@@ -202,6 +202,36 @@ def test_converges_towards_the_sinusoid_closed_form(gl):
     assert errs[128][1] / errs[32][1] < errs[128][0] / errs[32][0], errs
 
 
+@pytest.mark.gl43
+@pytest.mark.parametrize("refract", ["prepass", "tile"])
+@pytest.mark.parametrize("n,radius,disp", [(4, 2, 0.5), (7, 2, 1.0), (33, 0, 0.4), (64, 3, 2.4), (64, 16, 12.8)])
+def test_fused_form_is_the_compute_form_wherever_it_refracts(gl, rng, refract, n, radius, disp):
+    """Refracted by the pre-pass or inside the deposit's tiles (maps smaller than a tile and its 2-texel border
+    included): the compute form's map to 1e-6 of the max (sums in atomic order), every beam's light kept
+    once the window holds every box."""
+    if n < 16:
+        scene = make_scene(n, depth=0.5, waves=[(0.01, (1, 1), 0.3), (0.005, (1, -1), 1.0)], zenith=30.0, azimuth=40.0)
+    else:
+        scene = scene_with_displacement(rng, disp, n, 30.0, 200.0)
+    comp = render(scene, method="two-pass-footprint-compute", radius=radius, repeats=1, pool=POOL).map
+    res = render(scene, method="two-pass-footprint-fused", radius=radius, repeats=1, pool=POOL, refract=refract)
+    assert np.max(np.abs(res.map - comp)) <= 1e-6 * np.max(comp)
+    m = POOL.get("two-pass-footprint-fused", n, MethodParams(radius=radius, options=REGISTRY[
+        "two-pass-footprint-fused"].Options(refract=refract)))
+    assert m.config == f"refract {refract}"
+    beams = m.read_footprint_beams()     # the pre-pass's beams even where the frame does not run it
+    oracle = footprint.gather_oracle(beams, radius, search_centre(scene))
+    assert np.max(np.abs(res.map - oracle)) <= 1e-5 * np.max(oracle)
+
+
+def test_fused_form_refracts_where_auto_says(gl):
+    from caustics.gl import is_software
+    from caustics.methods.two_pass_footprint import TILE_REFRACTION
+    m = POOL.get("two-pass-footprint-fused", 32, MethodParams(radius=2))
+    assert m.in_tile == TILE_REFRACTION["software" if is_software(gl) else "gpu"]
+    assert m.uses_prepass == (not m.in_tile) and [p for p, _ in m.passes()] == ["deposit"]
+
+
 # ------------------------------------------------------------------ refusals
 @pytest.mark.gl43
 def test_compute_forms_refuse_a_context_without_4_3_or_float_atomics(gl):

@@ -293,6 +293,12 @@ class GLMethod:
             if name in p:
                 p[name].value = value
 
+    @property
+    def config(self) -> str:
+        """What the method chose for this context and R where its options left it free (a tile, a form), in
+        words for benchmark rows (``method_config``); empty where there is no such choice."""
+        return ""
+
     def groups(self, size: int = 16) -> tuple[int, int]:
         """Compute work groups of ``size x size`` invocations that cover the ``n x n`` grid (one invocation a texel)."""
         return ((self.n + size - 1) // size,) * 2

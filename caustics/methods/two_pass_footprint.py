@@ -95,10 +95,15 @@ both are the same), and no gain at R = 0, where the window, not the deposit, set
 """
 from __future__ import annotations
 
+from dataclasses import dataclass
+from typing import Literal
+
 import numpy as np
 
 from .. import footprint
+from ..gl import is_software
 from .base import AddsToMap, ComputePrepass, MethodParams, register
+from .options import MethodOptions
 from .two_pass import TwoPass
 from .two_pass_compute import TwoPassCompute
 
@@ -174,31 +179,61 @@ class TwoPassFootprintCompute(_Footprint, TwoPassCompute):
         return [self.widths_cs, self.widths_tex] + super().gl_objects()
 
 
+@dataclass(frozen=True)
+class FootprintFusedOptions(MethodOptions):
+    """two-pass-footprint-fused's options (``--refract`` on the command line; a sweep axis by this name)."""
+    refract: Literal["auto", "prepass", "tile"] = "auto"
+    """where the beams are refracted: a pre-pass dispatch (beams through memory), or in the deposit's dispatch, each group its tile and the 2 texels around it in shared memory; auto: TILE_REFRACTION"""
+
+
+# Where refract = auto refracts, by renderer kind.  llvmpipe, 512^2, interleaved (frame ms, R = 3 / 7): prepass
+# 17.9 / 22.0, tile 23.8 / 27.8 (its shared-memory accesses with per-invocation addresses cost more than texel
+# fetches, as for two-pass-fused's staging).  Not yet measured on a GPU, where one dispatch instead of two halves
+# the dispatch floor and the beams' 32 B a texel through memory go (two-pass-fused's scatter form, which
+# refracts in its dispatch, was the H200's fastest): tile there until a GPU run says otherwise.
+TILE_REFRACTION = {"software": False, "gpu": True}
+
+
 @register("two-pass-footprint-fused")
 class TwoPassFootprintFused(AddsToMap, _Footprint, ComputePrepass):
-    """The five-point pre-pass, then one dispatch (``footprint_fused.comp.glsl``): each texel computes its
+    """The footprint two-pass's passes in one dispatch (``footprint_fused.comp.glsl``): each texel computes its
     box widths from its neighbours' hits and adds the products of its box with the pixels it covers,
-    inside its window, to the map with image float atomics (``GL_NV_shader_atomic_float``)."""
+    inside its window, to the map with image float atomics (``GL_NV_shader_atomic_float``); the beams
+    refracted by a pre-pass or in the same dispatch (option ``refract``)."""
+    Options = FootprintFusedOptions
 
     def __init__(self, ctx, resolution, params: MethodParams):
         super().__init__(ctx, resolution, params)
-        self.deposit_cs = ctx.compute_shader(self.shader("footprint_fused.comp.glsl",
-                                                         {"R": params.radius, "FOOTPRINT": None}))
+        refract = self.options.refract
+        self.in_tile = refract == "tile" or (refract == "auto"
+                                             and TILE_REFRACTION["software" if is_software(ctx) else "gpu"])
+        self.uses_prepass = not self.in_tile   # the pre-pass stays for read_beams
+        defines = {"R": params.radius, "FOOTPRINT": None}
+        if self.in_tile:
+            defines.update({"REFRACT_IN_TILE": None, **self._prepass_defines()})
+        self.deposit_cs = ctx.compute_shader(self.shader("footprint_fused.comp.glsl", defines))
         # Widths for read_footprint_beams only (tests, statistics): the frame computes them in the deposit.
         self.widths_cs = ctx.compute_shader(self.shader("footprint_widths.comp.glsl"))
         self.widths_tex = self.texture((self.n, self.n), 2)
 
+    @property
+    def config(self) -> str:
+        return "refract " + ("tile" if self.in_tile else "prepass")
+
     def set_scene(self, scene):
         super().set_scene(scene)
         self.deposit_cs["u_centre"].value = self.centre
+        self.set_optics_uniforms(self.deposit_cs, scene)
 
     def deposit(self):
-        self.add_to_map(self.deposit_cs, self.beam_tex)
+        self.add_to_map(self.deposit_cs, self.height_tex if self.in_tile else self.beam_tex)
 
     def passes(self):
         return [("deposit", self.deposit)]
 
     def read_footprint_beams(self) -> footprint.FootprintBeams:
+        if not self.uses_prepass:
+            self.run_prepass()
         self.beam_tex.use(0)
         self.widths_tex.bind_to_image(0, read=False, write=True)
         self.widths_cs.run(*self.groups())
@@ -207,6 +242,8 @@ class TwoPassFootprintFused(AddsToMap, _Footprint, ComputePrepass):
 
     def traffic(self):
         n2 = self.n * self.n
+        if self.in_tile:
+            return [("deposit", 4 * n2, 4 * n2)]
         return [("prepass", 4 * n2, 16 * n2), ("deposit", 16 * n2, 4 * n2)]
 
     def gl_objects(self):

@@ -428,6 +428,10 @@ class TwoPassFused(ComputePrepass):
             self.fused_cs = ctx.compute_shader(self.shader("two_pass_fused.comp.glsl", defines))
             self.fused_groups = ((self.n + t.tx - 1) // t.tx, (self.n + t.ty - 1) // t.ty)
 
+    @property
+    def config(self) -> str:
+        return f"tile {self.tile}"
+
     def set_scene(self, scene):
         super().set_scene(scene)
         self.set_optics_uniforms(self.fused_cs, scene)

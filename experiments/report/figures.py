@@ -817,7 +817,16 @@ def benchmark_variant(method: str, mesh_grid=None, config=None) -> str:
     return method
 
 
-CONFIG_COLUMNS = ("method_config", "coverage", "fold", "mesh_surface", "max_gain")   # what sets one row apart
+def _config_columns() -> tuple[str, ...]:
+    """What sets one benchmark row of a method apart: what it chose (``method_config``) and every option of
+    every registered method (the benchmark writes each as a column by its name)."""
+    from caustics.methods import REGISTRY
+    from caustics.methods.options import option_fields
+    names = dict.fromkeys(f.name for cls in REGISTRY.values() for f in option_fields(cls.Options))
+    return ("method_config", *names)
+
+
+CONFIG_COLUMNS = _config_columns()
 
 
 def _split_variants(data: pd.DataFrame) -> pd.DataFrame:
@@ -832,13 +841,20 @@ def _split_variants(data: pd.DataFrame) -> pd.DataFrame:
     for (src, v), g in data[clash].groupby(["source", "variant"], sort=False):
         rows = data.index[(data["source"] == src) & (data["variant"] == v)]
         differ = [c for c in cols if data.loc[rows, c].astype(str).nunique() > 1]
+        if "method_config" in differ and "tile" in differ:
+            differ.remove("tile")          # the chosen tile is in method_config already
 
         def says(c, x):   # "scatter 32x16", "pixel-centre", "max gain 10"; an unset option says nothing
             if pd.isna(x):
                 return None
-            if c == "max_gain":
-                return f"max gain {float(x):g}"
-            return str(x).removeprefix("tile ") if c == "method_config" else str(x)
+            if c == "method_config":
+                return str(x).removeprefix("tile ")
+            name = c.replace("_", " ")
+            if isinstance(x, (bool, np.bool_)):
+                return f"{name} {x}"
+            if isinstance(x, (int, float, np.number)):
+                return f"{name} {float(x):g}"
+            return str(x)                  # a word names itself: "pixel-centre", "tile"
         data.loc[rows, "variant"] = [f"{v} ({', '.join(w for w in (says(c, r[c]) for c in differ) if w) or 'defaults'})"
                                      for _, r in data.loc[rows].iterrows()]
     return data
