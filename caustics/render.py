@@ -40,8 +40,9 @@ class RenderResult:
 class MethodPool:
     """Keeps one allocated method per (name, size, parameters), so sweeps reuse GPU resources."""
 
-    def __init__(self, ctx=None):
+    def __init__(self, ctx=None, capacity: int = 4):
         self.ctx = ctx
+        self.capacity = capacity   # methods held at once: bounds the GPU memory a long sweep keeps
         self._pool: dict = {}
 
     def get(self, name: str, resolution: int, params: MethodParams):
@@ -56,7 +57,7 @@ class MethodPool:
         if m is not None:
             cls.check_fits(ctx, resolution, params)  # the budget may differ from when it was made
         else:
-            if len(self._pool) >= 4:  # bound GPU memory held by a long sweep
+            if len(self._pool) >= self.capacity:
                 old = self._pool.pop(next(iter(self._pool)))
                 old.release()
             m = self._pool[key] = cls(ctx, resolution, params)

@@ -79,6 +79,9 @@ two-pass-footprint(-compute)    ``P + 30 + 30 N``: five-point slopes and the wid
 two-pass-footprint-fused        ``P + 30 + 66``: slopes and widths (~30); per texel
                                 ~2 columns of its box (x box 11 each), each with
                                 ~2 rows (y box 9, product and atomic add: 11).
+                                With ``refract tile`` each group also refracts a
+                                2-texel border (1.56x the refractions): overhead,
+                                not need, so not counted (as the scatter form's halo).
 scatter                         ``P + 57``: vertex 12, 4 fragments x 10, 4 blend
                                 adds, resolve 1.
 scatter-compute                 ``P + 46``: the fused scatter form's products

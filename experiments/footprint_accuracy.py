@@ -149,8 +149,9 @@ def timing_rows(resolution: int, radius: int, frames: int, pool: MethodPool, log
     scene = bench_scene(resolution)
     h = scene.heights()
     timers, methods = {}, {}
+    own = MethodPool(pool.ctx, capacity=len(TIMED))   # every timed method held at once, interleaved
     for name, _ in TIMED:
-        m = pool.get(name, resolution, MethodParams(radius=radius))
+        m = own.get(name, resolution, MethodParams(radius=radius))
         m.set_scene(scene)
         methods[name], timers[name] = m, PassTimer(m.ctx)
     for _ in range(frames + 1):
@@ -158,7 +159,8 @@ def timing_rows(resolution: int, radius: int, frames: int, pool: MethodPool, log
             m.upload(h)
             m.frame(timers[name])
     rows = []
-    info = renderer_info(pool.ctx)
+    info = renderer_info(own.ctx)
+    own.release()
     for name, base in TIMED:
         t = timers[name].summary(drop_first=True)
         frame = sum(v["median_ms"] for v in t.values())

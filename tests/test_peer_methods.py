@@ -54,6 +54,20 @@ def test_gathers_equal_brute_force_gather(gl, rng, method, radius, zenith, azimu
 
 
 @pytest.mark.gl43
+def test_naive_gather_compute_is_the_fragment_gather(gl, rng):
+    """One loop (naive_gather.glsl) in both pipelines: the same map to 1e-6 of the max, bit for bit on llvmpipe
+    (one compiler for both), R larger than the map included."""
+    from caustics.gl import is_software
+    for radius, n in ((0, 17), (3, 64), (9, 16)):
+        scene = scene_with_displacement(rng, max(0.4, 0.8 * radius), n, 30.0, 200.0)
+        frag = render(scene, method="naive-gather", radius=radius, repeats=1, pool=POOL).map
+        comp = render(scene, method="naive-gather-compute", radius=radius, repeats=1, pool=POOL).map
+        assert np.max(np.abs(comp - frag)) <= 1e-6 * np.max(frag)
+        if is_software(gl):
+            assert np.array_equal(comp, frag)
+
+
+@pytest.mark.gl43
 def test_two_pass_compute_is_two_pass_within_rounding(gl, rng):
     """Same pre-pass beams (compute vs fragment) and the same map, R = 40 included (81 layers, 3 fragment slices)."""
     for radius, n in ((5, 64), (40, 96)):

@@ -816,6 +816,11 @@ def test_benchmark_curves_split_where_one_file_timed_several_tiles_of_a_form(tmp
     rows = [{"method": "two-pass-fused", "resolution": 1024, "radius": r, "frame_ms": ms + r, "status": "ok",
              "renderer": rend, "method_config": f"tile {cfg}"}
             for r in (3, 7) for cfg, ms in (("scatter 32x16", 1.0), ("scatter 64x32", 2.0), ("texel 32x8 global", 3.0))]
+    # A default that picks another tile at another R is still one curve (its cells do not clash).
+    rows += [{"method": "two-pass-fused", "resolution": 1024, "radius": r, "frame_ms": 7.0 + r, "status": "ok",
+              "renderer": rend, "method_config": f"tile texel {t} shared"} for r, t in ((3, "32x8"), (7, "16x8"))]
+    rows += [{"method": "two-pass-footprint-fused", "resolution": 1024, "radius": 7, "frame_ms": ms, "status": "ok",
+              "renderer": rend, "refract": rf, "method_config": f"refract {rf}"} for rf, ms in (("prepass", 0.2), ("tile", 0.1))]
     rows += [{"method": "mesh-warp", "resolution": 1024, "radius": 7, "frame_ms": ms, "status": "ok", "renderer": rend,
               "mesh_grid": 4, "coverage": cov} for cov, ms in (("exact", 1.5), ("pixel-centre", 134.0))]
     rows += [{"method": "mesh-warp", "resolution": 1024, "radius": 7, "frame_ms": ms, "status": "ok", "renderer": rend,
@@ -826,6 +831,7 @@ def test_benchmark_curves_split_where_one_file_timed_several_tiles_of_a_form(tmp
     got = pd.read_csv(tmp_path / "out" / benchmark_figure(tmp_path / "out", folder).csv)
     curves = got.groupby("variant")["frame_ms"].apply(lambda c: sorted(round(v, 6) for v in c)).to_dict()
     assert curves == {"two-pass-fused scatter (scatter 32x16)": [4.0, 8.0], "two-pass-fused scatter (scatter 64x32)": [5.0, 9.0],
-                      "two-pass-fused texel global": [6.0, 10.0],
+                      "two-pass-fused texel global": [6.0, 10.0], "two-pass-fused texel shared": [10.0, 14.0],
+                      "two-pass-footprint-fused (refract prepass)": [0.2], "two-pass-footprint-fused (refract tile)": [0.1],
                       "mesh-warp K=4 (exact)": [1.5], "mesh-warp K=4 (pixel-centre)": [134.0],
                       "mesh-warp K=2 (defaults)": [0.5], "mesh-warp K=2 (max gain 10)": [0.6]}

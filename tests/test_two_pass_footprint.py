@@ -204,12 +204,13 @@ def test_converges_towards_the_sinusoid_closed_form(gl):
 
 @pytest.mark.gl43
 @pytest.mark.parametrize("refract", ["prepass", "tile"])
-@pytest.mark.parametrize("n,radius,disp", [(4, 2, 0.5), (7, 2, 1.0), (33, 0, 0.4), (64, 3, 2.4), (64, 16, 12.8)])
+@pytest.mark.parametrize("n,radius,disp", [(4, 2, None), (7, 2, None), (18, 2, None), (33, 0, 0.4), (64, 3, 2.4),
+                                           (64, 16, 12.8)])
 def test_fused_form_is_the_compute_form_wherever_it_refracts(gl, rng, refract, n, radius, disp):
-    """Refracted by the pre-pass or inside the deposit's tiles (maps smaller than a tile and its 2-texel border
-    included): the compute form's map to 1e-6 of the max (sums in atomic order), every beam's light kept
-    once the window holds every box."""
-    if n < 16:
+    """Refracted by the pre-pass or inside the deposit's tiles: the compute form's map to 1e-6 of the max (sums
+    in atomic order) and the float64 footprint gather to 1e-5.  4^2 and 7^2 are smaller than a tile and its
+    2-texel border, 18^2 leaves the second group of each row mostly outside the map (its border wraps)."""
+    if disp is None:   # maps too small for scene_with_displacement's waves: two gentle ones
         scene = make_scene(n, depth=0.5, waves=[(0.01, (1, 1), 0.3), (0.005, (1, -1), 1.0)], zenith=30.0, azimuth=40.0)
     else:
         scene = scene_with_displacement(rng, disp, n, 30.0, 200.0)
@@ -219,6 +220,8 @@ def test_fused_form_is_the_compute_form_wherever_it_refracts(gl, rng, refract, n
     m = POOL.get("two-pass-footprint-fused", n, MethodParams(radius=radius, options=REGISTRY[
         "two-pass-footprint-fused"].Options(refract=refract)))
     assert m.config == f"refract {refract}"
+    if disp is not None:   # (scaled on central-difference slopes; the five-point ones are steeper at 33^2)
+        assert res.largest_displacement == pytest.approx(disp, rel=0.1)
     beams = m.read_footprint_beams()     # the pre-pass's beams even where the frame does not run it
     oracle = footprint.gather_oracle(beams, radius, search_centre(scene))
     assert np.max(np.abs(res.map - oracle)) <= 1e-5 * np.max(oracle)
@@ -247,3 +250,14 @@ def test_compute_forms_refuse_a_context_without_4_3_or_float_atomics(gl):
     for name in FORMS:
         with pytest.raises(InputError, match="budget"):
             REGISTRY[name].check_fits(gl, 4096, MethodParams(radius=15, memory_budget=2**20))
+
+
+@pytest.mark.gl43
+def test_timing_rows_interleave_every_timed_form(gl):
+    """experiments.footprint_accuracy's timing table: every method of TIMED held at once (more than a default
+    pool keeps) and timed, each against its baseline."""
+    from experiments.footprint_accuracy import TIMED, timing_rows
+    rows = timing_rows(32, 2, 2, MethodPool(), log=open("/dev/null", "w"))
+    assert [r["method"] for r in rows] == [m for m, _ in TIMED] and len(TIMED) > 4
+    for r in rows:
+        assert r["frame_ms"] > 0 and (r["ratio_to_baseline"] == 1.0) == (r["method"] == r["baseline"])

@@ -804,7 +804,8 @@ def benchmark_figure(out: Path, folder: Path | None = None) -> FigureOut:
 
 def benchmark_variant(method: str, mesh_grid=None, config=None) -> str:
     """What a benchmark row's curve is: the method, mesh-warp with its grid, two-pass-fused with its form
-    (read from ``method_config``, "tile scatter 64x8", "tile texel 32x8 global", "tile 32x64x4" for rows)."""
+    (read from ``method_config``, "tile scatter 64x8", "tile texel 32x8 global", "tile 32x64x4" for rows),
+    another method with what it chose ("two-pass-footprint-fused (refract tile)")."""
     if method == "mesh-warp" and mesh_grid is not None and finite(mesh_grid):
         return f"mesh-warp K={int(mesh_grid)}"
     if method == "two-pass-fused" and isinstance(config, str) and config.startswith("tile "):
@@ -814,6 +815,8 @@ def benchmark_variant(method: str, mesh_grid=None, config=None) -> str:
         if words and words[0] == "scatter":
             return "two-pass-fused scatter" + (" staged" if "staged" in words else "")
         return "two-pass-fused rows"
+    if isinstance(config, str) and config:
+        return f"{method} ({config})"    # two-pass-footprint-fused's refraction
     return method
 
 
@@ -840,9 +843,12 @@ def _split_variants(data: pd.DataFrame) -> pd.DataFrame:
     data = data.copy()
     for (src, v), g in data[clash].groupby(["source", "variant"], sort=False):
         rows = data.index[(data["source"] == src) & (data["variant"] == v)]
-        differ = [c for c in cols if data.loc[rows, c].astype(str).nunique() > 1]
-        if "method_config" in differ and "tile" in differ:
-            differ.remove("tile")          # the chosen tile is in method_config already
+        # What differs between the rows that share a cell (not what a default picks per R, such as a tile);
+        # what the method chose (method_config) says it all where it differs.
+        cells = [cell for _, cell in g.groupby(["resolution", "radius"])]
+        differ = [c for c in cols if any(cell[c].astype(str).nunique() > 1 for cell in cells)]
+        if "method_config" in differ:
+            differ = ["method_config"]
 
         def says(c, x):   # "scatter 32x16", "pixel-centre", "max gain 10"; an unset option says nothing
             if pd.isna(x):
