@@ -835,3 +835,13 @@ def test_benchmark_curves_split_where_one_file_timed_several_tiles_of_a_form(tmp
                       "two-pass-footprint-fused (refract prepass)": [0.2], "two-pass-footprint-fused (refract tile)": [0.1],
                       "mesh-warp K=4 (exact)": [1.5], "mesh-warp K=4 (pixel-centre)": [134.0],
                       "mesh-warp K=2 (defaults)": [0.5], "mesh-warp K=2 (max gain 10)": [0.6]}
+
+
+def test_method_order_puts_the_method_under_test_first_and_each_form_beside_its_method():
+    from caustics.methods import REGISTRY
+    from experiments.report.data import method_order
+    order = method_order(list(REGISTRY)[::-1] + ["my-plugin"])
+    assert order[0] == "two-pass" and order[-1] == "my-plugin" and set(order) == set(REGISTRY) | {"my-plugin"}
+    for base in ("naive-gather", "scatter", "two-pass-footprint"):
+        forms = [i for i, m in enumerate(order) if m.startswith(base)]
+        assert forms == list(range(forms[0], forms[0] + len(forms))), (base, order)

@@ -36,8 +36,11 @@ NUMERIC_COLUMNS = [
 CORE_COLUMNS = ["radius_used", "resolution", "zenith", "captured_energy", "rel_l1", "frame_ms",
                 "largest_displacement", "facing_away"]
 
-# The method under test first, then its peers (any other method after them, alphabetically).
-METHOD_ORDER = ["two-pass", "two-pass-compute", "naive-gather", "scatter", "mesh-warp"]
+# The method under test first, then its peers, each beside its other forms (any other method after them,
+# alphabetically).
+METHOD_ORDER = ["two-pass", "two-pass-compute", "two-pass-fused", "naive-gather", "naive-gather-compute", "scatter",
+                "scatter-compute", "mesh-warp", "two-pass-footprint", "two-pass-footprint-compute",
+                "two-pass-footprint-fused"]
 
 
 @dataclass
