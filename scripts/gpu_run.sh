@@ -4,6 +4,7 @@
 # OpenEXR, colour-science, tomli-w, tqdm, and for refbench and sweep a Mitsuba cut to what the
 # references load, and Dr.Jit) carried, both made by `python scripts/device_wheels.py [--mitsuba]`.
 # Usage: scripts/gpu_run.sh STAGE...   (probe quick fused methods meshwarp bench refbench sweep; bench = fused methods meshwarp)
+# What came back: python scripts/gpu_summary.py OUT_FOLDER_OR_TGZ.
 set -uo pipefail
 OUT="${OUT:-/tmp/out}"; mkdir -p "$OUT"
 for f in .gl/*.deb; do dpkg -x "$f" /; done; ldconfig

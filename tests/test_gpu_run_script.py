@@ -47,3 +47,32 @@ def test_each_benchmark_line_runs(gl, tmp_path, args):
     assert not benchmark.main(args + TOY)          # an input error exits 2 (SystemExit fails the test)
     rows = pd.read_csv(out)
     assert len(rows) and set(rows["method"]) == set(args[args.index("--methods") + 1].split(","))
+
+
+def test_gpu_summary_reads_a_run_and_judges_the_goals(tmp_path, capsys):
+    """scripts/gpu_summary.py on a packed run: the map check's verdict and worst error, the fastest variant per
+    cell, the 0.04 ms goal and x_floor <= 2 judged from the numbers, and a one-line exit 2 on a bad input."""
+    import json
+    import runpy
+    import tarfile
+    summary = runpy.run_path(str(SCRIPT.with_name("gpu_summary.py")))["main"]
+    run = tmp_path / "run"
+    run.mkdir()
+    (run / "maps-check-gpu.json").write_text(json.dumps({
+        "renderer": {"renderer": "NVIDIA H100"}, "tolerance": 1e-5, "passed": False, "refused": 0,
+        "cases": [{"method": "scatter-compute", "resolution": 256, "radius": 7, "max_err_over_max": 3e-5}]}))
+    rows = [{"method": "two-pass-fused", "resolution": 1024, "radius": 7, "status": "ok", "frame_ms": ms,
+             "x_roofline": 4.0 * ms / 0.035, "x_floor": xf, "method_config": f"tile {cfg}", "renderer": "NVIDIA H100"}
+            for cfg, ms, xf in (("scatter 64x32", 0.035, 1.8), ("texel 32x8 global", 0.05, 2.6))]
+    pd.DataFrame(rows).to_csv(run / "fused-forms-gpu.csv", index=False)
+    with tarfile.open(tmp_path / "bench.tgz", "w:gz") as tar:
+        tar.add(run, arcname=".")
+    assert summary([str(tmp_path / "bench.tgz")]) == 0
+    out = capsys.readouterr().out
+    assert "maps-check-gpu.json: FAILED" in out and "scatter-compute" in out and "3.00e-05  OVER" in out
+    assert "fastest two-pass-fused at 1024^2 R=7: two-pass-fused scatter (0.035 ms)" in out
+    assert "R = 7: 0.035 ms (goal <= 0.04): met" in out and "1 of 1 cells" in out
+    assert summary([str(tmp_path / "missing")]) == 2
+    (tmp_path / "bad.tgz").write_text("not a tar")
+    assert summary([str(tmp_path / "bad.tgz")]) == 2
+    assert "is not a tar archive" in capsys.readouterr().err
