@@ -12,8 +12,19 @@ from __future__ import annotations
 from .base import ComputePrepass, GLMethod, MethodParams, register
 
 
+class _Gather:
+    """Both forms' frame after the pre-pass: one gather pass, the beams in and the map out."""
+
+    def passes(self):
+        return [("gather", self.gather)]
+
+    def traffic(self):
+        n2 = self.n * self.n
+        return super().traffic() + [("gather", 16 * n2, 4 * n2)]
+
+
 @register("naive-gather")
-class NaiveGather(GLMethod):
+class NaiveGather(_Gather, GLMethod):
     """Height, beams and the map only: the base's allocation."""
 
     def __init__(self, ctx, resolution, params: MethodParams):
@@ -28,19 +39,12 @@ class NaiveGather(GLMethod):
     def gather(self):
         self.draw(self.gather_vao, self.beam_tex)
 
-    def passes(self):
-        return [("gather", self.gather)]
-
-    def traffic(self):
-        n2 = self.n * self.n
-        return super().traffic() + [("gather", 16 * n2, 4 * n2)]
-
     def gl_objects(self):
         return [self.gather_vao, self.gather_prog] + super().gl_objects()
 
 
 @register("naive-gather-compute")
-class NaiveGatherCompute(ComputePrepass):
+class NaiveGatherCompute(_Gather, ComputePrepass):
     """The gather as one compute dispatch, 16 x 16 pixels a group, each window texel fetched."""
 
     def __init__(self, ctx, resolution, params: MethodParams):
@@ -56,13 +60,6 @@ class NaiveGatherCompute(ComputePrepass):
         self.map_tex.bind_to_image(0, read=False, write=True)
         self.gather_cs.run(*self.groups())
         self.ctx.memory_barrier()
-
-    def passes(self):
-        return [("gather", self.gather)]
-
-    def traffic(self):
-        n2 = self.n * self.n
-        return super().traffic() + [("gather", 16 * n2, 4 * n2)]
 
     def gl_objects(self):
         return [self.gather_cs] + super().gl_objects()
