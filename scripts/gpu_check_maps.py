@@ -55,7 +55,7 @@ def expected(method: str, m, scene, radius: int, pool: MethodPool) -> np.ndarray
 VARIANTS = [("two-pass-fused", {"form": "scatter"}), ("two-pass-fused", {"form": "scatter", "stage_heights": True, "tile": "32x16"}),
             ("two-pass-fused", {"form": "texel", "accumulator": "shared"}),
             ("two-pass-fused", {"form": "texel", "accumulator": "global"}), ("two-pass-fused", {"form": "rows"}),
-            ("naive-gather-compute", {}), ("scatter-compute", {}),
+            ("naive-gather-compute", {}), ("naive-gather-compute", {"stage_window": True}), ("scatter-compute", {}),
             ("two-pass-footprint-fused", {"refract": "prepass"}), ("two-pass-footprint-fused", {"refract": "tile"})]
 
 

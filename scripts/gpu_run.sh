@@ -14,12 +14,14 @@ export __EGL_VENDOR_LIBRARY_FILENAMES=/usr/local/nvidia/share/glvnd/egl_vendor.d
 export CAUSTICS_CACHE=/tmp/cache
 echo "code revision: $(python3 -c "import sys; sys.path.insert(0, \"$PWD\"); from caustics.provenance import code_revision; print(code_revision())" 2>/dev/null)"
 # Every method beside its roofline and dispatch floor (frames interleaved per cell, >= 20, adaptive; clocks recorded).
-# two-pass-footprint-fused both ways (its beams from a pre-pass, or refracted in its own dispatch: not yet
-# measured on a GPU).
+# two-pass-footprint-fused both ways (its beams from a pre-pass, or refracted in its own dispatch) and
+# naive-gather-compute both ways (window texels fetched, or staged in shared memory): not yet measured on a GPU.
 methods_benchmark() {
   local methods="${METHODS:-two-pass,two-pass-compute,two-pass-fused,naive-gather,naive-gather-compute,scatter,scatter-compute,mesh-warp,two-pass-footprint,two-pass-footprint-compute,two-pass-footprint-fused}"
-  local refract=(); [[ "$methods" == *two-pass-footprint-fused* ]] && refract=(--refract prepass,tile)
-  python3 -m experiments.benchmark --methods "$methods" --resolutions "${RESOLUTIONS:-512,1024,2048}" --radii "${RADII:-3,7,15}" "${refract[@]}" --min-frames 20 --budget-s "${BUDGET_S:-15}" --out "$OUT/methods-gpu.csv"
+  local opts=()
+  [[ "$methods" == *two-pass-footprint-fused* ]] && opts+=(--refract prepass,tile)
+  [[ "$methods" == *naive-gather-compute* ]] && opts+=(--stage-window false,true)
+  python3 -m experiments.benchmark --methods "$methods" --resolutions "${RESOLUTIONS:-512,1024,2048}" --radii "${RADII:-3,7,15}" "${opts[@]}" --min-frames 20 --budget-s "${BUDGET_S:-15}" --out "$OUT/methods-gpu.csv"
 }
 # Each form of the fused two-pass beside two-pass-compute over the goal's range (512^2-4096^2, R = 3-31),
 # all interleaved in one set of rounds per resolution: scatter (the GPU default), texel through its

@@ -54,17 +54,30 @@ def test_gathers_equal_brute_force_gather(gl, rng, method, radius, zenith, azimu
 
 
 @pytest.mark.gl43
-def test_naive_gather_compute_is_the_fragment_gather(gl, rng):
-    """One loop (naive_gather.glsl) in both pipelines: the same map to 1e-6 of the max, bit for bit on llvmpipe
-    (one compiler for both), R larger than the map included."""
+@pytest.mark.parametrize("stage_window", [False, True])
+def test_naive_gather_compute_is_the_fragment_gather(gl, rng, stage_window):
+    """The same window terms (naive_gather.glsl) in both pipelines, fetched or staged in shared memory: the same
+    map to 1e-6 of the max, bit for bit on llvmpipe (one compiler for both); R larger than the map and a search
+    centre several periods away (deep water, low sun) included."""
     from caustics.gl import is_software
-    for radius, n in ((0, 17), (3, 64), (9, 16)):
-        scene = scene_with_displacement(rng, max(0.4, 0.8 * radius), n, 30.0, 200.0)
+    scenes = [(radius, scene_with_displacement(rng, max(0.4, 0.8 * radius), n, 30.0, 200.0))
+              for radius, n in ((0, 17), (3, 64), (9, 16), (15, 40))]
+    scenes.append((3, make_scene(16, depth=20.0, waves=[(0.002, (1, 1), 0.3)], zenith=60.0, azimuth=40.0)))
+    for radius, scene in scenes:
         frag = render(scene, method="naive-gather", radius=radius, repeats=1, pool=POOL).map
-        comp = render(scene, method="naive-gather-compute", radius=radius, repeats=1, pool=POOL).map
+        comp = render(scene, method="naive-gather-compute", radius=radius, repeats=1, pool=POOL,
+                      stage_window=stage_window).map
         assert np.max(np.abs(comp - frag)) <= 1e-6 * np.max(frag)
         if is_software(gl):
             assert np.array_equal(comp, frag)
+    assert max(abs(c) for c in search_centre(scenes[-1][1])) > 3 * 16
+
+
+@pytest.mark.gl43
+def test_staged_window_over_the_shared_memory_is_refused(gl):
+    with pytest.raises(InputError, match=r"stage_window at R=100 needs 559872 bytes of shared memory"):
+        REGISTRY["naive-gather-compute"].check_fits(gl, 256, MethodParams(radius=100, options=REGISTRY[
+            "naive-gather-compute"].Options(stage_window=True)))
 
 
 @pytest.mark.gl43

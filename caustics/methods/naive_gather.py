@@ -9,7 +9,11 @@ only a few units run fragment shaders, the fair speed figure of the naive gather
 """
 from __future__ import annotations
 
+from dataclasses import dataclass
+
+from ..errors import InputError
 from .base import ComputePrepass, GLMethod, MethodParams, register
+from .options import MethodOptions
 
 
 class _Gather:
@@ -43,13 +47,42 @@ class NaiveGather(_Gather, GLMethod):
         return [self.gather_vao, self.gather_prog] + super().gl_objects()
 
 
+@dataclass(frozen=True)
+class NaiveGatherComputeOptions(MethodOptions):
+    """naive-gather-compute's options (``--stage-window`` on the command line; a sweep axis by this name)."""
+    stage_window: bool = False
+    """copy each group's (16 + 2R)^2 window beams to shared memory first (12 bytes each), else fetch every window texel"""
+
+
+def window_bytes(radius: int) -> int:
+    """Shared memory a 16 x 16 group stages with stage_window: dx, dy and weight of (16 + 2R)^2 beams."""
+    return 12 * (16 + 2 * radius) ** 2
+
+
 @register("naive-gather-compute")
 class NaiveGatherCompute(_Gather, ComputePrepass):
-    """The gather as one compute dispatch, 16 x 16 pixels a group, each window texel fetched."""
+    """The gather as one compute dispatch, 16 x 16 pixels a group, each window texel fetched or, with
+    ``stage_window``, the group's window beams staged in shared memory first."""
+    Options = NaiveGatherComputeOptions
+
+    @classmethod
+    def check_fits(cls, ctx, resolution, params):
+        super().check_fits(ctx, resolution, params)   # the GL version first
+        if cls.options_of(params).stage_window:
+            from .two_pass_fused import max_shared_bytes
+            need, limit = window_bytes(params.radius), max_shared_bytes(ctx)
+            if need > limit:
+                raise InputError(f"{cls.name}: stage_window at R={params.radius} needs {need} bytes of shared memory "
+                                 f"per work group, over this context's GL_MAX_COMPUTE_SHARED_MEMORY_SIZE {limit}")
 
     def __init__(self, ctx, resolution, params: MethodParams):
         super().__init__(ctx, resolution, params)
-        self.gather_cs = ctx.compute_shader(self.shader("naive.comp.glsl", {"R": params.radius}))
+        defines = {"R": params.radius, **({"STAGE_WINDOW": None} if self.options.stage_window else {})}
+        self.gather_cs = ctx.compute_shader(self.shader("naive.comp.glsl", defines))
+
+    @property
+    def config(self) -> str:
+        return "window " + ("staged" if self.options.stage_window else "fetched")
 
     def set_scene(self, scene):
         super().set_scene(scene)
