@@ -149,7 +149,7 @@ def arithmetic_slots(method: str, resolution: int, radius: int, mesh_grid: int =
                      form: str = "rows") -> float:
     """FP32 instruction slots per frame of ``method`` (the module docstring's table)."""
     N, P = 2 * radius + 1, PREPASS_SLOTS
-    if (method == "two-pass-fused" and form in ("scatter", "texel")) or method == "scatter-compute":
+    if method == "two-pass-fused" and form in ("scatter", "texel"):
         return float(P + 46) * resolution * resolution
     per_pixel = {
         "two-pass": P + 14 * N,
@@ -161,6 +161,7 @@ def arithmetic_slots(method: str, resolution: int, radius: int, mesh_grid: int =
         "two-pass-footprint-compute": P + 30 + 30 * N,
         "two-pass-footprint-fused": P + 30 + 66,
         "scatter": P + 57,
+        "scatter-compute": P + 46,
         "mesh-warp": 124 + 150 * mesh_grid ** 2,
     }
     if method not in per_pixel:

@@ -15,6 +15,7 @@ the memory budget; a new height field is then one upload and a fixed set of draw
 """
 from __future__ import annotations
 
+import ctypes
 import re
 from dataclasses import dataclass
 from importlib import import_module, resources
@@ -33,6 +34,8 @@ from .options import DEFAULTS, MethodOptions, NoOptions
 REGISTRY: dict[str, type["GLMethod"]] = {}   # the methods of this package, by name
 ENTRY_POINT_GROUP = "caustics.methods"      # installed packages name their methods here: name = "pkg.module:Class"
 FLOAT_ATOMICS = "GL_NV_shader_atomic_float"  # image float atomics (imageAtomicAdd on r32f): NVIDIA's and Mesa's
+GL_MAX_COMPUTE_SHARED_MEMORY_SIZE = 0x8262
+GL43_MIN_SHARED_BYTES = 32768                # every GL 4.3 context has at least this much shared memory per group
 
 
 def register(name: str):
@@ -136,6 +139,29 @@ def module_shader_dir(module_name: str):
     if mod.__package__:
         return resources.files(mod.__package__).joinpath("shaders")
     return Path(mod.__file__).parent / "shaders"
+
+
+def max_shared_bytes(ctx) -> int:
+    """GL_MAX_COMPUTE_SHARED_MEMORY_SIZE of the current context (moderngl does not report it)."""
+    cached = getattr(ctx, "_caustics_max_shared", None)
+    if cached is not None:
+        return cached
+    value = GL43_MIN_SHARED_BYTES
+    for lib in ("libOpenGL.so.0", "libGL.so.1"):
+        try:
+            gl = ctypes.CDLL(lib)
+            v = ctypes.c_int(-1)
+            gl.glGetIntegerv(GL_MAX_COMPUTE_SHARED_MEMORY_SIZE, ctypes.byref(v))
+            if v.value >= GL43_MIN_SHARED_BYTES:
+                value = v.value
+                break
+        except (OSError, AttributeError):
+            continue
+    try:
+        ctx._caustics_max_shared = value
+    except AttributeError:
+        pass
+    return value
 
 
 @dataclass
@@ -299,9 +325,10 @@ class GLMethod:
         words for benchmark rows (``method_config``); empty where there is no such choice."""
         return ""
 
-    def groups(self, size: int = 16) -> tuple[int, int]:
-        """Compute work groups of ``size x size`` invocations that cover the ``n x n`` grid (one invocation a texel)."""
-        return ((self.n + size - 1) // size,) * 2
+    def groups(self, tx: int = 16, ty: int | None = None) -> tuple[int, int]:
+        """Compute work groups of ``tx x ty`` texels (``ty``: ``tx``) that cover the ``n x n`` grid."""
+        ty = tx if ty is None else ty
+        return (self.n + tx - 1) // tx, (self.n + ty - 1) // ty
 
     def upload(self, heights: np.ndarray) -> None:
         self.height_tex.write(np.ascontiguousarray(heights, dtype=np.float32).tobytes())

@@ -12,7 +12,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 from ..errors import InputError
-from .base import ComputePrepass, GLMethod, MethodParams, register
+from .base import ComputePrepass, GLMethod, MethodParams, max_shared_bytes, register
 from .options import MethodOptions
 
 
@@ -69,7 +69,6 @@ class NaiveGatherCompute(_Gather, ComputePrepass):
     def check_fits(cls, ctx, resolution, params):
         super().check_fits(ctx, resolution, params)   # the GL version first
         if cls.options_of(params).stage_window:
-            from .two_pass_fused import max_shared_bytes
             need, limit = window_bytes(params.radius), max_shared_bytes(ctx)
             if need > limit:
                 raise InputError(f"{cls.name}: stage_window at R={params.radius} needs {need} bytes of shared memory "

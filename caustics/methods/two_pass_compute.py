@@ -12,10 +12,9 @@ shaders (an NVIDIA H100 is one) this is the fair speed figure of the algorithm.
 from __future__ import annotations
 
 from ..errors import InputError
-from .base import ComputePrepass, MethodParams, register
+from .base import GL43_MIN_SHARED_BYTES as MIN_SHARED_BYTES, ComputePrepass, MethodParams, register
 
 TX, TY = 64, 4                 # Pass 1 tile; Pass 2 and the pre-pass use the same or 16 x 16
-MIN_SHARED_BYTES = 32768       # GL_MAX_COMPUTE_SHARED_MEMORY_SIZE is at least this in every GL 4.3 context
 
 
 def tile_rows(radius: int, beam_bytes: int = 16) -> int:
@@ -58,19 +57,16 @@ class TwoPassCompute(ComputePrepass):
         self.pass1_cs["u_centre"].value = self.centre
         self.pass2_cs["u_centre"].value = self.centre
 
-    def _groups(self, tx, ty):
-        return (self.n + tx - 1) // tx, (self.n + ty - 1) // ty
-
     def pass1(self):
         self.beam_tex.use(0)
         self.rows_tex.bind_to_image(0, read=False, write=True)
-        self.pass1_cs.run(*self._groups(TX, self.ty))
+        self.pass1_cs.run(*self.groups(TX, self.ty))
         self.ctx.memory_barrier()
 
     def pass2(self):
         self.rows_tex.use(0)
         self.map_tex.bind_to_image(0, read=False, write=True)
-        self.pass2_cs.run(*self._groups(TX, TY))
+        self.pass2_cs.run(*self.groups(TX, TY))
         self.ctx.memory_barrier()
 
     def passes(self):

@@ -127,8 +127,12 @@ class _Footprint:
     def read_footprint_beams(self) -> footprint.FootprintBeams:
         """The pre-pass output with the box widths (for tests and statistics, outside timed frames)."""
         b = self.read_beams()
+        self.fill_widths()
         wd = np.frombuffer(self.widths_tex.read(), dtype=np.float32).reshape(self.n, self.n, 2).astype(np.float64)
         return footprint.FootprintBeams(b.dx, b.dy, b.weight, b.facing_away, wd[..., 0], wd[..., 1])
+
+    def fill_widths(self) -> None:
+        """Make ``widths_tex`` hold the widths of the beams just read (the pre-pass writes them already)."""
 
     def pass1(self):
         self.widths_tex.use(1)
@@ -172,7 +176,7 @@ class TwoPassFootprintCompute(_Footprint, TwoPassCompute):
         super().run_prepass()          # hits and weights into beam_tex, then a barrier
         self.beam_tex.use(0)
         self.widths_tex.bind_to_image(0, read=False, write=True)
-        self.widths_cs.run(*self._groups(16, 16))
+        self.widths_cs.run(*self.groups())
         self.ctx.memory_barrier()
 
     def gl_objects(self):
@@ -231,14 +235,11 @@ class TwoPassFootprintFused(AddsToMap, _Footprint, ComputePrepass):
     def passes(self):
         return [("deposit", self.deposit)]
 
-    def read_footprint_beams(self) -> footprint.FootprintBeams:
-        if not self.uses_prepass:
-            self.run_prepass()
-        self.beam_tex.use(0)
+    def fill_widths(self) -> None:
+        self.beam_tex.use(0)   # the frame computes them inside the deposit: here only for read_footprint_beams
         self.widths_tex.bind_to_image(0, read=False, write=True)
         self.widths_cs.run(*self.groups())
         self.ctx.memory_barrier()
-        return super().read_footprint_beams()
 
     def traffic(self):
         n2 = self.n * self.n

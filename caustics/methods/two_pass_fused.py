@@ -64,17 +64,13 @@ another form is refused (an option that would be silently ignored is a wrong ben
 """
 from __future__ import annotations
 
-import ctypes
 from dataclasses import dataclass, replace
 from typing import Literal
 
 from ..errors import InputError
 from ..gl import is_software
-from .base import FLOAT_ATOMICS, ComputePrepass, MethodParams, register
+from .base import FLOAT_ATOMICS, ComputePrepass, MethodParams, max_shared_bytes, register
 from .options import MethodOptions
-
-GL_MAX_COMPUTE_SHARED_MEMORY_SIZE = 0x8262
-GL43_MIN_SHARED_BYTES = 32768
 
 
 @dataclass(frozen=True)
@@ -192,29 +188,6 @@ class TexelTile:
 
     def __str__(self):
         return f"texel {self.t}x{self.l} " + ("shared" if self.shared else "global")
-
-
-def max_shared_bytes(ctx) -> int:
-    """GL_MAX_COMPUTE_SHARED_MEMORY_SIZE of the current context (moderngl does not report it)."""
-    cached = getattr(ctx, "_caustics_max_shared", None)
-    if cached is not None:
-        return cached
-    value = GL43_MIN_SHARED_BYTES
-    for lib in ("libOpenGL.so.0", "libGL.so.1"):
-        try:
-            gl = ctypes.CDLL(lib)
-            v = ctypes.c_int(-1)
-            gl.glGetIntegerv(GL_MAX_COMPUTE_SHARED_MEMORY_SIZE, ctypes.byref(v))
-            if v.value >= GL43_MIN_SHARED_BYTES:
-                value = v.value
-                break
-        except (OSError, AttributeError):
-            continue
-    try:
-        ctx._caustics_max_shared = value
-    except AttributeError:
-        pass
-    return value
 
 
 CANDIDATES = tuple(Tile(tx, ty, s) for tx in (32, 16, 8) for s in (8, 4, 2, 1) for ty in (128, 64, 32, 16, 8, 4, 2, 1)
@@ -426,7 +399,7 @@ class TwoPassFused(ComputePrepass):
         else:
             defines = {"R": R, "TX": t.tx, "TY": t.ty, "S": t.s, **({} if t.staged else {"DIRECT_FETCH": None})}
             self.fused_cs = ctx.compute_shader(self.shader("two_pass_fused.comp.glsl", defines))
-            self.fused_groups = ((self.n + t.tx - 1) // t.tx, (self.n + t.ty - 1) // t.ty)
+            self.fused_groups = self.groups(t.tx, t.ty)
 
     @property
     def config(self) -> str:

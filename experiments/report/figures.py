@@ -850,20 +850,23 @@ def _split_variants(data: pd.DataFrame) -> pd.DataFrame:
         if "method_config" in differ:
             differ = ["method_config"]
 
-        def says(c, x):   # "scatter 32x16", "pixel-centre", "max gain 10"; an unset option says nothing
-            if pd.isna(x):
-                return None
-            if c == "method_config":
-                return str(x).removeprefix("tile ")
-            name = c.replace("_", " ")
-            if isinstance(x, (bool, np.bool_)):
-                return f"{name} {x}"
-            if isinstance(x, (int, float, np.number)):
-                return f"{name} {float(x):g}"
-            return str(x)                  # a word names itself: "pixel-centre", "tile"
-        data.loc[rows, "variant"] = [f"{v} ({', '.join(w for w in (says(c, r[c]) for c in differ) if w) or 'defaults'})"
+        data.loc[rows, "variant"] = [f"{v} ({', '.join(w for w in (_setting(c, r[c]) for c in differ) if w) or 'defaults'})"
                                      for _, r in data.loc[rows].iterrows()]
     return data
+
+
+def _setting(column: str, value) -> str | None:
+    """A row's setting in a curve's label: "scatter 32x16", "pixel-centre", "max gain 10"; unset: None."""
+    if pd.isna(value):
+        return None
+    if column == "method_config":
+        return str(value).removeprefix("tile ")
+    name = column.replace("_", " ")
+    if isinstance(value, (bool, np.bool_)):
+        return f"{name} {value}"
+    if isinstance(value, (int, float, np.number)):
+        return f"{name} {float(value):g}"
+    return str(value)                  # a word names itself: "pixel-centre", "tile"
 
 
 def _median_of_repeats(data: pd.DataFrame, keys: list[str]) -> pd.DataFrame:
