@@ -3,7 +3,7 @@
 # copy of this tree with .gl (the GL loader .debs) and .whl (cp312 wheels: moderngl, glcontext,
 # OpenEXR, colour-science, tomli-w, tqdm, and for refbench and sweep a Mitsuba cut to what the
 # references load, and Dr.Jit) carried, both made by `python scripts/device_wheels.py [--mitsuba]`.
-# Usage: scripts/gpu_run.sh STAGE...   (probe quick fused methods meshwarp bench refbench sweep; bench = fused methods meshwarp)
+# Usage: scripts/gpu_run.sh STAGE...   (probe quick fused methods ablate meshwarp bench refbench sweep; bench = fused methods meshwarp)
 # What came back: python scripts/gpu_summary.py OUT_FOLDER_OR_TGZ.
 set -uo pipefail
 OUT="${OUT:-/tmp/out}"; mkdir -p "$OUT"
@@ -73,6 +73,13 @@ PY
       methods_benchmark
       [ "$stage" = bench ] || continue
       ;&
+    ablate)
+      # Why the scatter form is where it is against its roofline: its shader with one cost taken out at a time
+      # (float atomics, the slopes' fetches, the refraction; scripts/gpu_fused_ablation.py), and its tile per
+      # resolution (at 512^2 the default 64-pixel tile makes 64 groups, fewer than the GPU has SMs).
+      python3 scripts/gpu_fused_ablation.py "$OUT/fused-ablation-gpu.csv" --resolutions 512,1024,4096 --radii 3,7,31 --budget-s 3
+      python3 -m experiments.benchmark --methods two-pass-fused --form scatter --tile 16x16,32x16,32x32,64x16,64x32 --resolutions 512,1024,2048,4096 --radii 3,7,15,31 --min-frames 20 --budget-s 4 --no-bound --out "$OUT/fused-tile-scatter-gpu.csv"
+      ;;
     meshwarp)
       # Every mesh-warp option at 1024^2 beside two-pass-compute at R = 7 (#14's goal: K = 4 exact within 20x).
       python3 -m experiments.benchmark --methods two-pass-compute,mesh-warp --resolutions 1024 --radii 7 --mesh-grid 4 --coverage exact,pixel-centre --fold add,overwrite --mesh-surface spline,catmull-rom --max-gain none,10 --min-frames 20 --budget-s 40 --no-bound --out "$OUT/mesh-warp-options-gpu.csv"

@@ -16,6 +16,11 @@
 // texels instead of Pass 1's N and Pass 2's N.  The sums' order differs from the two-pass
 // (and between runs on a GPU: float atomics), so the map equals it to float rounding.
 // Defines: R, T (tile edge), L (invocations per edge: L x L), optionally STAGE_HEIGHTS, WEIGHT_UNIT.
+// ABLATE_* are timing diagnostics for scripts/gpu_fused_ablation.py, never a method's: each takes one
+// cost out of the frame, so its map is wrong.  ABLATE_ATOMICS adds to the accumulator without atomics
+// (lanes that meet race), ABLATE_INT_ATOMICS adds fixed-point integers (the hardware's native shared
+// atomic), ABLATE_FETCHES refracts from the texel's own height alone (one fetch, not five),
+// ABLATE_OPTICS replaces the refraction by a beam a few flops make from that one height.
 #include "common.glsl"
 #include "optics.glsl"
 layout(local_size_x = L, local_size_y = L) in;
@@ -26,7 +31,21 @@ uniform ivec2 u_centre;                                    // floor(o + 0.5): th
 // Rows padded by one float: the lanes of a warp that land in the same column of adjacent
 // rows then hit different shared-memory banks.
 #define STRIDE (T + 1)
+#ifdef ABLATE_INT_ATOMICS
+shared uint s_map[T * STRIDE];
+#define ACCUMULATE(i, v) atomicAdd(s_map[i], uint((v) * 65536.0))
+#define ACCUMULATED(i) (float(s_map[i]) / 65536.0)
+#define ZERO 0u
+#else
 shared float s_map[T * STRIDE];
+#ifdef ABLATE_ATOMICS
+#define ACCUMULATE(i, v) s_map[i] += (v)
+#else
+#define ACCUMULATE(i, v) atomicAdd(s_map[i], v)
+#endif
+#define ACCUMULATED(i) s_map[i]
+#define ZERO 0.0
+#endif
 #ifdef STAGE_HEIGHTS
 // The region's heights with a one-texel border (the slopes' neighbours), staged once per group:
 // one texture fetch per texel instead of five.  Texel (i, j) of the region is s_h[(j + 1) * HW + i + 1].
@@ -52,7 +71,7 @@ void main() {
     int n = textureSize(u_height, 0).x;
     ivec2 g = ivec2(gl_WorkGroupID.xy) * T;
     ivec2 l = ivec2(gl_LocalInvocationID.xy);
-    for (int i = l.y * L + l.x; i < T * STRIDE; i += L * L) s_map[i] = 0.0;
+    for (int i = l.y * L + l.x; i < T * STRIDE; i += L * L) s_map[i] = ZERO;
     barrier();
     // Texel (i, j) of the region is unwrapped texel g - centre - R + (i, j).  Its wrapped
     // index and its neighbours' are stepped along (no integer division per texel: one
@@ -73,6 +92,12 @@ void main() {
 #ifdef STAGE_HEIGHTS
             int si = (j + 1) * HW + i + 1;
             vec4 b = refract_beam(s_h[si], central_slope_of(s_h[si - 1], s_h[si + 1], s_h[si - HW], s_h[si + HW]));
+#elif defined(ABLATE_OPTICS)
+            float h = texelFetch(u_height, ivec2(col, row), 0).r;
+            vec4 b = vec4(h * 1.0e3, h * 7.0e2, 1.0, 0.0);
+#elif defined(ABLATE_FETCHES)
+            float h = texelFetch(u_height, ivec2(col, row), 0).r;
+            vec4 b = refract_beam(h, vec2(h, -h) * 10.0);
 #else
             vec4 b = refract_texel(u_height, ivec2(col, row), n);
 #endif
@@ -84,7 +109,7 @@ void main() {
                 if (w > 0.0) {
                     for (int c = 0; c < 2; ++c) {
                         float ay = y_share(ty, p0.y + c, g.y, b.y);
-                        if (ay > 0.0) atomicAdd(s_map[(p0.y + c - g.y) * STRIDE + (p0.x + a - g.x)], w * ay);
+                        if (ay > 0.0) ACCUMULATE((p0.y + c - g.y) * STRIDE + (p0.x + a - g.x), w * ay);
                     }
                 }
             }
@@ -94,6 +119,6 @@ void main() {
     barrier();
     for (int i = l.y * L + l.x; i < T * T; i += L * L) {
         ivec2 q = g + ivec2(i % T, i / T);
-        if (q.x < n && q.y < n) imageStore(u_map, q, vec4(s_map[(i / T) * STRIDE + i % T]));
+        if (q.x < n && q.y < n) imageStore(u_map, q, vec4(ACCUMULATED((i / T) * STRIDE + i % T)));
     }
 }
