@@ -74,11 +74,12 @@ PY
       [ "$stage" = bench ] || continue
       ;&
     ablate)
-      # Why the scatter form is where it is against its roofline: its shader with one cost taken out at a time
-      # (float atomics, the slopes' fetches, the refraction; scripts/gpu_fused_ablation.py), and its tile per
-      # resolution (at 512^2 the default 64-pixel tile makes 64 groups, fewer than the GPU has SMs).
-      python3 scripts/gpu_fused_ablation.py "$OUT/fused-ablation-gpu.csv" --resolutions 512,1024,4096 --radii 3,7,31 --budget-s 3
-      python3 -m experiments.benchmark --methods two-pass-fused --form scatter --tile 16x16,32x16,32x32,64x16,64x32 --resolutions 512,1024,2048,4096 --radii 3,7,15,31 --min-frames 20 --budget-s 4 --no-bound --out "$OUT/fused-tile-scatter-gpu.csv"
+      # Why the single-dispatch compute methods are where they are against their rooflines: each shader with one
+      # cost taken out at a time (the fused scatter form's float atomics, slopes' fetches and refraction; the
+      # map atomics of scatter-compute and two-pass-footprint-fused; scripts/gpu_fused_ablation.py), and the
+      # scatter form's tiles over the goal's range beside the default tile rule (gpu_scatter_tile).
+      python3 scripts/gpu_fused_ablation.py "$OUT/ablation-gpu.csv" --resolutions 512,1024,4096 --radii 3,7,31 --budget-s 3
+      python3 -m experiments.benchmark --methods two-pass-fused --form scatter --tile none,32x32,64x32,96x32 --resolutions 512,1024,2048,4096 --radii 3,7,15,31 --min-frames 20 --budget-s 4 --no-bound --out "$OUT/fused-tile-scatter-gpu.csv"
       ;;
     meshwarp)
       # Every mesh-warp option at 1024^2 beside two-pass-compute at R = 7 (#14's goal: K = 4 exact within 20x).

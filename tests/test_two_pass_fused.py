@@ -222,6 +222,47 @@ def test_every_scatter_tile_gives_the_same_gather(gl, rng, tile, heights):
 
 
 @pytest.mark.gl43
+@pytest.mark.parametrize("layout", ["list", "columns"])
+@pytest.mark.parametrize("radius,n,tile", [(3, 50, "64x32"), (7, 97, "32x32"), (40, 24, "16x16"), (0, 33, "7x3")])
+def test_both_lane_layouts_give_the_same_gather(gl, rng, monkeypatch, layout, radius, n, tile):
+    """The scatter form's region dealt out as one list (LIST_LANES) or by columns, each forced whatever the
+    lanes' use: a map smaller than the region (R = 40 on 24^2: the list's wrap subtracts several periods),
+    R = 0, an edge that divides nothing, displacements of several pixels."""
+    monkeypatch.setattr(fused, "LIST_LANES_BELOW", 2.0 if layout == "list" else 0.0)
+    scene = scene_with_displacement(rng, max(0.8 * radius, 3.0), n, 35.0, 27.0)
+    err, _, m = fused_error(scene, radius, pool=MethodPool(), form="scatter", tile=tile)
+    assert m.tile.list_lanes(radius) == (layout == "list") and err <= 1e-5, (m.tile, err)
+    m.release()
+
+
+def test_gpu_scatter_tile_by_resolution_and_radius():
+    """The measured GPU rule: 64-pixel tiles, 32 where 64 makes too few groups, 96 at large R where that
+    still makes enough; the list layout only where columns leave over a tenth of the lane steps idle."""
+    t = fused.gpu_scatter_tile
+    assert [t(512, r).t for r in (3, 7, 15, 31)] == [32] * 4              # 64 groups of 64 pixels: too few
+    assert [t(1024, r).t for r in (3, 7, 15, 31)] == [64, 64, 64, 96]      # 121 groups of 96 pixels: enough
+    assert [t(4096, r).t for r in (3, 15, 23, 24, 64)] == [64, 64, 64, 96, 96]
+    assert t(None, 31) == fused.GPU_SCATTER_TILE and {t(n, 7).l for n in (64, 512, 8192)} == {32}
+    lanes = [fused.ScatterTile(64, 32).list_lanes(r) for r in (0, 3, 7, 15, 31)]
+    assert lanes == [False, True, True, False, False]                      # W = 64, 70, 78, 94, 126 over 32 lanes
+    assert not any(fused.ScatterTile(64, 8).list_lanes(r) for r in range(0, 65))   # llvmpipe's 8 lanes: always full
+
+
+@pytest.mark.gl43
+def test_the_method_takes_the_gpu_tile_for_its_resolution(gl, monkeypatch):
+    """Off llvmpipe the tile follows the resolution (check_fits and the method ask with it); the GPU's 48 KiB
+    of shared memory (llvmpipe has 32: the 96-pixel tile would be halved)."""
+    monkeypatch.setattr(fused, "is_software", lambda ctx: False)
+    monkeypatch.setattr(fused, "max_shared_bytes", lambda ctx: 49152)
+    scatter = fused.FusedOptions(form="scatter")
+    assert REGISTRY["two-pass-fused"].tile_for(gl, 7, scatter, 512).t == 32
+    assert REGISTRY["two-pass-fused"].tile_for(gl, 31, scatter, 2048).t == 96
+    m = REGISTRY["two-pass-fused"](gl, 512, params(7, form="scatter"))
+    assert m.tile == fused.ScatterTile(32, 32)
+    m.release()
+
+
+@pytest.mark.gl43
 @pytest.mark.parametrize("radius,n", [(0, 33), (16, 40), (40, 24)])
 def test_staged_heights_give_the_same_gather_at_any_radius(gl, rng, radius, n):
     """Staged heights with a window that wraps the map (R = 40 on 24^2: the staged region holds each texel

@@ -163,6 +163,19 @@ class ScatterTile:
         """Texels refracted per output pixel (each once per tile whose windows it reaches)."""
         return ((self.t + 2 * radius) / self.t) ** 2
 
+    def column_lane_use(self, radius: int) -> float:
+        """The share of lane steps that have a texel when each invocation takes every L-th column of the
+        W = T + 2R wide region: W over W rounded up to a multiple of L."""
+        w = self.t + 2 * radius
+        return w / (-(-w // self.l) * self.l)
+
+    def list_lanes(self, radius: int) -> bool:
+        """Whether the region is dealt out as one list (shader define LIST_LANES) rather than by columns:
+        where the columns would leave over a tenth of the lane steps idle.  On an H100 (1024^2-4096^2,
+        64 x 32 tile) the list took 0.83-0.92 of the columns' time at R = 3 and 7 (column use 0.73 and 0.81)
+        and 0.99-1.08 at R = 15 and 31 (use 0.98), where it only adds a division and a wrap per texel."""
+        return self.column_lane_use(radius) < LIST_LANES_BELOW
+
     def __str__(self):
         return f"scatter {self.t}x{self.l}" + (" staged" if self.staged else "")
 
@@ -272,14 +285,38 @@ def form_for(ctx, radius: int | None = None, options: FusedOptions | None = None
 
 SOFTWARE_SCATTER_TILE = ScatterTile(64, 8)
 GPU_SCATTER_TILE = ScatterTile(64, 32)
+LIST_LANES_BELOW = 0.9
+# GPU tiles by resolution and R, from a sweep of five tiles (32, 64, 80, 96, 104 pixels by 32 x 32
+# invocations) at 512^2-4096^2 and R = 3-31 on an H100 (reports/benchmarks/fused-tiles-h100/): 64
+# pixels unless that makes fewer than GPU_MIN_GROUPS groups (512^2: 64 groups; 32 pixels, 256 groups,
+# was 1.1-1.3x faster at every R), 96 pixels from R = GPU_WIDE_TILE_RADIUS where that still makes
+# GPU_MIN_GROUPS (1024^2 and up at R = 31: 1.08-1.19x faster, its halo 2.7 texels a pixel against 3.9;
+# at R = 15 it was 1.08-1.11x slower).  R between 15 and 31 is unmeasured: the threshold is midway.
+GPU_MIN_GROUPS = 120
+GPU_WIDE_TILE_RADIUS = 24
 
 
-def scatter_tile_for(ctx, radius: int, shared_limit: int, max_threads: int, staged: bool = False) -> ScatterTile:
-    """64 x 64 pixels per group: 32 x 32 invocations on a GPU (the fastest of six tiles on an H200 at
-    1024^2, R = 7, and a 1.5x halo there), 8 x 8 on llvmpipe, which runs a group on one core and pays
-    for halo texels, not for idle lanes (measured: reports/benchmarks/NOTES.md); halved while over
+def gpu_scatter_tile(resolution: int | None, radius: int) -> ScatterTile:
+    """The GPU's scatter tile for this resolution and R before any shared-memory limit (see above)."""
+    if resolution is None:
+        return GPU_SCATTER_TILE
+
+    def groups(t):
+        return (-(-resolution // t)) ** 2
+    if groups(GPU_SCATTER_TILE.t) < GPU_MIN_GROUPS:
+        return ScatterTile(32, 32)
+    if radius >= GPU_WIDE_TILE_RADIUS and groups(96) >= GPU_MIN_GROUPS:
+        return ScatterTile(96, 32)
+    return GPU_SCATTER_TILE
+
+
+def scatter_tile_for(ctx, radius: int, shared_limit: int, max_threads: int, staged: bool = False,
+                     resolution: int | None = None) -> ScatterTile:
+    """llvmpipe: 64 x 64 pixels by 8 x 8 invocations: it runs a group on one core and pays for halo
+    texels, not for idle lanes (measured: reports/benchmarks/NOTES.md).  A GPU: 32 x 32 invocations on
+    a tile of 32, 64 or 96 pixels by resolution and R (:func:`gpu_scatter_tile`).  Halved while over
     ``shared_limit`` at this R (staged heights grow with it) or ``max_threads``."""
-    tile = replace(SOFTWARE_SCATTER_TILE if is_software(ctx) else GPU_SCATTER_TILE, staged=staged)
+    tile = replace(SOFTWARE_SCATTER_TILE if is_software(ctx) else gpu_scatter_tile(resolution, radius), staged=staged)
     while tile.shared_bytes(radius) > shared_limit and tile.t > 1:
         tile = ScatterTile(tile.t // 2, min(tile.l, tile.t // 2), staged)
     while tile.invocations > max_threads and tile.l > 1:
@@ -337,7 +374,8 @@ class TwoPassFused(ComputePrepass):
     Options = FusedOptions
 
     @classmethod
-    def tile_for(cls, ctx, radius: int, options: FusedOptions | None = None) -> Tile | ScatterTile | TexelTile:
+    def tile_for(cls, ctx, radius: int, options: FusedOptions | None = None,
+                 resolution: int | None = None) -> Tile | ScatterTile | TexelTile:
         o = options or FusedOptions()
         limit = max_shared_bytes(ctx)
         max_threads = int(ctx.info.get("GL_MAX_COMPUTE_WORK_GROUP_INVOCATIONS", 1024))
@@ -357,7 +395,7 @@ class TwoPassFused(ComputePrepass):
                 # an option to measure, not yet measured on a GPU (reports/benchmarks/NOTES.md).
                 staged = o.stage_heights
                 tile = (replace(parse_scatter_tile(forced), staged=staged) if forced
-                        else scatter_tile_for(ctx, radius, limit, max_threads, staged))
+                        else scatter_tile_for(ctx, radius, limit, max_threads, staged, resolution))
                 extra = " with staged heights" if staged else ""
             what = f"tile {tile.t}x{tile.l}" if forced else f"two-pass-fused ({tile})"
             refuse_if_over(tile, what + extra, radius, limit, max_threads)
@@ -377,12 +415,12 @@ class TwoPassFused(ComputePrepass):
     @classmethod
     def check_fits(cls, ctx, resolution, params):
         super().check_fits(ctx, resolution, params)   # the GL version, texture size and budget first
-        cls.tile_for(ctx, params.radius, cls.options_of(params))
+        cls.tile_for(ctx, params.radius, cls.options_of(params), resolution)
 
     def __init__(self, ctx, resolution, params: MethodParams):
         super().__init__(ctx, resolution, params)
         R = params.radius
-        self.tile = self.tile_for(ctx, R, self.options)
+        self.tile = self.tile_for(ctx, R, self.options, resolution)
         t = self.tile
         # The scatter form refracts in the fused dispatch itself: the frame has no pre-pass (the
         # pre-pass shader stays for read_beams, i.e. tests and statistics).
@@ -391,9 +429,12 @@ class TwoPassFused(ComputePrepass):
         # The texel form adds into the map, so its frame clears it first.
         self.clears_map = isinstance(t, TexelTile)
         if self.scatter:
-            flag = ("SHARED_ACCUM" if t.shared else None) if self.clears_map else ("STAGE_HEIGHTS" if t.staged else None)
+            if self.clears_map:
+                flags = ["SHARED_ACCUM"] if t.shared else []
+            else:
+                flags = (["STAGE_HEIGHTS"] if t.staged else []) + (["LIST_LANES"] if t.list_lanes(R) else [])
             source = "two_pass_fused_texel.comp.glsl" if self.clears_map else "two_pass_fused_scatter.comp.glsl"
-            defines = {"R": R, "T": t.t, "L": t.l, **({flag: None} if flag else {}), **self._prepass_defines()}
+            defines = {"R": R, "T": t.t, "L": t.l, **dict.fromkeys(flags), **self._prepass_defines()}
             self.fused_cs = ctx.compute_shader(self.shader(source, defines))
             self.fused_groups = self.groups(t.t)
         else:

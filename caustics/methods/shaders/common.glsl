@@ -14,3 +14,12 @@ int wrap_up(int a, int n) { while (a >= n) a -= n; return a; }
 // Periodic index of any a: subtractions for the usual case (within a period of [0, n)), a division
 // only for what lands further (a beam displaced by more than a period).
 int wrap_pixel(int a, int n) { return (a >= -n && a < 2 * n) ? wrap_near(a, n) : wrap(a, n); }
+
+// A product added to the map image u_map with a float atomic.  ABLATE_ATOMICS (a timing diagnostic of
+// scripts/gpu_fused_ablation.py, never a method's: its map is wrong) stores it instead, so that the
+// difference is what the atomics cost.
+#ifdef ABLATE_ATOMICS
+#define MAP_ADD(p, v) imageStore(u_map, p, vec4(v))
+#else
+#define MAP_ADD(p, v) imageAtomicAdd(u_map, p, v)
+#endif

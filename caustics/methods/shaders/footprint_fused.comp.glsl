@@ -73,7 +73,7 @@ void main() {
         int px = wrap_pixel(x, n);
         for (int y = ys.x; y <= ys.y; ++y) {
             float fy = y_factor(wd, b.y - float(y - t.y));
-            if (fy > 0.0) imageAtomicAdd(u_map, ivec2(px, wrap_pixel(y, n)), w * fy);
+            if (fy > 0.0) MAP_ADD(ivec2(px, wrap_pixel(y, n)), w * fy);
         }
     }
 }

@@ -29,7 +29,7 @@ void main() {
         for (int c = 0; c < 2; ++c) {
             int y = p0.y + c;
             float ay = max(0.0, 1.0 - abs(float(t.y - y) + b.y));
-            if (ay > 0.0) imageAtomicAdd(u_map, ivec2(wx, wrap_pixel(y, n)), w * ay);
+            if (ay > 0.0) MAP_ADD(ivec2(wx, wrap_pixel(y, n)), w * ay);
         }
     }
 }

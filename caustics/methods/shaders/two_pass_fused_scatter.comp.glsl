@@ -67,55 +67,72 @@ float y_share(int ty, int y, int g, float dy) {
     return (yl >= 0 && yl < T && abs(jo) <= R) ? max(0.0, 1.0 - abs(dy - float(y - ty))) : 0.0;
 }
 
+// Region texel (i, j), unwrapped (tx, ty) = origin + (i, j), at wrapped index `texel`: refracts it
+// and adds its (up to) four products to the tile's accumulator.
+void add_texel(int i, int j, ivec2 origin, ivec2 texel, ivec2 g, int n) {
+    int tx = origin.x + i, ty = origin.y + j;
+#ifdef STAGE_HEIGHTS
+    int si = (j + 1) * HW + i + 1;
+    vec4 b = refract_beam(s_h[si], central_slope_of(s_h[si - 1], s_h[si + 1], s_h[si - HW], s_h[si + HW]));
+#elif defined(ABLATE_OPTICS)
+    float h = texelFetch(u_height, texel, 0).r;
+    vec4 b = vec4(h * 1.0e3, h * 7.0e2, 1.0, 0.0);
+#elif defined(ABLATE_FETCHES)
+    float h = texelFetch(u_height, texel, 0).r;
+    vec4 b = refract_beam(h, vec2(h, -h) * 10.0);
+#else
+    vec4 b = refract_texel(u_height, texel, n);
+#endif
+    if (!(b.z > 0.0)) return;
+    ivec2 p0 = first_pixel(ivec2(tx, ty), b);
+    for (int a = 0; a < 2; ++a) {
+        float w = b.z * x_share(tx, p0.x + a, g.x, b.x);
+        if (w > 0.0) {
+            for (int c = 0; c < 2; ++c) {
+                float ay = y_share(ty, p0.y + c, g.y, b.y);
+                if (ay > 0.0) ACCUMULATE((p0.y + c - g.y) * STRIDE + (p0.x + a - g.x), w * ay);
+            }
+        }
+    }
+}
+
 void main() {
     int n = textureSize(u_height, 0).x;
     ivec2 g = ivec2(gl_WorkGroupID.xy) * T;
     ivec2 l = ivec2(gl_LocalInvocationID.xy);
     for (int i = l.y * L + l.x; i < T * STRIDE; i += L * L) s_map[i] = ZERO;
     barrier();
-    // Texel (i, j) of the region is unwrapped texel g - centre - R + (i, j).  Its wrapped
-    // index and its neighbours' are stepped along (no integer division per texel: one
-    // wrap per invocation, then a subtraction while a step crosses the edge).
+    // Texel (i, j) of the region is unwrapped texel g - centre - R + (i, j).
     ivec2 origin = g - u_centre - ivec2(R);
 #ifdef STAGE_HEIGHTS
     for (int i = l.y * L + l.x; i < HW * HW; i += L * L)
         s_h[i] = texelFetch(u_height, ivec2(wrap(origin.x - 1 + i % HW, n), wrap(origin.y - 1 + i / HW, n)), 0).r;
     barrier();
 #endif
+#ifdef LIST_LANES
+    // The W x W region dealt out to the L x L invocations as one list, row after row (q = j W + i).
+    // Where W is well short of a multiple of L (W = 70 at T = 64, R = 3, L = 32) the column layout
+    // below leaves many lanes idle in each row's last step; the list fills every lane but the last
+    // step's, for a division by the constant W (a multiply and shifts) and a wrap per texel.
+    ivec2 wrapped = ivec2(wrap(origin.x, n), wrap(origin.y, n));
+    for (int q = l.y * L + l.x; q < W * W; q += L * L) {
+        int i = q % W, j = q / W;
+        add_texel(i, j, origin, ivec2(wrap_up(wrapped.x + i, n), wrap_up(wrapped.y + j, n)), g, n);
+    }
+#else
+    // Invocation (lx, ly) takes region columns lx, lx + L, ... of rows ly, ly + L, ...: its wrapped
+    // index is stepped along (one wrap per invocation, then a subtraction where a step crosses the edge).
     int row = wrap(origin.y + l.y, n);
     int col0 = wrap(origin.x + l.x, n);
     for (int j = l.y; j < W; j += L) {
-        int ty = origin.y + j;
         int col = col0;
         for (int i = l.x; i < W; i += L) {
-            int tx = origin.x + i;
-#ifdef STAGE_HEIGHTS
-            int si = (j + 1) * HW + i + 1;
-            vec4 b = refract_beam(s_h[si], central_slope_of(s_h[si - 1], s_h[si + 1], s_h[si - HW], s_h[si + HW]));
-#elif defined(ABLATE_OPTICS)
-            float h = texelFetch(u_height, ivec2(col, row), 0).r;
-            vec4 b = vec4(h * 1.0e3, h * 7.0e2, 1.0, 0.0);
-#elif defined(ABLATE_FETCHES)
-            float h = texelFetch(u_height, ivec2(col, row), 0).r;
-            vec4 b = refract_beam(h, vec2(h, -h) * 10.0);
-#else
-            vec4 b = refract_texel(u_height, ivec2(col, row), n);
-#endif
+            add_texel(i, j, origin, ivec2(col, row), g, n);
             for (col += L; col >= n; col -= n) {}
-            if (!(b.z > 0.0)) continue;
-            ivec2 p0 = first_pixel(ivec2(tx, ty), b);
-            for (int a = 0; a < 2; ++a) {
-                float w = b.z * x_share(tx, p0.x + a, g.x, b.x);
-                if (w > 0.0) {
-                    for (int c = 0; c < 2; ++c) {
-                        float ay = y_share(ty, p0.y + c, g.y, b.y);
-                        if (ay > 0.0) ACCUMULATE((p0.y + c - g.y) * STRIDE + (p0.x + a - g.x), w * ay);
-                    }
-                }
-            }
         }
         for (row += L; row >= n; row -= n) {}
     }
+#endif
     barrier();
     for (int i = l.y * L + l.x; i < T * T; i += L * L) {
         ivec2 q = g + ivec2(i % T, i / T);
