@@ -3,7 +3,8 @@
 Reads the files one run brought back (a folder, or the ``bench.tgz`` the recipe packs them into):
 ``maps-check-gpu.json`` (every compute method's map against what it must equal), ``fused-forms-gpu.csv``
 (each fused form beside two-pass-compute), ``methods-gpu.csv`` (every method beside its roofline and
-dispatch floor) and any other benchmark CSV.  For each it prints
+dispatch floor), any other benchmark CSV, and ``ablation-gpu.csv`` (scripts/gpu_fused_ablation.py: each
+method's frame with one cost taken out at a time, as a share of the whole).  For each it prints
 
 * the map check: passed or not, the worst error per method;
 * the clocks: the lowest SM clock at the start and end of any cell (a cell at idle clocks has
@@ -47,7 +48,7 @@ def load(folder: Path) -> tuple[dict, dict[str, pd.DataFrame]]:
         elif f.suffix == ".csv":
             t = pd.read_csv(f)
             if {"method", "resolution", "radius", "frame_ms"} <= set(t.columns):
-                tables[f.name] = t
+                tables[f.name] = t         # a benchmark table, or an ablation table (its own column)
         elif f.name.endswith(".tgz"):
             inner = Path(tempfile.mkdtemp()) / f.stem
             with tarfile.open(f) as tar:
@@ -144,8 +145,22 @@ def main(argv=None) -> int:
     for name, doc in checks.items():
         print_check(name, doc)
     for name, t in tables.items():
-        print_table(name, t)
+        (print_ablation if "ablation" in t.columns else print_table)(name, t)
     return 0
+
+
+def print_ablation(name: str, t: pd.DataFrame) -> None:
+    """Each method's frame ms with nothing taken out, and each ablation's time as a share of it."""
+    renderer = t["renderer"].iloc[0] if "renderer" in t.columns else "?"
+    print(f"## {name} ({renderer}, {len(t)} rows): frame ms with nothing taken out ('none'), each ablation "
+          "as a share of it")
+    t = t.assign(config=t["config"].fillna("") if "config" in t.columns else "")
+    for method, g in t.groupby("method", sort=False):
+        shares = g.pivot_table(index=["resolution", "radius", "config"], columns="ablation", values="vs_none")
+        shares["none ms"] = g[g["ablation"] == "none"].set_index(["resolution", "radius", "config"])["frame_ms"]
+        with pd.option_context("display.width", 200, "display.max_columns", 20):
+            print(f"  {method}:")
+            print("    " + shares.round(4).to_string().replace("\n", "\n    "))
 
 
 if __name__ == "__main__":

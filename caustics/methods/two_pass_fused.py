@@ -172,8 +172,8 @@ class ScatterTile:
     def list_lanes(self, radius: int) -> bool:
         """Whether the region is dealt out as one list (shader define LIST_LANES) rather than by columns:
         where the columns would leave over a tenth of the lane steps idle.  On an H100 (1024^2-4096^2,
-        64 x 32 tile) the list took 0.83-0.92 of the columns' time at R = 3 and 7 (column use 0.73 and 0.81)
-        and 0.99-1.08 at R = 15 and 31 (use 0.98), where it only adds a division and a wrap per texel."""
+        64 x 32 tile) the list took 0.82-0.92 of the columns' time at R = 3 and 7 (column use 0.73 and 0.81)
+        and 0.99-1.09 at R = 15 and 31 (use 0.98), where it only adds a division and a wrap per texel."""
         return self.column_lane_use(radius) < LIST_LANES_BELOW
 
     def __str__(self):
@@ -286,12 +286,13 @@ def form_for(ctx, radius: int | None = None, options: FusedOptions | None = None
 SOFTWARE_SCATTER_TILE = ScatterTile(64, 8)
 GPU_SCATTER_TILE = ScatterTile(64, 32)
 LIST_LANES_BELOW = 0.9
-# GPU tiles by resolution and R, from a sweep of five tiles (32, 64, 80, 96, 104 pixels by 32 x 32
-# invocations) at 512^2-4096^2 and R = 3-31 on an H100 (reports/benchmarks/fused-tiles-h100/): 64
-# pixels unless that makes fewer than GPU_MIN_GROUPS groups (512^2: 64 groups; 32 pixels, 256 groups,
-# was 1.1-1.3x faster at every R), 96 pixels from R = GPU_WIDE_TILE_RADIUS where that still makes
-# GPU_MIN_GROUPS (1024^2 and up at R = 31: 1.08-1.19x faster, its halo 2.7 texels a pixel against 3.9;
-# at R = 15 it was 1.08-1.11x slower).  R between 15 and 31 is unmeasured: the threshold is midway.
+# GPU tiles by resolution and R, from sweeps of the scatter form's tiles (32, 64, 80, 96, 104 pixels by
+# 32 x 32 invocations) at 512^2-4096^2 and R = 3-31 on an H100 (reports/benchmarks/fused-tiles-h100/):
+# 64 pixels unless that makes fewer than GPU_MIN_GROUPS groups (512^2: 64 groups; 32 pixels, 256
+# groups, took 0.75-0.88 of the time at every R), 96 pixels from R = GPU_WIDE_TILE_RADIUS where that
+# still makes GPU_MIN_GROUPS (R = 31, 1024^2-4096^2: 0.95-1.01 of the 64-pixel tile's time, its halo 2.7
+# texels a pixel against 3.9; at R = 15 1.09-1.14x slower).  R between 15 and 31 is unmeasured: the
+# threshold is midway.
 GPU_MIN_GROUPS = 120
 GPU_WIDE_TILE_RADIUS = 24
 
