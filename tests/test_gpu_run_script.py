@@ -65,6 +65,12 @@ def test_gpu_summary_reads_a_run_and_judges_the_goals(tmp_path, capsys):
              "x_roofline": 4.0 * ms / 0.035, "x_floor": xf, "method_config": f"tile {cfg}", "renderer": "NVIDIA H100"}
             for cfg, ms, xf in (("scatter 64x32", 0.035, 1.8), ("texel 32x8 global", 0.05, 2.6))]
     pd.DataFrame(rows).to_csv(run / "fused-forms-gpu.csv", index=False)
+    # An ablation table (scripts/gpu_fused_ablation.py) is printed as shares, never judged as a benchmark:
+    # its empty-dispatch row of 0.005 ms would otherwise "meet" the 0.04 ms goal.
+    pd.DataFrame([{"method": "two-pass-fused", "resolution": 1024, "radius": 7, "config": "tile scatter 64x32",
+                   "ablation": a, "frame_ms": ms, "vs_none": ms / 0.035, "renderer": "NVIDIA H100"}
+                  for a, ms in (("none", 0.035), ("atomics", 0.0315), ("dispatch", 0.005))]).to_csv(
+        run / "ablation-gpu.csv", index=False)
     with tarfile.open(tmp_path / "bench.tgz", "w:gz") as tar:
         tar.add(run, arcname=".")
     assert summary([str(tmp_path / "bench.tgz")]) == 0
@@ -72,6 +78,8 @@ def test_gpu_summary_reads_a_run_and_judges_the_goals(tmp_path, capsys):
     assert "maps-check-gpu.json: FAILED" in out and "scatter-compute" in out and "3.00e-05  OVER" in out
     assert "fastest two-pass-fused at 1024^2 R=7: two-pass-fused scatter (0.035 ms)" in out
     assert "R = 7: 0.035 ms (goal <= 0.04): met" in out and "1 of 1 cells" in out
+    ablation = out[out.index("## ablation-gpu.csv"):].split("\n## ")[0]
+    assert "0.9" in ablation and "0.035" in ablation and "goal" not in ablation
     assert summary([str(tmp_path / "missing")]) == 2
     (tmp_path / "bad.tgz").write_text("not a tar")
     assert summary([str(tmp_path / "bad.tgz")]) == 2
