@@ -10,9 +10,9 @@
 // >= 1 away, in float too).  So a texel adds to at most four pixels, and a work group
 // that owns a T x T tile of the map visits the texels whose window can reach it (the tile
 // widened by R on each side, less the flat shift (cx, cy)), refracts each one itself
-// (optics.glsl, the pre-pass's code), and adds its (up to) four products, each with the
-// two-pass's own expression and only where the window admits it (|k|, |jo| <= R), into
-// the tile's accumulator in shared memory.  Per output pixel that is ((T + 2R) / T)^2
+// (optics.glsl, the pre-pass's code), and adds its (up to) four products, the two-pass's
+// tents and only where the window admits them (|k|, |jo| <= R), into the tile's
+// accumulator in shared memory.  Per output pixel that is ((T + 2R) / T)^2
 // texels instead of Pass 1's N and Pass 2's N.  The sums' order differs from the two-pass
 // (and between runs on a GPU: float atomics), so the map equals it to float rounding.
 // Defines: R, T (tile edge), L (invocations per edge: L x L), optionally STAGE_HEIGHTS, WEIGHT_UNIT.
@@ -53,20 +53,6 @@ shared float s_map[T * STRIDE];
 shared float s_h[HW * HW];
 #endif
 
-// Adds texel column tx's (unwrapped) share to tile column xl = x - g: the x tent of
-// pixel x, 0 where the pixel lies outside the tile or the texel outside its window.
-float x_share(int tx, int x, int g, float dx) {
-    int k = tx - x + u_centre.x;
-    int xl = x - g;
-    return (xl >= 0 && xl < T && abs(k) <= R) ? max(0.0, 1.0 - abs(float(tx - x) + dx)) : 0.0;
-}
-
-float y_share(int ty, int y, int g, float dy) {
-    int jo = y - u_centre.y - ty;
-    int yl = y - g;
-    return (yl >= 0 && yl < T && abs(jo) <= R) ? max(0.0, 1.0 - abs(dy - float(y - ty))) : 0.0;
-}
-
 // Region texel (i, j), unwrapped (tx, ty) = origin + (i, j), at wrapped index `texel`: refracts it
 // and adds its (up to) four products to the tile's accumulator.
 void add_texel(int i, int j, ivec2 origin, ivec2 texel, ivec2 g, int n) {
@@ -84,14 +70,24 @@ void add_texel(int i, int j, ivec2 origin, ivec2 texel, ivec2 g, int n) {
     vec4 b = refract_texel(u_height, texel, n);
 #endif
     if (!(b.z > 0.0)) return;
-    ivec2 p0 = first_pixel(ivec2(tx, ty), b);
+    // The beam lands between pixels p0 and p0 + 1 on each axis, p0 = t + floor(d) (first_pixel), where
+    // the two-pass's tents max(0, 1 - |(t - x) + d|) are 1 - f and f, f = d - floor(d) (exact in
+    // float: d and floor(d) are multiples of d's ulp).  Pixel p0.x + a sees the texel at window offset
+    // k = tx - x + cx = kx - a, pixel p0.y + c at jo = y - cy - ty = ky + c; only |k|, |jo| <= R count.
+    vec2 d = clamp(b.xy, -1.0e9, 1.0e9);
+    vec2 fl = floor(d);
+    vec2 f = d - fl;
+    ivec2 q0 = ivec2(tx, ty) + ivec2(fl) - g;                // p0 in the tile's coordinates
+    int kx = u_centre.x - int(fl.x), ky = int(fl.y) - u_centre.y;
     for (int a = 0; a < 2; ++a) {
-        float w = b.z * x_share(tx, p0.x + a, g.x, b.x);
-        if (w > 0.0) {
-            for (int c = 0; c < 2; ++c) {
-                float ay = y_share(ty, p0.y + c, g.y, b.y);
-                if (ay > 0.0) ACCUMULATE((p0.y + c - g.y) * STRIDE + (p0.x + a - g.x), w * ay);
-            }
+        int xl = q0.x + a;
+        float ax = a == 0 ? 1.0 - f.x : f.x;
+        if (xl < 0 || xl >= T || abs(kx - a) > R || !(ax > 0.0)) continue;
+        float w = b.z * ax;
+        for (int c = 0; c < 2; ++c) {
+            int yl = q0.y + c;
+            float ay = c == 0 ? 1.0 - f.y : f.y;
+            if (yl >= 0 && yl < T && abs(ky + c) <= R && ay > 0.0) ACCUMULATE(yl * STRIDE + xl, w * ay);
         }
     }
 }
