@@ -235,13 +235,12 @@ def test_both_lane_layouts_give_the_same_gather(gl, rng, monkeypatch, layout, ra
     m.release()
 
 
-def test_gpu_scatter_tile_by_resolution_and_radius():
-    """The measured GPU rule: 64-pixel tiles, 32 where 64 makes too few groups, 96 at large R where that
-    still makes enough; the list layout only where columns leave over a tenth of the lane steps idle."""
+def test_gpu_scatter_tile_by_resolution():
+    """The measured GPU rule: 64-pixel tiles, 32 where 64 makes too few groups (whatever R); the list layout
+    only where columns leave over a tenth of the lane steps idle."""
     t = fused.gpu_scatter_tile
     assert [t(512, r).t for r in (3, 7, 15, 31)] == [32] * 4              # 64 groups of 64 pixels: too few
-    assert [t(1024, r).t for r in (3, 7, 15, 31)] == [64, 64, 64, 96]      # 121 groups of 96 pixels: enough
-    assert [t(4096, r).t for r in (3, 15, 23, 24, 64)] == [64, 64, 64, 96, 96]
+    assert [t(n, r).t for n in (724, 1024, 4096) for r in (3, 31, 64)] == [64] * 9   # 144+ groups: enough
     assert t(None, 31) == fused.GPU_SCATTER_TILE and {t(n, 7).l for n in (64, 512, 8192)} == {32}
     lanes = [fused.ScatterTile(64, 32).list_lanes(r) for r in (0, 3, 7, 15, 31)]
     assert lanes == [False, True, True, False, False]                      # W = 64, 70, 78, 94, 126 over 32 lanes
@@ -250,13 +249,13 @@ def test_gpu_scatter_tile_by_resolution_and_radius():
 
 @pytest.mark.gl43
 def test_the_method_takes_the_gpu_tile_for_its_resolution(gl, monkeypatch):
-    """Off llvmpipe the tile follows the resolution (check_fits and the method ask with it); the GPU's 48 KiB
-    of shared memory (llvmpipe has 32: the 96-pixel tile would be halved)."""
+    """Off llvmpipe the tile follows the resolution (check_fits and the method ask with it), with the GPU's
+    48 KiB of shared memory."""
     monkeypatch.setattr(fused, "is_software", lambda ctx: False)
     monkeypatch.setattr(fused, "max_shared_bytes", lambda ctx: 49152)
     scatter = fused.FusedOptions(form="scatter")
     assert REGISTRY["two-pass-fused"].tile_for(gl, 7, scatter, 512).t == 32
-    assert REGISTRY["two-pass-fused"].tile_for(gl, 31, scatter, 2048).t == 96
+    assert REGISTRY["two-pass-fused"].tile_for(gl, 31, scatter, 2048).t == 64
     m = REGISTRY["two-pass-fused"](gl, 512, params(7, form="scatter"))
     assert m.tile == fused.ScatterTile(32, 32)
     m.release()

@@ -171,7 +171,7 @@ class ScatterTile:
 
     def list_lanes(self, radius: int) -> bool:
         """Whether the region is dealt out as one list (shader define LIST_LANES) rather than by columns:
-        where the columns would leave over a tenth of the lane steps idle.  On an H100 (1024^2-4096^2,
+        where the columns would leave over a tenth of the lane steps idle.  On an H100 (512^2-4096^2,
         64 x 32 tile) the list took 0.82-0.92 of the columns' time at R = 3 and 7 (column use 0.73 and 0.81)
         and 0.99-1.09 at R = 15 and 31 (use 0.98), where it only adds a division and a wrap per texel."""
         return self.column_lane_use(radius) < LIST_LANES_BELOW
@@ -286,28 +286,20 @@ def form_for(ctx, radius: int | None = None, options: FusedOptions | None = None
 SOFTWARE_SCATTER_TILE = ScatterTile(64, 8)
 GPU_SCATTER_TILE = ScatterTile(64, 32)
 LIST_LANES_BELOW = 0.9
-# GPU tiles by resolution and R, from sweeps of the scatter form's tiles (32, 64, 80, 96, 104 pixels by
-# 32 x 32 invocations) at 512^2-4096^2 and R = 3-31 on an H100 (reports/benchmarks/fused-tiles-h100/):
-# 64 pixels unless that makes fewer than GPU_MIN_GROUPS groups (512^2: 64 groups; 32 pixels, 256
-# groups, took 0.75-0.88 of the time at every R), 96 pixels from R = GPU_WIDE_TILE_RADIUS where that
-# still makes GPU_MIN_GROUPS (R = 31, 1024^2-4096^2: 0.95-1.01 of the 64-pixel tile's time, its halo 2.7
-# texels a pixel against 3.9; at R = 15 1.09-1.14x slower).  R between 15 and 31 is unmeasured: the
-# threshold is midway.
+# GPU tiles by resolution, from sweeps of the scatter form's tiles (32, 64, 80, 96, 104 pixels by 32 x 32
+# invocations) at 512^2-4096^2 and R = 3-31 on an H100 (reports/benchmarks/fused-tiles-h100/): 64 pixels
+# unless that makes fewer than GPU_MIN_GROUPS groups (512^2: 64 groups for the H100's 132 SMs; 32 pixels,
+# 256 groups, took 0.75-0.97 of the time at every R in three calls).  96 pixels (halo 2.7 texels a pixel
+# at R = 31 against 3.9) took 0.98-1.05 of the 64-pixel tile's time at R = 31 and 1.11-1.24x longer at
+# R <= 15 with the final shader, so no R uses it.
 GPU_MIN_GROUPS = 120
-GPU_WIDE_TILE_RADIUS = 24
 
 
 def gpu_scatter_tile(resolution: int | None, radius: int) -> ScatterTile:
-    """The GPU's scatter tile for this resolution and R before any shared-memory limit (see above)."""
-    if resolution is None:
-        return GPU_SCATTER_TILE
-
-    def groups(t):
-        return (-(-resolution // t)) ** 2
-    if groups(GPU_SCATTER_TILE.t) < GPU_MIN_GROUPS:
+    """The GPU's scatter tile for this resolution before any shared-memory limit (see above; R is for a
+    rule that depends on it, none today)."""
+    if resolution is not None and (-(-resolution // GPU_SCATTER_TILE.t)) ** 2 < GPU_MIN_GROUPS:
         return ScatterTile(32, 32)
-    if radius >= GPU_WIDE_TILE_RADIUS and groups(96) >= GPU_MIN_GROUPS:
-        return ScatterTile(96, 32)
     return GPU_SCATTER_TILE
 
 
@@ -315,7 +307,7 @@ def scatter_tile_for(ctx, radius: int, shared_limit: int, max_threads: int, stag
                      resolution: int | None = None) -> ScatterTile:
     """llvmpipe: 64 x 64 pixels by 8 x 8 invocations: it runs a group on one core and pays for halo
     texels, not for idle lanes (measured: reports/benchmarks/NOTES.md).  A GPU: 32 x 32 invocations on
-    a tile of 32, 64 or 96 pixels by resolution and R (:func:`gpu_scatter_tile`).  Halved while over
+    a tile of 32 or 64 pixels by resolution (:func:`gpu_scatter_tile`).  Halved while over
     ``shared_limit`` at this R (staged heights grow with it) or ``max_threads``."""
     tile = replace(SOFTWARE_SCATTER_TILE if is_software(ctx) else gpu_scatter_tile(resolution, radius), staged=staged)
     while tile.shared_bytes(radius) > shared_limit and tile.t > 1:
