@@ -88,7 +88,8 @@ def time_cell(ctx, roof, method: str, n: int, radius: int, tile: str | None, a) 
     cls = REGISTRY[method]
     options = cls.Options(**TARGETS[method][1], **({"tile": tile} if tile else {}))
     entries, methods = [], []
-    for name in [s for s in a.ablations if s in TARGETS[method][2]]:
+    # "none" always: the shares are of it.
+    for name in ["none"] + [s for s in a.ablations if s in TARGETS[method][2] and s != "none"]:
         m = ablated(method, ABLATIONS[name])(ctx, n, MethodParams(radius=radius, options=options))
         m.set_scene(scene)
         m.upload(heights)
@@ -118,6 +119,8 @@ def main(argv=None) -> int:
         roof = Roofline(ctx)
         rows = []
         for method in a.methods:
+            if not any(s in TARGETS[method][2] and s != "none" for s in a.ablations):
+                continue                                  # none of the asked-for ablations applies to it
             radii = a.radii if REGISTRY[method].uses_radius else a.radii[:1]
             tiles = a.tiles if method == "two-pass-fused" else [None]
             for n in a.resolutions:

@@ -73,6 +73,11 @@ PY
       methods_benchmark
       [ "$stage" = bench ] || continue
       ;&
+    meshwarp)
+      # Every mesh-warp option at 1024^2 beside two-pass-compute at R = 7 (#14's goal: K = 4 exact within 20x).
+      python3 -m experiments.benchmark --methods two-pass-compute,mesh-warp --resolutions 1024 --radii 7 --mesh-grid 4 --coverage exact,pixel-centre --fold add,overwrite --mesh-surface spline,catmull-rom --max-gain none,10 --min-frames 20 --budget-s 40 --no-bound --out "$OUT/mesh-warp-options-gpu.csv"
+      python3 -m experiments.benchmark --methods two-pass-compute,mesh-warp --resolutions 1024 --radii 7 --mesh-grid 1,2,8 --min-frames 20 --budget-s 20 --no-bound --out "$OUT/mesh-warp-grid-gpu.csv"
+      ;;
     ablate)
       # Why the single-dispatch compute methods are where they are against their rooflines: each shader with one
       # cost taken out at a time (the fused scatter form's float atomics, slopes' fetches and refraction; the
@@ -80,11 +85,6 @@ PY
       # scatter form's tiles over the goal's range beside the default tile rule (gpu_scatter_tile).
       python3 scripts/gpu_fused_ablation.py "$OUT/ablation-gpu.csv" --resolutions 512,1024,4096 --radii 3,7,31 --budget-s 3
       python3 -m experiments.benchmark --methods two-pass-fused --form scatter --tile none,32x32,64x32,96x32 --resolutions 512,1024,2048,4096 --radii 3,7,15,31 --min-frames 20 --budget-s 4 --no-bound --out "$OUT/fused-tile-scatter-gpu.csv"
-      ;;
-    meshwarp)
-      # Every mesh-warp option at 1024^2 beside two-pass-compute at R = 7 (#14's goal: K = 4 exact within 20x).
-      python3 -m experiments.benchmark --methods two-pass-compute,mesh-warp --resolutions 1024 --radii 7 --mesh-grid 4 --coverage exact,pixel-centre --fold add,overwrite --mesh-surface spline,catmull-rom --max-gain none,10 --min-frames 20 --budget-s 40 --no-bound --out "$OUT/mesh-warp-options-gpu.csv"
-      python3 -m experiments.benchmark --methods two-pass-compute,mesh-warp --resolutions 1024 --radii 7 --mesh-grid 1,2,8 --min-frames 20 --budget-s 20 --no-bound --out "$OUT/mesh-warp-grid-gpu.csv"
       ;;
     refbench)
       python3 -m reference.bench --res 128 256 --samples-per-pass 33554432 --json "$OUT/reference-gpu.json" || true

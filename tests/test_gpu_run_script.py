@@ -39,6 +39,18 @@ def test_the_script_has_its_benchmark_stages():
     assert set(methods[methods.index("--methods") + 1].split(",")) == set(REGISTRY)   # every method timed
 
 
+def test_the_bench_stage_falls_through_fused_methods_meshwarp():
+    """``bench`` runs fused, methods and meshwarp by falling through the case arms (``;&``): each arm of
+    the chain must end in the fall-through and the next arm be the next stage, or a stage put between
+    them (as ``ablate`` once was) silently drops the rest."""
+    text = SCRIPT.read_text()
+    arms = re.findall(r"^    ([a-z|]+)\)\n(.*?)^      (;;|;&)$", text, flags=re.M | re.S)
+    order = [label for label, _, _ in arms]
+    i = order.index("fused|bench")
+    assert order[i:i + 3] == ["fused|bench", "methods", "meshwarp"], order
+    assert [end for _, _, end in arms[i:i + 3]] == [";&", ";&", ";;"]
+
+
 @pytest.mark.gl43
 @pytest.mark.parametrize("args", benchmark_lines(), ids=lambda a: a[a.index("--out") + 1].removeprefix("OUT/"))
 def test_each_benchmark_line_runs(gl, tmp_path, args):

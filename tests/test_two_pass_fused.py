@@ -229,9 +229,18 @@ def test_both_lane_layouts_give_the_same_gather(gl, rng, monkeypatch, layout, ra
     lanes' use: a map smaller than the region (R = 40 on 24^2: the list's wrap subtracts several periods),
     R = 0, an edge that divides nothing, displacements of several pixels."""
     monkeypatch.setattr(fused, "LIST_LANES_BELOW", 2.0 if layout == "list" else 0.0)
+    compiled = []                                    # the scatter shader's defines, as compiled
+    shader = fused.TwoPassFused.shader
+
+    def recording(self, name, defines=None):
+        if name == "two_pass_fused_scatter.comp.glsl":
+            compiled.append(dict(defines or {}))
+        return shader(self, name, defines)
+    monkeypatch.setattr(fused.TwoPassFused, "shader", recording)
     scene = scene_with_displacement(rng, max(0.8 * radius, 3.0), n, 35.0, 27.0)
     err, _, m = fused_error(scene, radius, pool=MethodPool(), form="scatter", tile=tile)
     assert m.tile.list_lanes(radius) == (layout == "list") and err <= 1e-5, (m.tile, err)
+    assert compiled and all(("LIST_LANES" in d) == (layout == "list") for d in compiled)
     m.release()
 
 
@@ -249,8 +258,8 @@ def test_gpu_scatter_tile_by_resolution():
 
 @pytest.mark.gl43
 def test_the_method_takes_the_gpu_tile_for_its_resolution(gl, monkeypatch):
-    """Off llvmpipe the tile follows the resolution (check_fits and the method ask with it), with the GPU's
-    48 KiB of shared memory."""
+    """Off llvmpipe the tile follows the resolution the method is made for, with the GPU's 48 KiB of shared
+    memory."""
     monkeypatch.setattr(fused, "is_software", lambda ctx: False)
     monkeypatch.setattr(fused, "max_shared_bytes", lambda ctx: 49152)
     scatter = fused.FusedOptions(form="scatter")

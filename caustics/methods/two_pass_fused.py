@@ -30,8 +30,8 @@ Forms (option ``form``: ``--form`` on the command line, a sweep axis ``form``). 
 each texel's x tent is nonzero for at most two pixel columns too, so a texel adds to
 at most four pixels of the ``N x N`` sum; a group owning a ``T x T`` tile visits the
 ``(T + 2R)^2`` texels whose window reaches it, refracts each (the pre-pass's code,
-``optics.glsl``: no beam texture either) and adds its four products, each with the
-two-pass's expression and window test, into the tile's accumulator with shared-memory
+``optics.glsl``: no beam texture either) and adds its four products, the two-pass's tents
+within its window, into the tile's accumulator with shared-memory
 float atomics (``two_pass_fused_scatter.comp.glsl``).  ``((T + 2R) / T)^2`` texel visits
 per pixel instead of ``~2N``, and only the heights in and the map out through memory.
 The sums' order differs from the two-pass, and on a GPU between runs (atomics), so maps
@@ -291,7 +291,7 @@ LIST_LANES_BELOW = 0.9
 # unless that makes fewer than GPU_MIN_GROUPS groups (512^2: 64 groups for the H100's 132 SMs; 32 pixels,
 # 256 groups, took 0.75-0.97 of the time at every R in three calls).  96 pixels (halo 2.7 texels a pixel
 # at R = 31 against 3.9) took 0.98-1.05 of the 64-pixel tile's time at R = 31 and 1.11-1.24x longer at
-# R <= 15 with the final shader, so no R uses it.
+# R <= 15 (1024^2-4096^2) with the final shader, so no R uses it.
 GPU_MIN_GROUPS = 120
 
 

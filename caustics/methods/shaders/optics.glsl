@@ -7,7 +7,7 @@ uniform float u_depth;        // mean water depth, metres
 uniform float u_ior;          // water's index of refraction (air = 1)
 uniform float u_unit_weight;  // cos(zenith) * T(zenith), for WEIGHT_UNIT
 // Per-scene reciprocals made once on the host rather than per beam (the H100 ran the fused and
-// scatter compute methods within 1% of the per-beam divisions' times: its compiler's divisions were
+// scatter compute methods within 1.5% of the per-beam divisions' times: its compiler's divisions were
 // not what the refraction costs; reports/benchmarks/ab-h100/optics-*.csv).
 uniform float u_inv_texel;    // 1 / u_texel
 uniform float u_eta;          // 1 / u_ior

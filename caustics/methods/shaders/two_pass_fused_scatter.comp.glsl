@@ -31,6 +31,9 @@ uniform ivec2 u_centre;                                    // floor(o + 0.5): th
 // Rows padded by one float: the lanes of a warp that land in the same column of adjacent
 // rows then hit different shared-memory banks.
 #define STRIDE (T + 1)
+#if defined(STAGE_HEIGHTS) && (defined(ABLATE_FETCHES) || defined(ABLATE_OPTICS))
+#error "ABLATE_FETCHES and ABLATE_OPTICS time the fetched heights, not STAGE_HEIGHTS"
+#endif
 #ifdef ABLATE_INT_ATOMICS
 shared uint s_map[T * STRIDE];
 #define ACCUMULATE(i, v) atomicAdd(s_map[i], uint((v) * 65536.0))
@@ -71,8 +74,8 @@ void add_texel(int i, int j, ivec2 origin, ivec2 texel, ivec2 g, int n) {
 #endif
     if (!(b.z > 0.0)) return;
     // The beam lands between pixels p0 and p0 + 1 on each axis, p0 = t + floor(d) (first_pixel), where
-    // the two-pass's tents max(0, 1 - |(t - x) + d|) are 1 - f and f, f = d - floor(d) (exact in
-    // float: d and floor(d) are multiples of d's ulp).  Pixel p0.x + a sees the texel at window offset
+    // the two-pass's tents max(0, 1 - |(t - x) + d|) are 1 - f and f, f = d - floor(d) (one rounding at
+    // most, as in the two-pass's own tent at p0; exact unless -0.5 < d < 0).  Pixel p0.x + a sees the texel at window offset
     // k = tx - x + cx = kx - a, pixel p0.y + c at jo = y - cy - ty = ky + c; only |k|, |jo| <= R count.
     vec2 d = clamp(b.xy, -1.0e9, 1.0e9);
     vec2 fl = floor(d);
