@@ -15,7 +15,8 @@
 // accumulator in shared memory.  Per output pixel that is ((T + 2R) / T)^2
 // texels instead of Pass 1's N and Pass 2's N.  The sums' order differs from the two-pass
 // (and between runs on a GPU: float atomics), so the map equals it to float rounding.
-// Defines: R, T (tile edge), L (invocations per edge: L x L), optionally STAGE_HEIGHTS, WEIGHT_UNIT.
+// Defines: R, T (tile edge), L (invocations per edge: L x L), optionally STAGE_HEIGHTS, WEIGHT_UNIT,
+// LIST_LANES (the region dealt out as one list, not by columns: ScatterTile.list_lanes).
 // ABLATE_* are timing diagnostics for scripts/gpu_fused_ablation.py, never a method's: each takes one
 // cost out of the frame, so its map is wrong.  ABLATE_ATOMICS adds to the accumulator without atomics
 // (lanes that meet race), ABLATE_INT_ATOMICS adds fixed-point integers (the hardware's native shared
