@@ -248,9 +248,10 @@ def test_gpu_scatter_tile_by_resolution():
     """The measured GPU rule: 64-pixel tiles, 32 where 64 makes too few groups (whatever R); the list layout
     only where columns leave over a tenth of the lane steps idle."""
     t = fused.gpu_scatter_tile
-    assert [t(512, r).t for r in (3, 7, 15, 31)] == [32] * 4              # 64 groups of 64 pixels: too few
-    assert [t(n, r).t for n in (724, 1024, 4096) for r in (3, 31, 64)] == [64] * 9   # 144+ groups: enough
-    assert t(None, 31) == fused.GPU_SCATTER_TILE and {t(n, 7).l for n in (64, 512, 8192)} == {32}
+    assert t(512).t == 32                                                 # 64 groups of 64 pixels: too few
+    assert [t(n).t for n in (724, 1024, 4096)] == [64] * 3                # 144+ groups: enough
+    assert t(None) == fused.GPU_SCATTER_TILE and {t(n).l for n in (64, 512, 8192)} == {32}
+    # whatever R: the method's own tile at R = 7 (512^2) and R = 31 (2048^2) is checked below
     lanes = [fused.ScatterTile(64, 32).list_lanes(r) for r in (0, 3, 7, 15, 31)]
     assert lanes == [False, True, True, False, False]                      # W = 64, 70, 78, 94, 126 over 32 lanes
     assert not any(fused.ScatterTile(64, 8).list_lanes(r) for r in range(0, 65))   # llvmpipe's 8 lanes: always full

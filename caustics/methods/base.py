@@ -312,11 +312,9 @@ class GLMethod:
 
     @staticmethod
     def set_optics_uniforms(p, scene: Scene) -> None:
-        """The pre-pass's scene constants (light, texel and its reciprocal, depth, ior and its reciprocal, unit
-        weight) on any program declaring them."""
+        """The pre-pass's scene constants (light, texel, depth, ior, unit weight) on any program declaring them."""
         for name, value in (("u_light", tuple(float(v) for v in scene.light.direction)), ("u_texel", scene.texel),
-                            ("u_depth", scene.depth), ("u_ior", scene.ior), ("u_inv_texel", 1.0 / scene.texel),
-                            ("u_eta", 1.0 / scene.ior),
+                            ("u_depth", scene.depth), ("u_ior", scene.ior),
                             ("u_unit_weight", optics.flat_irradiance(scene.light.zenith, scene.ior))):
             if name in p:
                 p[name].value = value

@@ -295,9 +295,8 @@ LIST_LANES_BELOW = 0.9
 GPU_MIN_GROUPS = 120
 
 
-def gpu_scatter_tile(resolution: int | None, radius: int) -> ScatterTile:
-    """The GPU's scatter tile for this resolution before any shared-memory limit (see above; R is for a
-    rule that depends on it, none today)."""
+def gpu_scatter_tile(resolution: int | None) -> ScatterTile:
+    """The GPU's scatter tile for this resolution before any shared-memory limit (see above)."""
     if resolution is not None and (-(-resolution // GPU_SCATTER_TILE.t)) ** 2 < GPU_MIN_GROUPS:
         return ScatterTile(32, 32)
     return GPU_SCATTER_TILE
@@ -309,7 +308,7 @@ def scatter_tile_for(ctx, radius: int, shared_limit: int, max_threads: int, stag
     texels, not for idle lanes (measured: reports/benchmarks/NOTES.md).  A GPU: 32 x 32 invocations on
     a tile of 32 or 64 pixels by resolution (:func:`gpu_scatter_tile`).  Halved while over
     ``shared_limit`` at this R (staged heights grow with it) or ``max_threads``."""
-    tile = replace(SOFTWARE_SCATTER_TILE if is_software(ctx) else gpu_scatter_tile(resolution, radius), staged=staged)
+    tile = replace(SOFTWARE_SCATTER_TILE if is_software(ctx) else gpu_scatter_tile(resolution), staged=staged)
     while tile.shared_bytes(radius) > shared_limit and tile.t > 1:
         tile = ScatterTile(tile.t // 2, min(tile.l, tile.t // 2), staged)
     while tile.invocations > max_threads and tile.l > 1:

@@ -6,18 +6,10 @@ uniform float u_texel;        // texel edge, metres
 uniform float u_depth;        // mean water depth, metres
 uniform float u_ior;          // water's index of refraction (air = 1)
 uniform float u_unit_weight;  // cos(zenith) * T(zenith), for WEIGHT_UNIT
-// Per-scene reciprocals made once on the host rather than per beam (the H100 ran the fused and
-// scatter compute methods within 1.5% of the per-beam divisions' times: its compiler's divisions were
-// not what the refraction costs; reports/benchmarks/ab-h100/optics-*.csv).
-uniform float u_inv_texel;    // 1 / u_texel
-uniform float u_eta;          // 1 / u_ior
 
-// Both ratios through one reciprocal (the denominators are >= n cos_t > 0 and >= cos_t > 0: no zero).
 float fresnel_transmittance(float cos_i, float cos_t, float n) {
-    float ds = cos_i + n * cos_t, dp = n * cos_i + cos_t;
-    float r = 1.0 / (ds * dp);
-    float rs = (cos_i - n * cos_t) * dp * r;
-    float rp = (n * cos_i - cos_t) * ds * r;
+    float rs = (cos_i - n * cos_t) / (cos_i + n * cos_t);
+    float rp = (n * cos_i - cos_t) / (n * cos_i + cos_t);
     return 1.0 - 0.5 * (rs * rs + rp * rp);
 }
 
@@ -30,10 +22,11 @@ vec4 refract_beam(float h, vec2 slope) {
     float cos_i_raw = -dot(u_light, nrm);
     bool facing = cos_i_raw > 0.0;
     float cos_i = max(cos_i_raw, 0.0);
-    float eta = u_eta;
+    float eta = 1.0 / u_ior;
     float cos_t = sqrt(max(1.0 - eta * eta * (1.0 - cos_i * cos_i), 0.0));
     vec3 t = eta * u_light + (eta * cos_i - cos_t) * nrm;
-    vec2 hit = ((u_depth + h) * u_inv_texel / max(-t.z, 1e-12)) * t.xy;   // metres along t to the floor, in texels
+    float s = (u_depth + h) / max(-t.z, 1e-12);
+    vec2 hit = s * t.xy / u_texel;
 #ifdef WEIGHT_UNIT
     float w = u_unit_weight;
 #else
@@ -46,7 +39,7 @@ vec4 refract_beam(float h, vec2 slope) {
 // analytic form.  (p + n - 1) % n keeps % away from negative operands.
 // From the four neighbours' heights (x - 1, x + 1, y - 1, y + 1).
 vec2 central_slope_of(float hxm, float hxp, float hym, float hyp) {
-    return vec2(hxp - hxm, hyp - hym) * (0.5 * u_inv_texel);
+    return vec2(hxp - hxm, hyp - hym) / (2.0 * u_texel);
 }
 
 // lo, hi: the (wrapped) neighbours' indices, p - 1 and p + 1 per axis.
