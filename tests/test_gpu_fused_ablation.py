@@ -39,7 +39,9 @@ def test_no_ablation_is_the_method_and_atomics_ablation_changes_the_map(gl, meth
     m.frame()
     want = m.read_map().copy()
     m.release()
-    assert np.array_equal(ablated_map(gl, method, "none"), want)
+    # Float atomics add in whichever order the threads arrive (llvmpipe's too, with several cores), so the
+    # same shader twice agrees to the rounding of a few dozen float32 adds, not bit for bit.
+    np.testing.assert_allclose(ablated_map(gl, method, "none"), want, rtol=0, atol=1e-6 * want.max())
     if method != "two-pass-fused":          # stores instead of adds: a pixel keeps one product of several
         assert np.max(np.abs(ablated_map(gl, method, "atomics") - want)) > 1e-3 * want.max()
 
