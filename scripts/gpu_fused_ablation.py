@@ -39,7 +39,9 @@ ABLATIONS = {"none": (), "atomics": ("ABLATE_ATOMICS",), "int-atomics": ("ABLATE
              "fetches": ("ABLATE_FETCHES",), "optics": ("ABLATE_OPTICS",),
              "optics+atomics": ("ABLATE_OPTICS", "ABLATE_ATOMICS")}
 # Each method: the shader its ablations apply to, the options it is timed with, the ablations it has.
-TARGETS = {"two-pass-fused": ("two_pass_fused_scatter.comp.glsl", {"form": "scatter"}, list(ABLATIONS)),
+# two-pass-fused's heights fetched: its FETCHES and OPTICS ablations replace those five fetches.
+TARGETS = {"two-pass-fused": ("two_pass_fused_scatter.comp.glsl", {"form": "scatter", "height_reads": "fetch"},
+                              list(ABLATIONS)),
            "scatter-compute": ("scatter.comp.glsl", {}, ["none", "atomics"]),
            "two-pass-footprint-fused": ("footprint_fused.comp.glsl", {}, ["none", "atomics"])}
 

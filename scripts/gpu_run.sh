@@ -24,11 +24,11 @@ methods_benchmark() {
   python3 -m experiments.benchmark --methods "$methods" --resolutions "${RESOLUTIONS:-512,1024,2048}" --radii "${RADII:-3,7,15}" "${opts[@]}" --min-frames 20 --budget-s "${BUDGET_S:-15}" --out "$OUT/methods-gpu.csv"
 }
 # Each form of the fused two-pass beside two-pass-compute over the goal's range (512^2-4096^2, R = 3-31),
-# all interleaved in one set of rounds per resolution: scatter (the GPU default), texel through its
-# shared accumulator, texel with map atomics only, texel as its default picks; $1 seconds of rounds
-# per resolution.
+# all interleaved in one set of rounds per resolution: scatter (the GPU default) with its heights fetched
+# (auto) and gathered (height_reads gather, llvmpipe's default), texel through its shared accumulator,
+# texel with map atomics only, texel as its default picks; $1 seconds of rounds per resolution.
 forms_benchmark() {
-  python3 -m experiments.benchmark --methods two-pass-compute,two-pass-fused --form scatter,texel --accumulator auto,shared,global --resolutions 512,1024,2048,4096 --radii 3,7,15,31 --min-frames 20 --budget-s "$1" --no-bound --out "$OUT/fused-forms-gpu.csv"
+  python3 -m experiments.benchmark --methods two-pass-compute,two-pass-fused --form scatter,texel --accumulator auto,shared,global --height-reads auto,gather --resolutions 512,1024,2048,4096 --radii 3,7,15,31 --min-frames 20 --budget-s "$1" --no-bound --out "$OUT/fused-forms-gpu.csv"
 }
 for stage in "$@"; do
   case "$stage" in
@@ -84,6 +84,8 @@ PY
       # map atomics of scatter-compute and two-pass-footprint-fused; scripts/gpu_fused_ablation.py), and the
       # scatter form's tiles over the goal's range beside the default tile rule (gpu_scatter_tile).
       python3 scripts/gpu_fused_ablation.py "$OUT/ablation-gpu.csv" --resolutions 512,1024,4096 --radii 3,7,31 --budget-s 3
+      # What the driver compiled the same shaders to, by instruction kind (seconds; no timing).
+      python3 scripts/gpu_shader_asm.py "$OUT/shader-asm-gpu.csv" --resolution 1024 --radii 3,31 || echo "SHADER ASSEMBLY FAILED"
       python3 -m experiments.benchmark --methods two-pass-fused --form scatter --tile none,32x32,64x32,96x32 --resolutions 512,1024,2048,4096 --radii 3,7,15,31 --min-frames 20 --budget-s 4 --no-bound --out "$OUT/fused-tile-scatter-gpu.csv"
       ;;
     refbench)

@@ -4,7 +4,8 @@ Reads the files one run brought back (a folder, or the ``bench.tgz`` the recipe 
 ``maps-check-gpu.json`` (every compute method's map against what it must equal), ``fused-forms-gpu.csv``
 (each fused form beside two-pass-compute), ``methods-gpu.csv`` (every method beside its roofline and
 dispatch floor), any other benchmark CSV, and ``ablation-gpu.csv`` (scripts/gpu_fused_ablation.py: each
-method's frame with one cost taken out at a time, as a share of the whole).  For each it prints
+method's frame with one cost taken out at a time, as a share of the whole), and ``shader-asm-gpu.csv``
+(scripts/gpu_shader_asm.py: each compute shader's compiled instructions by kind).  For each it prints
 
 * the map check: passed or not, the worst error per method;
 * the clocks: the lowest SM clock at the start and end of any cell (a cell at idle clocks has
@@ -35,7 +36,7 @@ PEER_GOAL = 3.0               # #17: the other methods within 3x where possible
 
 def variant_of(row) -> str:
     v = benchmark_variant(row["method"], row.get("mesh_grid"), row.get("method_config"))
-    opts = [f"{c}={row[c]}" for c in ("form", "accumulator", "refract", "stage_heights", "tile")
+    opts = [f"{c}={row[c]}" for c in ("form", "accumulator", "refract", "stage_heights", "height_reads", "tile")
             if c in row and pd.notna(row[c]) and row[c] not in ("auto",)]
     return v if not opts or v != row["method"] else f"{v} [{' '.join(opts)}]"
 
@@ -47,8 +48,8 @@ def load(folder: Path) -> tuple[dict, dict[str, pd.DataFrame]]:
             checks[f.name] = json.loads(f.read_text())
         elif f.suffix == ".csv":
             t = pd.read_csv(f)
-            if {"method", "resolution", "radius", "frame_ms"} <= set(t.columns):
-                tables[f.name] = t         # a benchmark table, or an ablation table (its own column)
+            if {"method", "resolution", "radius", "frame_ms"} <= set(t.columns) or {"variant", "instructions"} <= set(t.columns):
+                tables[f.name] = t         # a benchmark, ablation or shader-assembly table
         elif f.name.endswith(".tgz"):
             inner = Path(tempfile.mkdtemp()) / f.stem
             with tarfile.open(f) as tar:
@@ -66,7 +67,8 @@ def print_check(name: str, doc: dict) -> None:
     worst: dict[str, float] = {}
     for c in cases:
         if "max_err_over_max" in c:
-            key = " ".join(str(c[k]) for k in ("method", "form", "accumulator", "refract", "stage_heights") if k in c)
+            key = " ".join(str(c[k]) for k in ("method", "form", "accumulator", "refract", "stage_heights", "height_reads")
+                           if k in c)
             worst[key] = max(worst.get(key, 0.0), c["max_err_over_max"])
     for k, v in worst.items():
         print(f"  {k:55s} worst {v:.2e}{'  OVER' if v > doc.get('tolerance', 1e-5) else ''}")
@@ -145,8 +147,23 @@ def main(argv=None) -> int:
     for name, doc in checks.items():
         print_check(name, doc)
     for name, t in tables.items():
-        (print_ablation if "ablation" in t.columns else print_table)(name, t)
+        if "instructions" in t.columns:
+            print_assembly(name, t)
+        else:
+            (print_ablation if "ablation" in t.columns else print_table)(name, t)
     return 0
+
+
+def print_assembly(name: str, t: pd.DataFrame) -> None:
+    """Each variant's compute shaders: instructions by kind where the binary carried assembly text."""
+    renderer = t["renderer"].iloc[0] if "renderer" in t.columns else "?"
+    print(f"## {name} ({renderer}): static instructions by kind (scripts/gpu_shader_asm.py)")
+    if not t["assembly"].any():
+        print("  no assembly text in this driver's binaries (sizes only)")
+    cols = ["variant", "radius", "shader", "binary_bytes", "instructions", "fp32", "int", "convert", "texture",
+            "atomic", "memory", "control", "other"]
+    with pd.option_context("display.width", 200, "display.max_columns", 20):
+        print("  " + t[[c for c in cols if c in t.columns]].to_string(index=False).replace("\n", "\n  "))
 
 
 def print_ablation(name: str, t: pd.DataFrame) -> None:

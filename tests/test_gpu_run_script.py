@@ -83,6 +83,10 @@ def test_gpu_summary_reads_a_run_and_judges_the_goals(tmp_path, capsys):
                    "ablation": a, "frame_ms": ms, "vs_none": ms / 0.035, "renderer": "NVIDIA H100"}
                   for a, ms in (("none", 0.035), ("atomics", 0.0315), ("dispatch", 0.005))]).to_csv(
         run / "ablation-gpu.csv", index=False)
+    # A shader-assembly table (scripts/gpu_shader_asm.py) has no frame_ms: printed by kind, not judged.
+    pd.DataFrame([{"variant": "scatter fetch", "method": "two-pass-fused", "radius": 3, "shader": "fused_cs",
+                   "binary_bytes": 9000, "assembly": True, "instructions": 321, "fp32": 123, "int": 77,
+                   "renderer": "NVIDIA H100"}]).to_csv(run / "shader-asm-gpu.csv", index=False)
     with tarfile.open(tmp_path / "bench.tgz", "w:gz") as tar:
         tar.add(run, arcname=".")
     assert summary([str(tmp_path / "bench.tgz")]) == 0
@@ -92,6 +96,8 @@ def test_gpu_summary_reads_a_run_and_judges_the_goals(tmp_path, capsys):
     assert "R = 7: 0.035 ms (goal <= 0.04): met" in out and "1 of 1 cells" in out
     ablation = out[out.index("## ablation-gpu.csv"):].split("\n## ")[0]
     assert "0.9" in ablation and "0.035" in ablation and "goal" not in ablation
+    asm = out[out.index("## shader-asm-gpu.csv"):].split("\n## ")[0]
+    assert "scatter fetch" in asm and "321" in asm and "123" in asm and "goal" not in asm
     assert summary([str(tmp_path / "missing")]) == 2
     (tmp_path / "bad.tgz").write_text("not a tar")
     assert summary([str(tmp_path / "bad.tgz")]) == 2

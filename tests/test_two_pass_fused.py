@@ -41,14 +41,17 @@ def fetch(request):
     return {"form": "rows", "fetch": request.param}
 
 
-FORM_OPTIONS = {"scatter": {"form": "scatter"}, "texel-global": {"form": "texel", "accumulator": "global"},
+FORM_OPTIONS = {"scatter": {"form": "scatter", "height_reads": "fetch"},
+                "scatter-gather": {"form": "scatter", "height_reads": "gather"},
+                "texel-global": {"form": "texel", "accumulator": "global"},
                 "texel-shared": {"form": "texel", "accumulator": "shared"},
                 "staged": {"form": "rows", "fetch": "staged"}, "direct": {"form": "rows", "fetch": "direct"}}
 
 
 @pytest.fixture(params=list(FORM_OPTIONS))
 def form(request):
-    """Every form, as its options: scatter (the default with float atomics, refracting in the dispatch),
+    """Every form, as its options: scatter (the default with float atomics, refracting in the dispatch; its
+    heights fetched with wrapped indices or gathered from the repeating texture at unwrapped ones),
     texel (each texel refracted once, its products to the map with atomics: straight, llvmpipe's default,
     or through the shared accumulator) and rows (staged, direct)."""
     return request.param
@@ -66,7 +69,9 @@ def test_fused_equals_brute_force_gather(gl, rng, form, radius, n, zenith, azimu
             REGISTRY["two-pass-fused"].check_fits(gl, n, params(radius, **FORM_OPTIONS[form]))
         return
     err, res, m = fused_error(scene, radius, pool=MethodPool(), **FORM_OPTIONS[form])
-    assert m.tile.form == {"scatter": "scatter", "texel-shared": "texel", "texel-global": "texel"}.get(form, "rows")
+    assert m.tile.form == FORM_OPTIONS[form]["form"]
+    if m.tile.form == "scatter":
+        assert m.tile.gathered == (form == "scatter-gather")
     if m.tile.form == "rows":
         assert m.tile.staged == (form == "staged")
     if m.tile.form == "texel":
@@ -81,8 +86,7 @@ def test_fused_is_two_pass_compute_within_rounding(gl, rng, form):
     scene = scene_with_displacement(rng, 5.0, 64, 30.0, 200.0)
     pool = MethodPool()
     f = render(scene, method="two-pass-fused", radius=6, repeats=1, pool=pool, **FORM_OPTIONS[form])
-    assert pool.get("two-pass-fused", 64, params(6, **FORM_OPTIONS[form])).tile.form == {
-        "scatter": "scatter", "texel-shared": "texel", "texel-global": "texel"}.get(form, "rows")
+    assert pool.get("two-pass-fused", 64, params(6, **FORM_OPTIONS[form])).tile.form == FORM_OPTIONS[form]["form"]
     c = render(scene, method="two-pass-compute", radius=6, repeats=1, pool=pool)
     assert np.max(np.abs(f.map - c.map)) <= 1e-6 * np.max(c.map)
 
@@ -158,7 +162,10 @@ def test_no_tile_fits_is_refused_in_one_line(gl, tmp_path, monkeypatch, capsys):
     ({"form": "scatter", "accumulator": "shared"}, "accumulator: an option of the texel form, not of form scatter"),
     ({"form": "texel", "fetch": "staged"}, "fetch: an option of the rows form"),
     ({"form": "rows", "stage_heights": True}, "stage_heights: an option of the scatter form"),
-    ({"accumulator": "global", "stage_heights": True}, "options of different forms")])
+    ({"accumulator": "global", "stage_heights": True}, "options of different forms"),
+    ({"form": "rows", "height_reads": "gather"}, "height_reads: an option of the scatter form"),
+    ({"form": "scatter", "height_reads": "texture"}, "height_reads: expected auto | fetch | gather"),
+    ({"stage_heights": True, "height_reads": "gather"}, "staged heights are read from shared memory")])
 def test_bad_options_are_bad_input(options, match):
     with pytest.raises(InputError, match=match):
         fused.FusedOptions(**options)
@@ -188,6 +195,7 @@ def test_options_pin_their_form():
         info = {"GL_RENDERER": "llvmpipe (LLVM 15.0.6, 256 bits)"}
         extensions = {fused.FLOAT_ATOMICS}
     for options, want in [({"accumulator": "shared"}, "texel"), ({"stage_heights": True}, "scatter"),
+                          ({"height_reads": "fetch"}, "scatter"),
                           ({"fetch": "direct"}, "rows"), ({"tile": "32x8"}, "scatter"), ({"tile": "32x8x4"}, "rows"),
                           ({"tile": "32x8", "accumulator": "global"}, "texel"), ({}, "texel")]:
         assert fused.form_for(Ctx(), 31, fused.FusedOptions(**options)) == want, options
@@ -202,16 +210,17 @@ def test_a_forced_tile_over_the_limit_is_refused(gl, form, tile):
 
 
 @pytest.mark.gl43
-@pytest.mark.parametrize("heights", ["direct", "staged"])
+@pytest.mark.parametrize("heights", ["fetch", "gather", "staged"])
 @pytest.mark.parametrize("tile", ["1x1", "7x3", "16x16", "64x32"])
 def test_every_scatter_tile_gives_the_same_gather(gl, rng, tile, heights):
     """Forced scatter tiles: one pixel per group, a tile edge that divides nothing, as many invocations
     as pixels, fewer invocations than pixels; R = 7 on a 50^2 map (tiles overhang the edge); heights
-    fetched per texel or staged in shared memory (64x32 staged needs 41 KiB: over llvmpipe's 32 KiB,
-    refused in one line)."""
-    options = {"form": "scatter", "tile": tile, "stage_heights": heights == "staged"}
+    fetched or gathered per texel or staged in shared memory (64x32 staged needs 41 KiB: over llvmpipe's
+    32 KiB, refused in one line)."""
+    options = {"form": "scatter", "tile": tile, "stage_heights": heights == "staged",
+               **({} if heights == "staged" else {"height_reads": heights})}
     scene = scene_with_displacement(rng, 5.0, 50, 35.0, 27.0)
-    want = fused.ScatterTile(*(int(v) for v in tile.split("x")), staged=heights == "staged")
+    want = fused.ScatterTile(*(int(v) for v in tile.split("x")), staged=heights == "staged", gathered=heights == "gather")
     if want.shared_bytes(7) > fused.max_shared_bytes(gl):
         with pytest.raises(InputError, match="GL_MAX_COMPUTE_SHARED_MEMORY_SIZE"):
             REGISTRY["two-pass-fused"].check_fits(gl, 50, params(7, **options))
@@ -222,12 +231,15 @@ def test_every_scatter_tile_gives_the_same_gather(gl, rng, tile, heights):
 
 
 @pytest.mark.gl43
+@pytest.mark.parametrize("reads", ["fetch", "gather"])
 @pytest.mark.parametrize("layout", ["list", "columns"])
 @pytest.mark.parametrize("radius,n,tile", [(3, 50, "64x32"), (7, 97, "32x32"), (40, 24, "16x16"), (0, 33, "7x3")])
-def test_both_lane_layouts_give_the_same_gather(gl, rng, monkeypatch, layout, radius, n, tile):
+def test_both_lane_layouts_give_the_same_gather(gl, rng, monkeypatch, layout, radius, n, tile, reads):
     """The scatter form's region dealt out as one list (LIST_LANES) or by columns, each forced whatever the
-    lanes' use: a map smaller than the region (R = 40 on 24^2: the list's wrap subtracts several periods),
-    R = 0, an edge that divides nothing, displacements of several pixels."""
+    lanes' use, its heights fetched or gathered (each layout has its own loop for both): a map smaller
+    than the region (R = 40 on 24^2: the list's wrap subtracts several periods, the gathers sample
+    unwrapped indices several periods out, negative ones too), R = 0, an edge that divides nothing,
+    displacements of several pixels."""
     monkeypatch.setattr(fused, "LIST_LANES_BELOW", 2.0 if layout == "list" else 0.0)
     compiled = []                                    # the scatter shader's defines, as compiled
     shader = fused.TwoPassFused.shader
@@ -238,10 +250,28 @@ def test_both_lane_layouts_give_the_same_gather(gl, rng, monkeypatch, layout, ra
         return shader(self, name, defines)
     monkeypatch.setattr(fused.TwoPassFused, "shader", recording)
     scene = scene_with_displacement(rng, max(0.8 * radius, 3.0), n, 35.0, 27.0)
-    err, _, m = fused_error(scene, radius, pool=MethodPool(), form="scatter", tile=tile)
-    assert m.tile.list_lanes(radius) == (layout == "list") and err <= 1e-5, (m.tile, err)
+    err, res, m = fused_error(scene, radius, pool=MethodPool(), form="scatter", tile=tile, height_reads=reads)
+    assert m.tile.list_lanes(radius) == (layout == "list") and m.tile.gathered == (reads == "gather")
+    assert err <= 1e-5, (m.tile, err)
     assert compiled and all(("LIST_LANES" in d) == (layout == "list") for d in compiled)
+    assert all(("GATHER_HEIGHTS" in d) == (reads == "gather") for d in compiled)
+    if reads == "gather":   # the same heights in the same order: the fetched form's map to rounding
+        fetched = render(scene, method="two-pass-fused", radius=radius, repeats=1, pool=MethodPool(), form="scatter",
+                         tile=tile, height_reads="fetch").map
+        np.testing.assert_allclose(res.map, fetched, rtol=0, atol=1e-6 * fetched.max())
     m.release()
+
+
+def test_height_reads_default_by_context():
+    """auto gathers on llvmpipe (measured faster there), fetches on a GPU; staged heights are neither."""
+    class Ctx:
+        def __init__(self, renderer): self.info = {"GL_RENDERER": renderer}
+    soft, gpu = Ctx("llvmpipe (LLVM 19.1.7, 256 bits)"), Ctx("NVIDIA H100 80GB HBM3/PCIe/SSE2")
+    assert fused.gathered_for(soft, fused.FusedOptions()) and not fused.gathered_for(gpu, fused.FusedOptions())
+    assert fused.gathered_for(gpu, fused.FusedOptions(height_reads="gather"))
+    assert not fused.gathered_for(soft, fused.FusedOptions(height_reads="fetch"))
+    assert not fused.gathered_for(soft, fused.FusedOptions(stage_heights=True))
+    assert str(fused.ScatterTile(64, 8, gathered=True)) == "scatter 64x8 gathered"
 
 
 def test_gpu_scatter_tile_by_resolution():

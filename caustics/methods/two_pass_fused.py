@@ -38,7 +38,10 @@ The sums' order differs from the two-pass, and on a GPU between runs (atomics), 
 agree to float rounding, not bit for bit.  ``tile = "TxL"`` forces its tile
 (``T`` pixels per edge, ``L x L`` invocations); ``stage_heights = true`` stages the
 region's heights in shared memory first (one texture fetch a texel instead of the five of the
-slope stencil; 1.5x slower on llvmpipe, unmeasured on a GPU, so not the default).
+slope stencil; 1.5x slower on llvmpipe and 1.4-1.5x on an H100 at 1024^2, R = 7, so not the default);
+``height_reads = "gather"`` reads the stencil with two ``textureGather`` of the repeating texture
+at the texel's unwrapped index (no wrapped indices, so the region loops step plain integers):
+llvmpipe's default (0.78-0.87 of the five fetches' time at 512^2, R = 3-31), not yet timed on a GPU.
 
 A third form, *texel* (``form = "texel"``, float atomics too), moves the scatter
 form's halo from the input to the output: a group owns a ``T x T`` tile of *texels*, refracts
@@ -51,7 +54,8 @@ llvmpipe (512^2) the texel form with map atomics is 1.3x slower than the scatter
 (image atomics cost more there than refracting a 1.2x halo), level at R = 15 and 1.45x faster at
 R = 31 (``reports/benchmarks/fused-forms-llvmpipe.csv``), so llvmpipe's default form is chosen
 by R (:func:`form_for`): scatter up to R = 15, texel from R = 16.  On a GPU it is the candidate
-for the large-R halo, unmeasured there (``two_pass_fused_texel.comp.glsl``).
+for the large-R halo; on an H100 it was 1.6-8.2x slower than the scatter form in every cell
+(512^2-4096^2, R = 3-31), so the scatter form is the GPU's (``two_pass_fused_texel.comp.glsl``).
 
 Shared memory per group (rows): ``2 S (TX + 2R) 16`` bytes of staged beams (two buffers, so
 one barrier per row; none when direct) and ``4 S TY TX`` of accumulators, against
@@ -82,6 +86,8 @@ class FusedOptions(MethodOptions):
     """texel form: products gathered in a shared accumulator first, or each its own map atomic; auto: by context and R"""
     stage_heights: bool = False
     """scatter form: stage the region's heights in shared memory first (else fetched from the texture)"""
+    height_reads: Literal["auto", "fetch", "gather"] = "auto"
+    """scatter form, heights not staged: each texel's stencil from five texelFetches or two textureGathers of the repeating texture (no index wraps); auto: gather on llvmpipe, fetch on a GPU"""
     fetch: Literal["auto", "staged", "direct"] = "auto"
     """rows form: beams staged in shared memory or fetched from the texture; auto: staged on a GPU"""
     tile: str | None = None
@@ -98,6 +104,8 @@ class FusedOptions(MethodOptions):
         if len(forms) > 1:
             given = sorted([*asked, *(["tile"] if self.tile is not None else [])])
             raise InputError(f"{' and '.join(given)}: options of different forms ({', '.join(sorted(forms))})")
+        if self.stage_heights and self.height_reads != "auto":
+            raise InputError(f"height_reads={self.height_reads} and stage_heights: staged heights are read from shared memory")
         if self.tile is not None:
             parse_any_tile(self.tile, self.pinned_form())
 
@@ -117,7 +125,8 @@ class FusedOptions(MethodOptions):
 
 
 # Each form's own options: (the form, the value that asks for nothing).  A tile is every form's.
-FORM_OPTIONS = {"accumulator": ("texel", "auto"), "stage_heights": ("scatter", False), "fetch": ("rows", "auto")}
+FORM_OPTIONS = {"accumulator": ("texel", "auto"), "stage_heights": ("scatter", False),
+                "height_reads": ("scatter", "auto"), "fetch": ("rows", "auto")}
 
 
 @dataclass(frozen=True)
@@ -149,6 +158,7 @@ class ScatterTile:
     t: int         # output pixels per tile edge (a T x T tile per group)
     l: int         # invocations per edge (L x L per group)
     staged: bool = False   # the region's heights staged in shared memory (one fetch a texel instead of five)
+    gathered: bool = False  # each texel's stencil from two textureGathers (GATHER_HEIGHTS) instead of five fetches
     form = "scatter"
 
     @property
@@ -177,7 +187,7 @@ class ScatterTile:
         return self.column_lane_use(radius) < LIST_LANES_BELOW
 
     def __str__(self):
-        return f"scatter {self.t}x{self.l}" + (" staged" if self.staged else "")
+        return f"scatter {self.t}x{self.l}" + (" staged" if self.staged else "") + (" gathered" if self.gathered else "")
 
 
 @dataclass(frozen=True)
@@ -342,6 +352,15 @@ def texel_tile_for(ctx, radius: int, shared_limit: int, max_threads: int, shared
     return tile
 
 
+def gathered_for(ctx, options: FusedOptions) -> bool:
+    """Whether the scatter form reads each texel's stencil with two textureGathers (``height_reads``): asked for,
+    or by default on llvmpipe, where it took 0.78-0.87 of the five fetches' time at 512^2, R = 3-31
+    (its gather samples the repeating texture with no wrapped indices); not yet measured on a GPU."""
+    if options.stage_heights:
+        return False
+    return is_software(ctx) if options.height_reads == "auto" else options.height_reads == "gather"
+
+
 def staged_for(ctx, fetch: str = "auto") -> bool:
     """Stage beams in shared memory on a GPU; on llvmpipe texelFetch is the cheaper access (measured,
     reports/benchmarks/NOTES.md).  ``fetch`` (staged | direct) overrides."""
@@ -388,6 +407,7 @@ class TwoPassFused(ComputePrepass):
                 staged = o.stage_heights
                 tile = (replace(parse_scatter_tile(forced), staged=staged) if forced
                         else scatter_tile_for(ctx, radius, limit, max_threads, staged, resolution))
+                tile = replace(tile, gathered=gathered_for(ctx, o))
                 extra = " with staged heights" if staged else ""
             what = f"tile {tile.t}x{tile.l}" if forced else f"two-pass-fused ({tile})"
             refuse_if_over(tile, what + extra, radius, limit, max_threads)
@@ -424,7 +444,8 @@ class TwoPassFused(ComputePrepass):
             if self.clears_map:
                 flags = ["SHARED_ACCUM"] if t.shared else []
             else:
-                flags = (["STAGE_HEIGHTS"] if t.staged else []) + (["LIST_LANES"] if t.list_lanes(R) else [])
+                flags = (["STAGE_HEIGHTS"] if t.staged else []) + (["LIST_LANES"] if t.list_lanes(R) else []) + (
+                    ["GATHER_HEIGHTS"] if t.gathered else [])
             source = "two_pass_fused_texel.comp.glsl" if self.clears_map else "two_pass_fused_scatter.comp.glsl"
             defines = {"R": R, "T": t.t, "L": t.l, **dict.fromkeys(flags), **self._prepass_defines()}
             self.fused_cs = ctx.compute_shader(self.shader(source, defines))

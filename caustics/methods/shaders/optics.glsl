@@ -61,6 +61,21 @@ vec4 refract_texel(sampler2D heights, ivec2 p, int n) {
     return refract_beam(texelFetch(heights, p, 0).r, central_slope_between(heights, p, lo, hi));
 }
 
+// The beam of texel t (any integer: unwrapped) from two textureGathers of a height texture that repeats
+// (moderngl's default): the sampler wraps the indices, so no integer wrap, and the 2 x 2 quads at t's
+// lower and upper corners hold its height and its four neighbours (two fetches, not five).  A gather at
+// the corner u = t / n takes texels t - 1 and t on each axis (u n - 1/2 = t - 1/2: half a texel from
+// either rounding, whatever the float error of t / n) and returns them as (x-1, y), (x, y), (x, y-1),
+// (x-1, y-1); the one at (t + 1) / n as (x, y+1), (x+1, y+1), (x+1, y), (x, y).
+#if __VERSION__ >= 400   // textureGather: not in the fragment passes' GLSL 3.30
+vec4 refract_texel_gathered(sampler2D heights, ivec2 t, float inv_n) {
+    vec2 corner = vec2(t) * inv_n;
+    vec4 lo = textureGather(heights, corner);
+    vec4 hi = textureGather(heights, corner + vec2(inv_n));
+    return refract_beam(lo.y, central_slope_of(lo.x, hi.z, lo.z, hi.x));
+}
+#endif
+
 // The first of the (up to) two pixels per axis a beam of texel t reaches: t + floor(d), d clamped
 // only so that int() stays defined for beams that fly far off.
 ivec2 first_pixel(ivec2 t, vec4 b) {

@@ -16,7 +16,9 @@
 // texels instead of Pass 1's N and Pass 2's N.  The sums' order differs from the two-pass
 // (and between runs on a GPU: float atomics), so the map equals it to float rounding.
 // Defines: R, T (tile edge), L (invocations per edge: L x L), optionally STAGE_HEIGHTS, WEIGHT_UNIT,
-// LIST_LANES (the region dealt out as one list, not by columns: ScatterTile.list_lanes).
+// LIST_LANES (the region dealt out as one list, not by columns: ScatterTile.list_lanes), GATHER_HEIGHTS
+// (each texel's stencil from two textureGathers of the repeating texture at its unwrapped index: no
+// wrapped indices at all, so the region loops step plain integers).
 // ABLATE_* are timing diagnostics for scripts/gpu_fused_ablation.py, never a method's: each takes one
 // cost out of the frame, so its map is wrong.  ABLATE_ATOMICS adds to the accumulator without atomics
 // (lanes that meet race), ABLATE_INT_ATOMICS adds fixed-point integers (the hardware's native shared
@@ -32,8 +34,11 @@ uniform ivec2 u_centre;                                    // floor(o + 0.5): th
 // Rows padded by one float: the lanes of a warp that land in the same column of adjacent
 // rows then hit different shared-memory banks.
 #define STRIDE (T + 1)
-#if defined(STAGE_HEIGHTS) && (defined(ABLATE_FETCHES) || defined(ABLATE_OPTICS))
-#error "ABLATE_FETCHES and ABLATE_OPTICS time the fetched heights, not STAGE_HEIGHTS"
+#if (defined(STAGE_HEIGHTS) || defined(GATHER_HEIGHTS)) && (defined(ABLATE_FETCHES) || defined(ABLATE_OPTICS))
+#error "ABLATE_FETCHES and ABLATE_OPTICS time the fetched heights, not STAGE_HEIGHTS or GATHER_HEIGHTS"
+#endif
+#if defined(STAGE_HEIGHTS) && defined(GATHER_HEIGHTS)
+#error "STAGE_HEIGHTS and GATHER_HEIGHTS: two ways of reading the heights"
 #endif
 #ifdef ABLATE_INT_ATOMICS
 shared uint s_map[T * STRIDE];
@@ -57,8 +62,8 @@ shared float s_map[T * STRIDE];
 shared float s_h[HW * HW];
 #endif
 
-// Region texel (i, j), unwrapped (tx, ty) = origin + (i, j), at wrapped index `texel`: refracts it
-// and adds its (up to) four products to the tile's accumulator.
+// Region texel (i, j), unwrapped (tx, ty) = origin + (i, j), at wrapped index `texel` (unused with
+// GATHER_HEIGHTS): refracts it and adds its (up to) four products to the tile's accumulator.
 void add_texel(int i, int j, ivec2 origin, ivec2 texel, ivec2 g, int n) {
     int tx = origin.x + i, ty = origin.y + j;
 #ifdef STAGE_HEIGHTS
@@ -70,6 +75,8 @@ void add_texel(int i, int j, ivec2 origin, ivec2 texel, ivec2 g, int n) {
 #elif defined(ABLATE_FETCHES)
     float h = texelFetch(u_height, texel, 0).r;
     vec4 b = refract_beam(h, vec2(h, -h) * 10.0);
+#elif defined(GATHER_HEIGHTS)
+    vec4 b = refract_texel_gathered(u_height, ivec2(tx, ty), 1.0 / float(n));
 #else
     vec4 b = refract_texel(u_height, texel, n);
 #endif
@@ -109,7 +116,12 @@ void main() {
         s_h[i] = texelFetch(u_height, ivec2(wrap(origin.x - 1 + i % HW, n), wrap(origin.y - 1 + i / HW, n)), 0).r;
     barrier();
 #endif
-#ifdef LIST_LANES
+#if defined(GATHER_HEIGHTS) && defined(LIST_LANES)
+    for (int q = l.y * L + l.x; q < W * W; q += L * L) add_texel(q % W, q / W, origin, ivec2(0), g, n);
+#elif defined(GATHER_HEIGHTS)
+    for (int j = l.y; j < W; j += L)
+        for (int i = l.x; i < W; i += L) add_texel(i, j, origin, ivec2(0), g, n);
+#elif defined(LIST_LANES)
     // The W x W region dealt out to the L x L invocations as one list, row after row (q = j W + i).
     // Where W is well short of a multiple of L (W = 70 at T = 64, R = 3, L = 32) the column layout
     // below leaves many lanes idle in each row's last step; the list fills every lane but the last
