@@ -51,10 +51,12 @@ def expected(method: str, m, scene, radius: int, pool: MethodPool) -> np.ndarray
 
 
 # (method, options): each form of two-pass-fused at its default tile (the scatter form's heights fetched and
-# gathered), the staged heights the tile sweep times,
-# and the other compute methods whose sums are their own.
+# gathered, its region culled), the staged heights the tile sweep times, and the other compute methods whose
+# sums are their own.
 VARIANTS = [("two-pass-fused", {"form": "scatter", "height_reads": "fetch"}),
-            ("two-pass-fused", {"form": "scatter", "height_reads": "gather"}), ("two-pass-fused", {"form": "scatter", "stage_heights": True, "tile": "32x16"}),
+            ("two-pass-fused", {"form": "scatter", "height_reads": "gather"}),
+            ("two-pass-fused", {"form": "scatter", "region": "culled"}),
+            ("two-pass-fused", {"form": "scatter", "stage_heights": True, "tile": "32x16"}),
             ("two-pass-fused", {"form": "texel", "accumulator": "shared"}),
             ("two-pass-fused", {"form": "texel", "accumulator": "global"}), ("two-pass-fused", {"form": "rows"}),
             ("naive-gather-compute", {}), ("naive-gather-compute", {"stage_window": True}), ("scatter-compute", {}),

@@ -787,6 +787,8 @@ def test_benchmark_curves_are_one_per_form_and_repeats_their_median(tmp_path):
     assert benchmark_variant("two-pass-fused", None, "tile scatter 64x8") == "two-pass-fused scatter"
     assert benchmark_variant("two-pass-fused", None, "tile scatter 64x8 gathered") == "two-pass-fused scatter gathered"
     assert benchmark_variant("two-pass-fused", None, "tile scatter 32x16 staged") == "two-pass-fused scatter staged"
+    assert benchmark_variant("two-pass-fused", None, "tile scatter 64x32 gathered culled") == (
+        "two-pass-fused scatter gathered culled")
     assert benchmark_variant("two-pass-fused", None, "tile texel 32x8 global") == "two-pass-fused texel global"
     assert benchmark_variant("two-pass-fused", None, "tile 32x64x4 direct") == "two-pass-fused rows"
     assert benchmark_variant("mesh-warp", 4.0, None) == "mesh-warp K=4" and benchmark_variant("naive-gather") == "naive-gather"

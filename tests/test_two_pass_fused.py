@@ -43,6 +43,7 @@ def fetch(request):
 
 FORM_OPTIONS = {"scatter": {"form": "scatter", "height_reads": "fetch"},
                 "scatter-gather": {"form": "scatter", "height_reads": "gather"},
+                "scatter-culled": {"form": "scatter", "region": "culled"},
                 "texel-global": {"form": "texel", "accumulator": "global"},
                 "texel-shared": {"form": "texel", "accumulator": "shared"},
                 "staged": {"form": "rows", "fetch": "staged"}, "direct": {"form": "rows", "fetch": "direct"}}
@@ -71,7 +72,8 @@ def test_fused_equals_brute_force_gather(gl, rng, form, radius, n, zenith, azimu
     err, res, m = fused_error(scene, radius, pool=MethodPool(), **FORM_OPTIONS[form])
     assert m.tile.form == FORM_OPTIONS[form]["form"]
     if m.tile.form == "scatter":
-        assert m.tile.gathered == (form == "scatter-gather")
+        assert m.tile.gathered == (form == "scatter-gather") or form == "scatter-culled"
+        assert m.tile.culled == (form == "scatter-culled")
     if m.tile.form == "rows":
         assert m.tile.staged == (form == "staged")
     if m.tile.form == "texel":
@@ -165,7 +167,9 @@ def test_no_tile_fits_is_refused_in_one_line(gl, tmp_path, monkeypatch, capsys):
     ({"accumulator": "global", "stage_heights": True}, "options of different forms"),
     ({"form": "rows", "height_reads": "gather"}, "height_reads: an option of the scatter form"),
     ({"form": "scatter", "height_reads": "texture"}, "height_reads: expected auto | fetch | gather"),
-    ({"stage_heights": True, "height_reads": "gather"}, "staged heights are read from shared memory")])
+    ({"stage_heights": True, "height_reads": "gather"}, "staged heights are read from shared memory"),
+    ({"form": "texel", "region": "culled"}, "region: an option of the scatter form"),
+    ({"region": "culled", "stage_heights": True}, "the staged heights are the whole region's")])
 def test_bad_options_are_bad_input(options, match):
     with pytest.raises(InputError, match=match):
         fused.FusedOptions(**options)
@@ -402,3 +406,77 @@ def test_fused_at_2048_flat_water_exact(gl):
     scene = make_scene(2048, zenith=25.0, azimuth=70.0)
     res = render(scene, method="two-pass-fused", radius=2, repeats=1, pool=MethodPool())
     np.testing.assert_allclose(res.map, optics.flat_irradiance(25.0, scene.ior), rtol=2e-6)
+
+
+# ------------------------------------------------------------------ the culled region
+@pytest.mark.gl43
+@pytest.mark.parametrize("reads", ["fetch", "gather"])
+@pytest.mark.parametrize("radius,n,tile", [(0, 32, "8x8"), (3, 50, "16x8"), (7, 97, "32x32"), (40, 24, "16x16"),
+                                           (31, 128, "64x8"), (3, 12, "8x8")])
+def test_the_culled_region_gives_the_whole_regions_sums(gl, rng, radius, n, tile, reads):
+    """Visiting only the blocks whose beams can land in the tile adds the same products as visiting the whole
+    region: maps that are no multiple of the block (partial blocks), a window wider than the map (R = 40 on
+    24^2: each block met once per period), R = 0, a map of 12 texels; the oracle to 1e-5 and the whole
+    region's map to float rounding."""
+    scene = scene_with_displacement(rng, max(0.8 * radius, 3.0), n, 35.0, 27.0)
+    options = {"form": "scatter", "tile": tile, "height_reads": reads}
+    err, res, m = fused_error(scene, radius, pool=MethodPool(), region="culled", **options)
+    assert m.culled and [p for p, _ in m.passes()] == ["bounds", "fused"] and str(m.tile).endswith("culled")
+    assert err <= 1e-5, (m.tile, err)
+    whole = render(scene, method="two-pass-fused", radius=radius, repeats=1, pool=MethodPool(), region="window",
+                   **options).map
+    np.testing.assert_allclose(res.map, whole, rtol=0, atol=1e-6 * whole.max())
+    m.release()
+
+
+def block_bounds(beams, centre, radius, n, b=fused.CULL_BLOCK):
+    """The bounds pass in numpy from the method's own beams: per block the offsets its texels can add to."""
+    nb = -(-n // b)
+    lo = np.full((nb, nb, 2), 1 << 29)
+    hi = np.full((nb, nb, 2), -(1 << 29))
+    c = np.array(centre)
+    for i in range(n):
+        for j in range(n):
+            if not beams.weight[i, j] > 0:
+                continue
+            fl = np.floor(np.clip([beams.dx[i, j], beams.dy[i, j]], -1e9, 1e9)).astype(int)
+            a, z = np.maximum(fl, c - radius), np.minimum(fl + 1, c + radius)
+            if (a <= z).all():
+                k = (j // b, i // b)          # map [i, j] is texel (x = j, y = i); the bounds image is (x, y)
+                lo[k] = np.minimum(lo[k], a - 1)
+                hi[k] = np.maximum(hi[k], z + 1)
+    return lo, hi
+
+
+@pytest.mark.gl43
+@pytest.mark.parametrize("radius,n,spread", [(15, 64, 2.0), (4, 36, 6.0)])
+def test_the_bounds_pass_bounds_where_each_block_adds(gl, rng, radius, n, spread):
+    """The bounds pass's offsets per block are those of the method's own beams (floor of the displacement,
+    clamped to the window, widened by one), so a block whose beams stay near home is culled from every
+    tile they cannot reach: with displacements of ~2 pixels at R = 15 each block's range spans a few
+    pixels, not the window's 31."""
+    scene = scene_with_displacement(rng, spread, n, 35.0, 27.0)
+    m = REGISTRY["two-pass-fused"](gl, n, params(radius, form="scatter", region="culled"))
+    m.set_scene(scene)
+    m.upload(scene.heights())
+    m.frame()
+    got = np.frombuffer(m.bounds_tex.read(), dtype=np.int32).reshape(m.bounds_blocks, m.bounds_blocks, 4)
+    lo, hi = block_bounds(m.read_beams(), search_centre(scene), radius, n)
+    # got[y, x] holds block (x, y): (lo.x, lo.y, hi.x, hi.y); one texel's floor may differ by one between
+    # the two shaders' float contractions, so within one of the numpy bounds, never tighter than the beams.
+    want = np.concatenate([lo, hi], axis=-1).transpose(1, 0, 2)
+    assert np.abs(got - want).max() <= 1
+    if spread < radius:
+        assert (got[..., 2:] - got[..., :2]).max() <= 2 * spread + 6 < 2 * radius
+    m.release()
+
+
+def test_the_block_list_holds_every_region_at_every_start():
+    """culled_blocks (the shared list's room) is the most blocks a region meets, by enumeration: every start,
+    partial last blocks, regions wider than the map."""
+    b = fused.CULL_BLOCK
+    for n in (8, 12, 24, 50, 64, 97):
+        for w in (1, 7, 8, 9, 30, 70, 126, 200):
+            met = max(len({(u // n, (u % n) // b) for u in range(r, r + w)}) for r in range(n))
+            assert fused.culled_blocks(n, w) == met, (n, w)
+            assert fused.culled_blocks(None, w) >= met or n < b

@@ -42,6 +42,15 @@ slope stencil; 1.5x slower on llvmpipe and 1.4-1.5x on an H100 at 1024^2, R = 7,
 ``height_reads = "gather"`` reads the stencil with two ``textureGather`` of the repeating texture
 at the texel's unwrapped index (no wrapped indices, so the region loops step plain integers):
 llvmpipe's default (0.78-0.87 of the five fetches' time at 512^2, R = 3-31), not yet timed on a GPU.
+``region = "culled"`` visits only the 8 x 8 blocks of the region whose beams can land in the tile:
+a bounds pass first refracts each texel once and stores, per block, the offsets (pixel - texel)
+its beams can add to within the window (``two_pass_fused_bounds.comp.glsl``; widened by one, so a
+floor that two compilations round differently drops nothing), and each group lists the blocks
+that reach its tile before visiting their texels.  The same products, fewer texels where the
+beams move less than R: for the benchmark's scene at R = 31 1.4 texels a pixel at 512^2 and 1.1 at
+4096^2 (beams leaving the window add nothing) against the region's 3.9.  On llvmpipe the bounds
+pass and the list cost more than that saves below R = 31 (and the texel form is faster there), so
+``auto`` is the whole region everywhere until a GPU has timed it.
 
 A third form, *texel* (``form = "texel"``, float atomics too), moves the scatter
 form's halo from the input to the output: a group owns a ``T x T`` tile of *texels*, refracts
@@ -71,6 +80,8 @@ from __future__ import annotations
 from dataclasses import dataclass, replace
 from typing import Literal
 
+import numpy as np
+
 from ..errors import InputError
 from ..gl import is_software
 from .base import FLOAT_ATOMICS, ComputePrepass, MethodParams, max_shared_bytes, register
@@ -86,6 +97,8 @@ class FusedOptions(MethodOptions):
     """texel form: products gathered in a shared accumulator first, or each its own map atomic; auto: by context and R"""
     stage_heights: bool = False
     """scatter form: stage the region's heights in shared memory first (else fetched from the texture)"""
+    region: Literal["auto", "window", "culled"] = "auto"
+    """scatter form: visit every texel whose window reaches the tile, or only the 8 x 8 blocks whose beams can land in it (a bounds pass first); auto: by context and R"""
     height_reads: Literal["auto", "fetch", "gather"] = "auto"
     """scatter form, heights not staged: each texel's stencil from five texelFetches or two textureGathers of the repeating texture (no index wraps); auto: gather on llvmpipe, fetch on a GPU"""
     fetch: Literal["auto", "staged", "direct"] = "auto"
@@ -104,6 +117,8 @@ class FusedOptions(MethodOptions):
         if len(forms) > 1:
             given = sorted([*asked, *(["tile"] if self.tile is not None else [])])
             raise InputError(f"{' and '.join(given)}: options of different forms ({', '.join(sorted(forms))})")
+        if self.stage_heights and self.region == "culled":
+            raise InputError("region=culled and stage_heights: the staged heights are the whole region's")
         if self.stage_heights and self.height_reads != "auto":
             raise InputError(f"height_reads={self.height_reads} and stage_heights: staged heights are read from shared memory")
         if self.tile is not None:
@@ -126,7 +141,7 @@ class FusedOptions(MethodOptions):
 
 # Each form's own options: (the form, the value that asks for nothing).  A tile is every form's.
 FORM_OPTIONS = {"accumulator": ("texel", "auto"), "stage_heights": ("scatter", False),
-                "height_reads": ("scatter", "auto"), "fetch": ("rows", "auto")}
+                "height_reads": ("scatter", "auto"), "region": ("scatter", "auto"), "fetch": ("rows", "auto")}
 
 
 @dataclass(frozen=True)
@@ -159,7 +174,12 @@ class ScatterTile:
     l: int         # invocations per edge (L x L per group)
     staged: bool = False   # the region's heights staged in shared memory (one fetch a texel instead of five)
     gathered: bool = False  # each texel's stencil from two textureGathers (GATHER_HEIGHTS) instead of five fetches
+    cull_cap: int = 0       # region culled (REGION_CULLED): room for this many blocks in its list; 0: not culled
     form = "scatter"
+
+    @property
+    def culled(self) -> bool:
+        return self.cull_cap > 0
 
     @property
     def invocations(self) -> int:
@@ -167,7 +187,8 @@ class ScatterTile:
 
     def shared_bytes(self, radius: int) -> int:
         heights = 4 * (self.t + 2 * radius + 2) ** 2 if self.staged else 0
-        return heights + 4 * self.t * (self.t + 1)      # accumulator rows padded by one float (bank conflicts)
+        blocks = 16 * self.cull_cap + 4 if self.culled else 0      # the culled region's block list and count
+        return heights + blocks + 4 * self.t * (self.t + 1)   # accumulator rows padded by one float (bank conflicts)
 
     def halo_factor(self, radius: int) -> float:
         """Texels refracted per output pixel (each once per tile whose windows it reaches)."""
@@ -187,7 +208,8 @@ class ScatterTile:
         return self.column_lane_use(radius) < LIST_LANES_BELOW
 
     def __str__(self):
-        return f"scatter {self.t}x{self.l}" + (" staged" if self.staged else "") + (" gathered" if self.gathered else "")
+        return (f"scatter {self.t}x{self.l}" + (" staged" if self.staged else "") + (" gathered" if self.gathered else "")
+                + (" culled" if self.culled else ""))
 
 
 @dataclass(frozen=True)
@@ -312,17 +334,40 @@ def gpu_scatter_tile(resolution: int | None) -> ScatterTile:
     return GPU_SCATTER_TILE
 
 
+CULL_BLOCK = 8   # texels per edge of the culled region's blocks (two_pass_fused_bounds.comp.glsl's B)
+
+
+def culled_blocks(resolution: int | None, w: int, b: int = CULL_BLOCK) -> int:
+    """The most blocks a region of ``w`` texels per edge meets along one axis, over every place it can start
+    on an n-texel map (blocks of ``b``, the last one partial where ``b`` does not divide n; a region wider
+    than the map meets a block once per period).  Without a resolution: a bound for any n >= b."""
+    if resolution is None:
+        return 2 * -(-w // b) + 1
+    n = resolution
+    nb = -(-n // b)
+    r = np.arange(n)
+    u = r + w - 1
+    return int(np.max((u // n) * nb + (u % n) // b - r // b + 1))
+
+
+def with_cull(tile: ScatterTile, radius: int, resolution: int | None, culled: bool) -> ScatterTile:
+    """``tile`` with room for the culled region's block list (its square of :func:`culled_blocks`), or without."""
+    cap = culled_blocks(resolution, tile.t + 2 * radius) ** 2 if culled else 0
+    return replace(tile, cull_cap=cap)
+
+
 def scatter_tile_for(ctx, radius: int, shared_limit: int, max_threads: int, staged: bool = False,
-                     resolution: int | None = None) -> ScatterTile:
+                     resolution: int | None = None, culled: bool = False) -> ScatterTile:
     """llvmpipe: 64 x 64 pixels by 8 x 8 invocations: it runs a group on one core and pays for halo
     texels, not for idle lanes (measured: reports/benchmarks/NOTES.md).  A GPU: 32 x 32 invocations on
     a tile of 32 or 64 pixels by resolution (:func:`gpu_scatter_tile`).  Halved while over
     ``shared_limit`` at this R (staged heights grow with it) or ``max_threads``."""
     tile = replace(SOFTWARE_SCATTER_TILE if is_software(ctx) else gpu_scatter_tile(resolution), staged=staged)
+    tile = with_cull(tile, radius, resolution, culled)
     while tile.shared_bytes(radius) > shared_limit and tile.t > 1:
-        tile = ScatterTile(tile.t // 2, min(tile.l, tile.t // 2), staged)
+        tile = with_cull(ScatterTile(tile.t // 2, min(tile.l, tile.t // 2), staged), radius, resolution, culled)
     while tile.invocations > max_threads and tile.l > 1:
-        tile = ScatterTile(tile.t, tile.l // 2, staged)
+        tile = replace(tile, l=tile.l // 2)
     return tile
 
 
@@ -350,6 +395,13 @@ def texel_tile_for(ctx, radius: int, shared_limit: int, max_threads: int, shared
         while tile.shared_bytes(radius) > shared_limit and tile.t > 16:
             tile = replace(tile, t=tile.t // 2, l=min(l, tile.t // 2))
     return tile
+
+
+def culled_for(ctx, radius: int, options: FusedOptions) -> bool:
+    """Whether the scatter form visits only the region's blocks whose beams can reach the tile (``region``)."""
+    if options.region != "auto":
+        return options.region == "culled"
+    return False
 
 
 def gathered_for(ctx, options: FusedOptions) -> bool:
@@ -402,11 +454,12 @@ class TwoPassFused(ComputePrepass):
                 else:
                     tile = texel_tile_for(ctx, radius, limit, max_threads, shared)
             else:
-                # Heights are read from the texture unless staging is asked for (stage_heights):
-                # an option to measure, not yet measured on a GPU (reports/benchmarks/NOTES.md).
+                # Heights fetched, staged (stage_heights) or gathered (height_reads); the region visited
+                # whole or by the blocks whose beams can reach the tile (region).
                 staged = o.stage_heights
-                tile = (replace(parse_scatter_tile(forced), staged=staged) if forced
-                        else scatter_tile_for(ctx, radius, limit, max_threads, staged, resolution))
+                culled = culled_for(ctx, radius, o)
+                tile = (with_cull(replace(parse_scatter_tile(forced), staged=staged), radius, resolution, culled) if forced
+                        else scatter_tile_for(ctx, radius, limit, max_threads, staged, resolution, culled))
                 tile = replace(tile, gathered=gathered_for(ctx, o))
                 extra = " with staged heights" if staged else ""
             what = f"tile {tile.t}x{tile.l}" if forced else f"two-pass-fused ({tile})"
@@ -448,6 +501,18 @@ class TwoPassFused(ComputePrepass):
                     ["GATHER_HEIGHTS"] if t.gathered else [])
             source = "two_pass_fused_texel.comp.glsl" if self.clears_map else "two_pass_fused_scatter.comp.glsl"
             defines = {"R": R, "T": t.t, "L": t.l, **dict.fromkeys(flags), **self._prepass_defines()}
+            if not self.clears_map and t.culled:
+                # The culled region's bounds pass: per 8 x 8 block, where its beams can add to.
+                defines.update({"REGION_CULLED": None, "B": CULL_BLOCK, "CAP": t.cull_cap})
+                self.bounds_blocks = -(-resolution // CULL_BLOCK)
+                # A group a block on a GPU; on llvmpipe an invocation a block, 8 x 8 blocks a group (4096
+                # groups of 64 texels at 512^2 took longer than refracting the map twice over there).
+                serial = {"SERIAL_BLOCKS": None, "G": 8} if is_software(ctx) else {}
+                self.bounds_cs = ctx.compute_shader(self.shader("two_pass_fused_bounds.comp.glsl", {
+                    "R": R, "B": CULL_BLOCK, **serial, **self._prepass_defines()}))
+                self.bounds_groups = (-(-self.bounds_blocks // 8),) * 2 if serial else (self.bounds_blocks,) * 2
+                self.bounds_tex = ctx.texture((self.bounds_blocks,) * 2, 4, dtype="i4")
+                self.bounds_tex.filter = (ctx.NEAREST, ctx.NEAREST)
             self.fused_cs = ctx.compute_shader(self.shader(source, defines))
             self.fused_groups = self.groups(t.t)
         else:
@@ -459,13 +524,26 @@ class TwoPassFused(ComputePrepass):
     def config(self) -> str:
         return f"tile {self.tile}"
 
+    @property
+    def culled(self) -> bool:
+        return isinstance(self.tile, ScatterTile) and self.tile.culled
+
     def set_scene(self, scene):
         super().set_scene(scene)
-        self.set_optics_uniforms(self.fused_cs, scene)
-        self.fused_cs["u_centre"].value = self.centre
+        for cs in [self.fused_cs] + ([self.bounds_cs] if self.culled else []):
+            self.set_optics_uniforms(cs, scene)
+            cs["u_centre"].value = self.centre
+
+    def bounds(self):
+        self.height_tex.use(0)
+        self.bounds_tex.bind_to_image(1, read=False, write=True)
+        self.bounds_cs.run(*self.bounds_groups)
+        self.ctx.memory_barrier()
 
     def fused(self):
         (self.height_tex if self.scatter else self.beam_tex).use(0)
+        if self.culled:
+            self.bounds_tex.use(1)
         if self.clears_map:
             self.map_fbo.clear(0.0, 0.0, 0.0, 0.0)   # part of the frame: its products are added to the map
         self.map_tex.bind_to_image(0, read=self.clears_map, write=True)
@@ -473,13 +551,16 @@ class TwoPassFused(ComputePrepass):
         self.ctx.memory_barrier()
 
     def passes(self):
-        return [("fused", self.fused)]
+        return ([("bounds", self.bounds)] if self.culled else []) + [("fused", self.fused)]
 
     def traffic(self):
         n2 = self.n * self.n
+        if self.culled:
+            nb2 = 16 * self.bounds_blocks ** 2
+            return [("bounds", 4 * n2, nb2), ("fused", 4 * n2 + nb2, 4 * n2)]
         if self.scatter:
             return [("fused", 4 * n2, 4 * n2)]
         return super().traffic() + [("fused", 16 * n2, 4 * n2)]
 
     def gl_objects(self):
-        return [self.fused_cs] + super().gl_objects()
+        return [self.fused_cs] + ([self.bounds_cs, self.bounds_tex] if self.culled else []) + super().gl_objects()

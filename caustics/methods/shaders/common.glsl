@@ -3,6 +3,9 @@
 // Periodic index. GLSL leaves % undefined for negative operands, so never feed it one.
 int wrap(int a, int n) { return a >= 0 ? a % n : (n - 1) - ((-a - 1) % n); }
 
+// floor(a / b) for b > 0 and any a (GLSL's / truncates toward zero).
+int floor_div(int a, int b) { return a >= 0 ? a / b : -((-a - 1) / b) - 1; }
+
 // Periodic index of a within one period of [0, n) (stencils' p +- 1, p +- 2 for n >= 2):
 // no integer division, which llvmpipe cannot vectorise.
 int wrap_near(int a, int n) { return a < 0 ? a + n : (a >= n ? a - n : a); }

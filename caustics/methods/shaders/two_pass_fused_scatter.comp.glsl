@@ -18,7 +18,8 @@
 // Defines: R, T (tile edge), L (invocations per edge: L x L), optionally STAGE_HEIGHTS, WEIGHT_UNIT,
 // LIST_LANES (the region dealt out as one list, not by columns: ScatterTile.list_lanes), GATHER_HEIGHTS
 // (each texel's stencil from two textureGathers of the repeating texture at its unwrapped index: no
-// wrapped indices at all, so the region loops step plain integers).
+// wrapped indices at all, so the region loops step plain integers), REGION_CULLED with B and CAP
+// (below: only the B x B blocks of the region whose beams can land in the tile).
 // ABLATE_* are timing diagnostics for scripts/gpu_fused_ablation.py, never a method's: each takes one
 // cost out of the frame, so its map is wrong.  ABLATE_ATOMICS adds to the accumulator without atomics
 // (lanes that meet race), ABLATE_INT_ATOMICS adds fixed-point integers (the hardware's native shared
@@ -37,6 +38,9 @@ uniform ivec2 u_centre;                                    // floor(o + 0.5): th
 #if (defined(STAGE_HEIGHTS) || defined(GATHER_HEIGHTS)) && (defined(ABLATE_FETCHES) || defined(ABLATE_OPTICS))
 #error "ABLATE_FETCHES and ABLATE_OPTICS time the fetched heights, not STAGE_HEIGHTS or GATHER_HEIGHTS"
 #endif
+#if defined(STAGE_HEIGHTS) && defined(REGION_CULLED)
+#error "STAGE_HEIGHTS stages the whole region: not with REGION_CULLED"
+#endif
 #if defined(STAGE_HEIGHTS) && defined(GATHER_HEIGHTS)
 #error "STAGE_HEIGHTS and GATHER_HEIGHTS: two ways of reading the heights"
 #endif
@@ -54,6 +58,13 @@ shared float s_map[T * STRIDE];
 #endif
 #define ACCUMULATED(i) s_map[i]
 #define ZERO 0.0
+#endif
+#ifdef REGION_CULLED
+// Where the region's beams can land, per B x B block of texels (two_pass_fused_bounds.comp.glsl):
+// offsets (pixel - texel) lo.xy .. hi.xy; the blocks of the region that can reach the tile, listed.
+layout(binding = 1) uniform isampler2D u_bounds;
+shared ivec4 s_blocks[CAP];        // (unwrapped start, wrapped start) of each block kept
+shared int s_kept;
 #endif
 #ifdef STAGE_HEIGHTS
 // The region's heights with a one-texel border (the slopes' neighbours), staged once per group:
@@ -108,6 +119,9 @@ void main() {
     ivec2 g = ivec2(gl_WorkGroupID.xy) * T;
     ivec2 l = ivec2(gl_LocalInvocationID.xy);
     for (int i = l.y * L + l.x; i < T * STRIDE; i += L * L) s_map[i] = ZERO;
+#ifdef REGION_CULLED
+    if (l.x == 0 && l.y == 0) s_kept = 0;
+#endif
     barrier();
     // Texel (i, j) of the region is unwrapped texel g - centre - R + (i, j).
     ivec2 origin = g - u_centre - ivec2(R);
@@ -116,7 +130,45 @@ void main() {
         s_h[i] = texelFetch(u_height, ivec2(wrap(origin.x - 1 + i % HW, n), wrap(origin.y - 1 + i / HW, n)), 0).r;
     barrier();
 #endif
-#if defined(GATHER_HEIGHTS) && defined(LIST_LANES)
+#if defined(REGION_CULLED)
+    // The region's texels [origin, origin + W) by blocks: block b of period p starts at unwrapped texel
+    // p n + b B (B texels, fewer in a map's last block where B does not divide n), so the blocks met
+    // along an axis are consecutive in the linear index p nb + b, whatever R and n (a window wider than
+    // the map meets each block several times, each at its own unwrapped place, as the sums do).
+    int nb = (n + B - 1) / B;
+    ivec2 first = ivec2(floor_div(origin.x, n) * nb + wrap(origin.x, n) / B,
+                        floor_div(origin.y, n) * nb + wrap(origin.y, n) / B);
+    ivec2 last = ivec2(floor_div(origin.x + W - 1, n) * nb + wrap(origin.x + W - 1, n) / B,
+                       floor_div(origin.y + W - 1, n) * nb + wrap(origin.y + W - 1, n) / B);
+    ivec2 blocks = last - first + 1;
+    for (int q = l.y * L + l.x; q < blocks.x * blocks.y; q += L * L) {
+        ivec2 id = first + ivec2(q % blocks.x, q / blocks.x);
+        ivec2 period = ivec2(floor_div(id.x, nb), floor_div(id.y, nb));
+        ivec2 wrapped = (id - period * nb) * B;                 // the block's first texel in [0, n)
+        ivec2 start = period * n + wrapped;                     // ... and where the region meets it
+        ivec4 o = texelFetch(u_bounds, wrapped / B, 0);
+        ivec2 lo = start + o.xy - g, hi = start + min(ivec2(B), ivec2(n) - wrapped) - 1 + o.zw - g;
+        if (lo.x < T && hi.x >= 0 && lo.y < T && hi.y >= 0) s_blocks[atomicAdd(s_kept, 1)] = ivec4(start, wrapped);
+    }
+    barrier();
+    int kept = s_kept;
+#if (L * L) % (B * B) == 0
+    // Each invocation keeps its texel of a block, BPS blocks a step (one on llvmpipe, where the block
+    // is then the same for the whole group: one load, not one per lane).
+    const int BPS = (L * L) / (B * B);
+    int lane = l.y * L + l.x;
+    ivec2 within = ivec2(lane % B, (lane / B) % B);
+    for (int k = lane / (B * B); k < kept; k += BPS) {
+        ivec4 blk = s_blocks[k];
+#else
+    for (int q = l.y * L + l.x; q < kept * B * B; q += L * L) {
+        ivec4 blk = s_blocks[q / (B * B)];
+        ivec2 within = ivec2(q % B, (q / B) % B);
+#endif
+        if (blk.z + within.x < n && blk.w + within.y < n)       // a partial block's texels only
+            add_texel(blk.x + within.x - origin.x, blk.y + within.y - origin.y, origin, blk.zw + within, g, n);
+    }
+#elif defined(GATHER_HEIGHTS) && defined(LIST_LANES)
     for (int q = l.y * L + l.x; q < W * W; q += L * L) add_texel(q % W, q / W, origin, ivec2(0), g, n);
 #elif defined(GATHER_HEIGHTS)
     for (int j = l.y; j < W; j += L)
