@@ -41,16 +41,18 @@ region's heights in shared memory first (one texture fetch a texel instead of th
 slope stencil; 1.5x slower on llvmpipe and 1.4-1.5x on an H100 at 1024^2, R = 7, so not the default);
 ``height_reads = "gather"`` reads the stencil with two ``textureGather`` of the repeating texture
 at the texel's unwrapped index (no wrapped indices, so the region loops step plain integers):
-llvmpipe's default (0.78-0.87 of the five fetches' time at 512^2, R = 3-31), not yet timed on a GPU.
+llvmpipe's default (0.81-0.88 of the five fetches' time at 512^2, R = 3-31:
+``reports/benchmarks/fused-scatter-options-llvmpipe.csv``), not yet timed on a GPU.
 ``region = "culled"`` visits only the 8 x 8 blocks of the region whose beams can land in the tile:
 a bounds pass first refracts each texel once and stores, per block, the offsets (pixel - texel)
 its beams can add to within the window (``two_pass_fused_bounds.comp.glsl``; widened by one, so a
 floor that two compilations round differently drops nothing), and each group lists the blocks
 that reach its tile before visiting their texels.  The same products, fewer texels where the
 beams move less than R: for the benchmark's scene at R = 31 1.4 texels a pixel at 512^2 and 1.1 at
-4096^2 (beams leaving the window add nothing) against the region's 3.9.  On llvmpipe the bounds
-pass and the list cost more than that saves below R = 31 (and the texel form is faster there), so
-``auto`` is the whole region everywhere until a GPU has timed it.
+4096^2 (beams leaving the window add nothing) against the region's 3.9.  On llvmpipe it is
+1.2-2.2x slower than the whole region at every R = 3-31 (the bounds pass alone is a fifth of its
+frame, and what the region's cheap misses saved does not pay for the list), so ``auto`` is the
+whole region everywhere until a GPU has timed it.
 
 A third form, *texel* (``form = "texel"``, float atomics too), moves the scatter
 form's halo from the input to the output: a group owns a ``T x T`` tile of *texels*, refracts
@@ -406,7 +408,7 @@ def culled_for(ctx, radius: int, options: FusedOptions) -> bool:
 
 def gathered_for(ctx, options: FusedOptions) -> bool:
     """Whether the scatter form reads each texel's stencil with two textureGathers (``height_reads``): asked for,
-    or by default on llvmpipe, where it took 0.78-0.87 of the five fetches' time at 512^2, R = 3-31
+    or by default on llvmpipe, where it took 0.81-0.88 of the five fetches' time at 512^2, R = 3-31
     (its gather samples the repeating texture with no wrapped indices); not yet measured on a GPU."""
     if options.stage_heights:
         return False
