@@ -471,6 +471,36 @@ def test_the_bounds_pass_bounds_where_each_block_adds(gl, rng, radius, n, spread
     m.release()
 
 
+@pytest.mark.gl43
+def test_the_scatter_dispatch_visits_only_the_blocks_the_bounds_keep(gl, rng):
+    """With every block's range made empty the scatter dispatch adds nothing; with only the blocks of one
+    tile's own texels kept, only beams of those texels reach the map: it follows the bounds, not the window."""
+    scene = scene_with_displacement(rng, 2.0, 64, 35.0, 27.0)
+    m = REGISTRY["two-pass-fused"](gl, 64, params(7, form="scatter", region="culled", tile="16x8"))
+    m.set_scene(scene)
+    m.upload(scene.heights())
+    m.frame()
+    full = m.read_map()
+    bounds = np.frombuffer(m.bounds_tex.read(), dtype=np.int32).reshape(m.bounds_blocks, m.bounds_blocks, 4).copy()
+    empty = np.tile(np.array([1 << 29, 1 << 29, -(1 << 29), -(1 << 29)], dtype=np.int32), (m.bounds_blocks,) * 2 + (1,))
+    m.bounds_tex.write(empty.tobytes())
+    m.fused()
+    assert full.max() > 0 and not m.read_map().any()
+    one = empty.copy()
+    one[2, 3] = bounds[2, 3]                       # block (x = 3, y = 2): texels 24-31 across, 16-23 down
+    m.bounds_tex.write(one.tobytes())
+    m.fused()
+    lit = set(zip(*np.nonzero(m.read_map() > 0)))
+    beams = m.read_beams()
+    reach = set()                                  # the pixels those 64 beams' tents touch, wrapped
+    for i in range(16, 24):
+        for j in range(24, 32):
+            y0, x0 = int(np.floor(beams.dy[i, j])) + i, int(np.floor(beams.dx[i, j])) + j
+            reach |= {((y0 + c) % 64, (x0 + a) % 64) for a in (0, 1) for c in (0, 1)}
+    assert lit and lit <= reach, sorted(lit - reach)[:5]
+    m.release()
+
+
 def test_the_block_list_holds_every_region_at_every_start():
     """culled_blocks (the shared list's room) is the most blocks a region meets, by enumeration: every start,
     partial last blocks, regions wider than the map."""
