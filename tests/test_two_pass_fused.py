@@ -412,12 +412,12 @@ def test_fused_at_2048_flat_water_exact(gl):
 @pytest.mark.gl43
 @pytest.mark.parametrize("reads", ["fetch", "gather"])
 @pytest.mark.parametrize("radius,n,tile", [(0, 32, "8x8"), (3, 50, "16x8"), (7, 97, "32x32"), (40, 24, "16x16"),
-                                           (31, 128, "64x8"), (3, 12, "8x8")])
+                                           (31, 128, "64x8"), (3, 12, "8x8"), (5, 40, "7x3")])
 def test_the_culled_region_gives_the_whole_regions_sums(gl, rng, radius, n, tile, reads):
     """Visiting only the blocks whose beams can land in the tile adds the same products as visiting the whole
     region: maps that are no multiple of the block (partial blocks), a window wider than the map (R = 40 on
-    24^2: each block met once per period), R = 0, a map of 12 texels; the oracle to 1e-5 and the whole
-    region's map to float rounding."""
+    24^2: each block met once per period), R = 0, a map of 12 texels, 3 x 3 invocations (the loop for
+    groups that are no multiple of a block); the oracle to 1e-5 and the whole region's map to float rounding."""
     scene = scene_with_displacement(rng, max(0.8 * radius, 3.0), n, 35.0, 27.0)
     options = {"form": "scatter", "tile": tile, "height_reads": reads}
     err, res, m = fused_error(scene, radius, pool=MethodPool(), region="culled", **options)
@@ -440,11 +440,11 @@ def block_bounds(beams, centre, radius, n, b=fused.CULL_BLOCK):
             if not beams.weight[i, j] > 0:
                 continue
             fl = np.floor(np.clip([beams.dx[i, j], beams.dy[i, j]], -1e9, 1e9)).astype(int)
-            a, z = np.maximum(fl, c - radius), np.minimum(fl + 1, c + radius)
+            a, z = np.maximum(fl - 1, c - radius), np.minimum(fl + 2, c + radius)
             if (a <= z).all():
                 k = (j // b, i // b)          # map [i, j] is texel (x = j, y = i); the bounds image is (x, y)
-                lo[k] = np.minimum(lo[k], a - 1)
-                hi[k] = np.maximum(hi[k], z + 1)
+                lo[k] = np.minimum(lo[k], a)
+                hi[k] = np.maximum(hi[k], z)
     return lo, hi
 
 
@@ -463,11 +463,11 @@ def test_the_bounds_pass_bounds_where_each_block_adds(gl, rng, radius, n, spread
     got = np.frombuffer(m.bounds_tex.read(), dtype=np.int32).reshape(m.bounds_blocks, m.bounds_blocks, 4)
     lo, hi = block_bounds(m.read_beams(), search_centre(scene), radius, n)
     # got[y, x] holds block (x, y): (lo.x, lo.y, hi.x, hi.y); one texel's floor may differ by one between
-    # the two shaders' float contractions, so within one of the numpy bounds, never tighter than the beams.
+    # the two shaders' float contractions (what the widening covers), so equal to within one.
     want = np.concatenate([lo, hi], axis=-1).transpose(1, 0, 2)
     assert np.abs(got - want).max() <= 1
     if spread < radius:
-        assert (got[..., 2:] - got[..., :2]).max() <= 2 * spread + 6 < 2 * radius
+        assert (got[..., 2:] - got[..., :2]).max() <= 2 * spread + 8 < 2 * radius
     m.release()
 
 
@@ -498,6 +498,67 @@ def test_the_scatter_dispatch_visits_only_the_blocks_the_bounds_keep(gl, rng):
             y0, x0 = int(np.floor(beams.dy[i, j])) + i, int(np.floor(beams.dx[i, j])) + j
             reach |= {((y0 + c) % 64, (x0 + a) % 64) for a in (0, 1) for c in (0, 1)}
     assert lit and lit <= reach, sorted(lit - reach)[:5]
+    m.release()
+
+
+@pytest.mark.gl43
+def test_the_gpus_bounds_pass_is_llvmpipes(gl, rng):
+    """The bounds pass a GPU runs (an invocation a texel, shared atomics) stores what llvmpipe's (an
+    invocation a block, in turn) does, partial blocks included."""
+    for radius, n in ((7, 50), (3, 12), (15, 64)):
+        scene = scene_with_displacement(rng, 3.0, n, 35.0, 27.0)
+        m = REGISTRY["two-pass-fused"](gl, n, params(radius, form="scatter", region="culled"))
+        m.set_scene(scene)
+        m.upload(scene.heights())
+        m.frame()
+        cs = gl.compute_shader(m.shader("two_pass_fused_bounds.comp.glsl", {"R": radius, "B": fused.CULL_BLOCK,
+                                                                               **m._prepass_defines()}))
+        m.set_optics_uniforms(cs, scene)
+        cs["u_centre"].value = m.centre
+        out = gl.texture((m.bounds_blocks,) * 2, 4, dtype="i4")
+        m.height_tex.use(0)
+        out.bind_to_image(1, read=False, write=True)
+        cs.run(m.bounds_blocks, m.bounds_blocks)
+        gl.memory_barrier()
+        assert out.read() == m.bounds_tex.read(), (radius, n)
+        out.release()
+        cs.release()
+        m.release()
+
+
+@pytest.mark.gl43
+def test_a_block_whose_bounds_miss_a_tile_adds_nothing_there(gl, rng):
+    """One block's bounds moved half the map away: the tiles its beams land in no longer visit it, so just its
+    products go (the map never gains, and loses only where that block's beams land); the window test alone
+    would have kept them.  The visits counted from the bounds follow: none with no block kept, and at least
+    the region's with every block kept whole."""
+    scene = scene_with_displacement(rng, 2.0, 64, 35.0, 27.0)
+    m = REGISTRY["two-pass-fused"](gl, 64, params(7, form="scatter", region="culled", tile="16x8"))
+    m.set_scene(scene)
+    m.upload(scene.heights())
+    m.frame()
+    full = m.read_map()
+    bounds = np.frombuffer(m.bounds_tex.read(), dtype=np.int32).reshape(m.bounds_blocks, m.bounds_blocks, 4).copy()
+    assert 0 < m.culled_visits() < m.tile.halo_factor(7)
+    moved = bounds.copy()
+    moved[2, 3, [0, 2]] += 32                      # block (x = 3, y = 2): its x range half the map away
+    m.bounds_tex.write(moved.tobytes())
+    m.fused()
+    lost = full - m.read_map()
+    assert lost.min() >= -1e-6 * full.max() and lost.max() > 1e-3 * full.max()
+    beams = m.read_beams()
+    reach = set()
+    for i in range(16, 24):
+        for j in range(24, 32):
+            y0, x0 = int(np.floor(beams.dy[i, j])) + i, int(np.floor(beams.dx[i, j])) + j
+            reach |= {((y0 + c) % 64, (x0 + a) % 64) for a in (0, 1) for c in (0, 1)}
+    assert set(zip(*np.nonzero(lost > 1e-6 * full.max()))) <= reach
+    every = np.tile(np.array([-(1 << 20), -(1 << 20), 1 << 20, 1 << 20], dtype=np.int32), (m.bounds_blocks,) * 2 + (1,))
+    m.bounds_tex.write(every.tobytes())
+    assert m.culled_visits() >= m.tile.halo_factor(7)
+    m.bounds_tex.write(np.tile(np.array([1 << 29, 1 << 29, -(1 << 29), -(1 << 29)], dtype=np.int32),
+                               (m.bounds_blocks,) * 2 + (1,)).tobytes())
+    assert m.culled_visits() == 0
     m.release()
 
 

@@ -45,12 +45,13 @@ llvmpipe's default (0.81-0.88 of the five fetches' time at 512^2, R = 3-31:
 ``reports/benchmarks/fused-scatter-options-llvmpipe.csv``), not yet timed on a GPU.
 ``region = "culled"`` visits only the 8 x 8 blocks of the region whose beams can land in the tile:
 a bounds pass first refracts each texel once and stores, per block, the offsets (pixel - texel)
-its beams can add to within the window (``two_pass_fused_bounds.comp.glsl``; widened by one, so a
-floor that two compilations round differently drops nothing), and each group lists the blocks
+its beams can add to within the window (``two_pass_fused_bounds.comp.glsl``; each beam's two pixels
+widened by one before the window clamps them, so a floor that two compilations round differently
+drops nothing), and each group lists the blocks
 that reach its tile before visiting their texels.  The same products, fewer texels where the
 beams move less than R: for the benchmark's scene at R = 31 1.4 texels a pixel at 512^2 and 1.1 at
 4096^2 (beams leaving the window add nothing) against the region's 3.9.  On llvmpipe it is
-1.2-2.2x slower than the whole region at every R = 3-31 (the bounds pass alone is a fifth of its
+1.0-2.2x slower than the whole region at every R = 3-31 (the bounds pass alone is a fifth of its
 frame, and what the region's cheap misses saved does not pay for the list), so ``auto`` is the
 whole region everywhere until a GPU has timed it.
 
@@ -100,7 +101,7 @@ class FusedOptions(MethodOptions):
     stage_heights: bool = False
     """scatter form: stage the region's heights in shared memory first (else fetched from the texture)"""
     region: Literal["auto", "window", "culled"] = "auto"
-    """scatter form: visit every texel whose window reaches the tile, or only the 8 x 8 blocks whose beams can land in it (a bounds pass first); auto: by context and R"""
+    """scatter form: visit every texel whose window reaches the tile, or only the 8 x 8 blocks whose beams can land in it (a bounds pass first); auto: the whole region (until a GPU has timed culling)"""
     height_reads: Literal["auto", "fetch", "gather"] = "auto"
     """scatter form, heights not staged: each texel's stencil from five texelFetches or two textureGathers of the repeating texture (no index wraps); auto: gather on llvmpipe, fetch on a GPU"""
     fetch: Literal["auto", "staged", "direct"] = "auto"
@@ -535,6 +536,30 @@ class TwoPassFused(ComputePrepass):
         for cs in [self.fused_cs] + ([self.bounds_cs] if self.culled else []):
             self.set_optics_uniforms(cs, scene)
             cs["u_centre"].value = self.centre
+
+    def culled_visits(self) -> float:
+        """Texels the scatter dispatch of the last frame visited per map pixel with the culled region: the
+        blocks each tile lists (the shader's test, on the bounds pass's output) times their texels."""
+        n, t, r, b, nb = self.n, self.tile.t, self.params.radius, CULL_BLOCK, self.bounds_blocks
+        w = t + 2 * r
+        bounds = np.frombuffer(self.bounds_tex.read(), dtype=np.int32).reshape(nb, nb, 4)   # [block y, block x]
+
+        def axis(origin, g):
+            """The blocks met along one axis: unwrapped start, wrapped index, texels."""
+            ids = np.arange(origin // n * nb + (origin % n) // b, (origin + w - 1) // n * nb + ((origin + w - 1) % n) // b + 1)
+            period, index = ids // nb, ids % nb
+            return period * n + index * b - g, index, np.minimum(b, n - index * b)
+
+        visited = 0
+        for gy in range(0, n, t):
+            sy, iy, ny = axis(gy - self.centre[1] - r, gy)
+            for gx in range(0, n, t):
+                sx, ix, nx = axis(gx - self.centre[0] - r, gx)
+                o = bounds[iy[:, None], ix[None, :]]
+                kept = ((sx[None, :] + o[..., 0] < t) & (sx[None, :] + nx[None, :] - 1 + o[..., 2] >= 0)
+                        & (sy[:, None] + o[..., 1] < t) & (sy[:, None] + ny[:, None] - 1 + o[..., 3] >= 0))
+                visited += int(np.sum(kept * nx[None, :] * ny[:, None]))
+        return visited / (n * n)
 
     def bounds(self):
         self.height_tex.use(0)

@@ -5,9 +5,10 @@
 // A texel t adds to pixels t + o with o in {floor(d), floor(d) + 1} on each axis, and only where the
 // window admits them: o in [c - R, c + R] (c the flat shift u_centre: k = c.x - o.x, jo = o.y - c.y,
 // |k|, |jo| <= R), and only with a weight > 0.  The block's offsets are the union of its texels'; the
-// scatter dispatch then visits only the blocks whose pixels so bounded reach its tile.  The bounds are
-// widened by one on each side: this dispatch refracts with the same code as the scatter dispatch, but
-// a compiler may contract the two differently, and a floor that moves by one must not drop a product.
+// scatter dispatch then visits only the blocks whose pixels so bounded reach its tile.  Each texel's
+// {floor(d), floor(d) + 1} is widened by one on each side before the window clamps it: this dispatch
+// refracts with the same code as the scatter dispatch, but a compiler may contract the two differently,
+// and a floor that moves by one must not drop a product (not even at the window's edge).
 // A block none of whose beams adds anywhere stores an empty range (lo > hi).
 // Defines: R, B (block edge), optionally WEIGHT_UNIT, SERIAL_BLOCKS with G (below).
 #include "common.glsl"
@@ -22,8 +23,8 @@ ivec4 texel_range(ivec2 t, int n) {
     vec4 b = refract_texel(u_height, t, n);
     if (b.z > 0.0) {
         ivec2 fl = ivec2(floor(clamp(b.xy, -1.0e9, 1.0e9)));
-        ivec2 lo = max(fl, u_centre - R), hi = min(fl + 1, u_centre + R);
-        if (lo.x <= hi.x && lo.y <= hi.y) return ivec4(lo - 1, hi + 1);
+        ivec2 lo = max(fl - 1, u_centre - R), hi = min(fl + 2, u_centre + R);
+        if (lo.x <= hi.x && lo.y <= hi.y) return ivec4(lo, hi);
     }
     return ivec4(EMPTY, EMPTY, -EMPTY, -EMPTY);
 }
