@@ -35,11 +35,13 @@ from experiments.benchmark import bench_scene
 
 ABLATION = runpy.run_path(str(Path(__file__).with_name("gpu_fused_ablation.py")))
 # (label, method, options, ablation): the fused scatter form both ways of reading heights, its ablations
-# (fetched heights), and the two methods that add to the map with image atomics.
+# (fetched heights), its culled region (its bounds pass too), and the two methods that add to the map with
+# image atomics.
 VARIANTS = [("scatter fetch", "two-pass-fused", {"form": "scatter", "height_reads": "fetch"}, "none"),
             ("scatter gather", "two-pass-fused", {"form": "scatter", "height_reads": "gather"}, "none"),
             *[(f"scatter fetch -{a}", "two-pass-fused", {"form": "scatter", "height_reads": "fetch"}, a)
               for a in ("atomics", "fetches", "optics", "optics+atomics")],
+            ("scatter culled", "two-pass-fused", {"form": "scatter", "region": "culled"}, "none"),
             ("scatter-compute", "scatter-compute", {}, "none"),
             ("footprint-fused tile", "two-pass-footprint-fused", {"refract": "tile"}, "none")]
 KINDS = ("fp32", "int", "convert", "texture", "atomic", "memory", "control", "other")

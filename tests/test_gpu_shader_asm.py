@@ -62,6 +62,7 @@ def test_every_variant_is_read_back_from_the_driver(gl, tmp_path):
     assert set(rows["variant"]) == {v[0] for v in ASM["VARIANTS"]} and (rows["binary_bytes"] > 0).all()
     fused = rows[rows["shader"] == "fused_cs"].set_index("variant")["binary_bytes"]
     assert fused["scatter fetch"] != fused["scatter fetch -optics"] and fused["scatter fetch"] != fused["scatter gather"]
+    assert set(rows[rows["variant"] == "scatter culled"]["shader"]) >= {"fused_cs", "bounds_cs"}
     if not rows["assembly"].any():                          # Mesa: serialised NIR, nothing to count
         assert (rows["instructions"] == 0).all() and not (tmp_path / "asm-asm.tgz").exists()
 
