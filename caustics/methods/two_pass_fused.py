@@ -52,7 +52,7 @@ that reach its tile before visiting their texels.  The same products, fewer texe
 beams move less than R, and far fewer where they move further (they leave the window and add
 nothing): for the benchmark's scene at R = 31 1.4 texels a pixel at 512^2 and 1.1 at 4096^2 against
 the region's 3.9, 0.02-0.21 at 4096^2 and R = 3-15 against 1.2-2.2
-(``reports/benchmarks/culled-visits.csv``).  On llvmpipe it is
+(``reports/benchmarks/visits/culled-visits.csv``).  On llvmpipe it is
 1.0-2.2x slower than the whole region at every R = 3-31 (the bounds pass alone is a fifth of its
 frame, and what the region's cheap misses saved does not pay for the list), so ``auto`` is the
 whole region everywhere until a GPU has timed it.
