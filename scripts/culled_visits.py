@@ -1,6 +1,7 @@
 """How many texels two-pass-fused's scatter form visits per map pixel, with its whole region and culled.
 
-The whole region is ``((T + 2R) / T)^2`` texels a pixel (ScatterTile.halo_factor); ``region = culled``
+The whole region is ``((T + 2R) / T)^2`` texels a pixel (ScatterTile.halo_factor; more where tiles overhang
+the map's edge, as the column counts); ``region = culled``
 visits only the 8 x 8 blocks whose beams can land in the tile, which depends on the scene: this runs
 one frame of the benchmark's scene (experiments.benchmark.bench_scene) per cell and counts the blocks
 each tile lists from the bounds pass's output (TwoPassFused.culled_visits).  A count, not a timing:
@@ -55,8 +56,9 @@ def main(argv=None) -> int:
                     m.set_scene(scene)
                     m.upload(heights)
                     m.frame()
-                    rows.append({"resolution": n, "radius": radius, "tile": m.tile.t,
-                                 "region_texels_per_pixel": round(m.tile.halo_factor(radius), 4),
+                    t = m.tile.t             # the whole region: W^2 texels a tile, partial tiles too
+                    rows.append({"resolution": n, "radius": radius, "tile": t,
+                                 "region_texels_per_pixel": round((-(-n // t) * (t + 2 * radius) / n) ** 2, 4),
                                  "culled_texels_per_pixel": round(m.culled_visits(), 4)})
                     m.release()
                     print(", ".join(f"{k} {v}" for k, v in rows[-1].items()), flush=True)
