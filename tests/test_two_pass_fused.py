@@ -456,11 +456,7 @@ def test_the_bounds_pass_bounds_where_each_block_adds(gl, rng, radius, n, spread
     tile they cannot reach: with displacements of ~2 pixels at R = 15 each block's range spans a few
     pixels, not the window's 31."""
     scene = scene_with_displacement(rng, spread, n, 35.0, 27.0)
-    m = REGISTRY["two-pass-fused"](gl, n, params(radius, form="scatter", region="culled"))
-    m.set_scene(scene)
-    m.upload(scene.heights())
-    m.frame()
-    got = np.frombuffer(m.bounds_tex.read(), dtype=np.int32).reshape(m.bounds_blocks, m.bounds_blocks, 4)
+    m, _, got = culled_frame(gl, scene, radius)
     lo, hi = block_bounds(m.read_beams(), search_centre(scene), radius, n)
     # got[y, x] holds block (x, y): (lo.x, lo.y, hi.x, hi.y); one texel's floor may differ by one between
     # the two shaders' float contractions (what the widening covers), so equal to within one.
@@ -471,18 +467,37 @@ def test_the_bounds_pass_bounds_where_each_block_adds(gl, rng, radius, n, spread
     m.release()
 
 
+def culled_frame(gl, scene, radius, **options):
+    """A culled scatter form's frame of ``scene``: the method, its map and its bounds ([block y, block x, 4])."""
+    n = scene.resolution
+    m = REGISTRY["two-pass-fused"](gl, n, params(radius, form="scatter", region="culled", **options))
+    m.set_scene(scene)
+    m.upload(scene.heights())
+    m.frame()
+    bounds = np.frombuffer(m.bounds_tex.read(), dtype=np.int32).reshape(m.bounds_blocks, m.bounds_blocks, 4).copy()
+    return m, m.read_map(), bounds
+
+
+def block_reach(m, rows, cols) -> set:
+    """The map pixels (row, column) the tents of the beams of texels rows x cols touch, wrapped."""
+    beams, n = m.read_beams(), m.n
+    reach = set()
+    for i in rows:
+        for j in cols:
+            y0, x0 = int(np.floor(beams.dy[i, j])) + i, int(np.floor(beams.dx[i, j])) + j
+            reach |= {((y0 + c) % n, (x0 + a) % n) for a in (0, 1) for c in (0, 1)}
+    return reach
+
+
+EMPTY_BOUNDS = np.array([1 << 29, 1 << 29, -(1 << 29), -(1 << 29)], dtype=np.int32)
+
+
 @pytest.mark.gl43
 def test_the_scatter_dispatch_visits_only_the_blocks_the_bounds_keep(gl, rng):
     """With every block's range made empty the scatter dispatch adds nothing; with only the blocks of one
     tile's own texels kept, only beams of those texels reach the map: it follows the bounds, not the window."""
-    scene = scene_with_displacement(rng, 2.0, 64, 35.0, 27.0)
-    m = REGISTRY["two-pass-fused"](gl, 64, params(7, form="scatter", region="culled", tile="16x8"))
-    m.set_scene(scene)
-    m.upload(scene.heights())
-    m.frame()
-    full = m.read_map()
-    bounds = np.frombuffer(m.bounds_tex.read(), dtype=np.int32).reshape(m.bounds_blocks, m.bounds_blocks, 4).copy()
-    empty = np.tile(np.array([1 << 29, 1 << 29, -(1 << 29), -(1 << 29)], dtype=np.int32), (m.bounds_blocks,) * 2 + (1,))
+    m, full, bounds = culled_frame(gl, scene_with_displacement(rng, 2.0, 64, 35.0, 27.0), 7, tile="16x8")
+    empty = np.tile(EMPTY_BOUNDS, (m.bounds_blocks,) * 2 + (1,))
     m.bounds_tex.write(empty.tobytes())
     m.fused()
     assert full.max() > 0 and not m.read_map().any()
@@ -491,12 +506,7 @@ def test_the_scatter_dispatch_visits_only_the_blocks_the_bounds_keep(gl, rng):
     m.bounds_tex.write(one.tobytes())
     m.fused()
     lit = set(zip(*np.nonzero(m.read_map() > 0)))
-    beams = m.read_beams()
-    reach = set()                                  # the pixels those 64 beams' tents touch, wrapped
-    for i in range(16, 24):
-        for j in range(24, 32):
-            y0, x0 = int(np.floor(beams.dy[i, j])) + i, int(np.floor(beams.dx[i, j])) + j
-            reach |= {((y0 + c) % 64, (x0 + a) % 64) for a in (0, 1) for c in (0, 1)}
+    reach = block_reach(m, range(16, 24), range(24, 32))
     assert lit and lit <= reach, sorted(lit - reach)[:5]
     m.release()
 
@@ -507,10 +517,7 @@ def test_the_gpus_bounds_pass_is_llvmpipes(gl, rng):
     invocation a block, in turn) does, partial blocks included."""
     for radius, n in ((7, 50), (3, 12), (15, 64)):
         scene = scene_with_displacement(rng, 3.0, n, 35.0, 27.0)
-        m = REGISTRY["two-pass-fused"](gl, n, params(radius, form="scatter", region="culled"))
-        m.set_scene(scene)
-        m.upload(scene.heights())
-        m.frame()
+        m, _, _ = culled_frame(gl, scene, radius)
         cs = gl.compute_shader(m.shader("two_pass_fused_bounds.comp.glsl", {"R": radius, "B": fused.CULL_BLOCK,
                                                                                **m._prepass_defines()}))
         m.set_optics_uniforms(cs, scene)
@@ -532,13 +539,7 @@ def test_a_block_whose_bounds_miss_a_tile_adds_nothing_there(gl, rng):
     products go (the map never gains, and loses only where that block's beams land); the window test alone
     would have kept them.  The visits counted from the bounds follow: none with no block kept, and at least
     the region's with every block kept whole."""
-    scene = scene_with_displacement(rng, 2.0, 64, 35.0, 27.0)
-    m = REGISTRY["two-pass-fused"](gl, 64, params(7, form="scatter", region="culled", tile="16x8"))
-    m.set_scene(scene)
-    m.upload(scene.heights())
-    m.frame()
-    full = m.read_map()
-    bounds = np.frombuffer(m.bounds_tex.read(), dtype=np.int32).reshape(m.bounds_blocks, m.bounds_blocks, 4).copy()
+    m, full, bounds = culled_frame(gl, scene_with_displacement(rng, 2.0, 64, 35.0, 27.0), 7, tile="16x8")
     assert 0 < m.culled_visits() < m.tile.halo_factor(7)
     moved = bounds.copy()
     moved[2, 3, [0, 2]] += 32                      # block (x = 3, y = 2): its x range half the map away
@@ -546,18 +547,11 @@ def test_a_block_whose_bounds_miss_a_tile_adds_nothing_there(gl, rng):
     m.fused()
     lost = full - m.read_map()
     assert lost.min() >= -1e-6 * full.max() and lost.max() > 1e-3 * full.max()
-    beams = m.read_beams()
-    reach = set()
-    for i in range(16, 24):
-        for j in range(24, 32):
-            y0, x0 = int(np.floor(beams.dy[i, j])) + i, int(np.floor(beams.dx[i, j])) + j
-            reach |= {((y0 + c) % 64, (x0 + a) % 64) for a in (0, 1) for c in (0, 1)}
-    assert set(zip(*np.nonzero(lost > 1e-6 * full.max()))) <= reach
+    assert set(zip(*np.nonzero(lost > 1e-6 * full.max()))) <= block_reach(m, range(16, 24), range(24, 32))
     every = np.tile(np.array([-(1 << 20), -(1 << 20), 1 << 20, 1 << 20], dtype=np.int32), (m.bounds_blocks,) * 2 + (1,))
     m.bounds_tex.write(every.tobytes())
     assert m.culled_visits() >= m.tile.halo_factor(7)
-    m.bounds_tex.write(np.tile(np.array([1 << 29, 1 << 29, -(1 << 29), -(1 << 29)], dtype=np.int32),
-                               (m.bounds_blocks,) * 2 + (1,)).tobytes())
+    m.bounds_tex.write(np.tile(EMPTY_BOUNDS, (m.bounds_blocks,) * 2 + (1,)).tobytes())
     assert m.culled_visits() == 0
     m.release()
 
