@@ -139,6 +139,17 @@ def _ints(text):
     return [int(v) for v in text.split(",") if v.strip()]
 
 
+def int_list(text: str, flag: str, minimum: int) -> list[int]:
+    """A comma-separated list of integers >= ``minimum`` given to ``--flag``, or a one-line InputError."""
+    try:
+        values = [int(v) for v in text.split(",") if v.strip()]
+    except ValueError:
+        raise InputError(f"--{flag}: expected comma-separated integers, got '{text}'") from None
+    if not values or min(values) < minimum:
+        raise InputError(f"--{flag}: expected integers >= {minimum}, got '{text}'")
+    return values
+
+
 # ------------------------------------------------------------------ roofline accounting
 def bytes_min(resolution: int) -> int:
     """Bytes a frame must move: the R32F heights in and the R32F map out."""

@@ -21,17 +21,7 @@ from caustics.errors import InputError
 from caustics.gl import get_context, renderer_info
 from caustics.methods import REGISTRY, MethodParams
 from caustics.provenance import code_revision
-from experiments.benchmark import bench_scene
-
-
-def ints(text: str, name: str) -> list[int]:
-    try:
-        values = [int(v) for v in text.split(",") if v.strip()]
-    except ValueError:
-        raise InputError(f"--{name}: expected comma-separated integers, got '{text}'") from None
-    if not values or min(values) < (1 if name == "resolutions" else 0):
-        raise InputError(f"--{name}: expected {'sizes >= 1' if name == 'resolutions' else 'radii >= 0'}, got '{text}'")
-    return values
+from experiments.benchmark import bench_scene, int_list
 
 
 def main(argv=None) -> int:
@@ -43,7 +33,7 @@ def main(argv=None) -> int:
     a = p.parse_args(argv)
     rows = []
     try:
-        resolutions, radii = ints(a.resolutions, "resolutions"), ints(a.radii, "radii")
+        resolutions, radii = int_list(a.resolutions, "resolutions", 1), int_list(a.radii, "radii", 0)
         ctx = get_context()
         cls = REGISTRY["two-pass-fused"]
         for n in resolutions:

@@ -31,7 +31,7 @@ from pathlib import Path
 from caustics.errors import InputError
 from caustics.gl import get_context, renderer_info
 from caustics.methods import REGISTRY, MethodParams
-from experiments.benchmark import bench_scene
+from experiments.benchmark import bench_scene, int_list
 
 ABLATION = runpy.run_path(str(Path(__file__).with_name("gpu_fused_ablation.py")))
 # (label, method, options, ablation): the fused scatter form both ways of reading heights, its ablations
@@ -142,12 +142,9 @@ def parse_args(argv):
     p.add_argument("--resolution", type=int, default=1024)
     p.add_argument("--radii", default="3,31")
     a = p.parse_args(argv)
-    try:
-        a.radii = [int(v) for v in a.radii.split(",") if v.strip()]
-    except ValueError:
-        raise InputError(f"--radii: expected comma-separated integers, got '{a.radii}'") from None
-    if a.resolution < 1 or not a.radii or min(a.radii) < 0:
-        raise InputError("--resolution must be >= 1 and --radii >= 0")
+    a.radii = int_list(a.radii, "radii", 0)
+    if a.resolution < 1:
+        raise InputError(f"--resolution: expected an integer >= 1, got {a.resolution}")
     return a
 
 

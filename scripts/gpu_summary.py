@@ -34,9 +34,13 @@ FLOOR_GOAL = 2.0              # #17: within 2x of its roofline (read as x_floor 
 PEER_GOAL = 3.0               # #17: the other methods within 3x where possible
 
 
+# The options a row or a map-check case names beyond its method (each a benchmark column by its name).
+OPTION_COLUMNS = ("form", "accumulator", "refract", "stage_heights", "height_reads", "region")
+
+
 def variant_of(row) -> str:
     v = benchmark_variant(row["method"], row.get("mesh_grid"), row.get("method_config"))
-    opts = [f"{c}={row[c]}" for c in ("form", "accumulator", "refract", "stage_heights", "height_reads", "region", "tile")
+    opts = [f"{c}={row[c]}" for c in (*OPTION_COLUMNS, "tile")
             if c in row and pd.notna(row[c]) and row[c] not in ("auto",)]
     return v if not opts or v != row["method"] else f"{v} [{' '.join(opts)}]"
 
@@ -67,8 +71,7 @@ def print_check(name: str, doc: dict) -> None:
     worst: dict[str, float] = {}
     for c in cases:
         if "max_err_over_max" in c:
-            key = " ".join(str(c[k]) for k in ("method", "form", "accumulator", "refract", "stage_heights", "height_reads", "region")
-                           if k in c)
+            key = " ".join(str(c[k]) for k in ("method", *OPTION_COLUMNS) if k in c)
             worst[key] = max(worst.get(key, 0.0), c["max_err_over_max"])
     for k, v in worst.items():
         print(f"  {k:55s} worst {v:.2e}{'  OVER' if v > doc.get('tolerance', 1e-5) else ''}")

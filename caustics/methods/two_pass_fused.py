@@ -340,6 +340,13 @@ def gpu_scatter_tile(resolution: int | None) -> ScatterTile:
 
 
 CULL_BLOCK = 8   # texels per edge of the culled region's blocks (two_pass_fused_bounds.comp.glsl's B)
+SERIAL_GROUP = 8  # llvmpipe's bounds pass: G x G blocks a group, an invocation a block (SERIAL_BLOCKS)
+
+
+def block_id(u, n: int, b: int = CULL_BLOCK):
+    """The linear index of the block holding unwrapped texel ``u`` (int or array): period p, block k within
+    it, p nb + k; the blocks a region meets along an axis are consecutive in it (the scatter shader's)."""
+    return u // n * -(-n // b) + (u % n) // b
 
 
 def culled_blocks(resolution: int | None, w: int, b: int = CULL_BLOCK) -> int:
@@ -348,11 +355,8 @@ def culled_blocks(resolution: int | None, w: int, b: int = CULL_BLOCK) -> int:
     than the map meets a block once per period).  Without a resolution: a bound for any n >= b."""
     if resolution is None:
         return 2 * -(-w // b) + 1
-    n = resolution
-    nb = -(-n // b)
-    r = np.arange(n)
-    u = r + w - 1
-    return int(np.max((u // n) * nb + (u % n) // b - r // b + 1))
+    r = np.arange(resolution)
+    return int(np.max(block_id(r + w - 1, resolution, b) - block_id(r, resolution, b) + 1))
 
 
 def with_cull(tile: ScatterTile, radius: int, resolution: int | None, culled: bool) -> ScatterTile:
@@ -400,13 +404,6 @@ def texel_tile_for(ctx, radius: int, shared_limit: int, max_threads: int, shared
         while tile.shared_bytes(radius) > shared_limit and tile.t > 16:
             tile = replace(tile, t=tile.t // 2, l=min(l, tile.t // 2))
     return tile
-
-
-def culled_for(ctx, radius: int, options: FusedOptions) -> bool:
-    """Whether the scatter form visits only the region's blocks whose beams can reach the tile (``region``)."""
-    if options.region != "auto":
-        return options.region == "culled"
-    return False
 
 
 def gathered_for(ctx, options: FusedOptions) -> bool:
@@ -462,7 +459,7 @@ class TwoPassFused(ComputePrepass):
                 # Heights fetched, staged (stage_heights) or gathered (height_reads); the region visited
                 # whole or by the blocks whose beams can reach the tile (region).
                 staged = o.stage_heights
-                culled = culled_for(ctx, radius, o)
+                culled = o.region == "culled"    # auto: the whole region until a GPU has timed culling
                 tile = (with_cull(replace(parse_scatter_tile(forced), staged=staged), radius, resolution, culled) if forced
                         else scatter_tile_for(ctx, radius, limit, max_threads, staged, resolution, culled))
                 tile = replace(tile, gathered=gathered_for(ctx, o))
@@ -512,10 +509,10 @@ class TwoPassFused(ComputePrepass):
                 self.bounds_blocks = -(-resolution // CULL_BLOCK)
                 # A group a block on a GPU; on llvmpipe an invocation a block, 8 x 8 blocks a group (4096
                 # groups of 64 texels at 512^2 took longer than refracting the map twice over there).
-                serial = {"SERIAL_BLOCKS": None, "G": 8} if is_software(ctx) else {}
+                serial = {"SERIAL_BLOCKS": None, "G": SERIAL_GROUP} if is_software(ctx) else {}
                 self.bounds_cs = ctx.compute_shader(self.shader("two_pass_fused_bounds.comp.glsl", {
                     "R": R, "B": CULL_BLOCK, **serial, **self._prepass_defines()}))
-                self.bounds_groups = (-(-self.bounds_blocks // 8),) * 2 if serial else (self.bounds_blocks,) * 2
+                self.bounds_groups = (-(-self.bounds_blocks // SERIAL_GROUP) if serial else self.bounds_blocks,) * 2
                 self.bounds_tex = ctx.texture((self.bounds_blocks,) * 2, 4, dtype="i4")
                 self.bounds_tex.filter = (ctx.NEAREST, ctx.NEAREST)
             self.fused_cs = ctx.compute_shader(self.shader(source, defines))
@@ -548,7 +545,7 @@ class TwoPassFused(ComputePrepass):
 
         def axis(origin, g):
             """The blocks met along one axis: unwrapped start, wrapped index, texels."""
-            ids = np.arange(origin // n * nb + (origin % n) // b, (origin + w - 1) // n * nb + ((origin + w - 1) % n) // b + 1)
+            ids = np.arange(block_id(origin, n, b), block_id(origin + w - 1, n, b) + 1)
             period, index = ids // nb, ids % nb
             return period * n + index * b - g, index, np.minimum(b, n - index * b)
 

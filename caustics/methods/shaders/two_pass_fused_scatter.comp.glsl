@@ -73,6 +73,11 @@ shared int s_kept;
 shared float s_h[HW * HW];
 #endif
 
+#ifdef REGION_CULLED
+// The linear index p nb + k of the block holding unwrapped texel u: block k of period p (nb a period).
+int block_id(int u, int n, int nb) { return floor_div(u, n) * nb + wrap(u, n) / B; }
+#endif
+
 // Region texel (i, j), unwrapped (tx, ty) = origin + (i, j), at wrapped index `texel` (unused with
 // GATHER_HEIGHTS): refracts it and adds its (up to) four products to the tile's accumulator.
 void add_texel(int i, int j, ivec2 origin, ivec2 texel, ivec2 g, int n) {
@@ -136,10 +141,8 @@ void main() {
     // along an axis are consecutive in the linear index p nb + b, whatever R and n (a window wider than
     // the map meets each block several times, each at its own unwrapped place, as the sums do).
     int nb = (n + B - 1) / B;
-    ivec2 first = ivec2(floor_div(origin.x, n) * nb + wrap(origin.x, n) / B,
-                        floor_div(origin.y, n) * nb + wrap(origin.y, n) / B);
-    ivec2 last = ivec2(floor_div(origin.x + W - 1, n) * nb + wrap(origin.x + W - 1, n) / B,
-                       floor_div(origin.y + W - 1, n) * nb + wrap(origin.y + W - 1, n) / B);
+    ivec2 first = ivec2(block_id(origin.x, n, nb), block_id(origin.y, n, nb));
+    ivec2 last = ivec2(block_id(origin.x + W - 1, n, nb), block_id(origin.y + W - 1, n, nb));
     ivec2 blocks = last - first + 1;
     for (int q = l.y * L + l.x; q < blocks.x * blocks.y; q += L * L) {
         ivec2 id = first + ivec2(q % blocks.x, q / blocks.x);
