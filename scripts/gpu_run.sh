@@ -3,7 +3,8 @@
 # copy of this tree with .gl (the GL loader .debs) and .whl (cp312 wheels: moderngl, glcontext,
 # OpenEXR, colour-science, tomli-w, tqdm, and for refbench and sweep a Mitsuba cut to what the
 # references load, and Dr.Jit) carried, both made by `python scripts/device_wheels.py [--mitsuba]`.
-# Usage: scripts/gpu_run.sh STAGE...   (probe quick fused methods ablate meshwarp bench refbench sweep; bench = fused methods meshwarp)
+# Usage: scripts/gpu_run.sh STAGE...   (probe quick maps fused region ab asm methods ablate meshwarp bench refbench sweep;
+#   bench = fused methods meshwarp; ab: AB_A=FILE_OR_REV AB_SHADER=PATH AB_ARGS='benchmark args', scripts/ab_shader.sh)
 # What came back: python scripts/gpu_summary.py OUT_FOLDER_OR_TGZ.
 set -uo pipefail
 OUT="${OUT:-/tmp/out}"; mkdir -p "$OUT"
@@ -55,6 +56,22 @@ PY
       forms_benchmark "${QUICK_BUDGET_S:-5}"
       # (The fused files have the roofline kernels and the empty dispatch too; QUICK_METHODS=0 skips this.)
       [ "${QUICK_METHODS:-1}" = 0 ] || BUDGET_S=${BUDGET_S:-6} methods_benchmark
+      ;;
+    maps)
+      python3 scripts/gpu_check_maps.py "$OUT/maps-check-gpu.json" || echo "MAP CHECK FAILED: its timings are of wrong maps"
+      ;;
+    asm)
+      python3 scripts/gpu_shader_asm.py "$OUT/shader-asm-gpu.csv" --resolution 1024 --radii 3,31 || echo "SHADER ASSEMBLY FAILED"
+      ;;
+    region)
+      # The scatter form's region whole and culled (a bounds pass first) where culling can pay: 1024^2-4096^2.
+      python3 -m experiments.benchmark --methods two-pass-compute,two-pass-fused --form scatter --region window,culled --resolutions 1024,2048,4096 --radii 3,7,15,31 --min-frames 20 --budget-s "${REGION_BUDGET_S:-5}" --no-bound --out "$OUT/fused-region-gpu.csv"
+      ;;
+    ab)
+      # One shader against another version of it, alternately, twice (scripts/ab_shader.sh).
+      # shellcheck disable=SC2086  # AB_ARGS is a list of benchmark arguments
+      bash scripts/ab_shader.sh "$AB_A" "$AB_SHADER" "$OUT/ab/ab" $AB_ARGS --min-frames 20 --no-bound
+      tar -C "$OUT" -czf "$OUT/ab.tgz" ab && rm -rf "$OUT/ab"
       ;;
     fused|bench)
       # In order of what the open goals need first (a call may be cut at 10 minutes).

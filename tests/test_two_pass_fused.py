@@ -266,15 +266,11 @@ def test_both_lane_layouts_give_the_same_gather(gl, rng, monkeypatch, layout, ra
     m.release()
 
 
-def test_height_reads_default_by_context():
-    """auto gathers on llvmpipe (measured faster there), fetches on a GPU; staged heights are neither."""
-    class Ctx:
-        def __init__(self, renderer): self.info = {"GL_RENDERER": renderer}
-    soft, gpu = Ctx("llvmpipe (LLVM 19.1.7, 256 bits)"), Ctx("NVIDIA H100 80GB HBM3/PCIe/SSE2")
-    assert fused.gathered_for(soft, fused.FusedOptions()) and not fused.gathered_for(gpu, fused.FusedOptions())
-    assert fused.gathered_for(gpu, fused.FusedOptions(height_reads="gather"))
-    assert not fused.gathered_for(soft, fused.FusedOptions(height_reads="fetch"))
-    assert not fused.gathered_for(soft, fused.FusedOptions(stage_heights=True))
+def test_height_reads_default():
+    """auto gathers (measured faster on llvmpipe and on an H100); fetches only when asked; staged heights are neither."""
+    assert fused.gathered_for(fused.FusedOptions()) and fused.gathered_for(fused.FusedOptions(height_reads="gather"))
+    assert not fused.gathered_for(fused.FusedOptions(height_reads="fetch"))
+    assert not fused.gathered_for(fused.FusedOptions(stage_heights=True))
     assert str(fused.ScatterTile(64, 8, gathered=True)) == "scatter 64x8 gathered"
 
 
@@ -301,14 +297,14 @@ def test_the_method_takes_the_gpu_tile_for_its_resolution(gl, monkeypatch):
     assert REGISTRY["two-pass-fused"].tile_for(gl, 7, scatter, 512).t == 32
     assert REGISTRY["two-pass-fused"].tile_for(gl, 31, scatter, 2048).t == 64
     m = REGISTRY["two-pass-fused"](gl, 512, params(7, form="scatter"))
-    assert m.tile == fused.ScatterTile(32, 32)
+    assert m.tile == fused.ScatterTile(32, 32, gathered=True)
     m.release()
 
 
 @pytest.mark.gl43
-@pytest.mark.parametrize("radius,n", [(0, 33), (16, 40), (40, 24)])
+@pytest.mark.parametrize("radius,n", [(0, 33), (16, 40), (39, 24)])
 def test_staged_heights_give_the_same_gather_at_any_radius(gl, rng, radius, n):
-    """Staged heights with a window that wraps the map (R = 40 on 24^2: the staged region holds each texel
+    """Staged heights with a window that wraps the map (R = 39 on 24^2: the staged region holds each texel
     several times), and R = 0."""
     scene = scene_with_displacement(rng, max(0.8 * radius, 0.4), n, 35.0, 27.0)
     err, _, m = fused_error(scene, radius, pool=MethodPool(), form="scatter", stage_heights=True, tile="8x8")
@@ -513,19 +509,20 @@ def test_the_scatter_dispatch_visits_only_the_blocks_the_bounds_keep(gl, rng):
 
 @pytest.mark.gl43
 def test_the_gpus_bounds_pass_is_llvmpipes(gl, rng):
-    """The bounds pass a GPU runs (an invocation a texel, shared atomics) stores what llvmpipe's (an
-    invocation a block, in turn) does, partial blocks included."""
-    for radius, n in ((7, 50), (3, 12), (15, 64)):
+    """The bounds pass a GPU runs (an invocation a block's column, the columns joined in shared memory) stores
+    what llvmpipe's (an invocation a block, in turn) does, partial blocks and rows of blocks included."""
+    for radius, n in ((7, 50), (3, 12), (15, 64), (7, 300)):     # 300: 38 blocks a row, two groups
         scene = scene_with_displacement(rng, 3.0, n, 35.0, 27.0)
         m, _, _ = culled_frame(gl, scene, radius)
-        cs = gl.compute_shader(m.shader("two_pass_fused_bounds.comp.glsl", {"R": radius, "B": fused.CULL_BLOCK,
-                                                                               **m._prepass_defines()}))
+        gathered = ["GATHER_HEIGHTS"] if m.tile.gathered else []
+        cs = gl.compute_shader(m.shader("two_pass_fused_bounds.comp.glsl", {
+            "R": radius, "B": fused.CULL_BLOCK, "COLUMNS": fused.CULL_BLOCK * fused.ROW_GROUP, **dict.fromkeys(gathered), **m._prepass_defines()}))
         m.set_optics_uniforms(cs, scene)
         cs["u_centre"].value = m.centre
         out = gl.texture((m.bounds_blocks,) * 2, 4, dtype="i4")
         m.height_tex.use(0)
         out.bind_to_image(1, read=False, write=True)
-        cs.run(m.bounds_blocks, m.bounds_blocks)
+        cs.run(*fused.bounds_groups(m.bounds_blocks, by_rows=True))
         gl.memory_barrier()
         assert out.read() == m.bounds_tex.read(), (radius, n)
         out.release()

@@ -39,10 +39,11 @@ agree to float rounding, not bit for bit.  ``tile = "TxL"`` forces its tile
 (``T`` pixels per edge, ``L x L`` invocations); ``stage_heights = true`` stages the
 region's heights in shared memory first (one texture fetch a texel instead of the five of the
 slope stencil; 1.5x slower on llvmpipe and 1.4-1.5x on an H100 at 1024^2, R = 7, so not the default);
-``height_reads = "gather"`` reads the stencil with two ``textureGather`` of the repeating texture
-at the texel's unwrapped index (no wrapped indices, so the region loops step plain integers):
-llvmpipe's default (0.81-0.88 of the five fetches' time at 512^2, R = 3-31:
-``reports/benchmarks/fused-scatter-options-llvmpipe.csv``), not yet timed on a GPU.
+``height_reads = "gather"`` (the default) reads the stencil with two ``textureGather`` of the repeating
+texture at the texel's unwrapped index (no wrapped indices, so the region loops step plain integers):
+0.81-0.88 of the five fetches' time on llvmpipe at 512^2, R = 3-31
+(``reports/benchmarks/fused-scatter-options-llvmpipe.csv``) and 0.91-0.96 on an H100 at
+512^2-4096^2, R = 3-31 (``fused-forms-gpu-h100.csv``); ``"fetch"`` keeps the five ``texelFetch``es.
 ``region = "culled"`` visits only the 8 x 8 blocks of the region whose beams can land in the tile:
 a bounds pass first refracts each texel once and stores, per block, the offsets (pixel - texel)
 its beams can add to within the window (``two_pass_fused_bounds.comp.glsl``; each beam's two pixels
@@ -54,8 +55,10 @@ nothing): for the benchmark's scene at R = 31 1.4 texels a pixel at 512^2 and 1.
 the region's 3.9, 0.02-0.21 at 4096^2 and R = 3-15 against 1.2-2.2
 (``reports/benchmarks/visits/culled-visits.csv``).  On llvmpipe it is
 1.0-2.2x slower than the whole region at every R = 3-31 (the bounds pass alone is a fifth of its
-frame, and what the region's cheap misses saved does not pay for the list), so ``auto`` is the
-whole region everywhere until a GPU has timed it.
+frame, and what the region's cheap misses saved does not pay for the list), and on an H100 1.04-2.4x
+slower in every cell of 512^2-4096^2, R = 3-31 (``fused-forms-gpu-h100.csv``: the bounds pass refracts
+every texel once, about what the whole region's 1.2 texels a pixel cost at R = 3), so ``auto`` is the
+whole region everywhere.
 
 A third form, *texel* (``form = "texel"``, float atomics too), moves the scatter
 form's halo from the input to the output: a group owns a ``T x T`` tile of *texels*, refracts
@@ -103,9 +106,9 @@ class FusedOptions(MethodOptions):
     stage_heights: bool = False
     """scatter form: stage the region's heights in shared memory first (else fetched from the texture)"""
     region: Literal["auto", "window", "culled"] = "auto"
-    """scatter form: visit every texel whose window reaches the tile, or only the 8 x 8 blocks whose beams can land in it (a bounds pass first); auto: the whole region (until a GPU has timed culling)"""
+    """scatter form: visit every texel whose window reaches the tile, or only the 8 x 8 blocks whose beams can land in it (a bounds pass first); auto: the whole region (culling measured slower on llvmpipe and an H100)"""
     height_reads: Literal["auto", "fetch", "gather"] = "auto"
-    """scatter form, heights not staged: each texel's stencil from five texelFetches or two textureGathers of the repeating texture (no index wraps); auto: gather on llvmpipe, fetch on a GPU"""
+    """scatter form, heights not staged: each texel's stencil from five texelFetches or two textureGathers of the repeating texture (no index wraps); auto: gather (measured faster on llvmpipe and an H100)"""
     fetch: Literal["auto", "staged", "direct"] = "auto"
     """rows form: beams staged in shared memory or fetched from the texture; auto: staged on a GPU"""
     tile: str | None = None
@@ -193,7 +196,7 @@ class ScatterTile:
     def shared_bytes(self, radius: int) -> int:
         heights = 4 * (self.t + 2 * radius + 2) ** 2 if self.staged else 0
         blocks = 16 * self.cull_cap + 4 if self.culled else 0      # the culled region's block list and count
-        return heights + blocks + 4 * self.t * (self.t + 1)   # accumulator rows padded by one float (bank conflicts)
+        return heights + blocks + 4 * (self.t + 2) * (self.t + 3)   # accumulator with a one-pixel border, odd rows (banks)
 
     def halo_factor(self, radius: int) -> float:
         """Texels refracted per output pixel (each once per tile whose windows it reaches)."""
@@ -341,12 +344,19 @@ def gpu_scatter_tile(resolution: int | None) -> ScatterTile:
 
 CULL_BLOCK = 8   # texels per edge of the culled region's blocks (two_pass_fused_bounds.comp.glsl's B)
 SERIAL_GROUP = 8  # llvmpipe's bounds pass: G x G blocks a group, an invocation a block (SERIAL_BLOCKS)
+ROW_GROUP = 32    # a GPU's bounds pass: BG blocks side by side a group, an invocation a block's column
 
 
 def block_id(u, n: int, b: int = CULL_BLOCK):
     """The linear index of the block holding unwrapped texel ``u`` (int or array): period p, block k within
     it, p nb + k; the blocks a region meets along an axis are consecutive in it (the scatter shader's)."""
     return u // n * -(-n // b) + (u % n) // b
+
+
+def bounds_groups(blocks: int, by_rows: bool) -> tuple[int, int]:
+    """The bounds pass's work groups for ``blocks`` x ``blocks`` blocks: ROW_GROUP blocks of a row a group (a GPU's
+    form: an invocation a block's column), or SERIAL_GROUP x SERIAL_GROUP blocks (llvmpipe's: an invocation a block)."""
+    return (-(-blocks // ROW_GROUP), blocks) if by_rows else (-(-blocks // SERIAL_GROUP),) * 2
 
 
 def culled_blocks(resolution: int | None, w: int, b: int = CULL_BLOCK) -> int:
@@ -406,13 +416,12 @@ def texel_tile_for(ctx, radius: int, shared_limit: int, max_threads: int, shared
     return tile
 
 
-def gathered_for(ctx, options: FusedOptions) -> bool:
-    """Whether the scatter form reads each texel's stencil with two textureGathers (``height_reads``): asked for,
-    or by default on llvmpipe, where it took 0.81-0.88 of the five fetches' time at 512^2, R = 3-31
-    (its gather samples the repeating texture with no wrapped indices); not yet measured on a GPU."""
-    if options.stage_heights:
-        return False
-    return is_software(ctx) if options.height_reads == "auto" else options.height_reads == "gather"
+def gathered_for(options: FusedOptions) -> bool:
+    """Whether the scatter form reads each texel's stencil with two textureGathers (``height_reads``): unless
+    fetches are asked for or the heights are staged.  Gathering took 0.81-0.88 of the five fetches' time on
+    llvmpipe (512^2, R = 3-31) and 0.91-0.96 on an H100 (512^2-4096^2, R = 3-31): the repeating texture is
+    sampled at unwrapped indices, so no index is wrapped and the two gathers replace five fetches."""
+    return not options.stage_heights and options.height_reads != "fetch"
 
 
 def staged_for(ctx, fetch: str = "auto") -> bool:
@@ -459,10 +468,10 @@ class TwoPassFused(ComputePrepass):
                 # Heights fetched, staged (stage_heights) or gathered (height_reads); the region visited
                 # whole or by the blocks whose beams can reach the tile (region).
                 staged = o.stage_heights
-                culled = o.region == "culled"    # auto: the whole region until a GPU has timed culling
+                culled = o.region == "culled"    # auto: the whole region (culling measured slower everywhere)
                 tile = (with_cull(replace(parse_scatter_tile(forced), staged=staged), radius, resolution, culled) if forced
                         else scatter_tile_for(ctx, radius, limit, max_threads, staged, resolution, culled))
-                tile = replace(tile, gathered=gathered_for(ctx, o))
+                tile = replace(tile, gathered=gathered_for(o))
                 extra = " with staged heights" if staged else ""
             what = f"tile {tile.t}x{tile.l}" if forced else f"two-pass-fused ({tile})"
             refuse_if_over(tile, what + extra, radius, limit, max_threads)
@@ -507,12 +516,14 @@ class TwoPassFused(ComputePrepass):
                 # The culled region's bounds pass: per 8 x 8 block, where its beams can add to.
                 defines.update({"REGION_CULLED": None, "B": CULL_BLOCK, "CAP": t.cull_cap})
                 self.bounds_blocks = -(-resolution // CULL_BLOCK)
-                # A group a block on a GPU; on llvmpipe an invocation a block, 8 x 8 blocks a group (4096
-                # groups of 64 texels at 512^2 took longer than refracting the map twice over there).
-                serial = {"SERIAL_BLOCKS": None, "G": SERIAL_GROUP} if is_software(ctx) else {}
+                # On a GPU an invocation a block's column, 32 blocks a row a group; on llvmpipe an invocation a
+                # block, 8 x 8 blocks a group (4096 groups of 64 texels at 512^2 took longer than refracting the
+                # map twice over there).
+                grouping = {"SERIAL_BLOCKS": None, "G": SERIAL_GROUP} if is_software(ctx) else {"COLUMNS": CULL_BLOCK * ROW_GROUP}
                 self.bounds_cs = ctx.compute_shader(self.shader("two_pass_fused_bounds.comp.glsl", {
-                    "R": R, "B": CULL_BLOCK, **serial, **self._prepass_defines()}))
-                self.bounds_groups = (-(-self.bounds_blocks // SERIAL_GROUP) if serial else self.bounds_blocks,) * 2
+                    "R": R, "B": CULL_BLOCK, **grouping, **dict.fromkeys(["GATHER_HEIGHTS"] if t.gathered else []),
+                    **self._prepass_defines()}))
+                self.bounds_groups = bounds_groups(self.bounds_blocks, "COLUMNS" in grouping)
                 self.bounds_tex = ctx.texture((self.bounds_blocks,) * 2, 4, dtype="i4")
                 self.bounds_tex.filter = (ctx.NEAREST, ctx.NEAREST)
             self.fused_cs = ctx.compute_shader(self.shader(source, defines))

@@ -10,7 +10,8 @@
 // refracts with the same code as the scatter dispatch, but a compiler may contract the two differently,
 // and a floor that moves by one must not drop a product (not even at the window's edge).
 // A block none of whose beams adds anywhere stores an empty range (lo > hi).
-// Defines: R, B (block edge), optionally WEIGHT_UNIT, SERIAL_BLOCKS with G (below).
+// Defines: R, B (block edge), COLUMNS (B x blocks a group) or SERIAL_BLOCKS with G (below), optionally WEIGHT_UNIT
+// and GATHER_HEIGHTS (each texel's stencil from two textureGathers, as in the scatter dispatch).
 #include "common.glsl"
 #include "optics.glsl"
 layout(binding = 0) uniform sampler2D u_height;
@@ -20,7 +21,11 @@ uniform ivec2 u_centre;
 
 // The offsets texel t can add to, widened by one, or an empty range.
 ivec4 texel_range(ivec2 t, int n) {
+#ifdef GATHER_HEIGHTS
+    vec4 b = refract_texel_gathered(u_height, t, 1.0 / float(n));   // the heights as the scatter dispatch reads them
+#else
     vec4 b = refract_texel(u_height, t, n);
+#endif
     if (b.z > 0.0) {
         ivec2 fl = ivec2(floor(clamp(b.xy, -1.0e9, 1.0e9)));
         ivec2 lo = max(fl - 1, u_centre - R), hi = min(fl + 2, u_centre + R);
@@ -46,24 +51,27 @@ void main() {
     imageStore(u_bounds, block, range);
 }
 #else
-// One invocation a texel, a group a block (a GPU: enough invocations in flight), the union by shared atomics.
-layout(local_size_x = B, local_size_y = B) in;
-shared int s_lo_x, s_lo_y, s_hi_x, s_hi_y;
+// A GPU: an invocation a column of a block (its B texels in turn, their union in registers), BG blocks side by
+// side a group, so a warp's lanes read consecutive texels of a row; each block's first invocation then joins
+// its B columns from shared memory.  (An invocation a texel, a group a block, joined by four shared atomics a
+// texel on the block's four bounds: 0.167 ms at 4096^2 on an H100, more than the whole region's frame at
+// R = 3, its 64 lanes contending for each address.)
+#define BG (COLUMNS / B)             // blocks a group (COLUMNS: invocations a group, a layout needs a literal)
+layout(local_size_x = COLUMNS) in;
+shared ivec4 s_columns[COLUMNS];
 void main() {
     int n = textureSize(u_height, 0).x;
-    ivec2 t = ivec2(gl_GlobalInvocationID.xy);
-    if (gl_LocalInvocationIndex == 0u) {
-        s_lo_x = EMPTY; s_lo_y = EMPTY; s_hi_x = -EMPTY; s_hi_y = -EMPTY;
-    }
+    int lane = int(gl_LocalInvocationID.x);
+    ivec2 block = ivec2(int(gl_WorkGroupID.x) * BG + lane / B, gl_WorkGroupID.y);
+    ivec2 t0 = block * B + ivec2(lane % B, 0);
+    ivec4 range = ivec4(EMPTY, EMPTY, -EMPTY, -EMPTY);
+    if (t0.x < n)                   // the last blocks of a map that is no multiple of B are partial
+        for (int j = 0; j < B && t0.y + j < n; ++j) range = union_of(range, texel_range(t0 + ivec2(0, j), n));
+    s_columns[lane] = range;
     barrier();
-    if (t.x < n && t.y < n) {       // the last blocks of a map that is no multiple of B are partial
-        ivec4 r = texel_range(t, n);
-        if (r.x <= r.z) {
-            atomicMin(s_lo_x, r.x); atomicMin(s_lo_y, r.y); atomicMax(s_hi_x, r.z); atomicMax(s_hi_y, r.w);
-        }
+    if (lane % B == 0 && t0.x < n) {
+        for (int i = 1; i < B; ++i) range = union_of(range, s_columns[lane + i]);
+        imageStore(u_bounds, block, range);
     }
-    barrier();
-    if (gl_LocalInvocationIndex == 0u)
-        imageStore(u_bounds, ivec2(gl_WorkGroupID.xy), ivec4(s_lo_x, s_lo_y, s_hi_x, s_hi_y));
 }
 #endif

@@ -32,9 +32,12 @@ layout(binding = 0) uniform sampler2D u_height;           // R32F heights, metre
 layout(r32f, binding = 0) writeonly uniform image2D u_map;
 uniform ivec2 u_centre;                                    // floor(o + 0.5): the flat-water shift, pixels
 #define W (T + 2 * R)                                      // texels per edge whose window reaches the tile
-// Rows padded by one float: the lanes of a warp that land in the same column of adjacent
-// rows then hit different shared-memory banks.
-#define STRIDE (T + 1)
+// The tile's accumulator with a border of one pixel on every side (pixels -1 .. T per axis, so a beam's 2 x 2
+// products need no test of their own), rows of T + 3 floats: an odd stride, so the lanes of a warp that land in
+// the same column of adjacent rows hit different shared-memory banks.
+#define STRIDE (T + 3)
+#define ACCUM_CELLS ((T + 2) * STRIDE)
+int accum_index(int x, int y) { return (y + 1) * STRIDE + x + 1; }
 #if (defined(STAGE_HEIGHTS) || defined(GATHER_HEIGHTS)) && (defined(ABLATE_FETCHES) || defined(ABLATE_OPTICS))
 #error "ABLATE_FETCHES and ABLATE_OPTICS time the fetched heights, not STAGE_HEIGHTS or GATHER_HEIGHTS"
 #endif
@@ -45,12 +48,12 @@ uniform ivec2 u_centre;                                    // floor(o + 0.5): th
 #error "STAGE_HEIGHTS and GATHER_HEIGHTS: two ways of reading the heights"
 #endif
 #ifdef ABLATE_INT_ATOMICS
-shared uint s_map[T * STRIDE];
+shared uint s_map[ACCUM_CELLS];
 #define ACCUMULATE(i, v) atomicAdd(s_map[i], uint((v) * 65536.0))
 #define ACCUMULATED(i) (float(s_map[i]) / 65536.0)
 #define ZERO 0u
 #else
-shared float s_map[T * STRIDE];
+shared float s_map[ACCUM_CELLS];
 #ifdef ABLATE_ATOMICS
 #define ACCUMULATE(i, v) s_map[i] += (v)
 #else
@@ -105,25 +108,27 @@ void add_texel(int i, int j, ivec2 origin, ivec2 texel, ivec2 g, int n) {
     vec2 fl = floor(d);
     vec2 f = d - fl;
     ivec2 q0 = ivec2(tx, ty) + ivec2(fl) - g;                // p0 in the tile's coordinates
+    // The accumulator has a border of one pixel (ACCUM_BORDER): a beam whose 2 x 2 pixels touch the tile adds
+    // all four products, those outside the window as zeros (x + 0 = x) and those on the border to cells
+    // never stored, with no test per product (the GPU's instruction issue is what bounds this loop).
+    if (any(lessThan(q0, ivec2(-1))) || any(greaterThanEqual(q0, ivec2(T)))) return;
     int kx = u_centre.x - int(fl.x), ky = int(fl.y) - u_centre.y;
-    for (int a = 0; a < 2; ++a) {
-        int xl = q0.x + a;
-        float ax = a == 0 ? 1.0 - f.x : f.x;
-        if (xl < 0 || xl >= T || abs(kx - a) > R || !(ax > 0.0)) continue;
-        float w = b.z * ax;
-        for (int c = 0; c < 2; ++c) {
-            int yl = q0.y + c;
-            float ay = c == 0 ? 1.0 - f.y : f.y;
-            if (yl >= 0 && yl < T && abs(ky + c) <= R && ay > 0.0) ACCUMULATE(yl * STRIDE + xl, w * ay);
-        }
-    }
+    float ax0 = abs(kx) <= R ? 1.0 - f.x : 0.0, ax1 = abs(kx - 1) <= R ? f.x : 0.0;
+    float ay0 = abs(ky) <= R ? 1.0 - f.y : 0.0, ay1 = abs(ky + 1) <= R ? f.y : 0.0;
+    if (ax0 + ax1 == 0.0 || ay0 + ay1 == 0.0) return;    // the window admits none of its pixels
+    float w0 = b.z * ax0, w1 = b.z * ax1;
+    int at = accum_index(q0.x, q0.y);
+    ACCUMULATE(at, w0 * ay0);
+    ACCUMULATE(at + 1, w1 * ay0);
+    ACCUMULATE(at + STRIDE, w0 * ay1);
+    ACCUMULATE(at + STRIDE + 1, w1 * ay1);
 }
 
 void main() {
     int n = textureSize(u_height, 0).x;
     ivec2 g = ivec2(gl_WorkGroupID.xy) * T;
     ivec2 l = ivec2(gl_LocalInvocationID.xy);
-    for (int i = l.y * L + l.x; i < T * STRIDE; i += L * L) s_map[i] = ZERO;
+    for (int i = l.y * L + l.x; i < ACCUM_CELLS; i += L * L) s_map[i] = ZERO;
 #ifdef REGION_CULLED
     if (l.x == 0 && l.y == 0) s_kept = 0;
 #endif
@@ -203,6 +208,6 @@ void main() {
     barrier();
     for (int i = l.y * L + l.x; i < T * T; i += L * L) {
         ivec2 q = g + ivec2(i % T, i / T);
-        if (q.x < n && q.y < n) imageStore(u_map, q, vec4(ACCUMULATED((i / T) * STRIDE + i % T)));
+        if (q.x < n && q.y < n) imageStore(u_map, q, vec4(ACCUMULATED(accum_index(i % T, i / T))));
     }
 }
