@@ -30,7 +30,7 @@ methods_benchmark() {
 # blocks whose beams can reach the tile (region culled: a bounds pass first), texel through its shared accumulator,
 # texel with map atomics only, texel as its default picks; $1 seconds of rounds per resolution.
 forms_benchmark() {
-  python3 -m experiments.benchmark --methods two-pass-compute,two-pass-fused --form scatter,texel --accumulator auto,shared,global --height-reads auto,gather --region auto,culled --resolutions 512,1024,2048,4096 --radii 3,7,15,31 --min-frames 20 --budget-s "$1" --no-bound --out "$OUT/fused-forms-gpu.csv"
+  python3 -m experiments.benchmark --methods two-pass-compute,two-pass-fused --form scatter,texel --accumulator auto,shared,global --height-reads fetch,gather --region auto,culled --resolutions 512,1024,2048,4096 --radii 3,7,15,31 --min-frames 20 --budget-s "$1" --no-bound --out "$OUT/fused-forms-gpu.csv"
 }
 for stage in "$@"; do
   case "$stage" in

@@ -42,8 +42,8 @@ slope stencil; 1.5x slower on llvmpipe and 1.4-1.5x on an H100 at 1024^2, R = 7,
 ``height_reads = "gather"`` (the default) reads the stencil with two ``textureGather`` of the repeating
 texture at the texel's unwrapped index (no wrapped indices, so the region loops step plain integers):
 0.81-0.88 of the five fetches' time on llvmpipe at 512^2, R = 3-31
-(``reports/benchmarks/fused-scatter-options-llvmpipe.csv``) and 0.91-0.96 on an H100 at
-512^2-4096^2, R = 3-31 (``fused-forms-gpu-h100.csv``); ``"fetch"`` keeps the five ``texelFetch``es.
+(``reports/benchmarks/fused-scatter-options-llvmpipe.csv``) and 0.90-0.99 on an H100 at
+512^2-4096^2, R = 3-31 (``height-reads-h100/fused-forms-gpu.csv``); ``"fetch"`` keeps the five ``texelFetch``es.
 ``region = "culled"`` visits only the 8 x 8 blocks of the region whose beams can land in the tile:
 a bounds pass first refracts each texel once and stores, per block, the offsets (pixel - texel)
 its beams can add to within the window (``two_pass_fused_bounds.comp.glsl``; each beam's two pixels
@@ -55,10 +55,11 @@ nothing): for the benchmark's scene at R = 31 1.4 texels a pixel at 512^2 and 1.
 the region's 3.9, 0.02-0.21 at 4096^2 and R = 3-15 against 1.2-2.2
 (``reports/benchmarks/visits/culled-visits.csv``).  On llvmpipe it is
 1.0-2.2x slower than the whole region at every R = 3-31 (the bounds pass alone is a fifth of its
-frame, and what the region's cheap misses saved does not pay for the list), and on an H100 1.04-2.4x
-slower in every cell of 512^2-4096^2, R = 3-31 (``fused-forms-gpu-h100.csv``: the bounds pass refracts
-every texel once, about what the whole region's 1.2 texels a pixel cost at R = 3), so ``auto`` is the
-whole region everywhere.
+frame, and what the region's cheap misses saved does not pay for the list), and on an H100 1.08-2.3x
+slower at 512^2-4096^2, R = 3-31 but for 4096^2, R = 15 and 31, where it is level (0.99-1.00;
+``fused-forms-gpu-h100.csv``: the bounds pass refracts every texel once, 0.084 ms at 4096^2, and the
+culled dispatch with next to nothing to visit still takes 0.57 of the whole region's frame), so
+``auto`` is the whole region everywhere.
 
 A third form, *texel* (``form = "texel"``, float atomics too), moves the scatter
 form's halo from the input to the output: a group owns a ``T x T`` tile of *texels*, refracts
@@ -71,7 +72,7 @@ llvmpipe (512^2) the texel form with map atomics is 1.3x slower than the scatter
 (image atomics cost more there than refracting a 1.2x halo), level at R = 15 and 1.45x faster at
 R = 31 (``reports/benchmarks/fused-forms-llvmpipe.csv``), so llvmpipe's default form is chosen
 by R (:func:`form_for`): scatter up to R = 15, texel from R = 16.  On a GPU it is the candidate
-for the large-R halo; on an H100 it was 1.6-8.2x slower than the scatter form in every cell
+for the large-R halo; on an H100 it was 1.9-8.9x slower than the scatter form in every cell
 (512^2-4096^2, R = 3-31), so the scatter form is the GPU's (``two_pass_fused_texel.comp.glsl``).
 
 Shared memory per group (rows): ``2 S (TX + 2R) 16`` bytes of staged beams (two buffers, so
@@ -419,7 +420,7 @@ def texel_tile_for(ctx, radius: int, shared_limit: int, max_threads: int, shared
 def gathered_for(options: FusedOptions) -> bool:
     """Whether the scatter form reads each texel's stencil with two textureGathers (``height_reads``): unless
     fetches are asked for or the heights are staged.  Gathering took 0.81-0.88 of the five fetches' time on
-    llvmpipe (512^2, R = 3-31) and 0.91-0.96 on an H100 (512^2-4096^2, R = 3-31): the repeating texture is
+    llvmpipe (512^2, R = 3-31) and 0.90-0.99 on an H100 (512^2-4096^2, R = 3-31): the repeating texture is
     sampled at unwrapped indices, so no index is wrapped and the two gathers replace five fetches."""
     return not options.stage_heights and options.height_reads != "fetch"
 
