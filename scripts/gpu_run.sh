@@ -15,22 +15,24 @@ export __EGL_VENDOR_LIBRARY_FILENAMES=/usr/local/nvidia/share/glvnd/egl_vendor.d
 export CAUSTICS_CACHE=/tmp/cache
 echo "code revision: $(python3 -c "import sys; sys.path.insert(0, \"$PWD\"); from caustics.provenance import code_revision; print(code_revision())" 2>/dev/null)"
 # Every method beside its roofline and dispatch floor (frames interleaved per cell, >= 20, adaptive; clocks recorded).
-# two-pass-footprint-fused both ways (its beams from a pre-pass, or refracted in its own dispatch) and
-# naive-gather-compute both ways (window texels fetched, or staged in shared memory): not yet measured on a GPU.
+# two-pass-footprint-fused both ways (its beams from a pre-pass, or refracted in its own dispatch),
+# naive-gather-compute both ways (window texels fetched, or staged in shared memory), and scatter-compute and
+# footprint-fused with their products added to the map image or to a storage buffer (map_writes).
 methods_benchmark() {
   local methods="${METHODS:-two-pass,two-pass-compute,two-pass-fused,naive-gather,naive-gather-compute,scatter,scatter-compute,mesh-warp,two-pass-footprint,two-pass-footprint-compute,two-pass-footprint-fused}"
   local opts=()
   [[ "$methods" == *two-pass-footprint-fused* ]] && opts+=(--refract prepass,tile)
   [[ "$methods" == *naive-gather-compute* ]] && opts+=(--stage-window false,true)
+  [[ "$methods" == *scatter-compute* || "$methods" == *footprint-fused* ]] && opts+=(--map-writes image,buffer)
   python3 -m experiments.benchmark --methods "$methods" --resolutions "${RESOLUTIONS:-512,1024,2048}" --radii "${RADII:-3,7,15}" "${opts[@]}" --min-frames 20 --budget-s "${BUDGET_S:-15}" --out "$OUT/methods-gpu.csv"
 }
 # Each form of the fused two-pass beside two-pass-compute over the goal's range (512^2-4096^2, R = 3-31),
-# all interleaved in one set of rounds per resolution: scatter (the GPU default) with its heights fetched
-# (auto) and gathered (height_reads gather, llvmpipe's default), its region whole (auto) and culled to the
+# all interleaved in one set of rounds per resolution: scatter (the GPU default) with its heights gathered
+# (auto: two textureGathers, the default) and fetched (height_reads fetch), its region whole (auto) and culled to the
 # blocks whose beams can reach the tile (region culled: a bounds pass first), texel through its shared accumulator,
 # texel with map atomics only, texel as its default picks; $1 seconds of rounds per resolution.
 forms_benchmark() {
-  python3 -m experiments.benchmark --methods two-pass-compute,two-pass-fused --form scatter,texel --accumulator auto,shared,global --height-reads fetch,gather --region auto,culled --resolutions 512,1024,2048,4096 --radii 3,7,15,31 --min-frames 20 --budget-s "$1" --no-bound --out "$OUT/fused-forms-gpu.csv"
+  python3 -m experiments.benchmark --methods two-pass-compute,two-pass-fused --form scatter,texel --accumulator auto,shared,global --height-reads auto,fetch --region auto,culled --resolutions 512,1024,2048,4096 --radii 3,7,15,31 --min-frames 20 --budget-s "$1" --no-bound --out "$OUT/fused-forms-gpu.csv"
 }
 for stage in "$@"; do
   case "$stage" in

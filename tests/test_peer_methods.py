@@ -121,16 +121,20 @@ def test_scatter_equals_two_pass_once_radius_covers_every_displacement(gl, rng, 
 
 
 @pytest.mark.gl43
-@pytest.mark.parametrize("disp,n", [(3.0, 64), (6.0, 48), (150.0, 64)])
-def test_scatter_compute_is_scatter_up_to_the_sums_order(gl, rng, disp, n):
-    """The same tent products, atomics instead of blending: <= 1e-6 of the max apart (float sums in another
-    order), the light of every beam kept; 150 px (more than two periods of a 64-texel map) checks the wrap."""
+@pytest.mark.parametrize("map_writes", ["image", "buffer"])
+@pytest.mark.parametrize("disp,n", [(3.0, 64), (6.0, 48), (150.0, 64), (4.0, 37)])
+def test_scatter_compute_is_scatter_up_to_the_sums_order(gl, rng, disp, n, map_writes):
+    """The same tent products, atomics instead of blending, into the map image or the storage buffer copied into
+    it: <= 1e-6 of the max apart (float sums in another order), the light of every beam kept; 150 px (more than
+    two periods of a 64-texel map) checks the wrap, 37^2 (no multiple of a group) the buffer's row length."""
     scene = scene_with_displacement(rng, disp, n, 40.0, 250.0)
     raster = render(scene, method="scatter", repeats=1, pool=POOL)
-    comp = render(scene, method="scatter-compute", repeats=1, pool=POOL)
+    comp = render(scene, method="scatter-compute", repeats=1, pool=POOL, map_writes=map_writes)
+    m = POOL.get("scatter-compute", n, MethodParams(radius=7, options=REGISTRY["scatter-compute"].Options(map_writes=map_writes)))
+    assert m.config == ("map buffer" if map_writes == "buffer" else "")
     assert comp.largest_displacement == pytest.approx(disp, rel=0.05)
     assert np.max(np.abs(comp.map - raster.map)) <= 1e-6 * np.max(raster.map)
-    assert np.sum(comp.map) == pytest.approx(np.sum(beams_of("scatter-compute", scene, 7).weight), rel=1e-6)
+    assert np.sum(comp.map) == pytest.approx(np.sum(m.read_beams().weight), rel=1e-6)
 
 
 def test_scatter_compute_refuses_a_context_without_float_atomics(gl):

@@ -203,23 +203,26 @@ def test_converges_towards_the_sinusoid_closed_form(gl):
 
 
 @pytest.mark.gl43
-@pytest.mark.parametrize("refract", ["prepass", "tile"])
+@pytest.mark.parametrize("refract,map_writes", [("prepass", "image"), ("tile", "image"), ("prepass", "buffer"),
+                                                ("tile", "buffer")])
 @pytest.mark.parametrize("n,radius,disp", [(4, 2, None), (7, 2, None), (18, 2, None), (33, 0, 0.4), (64, 3, 2.4),
                                            (64, 16, 12.8)])
-def test_fused_form_is_the_compute_form_wherever_it_refracts(gl, rng, refract, n, radius, disp):
-    """Refracted by the pre-pass or inside the deposit's tiles: the compute form's map to 1e-6 of the max (sums
-    in atomic order) and the float64 footprint gather to 1e-5.  4^2 and 7^2 are smaller than a tile and its
-    2-texel border, 18^2 leaves the second group of each row mostly outside the map (its border wraps)."""
+def test_fused_form_is_the_compute_form_wherever_it_refracts(gl, rng, refract, map_writes, n, radius, disp):
+    """Refracted by the pre-pass or inside the deposit's tiles, added to the map image or to the storage buffer:
+    the compute form's map to 1e-6 of the max (sums in atomic order) and the float64 footprint gather to 1e-5.
+    4^2 and 7^2 are smaller than a tile and its 2-texel border, 18^2 leaves the second group of each row mostly
+    outside the map (its border wraps; with the buffer, rows of 18 floats, not of a group's 16)."""
     if disp is None:   # maps too small for scene_with_displacement's waves: two gentle ones
         scene = make_scene(n, depth=0.5, waves=[(0.01, (1, 1), 0.3), (0.005, (1, -1), 1.0)], zenith=30.0, azimuth=40.0)
     else:
         scene = scene_with_displacement(rng, disp, n, 30.0, 200.0)
     comp = render(scene, method="two-pass-footprint-compute", radius=radius, repeats=1, pool=POOL).map
-    res = render(scene, method="two-pass-footprint-fused", radius=radius, repeats=1, pool=POOL, refract=refract)
+    res = render(scene, method="two-pass-footprint-fused", radius=radius, repeats=1, pool=POOL, refract=refract,
+                 map_writes=map_writes)
     assert np.max(np.abs(res.map - comp)) <= 1e-6 * np.max(comp)
     m = POOL.get("two-pass-footprint-fused", n, MethodParams(radius=radius, options=REGISTRY[
-        "two-pass-footprint-fused"].Options(refract=refract)))
-    assert m.config == f"refract {refract}"
+        "two-pass-footprint-fused"].Options(refract=refract, map_writes=map_writes)))
+    assert m.config == f"refract {refract}" + (", map buffer" if map_writes == "buffer" else "")
     if disp is not None:   # (scaled on central-difference slopes; the five-point ones are steeper at 33^2)
         assert res.largest_displacement == pytest.approx(disp, rel=0.1)
     beams = m.read_footprint_beams()     # the pre-pass's beams even where the frame does not run it

@@ -18,6 +18,7 @@ from __future__ import annotations
 import ctypes
 import re
 from dataclasses import dataclass
+from typing import Literal
 from importlib import import_module, resources
 from importlib.metadata import entry_points
 from pathlib import Path
@@ -410,11 +411,61 @@ class ComputePrepass(GLMethod):
         return [self.prepass_cs] + super().gl_objects()
 
 
+@dataclass(frozen=True)
+class MapWritesOptions(MethodOptions):
+    """The options of a method that adds its products to the map with float atomics (``--map-writes``)."""
+    map_writes: Literal["auto", "image", "buffer"] = "auto"
+    """where the products are added: the map image (imageAtomicAdd), or a storage buffer (atomicAdd) copied into the map after the dispatch; auto: MAP_WRITES"""
+
+
+# Where map_writes = auto sends the products, by renderer kind: the image until a GPU run has timed both.
+MAP_WRITES = {"software": "image", "gpu": "image"}
+
+
 class AddsToMap:
-    """For a compute method that adds its products to the map with image float atomics
+    """For a compute method that adds its products to the map with float atomics
     (``GL_NV_shader_atomic_float``): a context without them is refused in one line, and
     :meth:`add_to_map` clears the map inside the frame and runs the dispatch that adds into it.
-    Put it before the method's GLMethod base (``class M(AddsToMap, ComputePrepass)``)."""
+    Put it before the method's GLMethod base (``class M(AddsToMap, ComputePrepass)``).
+
+    Where the products go is the method's option ``map_writes`` (where it has one): ``image``, the map
+    texture itself (``imageAtomicAdd`` on an r32f image, what the methods always did), or ``buffer``, a
+    shader storage buffer of ``n^2`` floats in row order (``atomicAdd`` on buffer memory, the GPU's
+    plain global atomics rather than its image path), cleared by a copy from a zero buffer and copied
+    into the map texture after the dispatch, both inside the frame.  The shader sees the choice as
+    ``MAP_BUFFER`` (``map_defines``) and adds through ``MAP_ADD`` of ``common.glsl`` either way."""
+
+    @property
+    def map_in_buffer(self) -> bool:
+        """Whether the products go to the storage buffer: the option, or where it is ``auto`` MAP_WRITES."""
+        writes = getattr(self.options, "map_writes", "image")
+        if writes == "auto":
+            from ..gl import is_software
+            writes = MAP_WRITES["software" if is_software(self.ctx) else "gpu"]
+        return writes == "buffer"
+
+    def map_defines(self) -> dict:
+        """The defines of the shader that adds to the map (``MAP_BUFFER`` where it adds into the buffer)."""
+        return {"MAP_BUFFER": None} if self.map_in_buffer else {}
+
+    def map_buffers(self):
+        """The map's storage buffer and its zero source, made on first use (``map_writes = buffer``)."""
+        if getattr(self, "_map_buffers", None) is None:
+            size = 4 * self.n * self.n
+            self._map_buffers = (self.ctx.buffer(reserve=size), self.ctx.buffer(bytes(size)))
+        return self._map_buffers
+
+    def map_write_traffic(self) -> list[tuple[str, int, int]]:
+        """The frame's extra passes over memory with ``map_writes = buffer``: the clear (a copy) and the
+        copy into the map texture (each n^2 floats read and written)."""
+        n2 = self.n * self.n
+        return [("map clear", 4 * n2, 4 * n2), ("map copy", 4 * n2, 4 * n2)] if self.map_in_buffer else []
+
+    @classmethod
+    def intermediate_bytes(cls, resolution: int, params) -> int:
+        """The method's, plus the buffer and its zero source wherever the options may ask for them."""
+        writes = getattr(params.options, "map_writes", "image") if params.options is not None else "image"
+        return super().intermediate_bytes(resolution, params) + (8 * resolution ** 2 if writes != "image" else 0)
 
     @classmethod
     def check_fits(cls, ctx, resolution, params):
@@ -425,9 +476,24 @@ class AddsToMap:
 
     def add_to_map(self, cs, source) -> None:
         """Clear the map, then run ``cs`` (one invocation a texel, 16 x 16 a group) with ``source`` on texture
-        unit 0 and the map as image 0."""
-        self.map_fbo.clear(0.0, 0.0, 0.0, 0.0)
+        unit 0 and the map as image 0 (or as storage buffer 0, then copied into the map texture)."""
         source.use(0)
+        if self.map_in_buffer:
+            buf, zeros = self.map_buffers()
+            self.ctx.copy_buffer(buf, zeros)
+            buf.bind_to_storage_buffer(0)
+            cs["u_map_width"].value = self.n
+            cs.run(*self.groups())
+            self.ctx.memory_barrier()
+            self.map_tex.write(buf)            # a GPU-side copy (pixel unpack buffer)
+            return
+        self.map_fbo.clear(0.0, 0.0, 0.0, 0.0)
         self.map_tex.bind_to_image(0, read=True, write=True)
         cs.run(*self.groups())
         self.ctx.memory_barrier()
+
+    def release(self) -> None:
+        for b in getattr(self, "_map_buffers", None) or ():
+            b.release()
+        self._map_buffers = None
+        super().release()

@@ -19,7 +19,7 @@ the float sums.
 """
 from __future__ import annotations
 
-from .base import AddsToMap, GLMethod, MethodParams, register
+from .base import AddsToMap, GLMethod, MapWritesOptions, MethodParams, register
 
 
 @register("scatter")
@@ -70,10 +70,16 @@ class ScatterCompute(AddsToMap, GLMethod):
     gl_require = 430
     uses_radius = False
     uses_prepass = False     # the splat refracts its own texels (the pre-pass stays for read_beams)
+    Options = MapWritesOptions
 
     def __init__(self, ctx, resolution, params: MethodParams):
         super().__init__(ctx, resolution, params)
-        self.splat_cs = ctx.compute_shader(self.shader("scatter.comp.glsl", self._prepass_defines()))
+        self.splat_cs = ctx.compute_shader(self.shader("scatter.comp.glsl", {**self._prepass_defines(),
+                                                                              **self.map_defines()}))
+
+    @property
+    def config(self) -> str:
+        return "map buffer" if self.map_in_buffer else ""
 
     def set_scene(self, scene):
         super().set_scene(scene)
@@ -87,7 +93,7 @@ class ScatterCompute(AddsToMap, GLMethod):
 
     def traffic(self):
         n2 = self.n * self.n
-        return [("splat", 4 * n2, 4 * n2)]
+        return [("splat", 4 * n2, 4 * n2)] + self.map_write_traffic()
 
     def gl_objects(self):
         return [self.splat_cs] + super().gl_objects()

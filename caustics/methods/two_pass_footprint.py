@@ -102,8 +102,7 @@ import numpy as np
 
 from .. import footprint
 from ..gl import is_software
-from .base import AddsToMap, ComputePrepass, MethodParams, register
-from .options import MethodOptions
+from .base import AddsToMap, ComputePrepass, MapWritesOptions, MethodParams, register
 from .two_pass import TwoPass
 from .two_pass_compute import TwoPassCompute
 
@@ -184,8 +183,8 @@ class TwoPassFootprintCompute(_Footprint, TwoPassCompute):
 
 
 @dataclass(frozen=True)
-class FootprintFusedOptions(MethodOptions):
-    """two-pass-footprint-fused's options (``--refract`` on the command line; a sweep axis by this name)."""
+class FootprintFusedOptions(MapWritesOptions):
+    """two-pass-footprint-fused's options (``--refract``, ``--map-writes`` on the command line; sweep axes by these names)."""
     refract: Literal["auto", "prepass", "tile"] = "auto"
     """where the beams are refracted: a pre-pass dispatch (beams through memory), or in the deposit's dispatch, each group its tile and the 2 texels around it in shared memory; auto: TILE_REFRACTION"""
 
@@ -215,14 +214,14 @@ class TwoPassFootprintFused(AddsToMap, _Footprint, ComputePrepass):
         defines = {"R": params.radius, "FOOTPRINT": None}
         if self.in_tile:
             defines.update({"REFRACT_IN_TILE": None, **self._prepass_defines()})
-        self.deposit_cs = ctx.compute_shader(self.shader("footprint_fused.comp.glsl", defines))
+        self.deposit_cs = ctx.compute_shader(self.shader("footprint_fused.comp.glsl", {**defines, **self.map_defines()}))
         # Widths for read_footprint_beams only (tests, statistics): the frame computes them in the deposit.
         self.widths_cs = ctx.compute_shader(self.shader("footprint_widths.comp.glsl"))
         self.widths_tex = self.texture((self.n, self.n), 2)
 
     @property
     def config(self) -> str:
-        return "refract " + ("tile" if self.in_tile else "prepass")
+        return "refract " + ("tile" if self.in_tile else "prepass") + (", map buffer" if self.map_in_buffer else "")
 
     def set_scene(self, scene):
         super().set_scene(scene)
@@ -244,8 +243,8 @@ class TwoPassFootprintFused(AddsToMap, _Footprint, ComputePrepass):
     def traffic(self):
         n2 = self.n * self.n
         if self.in_tile:
-            return [("deposit", 4 * n2, 4 * n2)]
-        return [("prepass", 4 * n2, 16 * n2), ("deposit", 16 * n2, 4 * n2)]
+            return [("deposit", 4 * n2, 4 * n2)] + self.map_write_traffic()
+        return [("prepass", 4 * n2, 16 * n2), ("deposit", 16 * n2, 4 * n2)] + self.map_write_traffic()
 
     def gl_objects(self):
         return [self.deposit_cs, self.widths_cs, self.widths_tex] + super().gl_objects()

@@ -55,7 +55,7 @@ nothing): for the benchmark's scene at R = 31 1.4 texels a pixel at 512^2 and 1.
 the region's 3.9, 0.02-0.21 at 4096^2 and R = 3-15 against 1.2-2.2
 (``reports/benchmarks/visits/culled-visits.csv``).  On llvmpipe it is
 1.0-2.2x slower than the whole region at every R = 3-31 (the bounds pass alone is a fifth of its
-frame, and what the region's cheap misses saved does not pay for the list), and on an H100 1.08-2.3x
+frame, and what the region's cheap misses saved does not pay for the list), and on an H100 1.09-2.3x
 slower at 512^2-4096^2, R = 3-31 but for 4096^2, R = 15 and 31, where it is level (0.99-1.00;
 ``fused-forms-gpu-h100.csv``: the bounds pass refracts every texel once, 0.084 ms at 4096^2, and the
 culled dispatch with next to nothing to visit still takes 0.57 of the whole region's frame), so

@@ -18,10 +18,19 @@ int wrap_up(int a, int n) { while (a >= n) a -= n; return a; }
 // only for what lands further (a beam displaced by more than a period).
 int wrap_pixel(int a, int n) { return (a >= -n && a < 2 * n) ? wrap_near(a, n) : wrap(a, n); }
 
-// A product added to the map image u_map with a float atomic.  ABLATE_ATOMICS (a timing diagnostic of
-// scripts/gpu_fused_ablation.py, never a method's: its map is wrong) stores it instead, so that the
-// difference is what the atomics cost.
+// A product added to the map with a float atomic: to the image u_map, or with MAP_BUFFER to a storage
+// buffer of the map's floats in row order (AddsToMap's map_writes = buffer; u_map_width its row length).
+// ABLATE_ATOMICS (a timing diagnostic of scripts/gpu_fused_ablation.py, never a method's: its map is
+// wrong) stores it instead, so that the difference is what the atomics cost.
+#ifdef MAP_BUFFER
+layout(std430, binding = 0) buffer MapBuffer { float u_map_buffer[]; };
+uniform int u_map_width;
 #ifdef ABLATE_ATOMICS
+#define MAP_ADD(p, v) u_map_buffer[(p).y * u_map_width + (p).x] = (v)
+#else
+#define MAP_ADD(p, v) atomicAdd(u_map_buffer[(p).y * u_map_width + (p).x], v)
+#endif
+#elif defined(ABLATE_ATOMICS)
 #define MAP_ADD(p, v) imageStore(u_map, p, vec4(v))
 #else
 #define MAP_ADD(p, v) imageAtomicAdd(u_map, p, v)
