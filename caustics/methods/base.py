@@ -418,7 +418,11 @@ class MapWritesOptions(MethodOptions):
     """where the products are added: the map image (imageAtomicAdd), or a storage buffer (atomicAdd) copied into the map after the dispatch; auto: MAP_WRITES"""
 
 
-# Where map_writes = auto sends the products, by renderer kind: the image until a GPU run has timed both.
+# Where map_writes = auto sends the products, by renderer kind: the image on both.  On an H100 the buffer (its
+# atomics, its clear and its copy into the map) took 1.5-1.9x the image's frame for scatter-compute and 1.6-1.9x
+# for two-pass-footprint-fused at 512^2-4096^2 (reports/benchmarks/map-writes-h100/); the two copies move 16 bytes
+# a pixel (0.11 ms at 4096^2), the buffer added 0.87 ms there to scatter-compute and 1.04 ms to footprint-fused
+# (more products a texel), so its atomics are the slower ones.  On llvmpipe (512^2) 0.96 of the image's, noise.
 MAP_WRITES = {"software": "image", "gpu": "image"}
 
 
