@@ -66,8 +66,8 @@ VARIANTS = [("two-pass-fused", {"form": "scatter", "height_reads": "fetch"}),
 
 
 def main(out: str) -> int:
-    rows = []
-    for method, options in VARIANTS:
+    rows, variants_checked = [], set()
+    for v, (method, options) in enumerate(VARIANTS):
         cls = REGISTRY[method]
         for n, radius in CASES:
             if not cls.uses_radius and radius != CASES[1][1]:
@@ -89,10 +89,12 @@ def main(out: str) -> int:
                          "max_err_over_max": float(np.max(np.abs(res.map - want)) / np.max(want)),
                          "run_to_run_max_over_max": float(np.max(np.abs(again - res.map)) / np.max(want))})
             print(rows[-1], flush=True)
+            variants_checked.add(v)
             pool.release()
     checked = [r for r in rows if "refused" not in r]
+    # Passed: every variant checked at some size (a variant refused everywhere is a failure) and within tolerance.
     doc = {"renderer": renderer_info(get_context()), "tolerance": TOLERANCE, "cases": rows,
-           "passed": {mth for mth, _ in VARIANTS} <= {r["method"] for r in checked}
+           "passed": len(variants_checked) == len(VARIANTS)
                      and all(r["max_err_over_max"] <= TOLERANCE for r in checked),
            "refused": len(rows) - len(checked)}
     with open(out, "w") as f:

@@ -21,7 +21,8 @@ def benchmark_lines() -> list[list[str]]:
     """Each ``python3 -m experiments.benchmark`` call of the script, its shell defaults (``${X:-d}``) and
     function arguments resolved as the script's stages use them, as argument lists."""
     text = SCRIPT.read_text()
-    text = text.replace('"${opts[@]}"', "--refract prepass,tile --stage-window false,true --map-writes image,buffer")   # the methods stage's default
+    # The methods stage's options as its default method list adds them (every opts+=(...) line applies to it).
+    text = text.replace('"${opts[@]}"', " ".join(re.findall(r"opts\+=\(([^)]*)\)", text)))
     text = text.replace('"$methods"', '"${METHODS:-' + re.search(r'local methods="\$\{METHODS:-([^}]*)\}"', text)[1] + '}"')
     text = text.replace('"$1"', "5")                                   # forms_benchmark's budget argument
     text = re.sub(r"\$\{[A-Z_]+:-([^}]*)\}", r"\1", text)

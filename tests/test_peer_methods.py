@@ -523,3 +523,36 @@ def test_sweep_takes_coverage_and_max_gain_axes():
                                           {"coverage": "pixel-centre", "max_gain": 5.0}]
     with pytest.raises(InputError, match="pixel-centre"):   # overwrite with exact coverage (the default)
         sweep_from_dict({**base, "axes": {"method": ["mesh-warp"], "fold": ["overwrite"]}}).expand()
+
+
+@pytest.mark.gl43
+def test_map_writes_auto_follows_the_renderer_rule(gl, rng, monkeypatch):
+    """``map_writes = auto`` takes MAP_WRITES's choice for this renderer, once, when the method is made: with the
+    rule set to the buffer the shader adds to the buffer (the same map as the image's to float rounding), and the
+    memory estimate (made before any context) counts the buffer and its zero source wherever the rule may pick it."""
+    from caustics.gl import is_software
+    from caustics.methods import base
+    kind = "software" if is_software(gl) else "gpu"
+    scene = scene_with_displacement(rng, 5.0, 40, 30.0, 120.0)
+    cls = REGISTRY["scatter-compute"]
+    maps = {}
+    for choice in ("image", "buffer"):
+        monkeypatch.setitem(base.MAP_WRITES, kind, choice)
+        m = cls(gl, 40, MethodParams())                   # not pooled: made under this rule
+        try:
+            assert m.map_in_buffer == (choice == "buffer") and len(m.map_buffers) == (2 if choice == "buffer" else 0)
+            assert m.config == ("map buffer" if choice == "buffer" else "")
+            m.set_scene(scene)
+            m.upload(scene.heights())
+            m.frame()
+            m.frame()                                     # a second frame: the buffer is cleared in each
+            maps[choice] = m.read_map()
+        finally:
+            m.release()
+    assert np.max(maps["image"]) > 0
+    assert np.max(np.abs(maps["buffer"] - maps["image"])) <= 1e-6 * np.max(maps["image"])
+    auto = MethodParams(options=cls.Options(map_writes="auto"))
+    image = MethodParams(options=cls.Options(map_writes="image"))
+    assert cls.intermediate_bytes(40, auto) - cls.intermediate_bytes(40, image) == 8 * 40 * 40   # the rule has a buffer
+    monkeypatch.setitem(base.MAP_WRITES, kind, "image")
+    assert cls.intermediate_bytes(40, auto) == cls.intermediate_bytes(40, image)                # no rule picks it

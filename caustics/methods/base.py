@@ -34,7 +34,7 @@ from .options import DEFAULTS, MethodOptions, NoOptions
 
 REGISTRY: dict[str, type["GLMethod"]] = {}   # the methods of this package, by name
 ENTRY_POINT_GROUP = "caustics.methods"      # installed packages name their methods here: name = "pkg.module:Class"
-FLOAT_ATOMICS = "GL_NV_shader_atomic_float"  # image float atomics (imageAtomicAdd on r32f): NVIDIA's and Mesa's
+FLOAT_ATOMICS = "GL_NV_shader_atomic_float"  # float atomics on images (imageAtomicAdd on r32f), buffers and shared memory: NVIDIA's and Mesa's
 GL_MAX_COMPUTE_SHARED_MEMORY_SIZE = 0x8262
 GL43_MIN_SHARED_BYTES = 32768                # every GL 4.3 context has at least this much shared memory per group
 
@@ -439,43 +439,39 @@ class AddsToMap:
     into the map texture after the dispatch, both inside the frame.  The shader sees the choice as
     ``MAP_BUFFER`` (``map_defines``) and adds through ``MAP_ADD`` of ``common.glsl`` either way."""
 
-    @property
-    def map_in_buffer(self) -> bool:
-        """Whether the products go to the storage buffer: the option, or where it is ``auto`` MAP_WRITES."""
+    def __init__(self, ctx, resolution: int, params: MethodParams):
+        super().__init__(ctx, resolution, params)
         writes = getattr(self.options, "map_writes", "image")
         if writes == "auto":
             from ..gl import is_software
-            writes = MAP_WRITES["software" if is_software(self.ctx) else "gpu"]
-        return writes == "buffer"
+            writes = MAP_WRITES["software" if is_software(ctx) else "gpu"]
+        self.map_in_buffer = writes == "buffer"       # chosen once: the shader's defines follow it
+        size = 4 * resolution * resolution
+        self.map_buffers = ((ctx.buffer(reserve=size), ctx.buffer(bytes(size))) if self.map_in_buffer else ())
 
     def map_defines(self) -> dict:
         """The defines of the shader that adds to the map (``MAP_BUFFER`` where it adds into the buffer)."""
         return {"MAP_BUFFER": None} if self.map_in_buffer else {}
 
-    def map_buffers(self):
-        """The map's storage buffer and its zero source, made on first use (``map_writes = buffer``)."""
-        if getattr(self, "_map_buffers", None) is None:
-            size = 4 * self.n * self.n
-            self._map_buffers = (self.ctx.buffer(reserve=size), self.ctx.buffer(bytes(size)))
-        return self._map_buffers
-
     def map_write_traffic(self) -> list[tuple[str, int, int]]:
         """The frame's extra passes over memory with ``map_writes = buffer``: the clear (a copy) and the
         copy into the map texture (each n^2 floats read and written)."""
         n2 = self.n * self.n
-        return [("map clear", 4 * n2, 4 * n2), ("map copy", 4 * n2, 4 * n2)] if self.map_in_buffer else []
+        return [("map_clear", 4 * n2, 4 * n2), ("map_copy", 4 * n2, 4 * n2)] if self.map_in_buffer else []
 
     @classmethod
     def intermediate_bytes(cls, resolution: int, params) -> int:
-        """The method's, plus the buffer and its zero source wherever the options may ask for them."""
-        writes = getattr(params.options, "map_writes", "image") if params.options is not None else "image"
-        return super().intermediate_bytes(resolution, params) + (8 * resolution ** 2 if writes != "image" else 0)
+        """The method's, plus the buffer and its zero source where the options ask for them (``auto``: where
+        MAP_WRITES picks the buffer for some renderer, since this is judged before a context is at hand)."""
+        writes = getattr(params.options, "map_writes", "image") if params.options is not None else "auto"
+        buffer = writes == "buffer" or (writes == "auto" and "buffer" in MAP_WRITES.values())
+        return super().intermediate_bytes(resolution, params) + (8 * resolution ** 2 if buffer else 0)
 
     @classmethod
     def check_fits(cls, ctx, resolution, params):
         super().check_fits(ctx, resolution, params)   # the GL version first
         if FLOAT_ATOMICS not in ctx.extensions:
-            raise InputError(f"{cls.name} needs {FLOAT_ATOMICS} (image float atomics), which this context "
+            raise InputError(f"{cls.name} needs {FLOAT_ATOMICS} (float atomics), which this context "
                              f"({ctx.info['GL_RENDERER']}) lacks")
 
     def add_to_map(self, cs, source) -> None:
@@ -483,7 +479,7 @@ class AddsToMap:
         unit 0 and the map as image 0 (or as storage buffer 0, then copied into the map texture)."""
         source.use(0)
         if self.map_in_buffer:
-            buf, zeros = self.map_buffers()
+            buf, zeros = self.map_buffers
             self.ctx.copy_buffer(buf, zeros)
             buf.bind_to_storage_buffer(0)
             cs["u_map_width"].value = self.n
@@ -496,8 +492,5 @@ class AddsToMap:
         cs.run(*self.groups())
         self.ctx.memory_barrier()
 
-    def release(self) -> None:
-        for b in getattr(self, "_map_buffers", None) or ():
-            b.release()
-        self._map_buffers = None
-        super().release()
+    def gl_objects(self) -> list:
+        return list(self.map_buffers) + super().gl_objects()

@@ -12,7 +12,8 @@ displacement (``R >= D + 1.5`` with the search centre's rounding).
 
 ``scatter-compute`` is the same splat as one compute dispatch (``scatter.comp.glsl``):
 each invocation refracts its texel and adds the four tent products to the map with
-image float atomics (``GL_NV_shader_atomic_float``).  No rasteriser, no blending, no
+float atomics (``GL_NV_shader_atomic_float``; the map image, or with ``map_writes = buffer``
+a storage buffer copied into it, :class:`~caustics.methods.base.AddsToMap`).  No rasteriser, no blending, no
 padded target and no resolve, and the refraction is in the same dispatch, so a frame
 moves only the heights in and the map out.  The map is scatter's up to the order of
 the float sums.

@@ -201,8 +201,8 @@ TILE_REFRACTION = {"software": False, "gpu": True}
 class TwoPassFootprintFused(AddsToMap, _Footprint, ComputePrepass):
     """The footprint two-pass's passes in one dispatch (``footprint_fused.comp.glsl``): each texel computes its
     box widths from its neighbours' hits and adds the products of its box with the pixels it covers,
-    inside its window, to the map with image float atomics (``GL_NV_shader_atomic_float``); the beams
-    refracted by a pre-pass or in the same dispatch (option ``refract``)."""
+    inside its window, to the map with float atomics (``GL_NV_shader_atomic_float``; the map image or a storage
+    buffer, option ``map_writes``); the beams refracted by a pre-pass or in the same dispatch (option ``refract``)."""
     Options = FootprintFusedOptions
 
     def __init__(self, ctx, resolution, params: MethodParams):

@@ -23,12 +23,12 @@ int wrap_pixel(int a, int n) { return (a >= -n && a < 2 * n) ? wrap_near(a, n) :
 // ABLATE_ATOMICS (a timing diagnostic of scripts/gpu_fused_ablation.py, never a method's: its map is
 // wrong) stores it instead, so that the difference is what the atomics cost.
 #ifdef MAP_BUFFER
-layout(std430, binding = 0) buffer MapBuffer { float u_map_buffer[]; };
+layout(std430, binding = 0) buffer MapBuffer { float map_values[]; };
 uniform int u_map_width;
 #ifdef ABLATE_ATOMICS
-#define MAP_ADD(p, v) u_map_buffer[(p).y * u_map_width + (p).x] = (v)
+#define MAP_ADD(p, v) map_values[(p).y * u_map_width + (p).x] = (v)
 #else
-#define MAP_ADD(p, v) atomicAdd(u_map_buffer[(p).y * u_map_width + (p).x], v)
+#define MAP_ADD(p, v) atomicAdd(map_values[(p).y * u_map_width + (p).x], v)
 #endif
 #elif defined(ABLATE_ATOMICS)
 #define MAP_ADD(p, v) imageStore(u_map, p, vec4(v))

@@ -6,14 +6,15 @@
 // (pass1_deposit.glsl).  Those are nonzero only for the pixels the box covers, about (W + 1)^2
 // of them, so here one invocation per texel takes its beam, its widths from its neighbours'
 // hits (footprint.glsl), and adds each of those products that the window admits to the map
-// with an image float atomic (the map cleared before the dispatch): no widths texture and no
+// with a float atomic (MAP_ADD: the map image, or with MAP_BUFFER a storage buffer copied into it after the
+// dispatch; the map cleared before it): no widths texture and no
 // N sums per pixel through memory.  The products are Pass 1's expressions (hit - pixel =
 // (texel - pixel) + d, integers exact); only their order of summation differs.
 //   REFRACT_IN_TILE: the pre-pass is in the dispatch too.  A group of 16 x 16 texels refracts
 //     its tile and the 2 texels around it that the widths' five-point differences reach
 //     (20 x 20: 1.56 refractions a texel) into shared memory, so beams never reach memory.
 //   otherwise: the beams are the pre-pass's texture, 9 fetched per texel.
-// Defines: R, optionally REFRACT_IN_TILE (and then WEIGHT_UNIT as the pre-pass takes it).
+// Defines: R, optionally REFRACT_IN_TILE (and then WEIGHT_UNIT as the pre-pass takes it), MAP_BUFFER.
 layout(local_size_x = 16, local_size_y = 16) in;
 #include "common.glsl"
 #include "pass1_deposit.glsl"
@@ -25,7 +26,7 @@ shared vec4 s_beams[SPAN * SPAN];
 #else
 layout(binding = 0) uniform sampler2D u_beams;            // pre-pass output: (dx, dy, weight, facing_away)
 #endif
-layout(r32f, binding = 0) uniform image2D u_map;          // zero before the dispatch; products added atomically
+layout(r32f, binding = 0) uniform image2D u_map;          // zero before the dispatch; products added atomically (unused with MAP_BUFFER)
 uniform ivec2 u_centre;                                    // floor(o + 0.5): the flat-water shift, pixels
 
 // The pixels along one axis that both the box (hit - texel centre d, width wd) and texel
