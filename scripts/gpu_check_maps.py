@@ -56,6 +56,7 @@ def expected(method: str, m, scene, radius: int, pool: MethodPool) -> np.ndarray
 VARIANTS = [("two-pass-fused", {"form": "scatter", "height_reads": "fetch"}),
             ("two-pass-fused", {"form": "scatter", "height_reads": "gather"}),
             ("two-pass-fused", {"form": "scatter", "region": "culled"}),
+            ("two-pass-fused", {"form": "scatter", "region": "culled", "bounds": "interval"}),
             ("two-pass-fused", {"form": "scatter", "stage_heights": True, "tile": "32x16"}),
             ("two-pass-fused", {"form": "texel", "accumulator": "shared"}),
             ("two-pass-fused", {"form": "texel", "accumulator": "global"}), ("two-pass-fused", {"form": "rows"}),

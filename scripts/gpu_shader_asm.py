@@ -42,6 +42,7 @@ VARIANTS = [("scatter fetch", "two-pass-fused", {"form": "scatter", "height_read
             *[(f"scatter fetch -{a}", "two-pass-fused", {"form": "scatter", "height_reads": "fetch"}, a)
               for a in ("atomics", "fetches", "optics", "optics+atomics")],
             ("scatter culled", "two-pass-fused", {"form": "scatter", "region": "culled"}, "none"),
+            ("scatter culled interval", "two-pass-fused", {"form": "scatter", "region": "culled", "bounds": "interval"}, "none"),
             ("scatter-compute", "scatter-compute", {}, "none"),
             ("footprint-fused tile", "two-pass-footprint-fused", {"refract": "tile"}, "none")]
 KINDS = ("fp32", "int", "convert", "texture", "atomic", "memory", "control", "other")

@@ -169,7 +169,9 @@ def test_no_tile_fits_is_refused_in_one_line(gl, tmp_path, monkeypatch, capsys):
     ({"form": "scatter", "height_reads": "texture"}, "height_reads: expected auto | fetch | gather"),
     ({"stage_heights": True, "height_reads": "gather"}, "staged heights are read from shared memory"),
     ({"form": "texel", "region": "culled"}, "region: an option of the scatter form"),
-    ({"region": "culled", "stage_heights": True}, "the staged heights are the whole region's")])
+    ({"region": "culled", "stage_heights": True}, "the staged heights are the whole region's"),
+    ({"bounds": "interval"}, "the culled region's bounds pass"),
+    ({"form": "texel", "bounds": "interval"}, "bounds: an option of the scatter form")])
 def test_bad_options_are_bad_input(options, match):
     with pytest.raises(InputError, match=match):
         fused.FusedOptions(**options)
@@ -406,18 +408,21 @@ def test_fused_at_2048_flat_water_exact(gl):
 
 # ------------------------------------------------------------------ the culled region
 @pytest.mark.gl43
-@pytest.mark.parametrize("reads", ["fetch", "gather"])
+@pytest.mark.parametrize("reads,bounds", [("fetch", "refract"), ("gather", "refract"), ("fetch", "interval"),
+                                          ("gather", "interval")])
 @pytest.mark.parametrize("radius,n,tile", [(0, 32, "8x8"), (3, 50, "16x8"), (7, 97, "32x32"), (40, 24, "16x16"),
                                            (31, 128, "64x8"), (3, 12, "8x8"), (5, 40, "7x3")])
-def test_the_culled_region_gives_the_whole_regions_sums(gl, rng, radius, n, tile, reads):
+def test_the_culled_region_gives_the_whole_regions_sums(gl, rng, radius, n, tile, reads, bounds):
     """Visiting only the blocks whose beams can land in the tile adds the same products as visiting the whole
-    region: maps that are no multiple of the block (partial blocks), a window wider than the map (R = 40 on
-    24^2: each block met once per period), R = 0, a map of 12 texels, 3 x 3 invocations (the loop for
-    groups that are no multiple of a block); the oracle to 1e-5 and the whole region's map to float rounding."""
+    region, with either bounds pass: maps that are no multiple of the block (partial blocks), a window wider
+    than the map (R = 40 on 24^2: each block met once per period), R = 0, a map of 12 texels, 3 x 3
+    invocations (the loop for groups that are no multiple of a block); the oracle to 1e-5 and the whole
+    region's map to float rounding."""
     scene = scene_with_displacement(rng, max(0.8 * radius, 3.0), n, 35.0, 27.0)
     options = {"form": "scatter", "tile": tile, "height_reads": reads}
-    err, res, m = fused_error(scene, radius, pool=MethodPool(), region="culled", **options)
-    assert m.culled and [p for p, _ in m.passes()] == ["bounds", "fused"] and str(m.tile).endswith("culled")
+    err, res, m = fused_error(scene, radius, pool=MethodPool(), region="culled", bounds=bounds, **options)
+    assert m.culled and [p for p, _ in m.passes()] == ["bounds", "fused"]
+    assert str(m.tile).endswith("culled" + (" interval" if bounds == "interval" else ""))
     assert err <= 1e-5, (m.tile, err)
     whole = render(scene, method="two-pass-fused", radius=radius, repeats=1, pool=MethodPool(), region="window",
                    **options).map
@@ -463,10 +468,55 @@ def test_the_bounds_pass_bounds_where_each_block_adds(gl, rng, radius, n, spread
     m.release()
 
 
-def culled_frame(gl, scene, radius, **options):
+@pytest.mark.gl43
+@pytest.mark.parametrize("n,radius,spread,zenith,azimuth,weight", [
+    (64, 7, 3.0, 35.0, 27.0, "physical"), (50, 15, 9.0, 60.0, 200.0, "physical"), (97, 3, 1.5, 0.0, 0.0, "physical"),
+    (36, 31, 25.0, 50.0, 310.0, "physical"), (64, 7, 4.0, 70.0, 100.0, "unit")])
+def test_the_interval_bounds_hold_every_texels_own(gl, rng, n, radius, spread, zenith, azimuth, weight):
+    """The interval bounds pass (each block's box of heights and slopes refracted once as intervals) keeps every
+    block the texels' own union keeps, with a range that holds that union's, for both grouping layouts (a GPU's
+    columns and llvmpipe's serial blocks), sun angles to 70 degrees, displacements beyond R and the unit weight
+    (where beams facing away add too); and not much looser than the union: on average at most a quarter and two
+    pixels wider (the box ignores how a block's heights and slopes go together)."""
+    scene = scene_with_displacement(rng, spread, n, zenith, azimuth)
+    _, _, exact = culled_frame(gl, scene, radius, weight=weight)
+    m, _, boxed = culled_frame(gl, scene, radius, weight=weight, bounds="interval")
+    kept = exact[..., 0] <= exact[..., 2]
+    assert kept.any()
+    assert (boxed[..., 0] <= boxed[..., 2])[kept].all()
+    assert (boxed[..., :2][kept] <= exact[..., :2][kept]).all() and (boxed[..., 2:][kept] >= exact[..., 2:][kept]).all()
+    widths = lambda b: (b[..., 2:] - b[..., :2])[kept].mean()
+    assert widths(boxed) <= 1.25 * widths(exact) + 2, (widths(boxed), widths(exact))
+    columns = bounds_pass_by_columns(gl, m, scene, radius)
+    assert columns == m.bounds_tex.read()
+    m.release()
+
+
+def bounds_pass_by_columns(gl, m, scene, radius) -> bytes:
+    """The bounds pass of ``m`` (its heights uploaded) as a GPU runs it: an invocation a block's column, the columns
+    joined in shared memory; its output bytes."""
+    flags = (["GATHER_HEIGHTS"] if m.tile.gathered else []) + (["BOUNDS_INTERVAL"] if m.tile.interval else [])
+    cs = gl.compute_shader(m.shader("two_pass_fused_bounds.comp.glsl", {
+        "R": radius, "B": fused.CULL_BLOCK, "COLUMNS": fused.CULL_BLOCK * fused.ROW_GROUP, **dict.fromkeys(flags),
+        **m._prepass_defines()}))
+    m.set_optics_uniforms(cs, scene)
+    cs["u_centre"].value = m.centre
+    out = gl.texture((m.bounds_blocks,) * 2, 4, dtype="i4")
+    m.height_tex.use(0)
+    out.bind_to_image(1, read=False, write=True)
+    cs.run(*fused.bounds_groups(m.bounds_blocks, by_rows=True))
+    gl.memory_barrier()
+    data = out.read()
+    out.release()
+    cs.release()
+    return data
+
+
+def culled_frame(gl, scene, radius, weight="physical", **options):
     """A culled scatter form's frame of ``scene``: the method, its map and its bounds ([block y, block x, 4])."""
     n = scene.resolution
-    m = REGISTRY["two-pass-fused"](gl, n, params(radius, form="scatter", region="culled", **options))
+    m = REGISTRY["two-pass-fused"](gl, n, MethodParams(radius=radius, weight=weight, options=fused.FusedOptions(
+        form="scatter", region="culled", **options)))
     m.set_scene(scene)
     m.upload(scene.heights())
     m.frame()
@@ -514,19 +564,7 @@ def test_the_gpus_bounds_pass_is_llvmpipes(gl, rng):
     for radius, n in ((7, 50), (3, 12), (15, 64), (7, 300)):     # 300: 38 blocks a row, two groups
         scene = scene_with_displacement(rng, 3.0, n, 35.0, 27.0)
         m, _, _ = culled_frame(gl, scene, radius)
-        gathered = ["GATHER_HEIGHTS"] if m.tile.gathered else []
-        cs = gl.compute_shader(m.shader("two_pass_fused_bounds.comp.glsl", {
-            "R": radius, "B": fused.CULL_BLOCK, "COLUMNS": fused.CULL_BLOCK * fused.ROW_GROUP, **dict.fromkeys(gathered), **m._prepass_defines()}))
-        m.set_optics_uniforms(cs, scene)
-        cs["u_centre"].value = m.centre
-        out = gl.texture((m.bounds_blocks,) * 2, 4, dtype="i4")
-        m.height_tex.use(0)
-        out.bind_to_image(1, read=False, write=True)
-        cs.run(*fused.bounds_groups(m.bounds_blocks, by_rows=True))
-        gl.memory_barrier()
-        assert out.read() == m.bounds_tex.read(), (radius, n)
-        out.release()
-        cs.release()
+        assert bounds_pass_by_columns(gl, m, scene, radius) == m.bounds_tex.read(), (radius, n)
         m.release()
 
 

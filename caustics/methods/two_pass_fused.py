@@ -108,6 +108,8 @@ class FusedOptions(MethodOptions):
     """scatter form: stage the region's heights in shared memory first (else fetched from the texture)"""
     region: Literal["auto", "window", "culled"] = "auto"
     """scatter form: visit every texel whose window reaches the tile, or only the 8 x 8 blocks whose beams can land in it (a bounds pass first); auto: the whole region (culling measured slower on llvmpipe and an H100)"""
+    bounds: Literal["auto", "refract", "interval"] = "auto"
+    """culled region: each block's range from its texels each refracted, or from the box of their heights and slopes refracted once by interval arithmetic; auto: refract"""
     height_reads: Literal["auto", "fetch", "gather"] = "auto"
     """scatter form, heights not staged: each texel's stencil from five texelFetches or two textureGathers of the repeating texture (no index wraps); auto: gather (measured faster on llvmpipe and an H100)"""
     fetch: Literal["auto", "staged", "direct"] = "auto"
@@ -126,6 +128,8 @@ class FusedOptions(MethodOptions):
         if len(forms) > 1:
             given = sorted([*asked, *(["tile"] if self.tile is not None else [])])
             raise InputError(f"{' and '.join(given)}: options of different forms ({', '.join(sorted(forms))})")
+        if self.bounds != "auto" and self.region != "culled":
+            raise InputError(f"bounds={self.bounds}: the culled region's bounds pass (region=culled)")
         if self.stage_heights and self.region == "culled":
             raise InputError("region=culled and stage_heights: the staged heights are the whole region's")
         if self.stage_heights and self.height_reads != "auto":
@@ -150,7 +154,8 @@ class FusedOptions(MethodOptions):
 
 # Each form's own options: (the form, the value that asks for nothing).  A tile is every form's.
 FORM_OPTIONS = {"accumulator": ("texel", "auto"), "stage_heights": ("scatter", False),
-                "height_reads": ("scatter", "auto"), "region": ("scatter", "auto"), "fetch": ("rows", "auto")}
+                "height_reads": ("scatter", "auto"), "region": ("scatter", "auto"), "bounds": ("scatter", "auto"),
+                "fetch": ("rows", "auto")}
 
 
 @dataclass(frozen=True)
@@ -184,6 +189,7 @@ class ScatterTile:
     staged: bool = False   # the region's heights staged in shared memory (one fetch a texel instead of five)
     gathered: bool = False  # each texel's stencil from two textureGathers (GATHER_HEIGHTS) instead of five fetches
     cull_cap: int = 0       # region culled (REGION_CULLED): room for this many blocks in its list; 0: not culled
+    interval: bool = False  # culled: the bounds pass's ranges by interval arithmetic (BOUNDS_INTERVAL)
     form = "scatter"
 
     @property
@@ -218,7 +224,7 @@ class ScatterTile:
 
     def __str__(self):
         return (f"scatter {self.t}x{self.l}" + (" staged" if self.staged else "") + (" gathered" if self.gathered else "")
-                + (" culled" if self.culled else ""))
+                + (" culled" if self.culled else "") + (" interval" if self.culled and self.interval else ""))
 
 
 @dataclass(frozen=True)
@@ -472,7 +478,7 @@ class TwoPassFused(ComputePrepass):
                 culled = o.region == "culled"    # auto: the whole region (culling measured slower everywhere)
                 tile = (with_cull(replace(parse_scatter_tile(forced), staged=staged), radius, resolution, culled) if forced
                         else scatter_tile_for(ctx, radius, limit, max_threads, staged, resolution, culled))
-                tile = replace(tile, gathered=gathered_for(o))
+                tile = replace(tile, gathered=gathered_for(o), interval=culled and o.bounds == "interval")
                 extra = " with staged heights" if staged else ""
             what = f"tile {tile.t}x{tile.l}" if forced else f"two-pass-fused ({tile})"
             refuse_if_over(tile, what + extra, radius, limit, max_threads)
@@ -522,7 +528,8 @@ class TwoPassFused(ComputePrepass):
                 # map twice over there).
                 grouping = {"SERIAL_BLOCKS": None, "G": SERIAL_GROUP} if is_software(ctx) else {"COLUMNS": CULL_BLOCK * ROW_GROUP}
                 self.bounds_cs = ctx.compute_shader(self.shader("two_pass_fused_bounds.comp.glsl", {
-                    "R": R, "B": CULL_BLOCK, **grouping, **dict.fromkeys(["GATHER_HEIGHTS"] if t.gathered else []),
+                    "R": R, "B": CULL_BLOCK, **grouping,
+                    **dict.fromkeys((["GATHER_HEIGHTS"] if t.gathered else []) + (["BOUNDS_INTERVAL"] if t.interval else [])),
                     **self._prepass_defines()}))
                 self.bounds_groups = bounds_groups(self.bounds_blocks, "COLUMNS" in grouping)
                 self.bounds_tex = ctx.texture((self.bounds_blocks,) * 2, 4, dtype="i4")

@@ -55,10 +55,16 @@ vec2 central_slope(sampler2D heights, ivec2 p) {
 
 // The beam of texel p (in [0, n)^2 of an n x n map), its neighbours wrapped by comparisons, not a
 // division (integer division is a long sequence on a GPU and is not vectorised by llvmpipe).
-vec4 refract_texel(sampler2D heights, ivec2 p, int n) {
+// Texel p's surface: (height, dh/dx, dh/dy), what refract_beam takes.
+vec3 surface_texel(sampler2D heights, ivec2 p, int n) {
     ivec2 lo = ivec2(p.x == 0 ? n - 1 : p.x - 1, p.y == 0 ? n - 1 : p.y - 1);
     ivec2 hi = ivec2(p.x == n - 1 ? 0 : p.x + 1, p.y == n - 1 ? 0 : p.y + 1);
-    return refract_beam(texelFetch(heights, p, 0).r, central_slope_between(heights, p, lo, hi));
+    return vec3(texelFetch(heights, p, 0).r, central_slope_between(heights, p, lo, hi));
+}
+
+vec4 refract_texel(sampler2D heights, ivec2 p, int n) {
+    vec3 s = surface_texel(heights, p, n);
+    return refract_beam(s.x, s.yz);
 }
 
 // The beam of texel t (any integer: unwrapped) from two textureGathers of a height texture that repeats
@@ -68,11 +74,16 @@ vec4 refract_texel(sampler2D heights, ivec2 p, int n) {
 // either rounding, whatever the float error of t / n) and returns them as (x-1, y), (x, y), (x, y-1),
 // (x-1, y-1); the one at (t + 1) / n as (x, y+1), (x+1, y+1), (x+1, y), (x, y).
 #if __VERSION__ >= 400   // textureGather: not in the fragment passes' GLSL 3.30
-vec4 refract_texel_gathered(sampler2D heights, ivec2 t, float inv_n) {
+vec3 surface_gathered(sampler2D heights, ivec2 t, float inv_n) {
     vec2 corner = vec2(t) * inv_n;
     vec4 lo = textureGather(heights, corner);
     vec4 hi = textureGather(heights, corner + vec2(inv_n));
-    return refract_beam(lo.y, central_slope_of(lo.x, hi.z, lo.z, hi.x));
+    return vec3(lo.y, central_slope_of(lo.x, hi.z, lo.z, hi.x));
+}
+
+vec4 refract_texel_gathered(sampler2D heights, ivec2 t, float inv_n) {
+    vec3 s = surface_gathered(heights, t, inv_n);
+    return refract_beam(s.x, s.yz);
 }
 #endif
 

@@ -10,31 +10,93 @@
 // refracts with the same code as the scatter dispatch, but a compiler may contract the two differently,
 // and a floor that moves by one must not drop a product (not even at the window's edge).
 // A block none of whose beams adds anywhere stores an empty range (lo > hi).
-// Defines: R, B (block edge), COLUMNS (B x blocks a group) or SERIAL_BLOCKS with G (below), optionally WEIGHT_UNIT
-// and GATHER_HEIGHTS (each texel's stencil from two textureGathers, as in the scatter dispatch).
+// Defines: R, B (block edge), COLUMNS (B x blocks a group) or SERIAL_BLOCKS with G (below), optionally WEIGHT_UNIT,
+// GATHER_HEIGHTS (each texel's stencil from two textureGathers, as in the scatter dispatch) and BOUNDS_INTERVAL
+// (the block's range from the box of its texels' heights and slopes, refracted once by interval arithmetic,
+// instead of each texel refracted: below).
 #include "common.glsl"
 #include "optics.glsl"
 layout(binding = 0) uniform sampler2D u_height;
 layout(rgba32i, binding = 1) writeonly uniform iimage2D u_bounds;   // (lo.x, lo.y, hi.x, hi.y) per block
 uniform ivec2 u_centre;
 #define EMPTY (1 << 29)
+#define EMPTY_RANGE ivec4(EMPTY, EMPTY, -EMPTY, -EMPTY)
 
-// The offsets texel t can add to, widened by one, or an empty range.
-ivec4 texel_range(ivec2 t, int n) {
-#ifdef GATHER_HEIGHTS
-    vec4 b = refract_texel_gathered(u_height, t, 1.0 / float(n));   // the heights as the scatter dispatch reads them
-#else
-    vec4 b = refract_texel(u_height, t, n);
-#endif
-    if (b.z > 0.0) {
-        ivec2 fl = ivec2(floor(clamp(b.xy, -1.0e9, 1.0e9)));
-        ivec2 lo = max(fl - 1, u_centre - R), hi = min(fl + 2, u_centre + R);
-        if (lo.x <= hi.x && lo.y <= hi.y) return ivec4(lo, hi);
-    }
-    return ivec4(EMPTY, EMPTY, -EMPTY, -EMPTY);
+// Offsets fl .. fh (floors of the displacement, per axis) widened by one and clamped to the window, or empty.
+ivec4 window_range(ivec2 fl, ivec2 fh) {
+    ivec2 lo = max(fl - 1, u_centre - R), hi = min(fh + 2, u_centre + R);
+    return (lo.x <= hi.x && lo.y <= hi.y) ? ivec4(lo, hi) : EMPTY_RANGE;
 }
 
-ivec4 union_of(ivec4 a, ivec4 b) { return ivec4(min(a.xy, b.xy), max(a.zw, b.zw)); }
+// Texel t's surface (height, slopes), read as the scatter dispatch reads it.
+vec3 surface_of(ivec2 t, int n) {
+#ifdef GATHER_HEIGHTS
+    return surface_gathered(u_height, t, 1.0 / float(n));
+#else
+    return surface_texel(u_height, t, n);
+#endif
+}
+
+#ifdef BOUNDS_INTERVAL
+// A block's range from intervals: each texel contributes its (height, dh/dx, dh/dy) to the block's box
+// [lo, hi], and the box goes through refract_beam's expressions once, each as an interval (the products'
+// four corners, the squares' zero, monotone functions at their ends), so the displacement's interval holds
+// every texel's displacement whatever the texels' correlations (looser than the texels' own union, never
+// narrower).  cos_t and k = eta cos_i - cos_t both grow with cos_i (cos_t >= eta cos_i since eta < 1), so
+// their ends are those of cos_i.  The interval is widened by 1e-4 of its size and 0.01 pixel for the float
+// rounding of some twenty operations (a few ulps each), and then, as a texel's range, by one pixel.
+struct Range { vec3 lo; vec3 hi; };
+Range range_empty() { return Range(vec3(3.0e38), vec3(-3.0e38)); }
+Range range_of(ivec2 t, int n) { vec3 s = surface_of(t, n); return Range(s, s); }
+Range range_join(Range a, Range b) { return Range(min(a.lo, b.lo), max(a.hi, b.hi)); }
+
+vec2 iv_mul(vec2 a, vec2 b) {
+    vec4 p = vec4(a.x * b.x, a.x * b.y, a.y * b.x, a.y * b.y);
+    return vec2(min(min(p.x, p.y), min(p.z, p.w)), max(max(p.x, p.y), max(p.z, p.w)));
+}
+vec2 iv_sq(vec2 a) {
+    vec2 q = a * a;
+    return vec2(a.x <= 0.0 && a.y >= 0.0 ? 0.0 : min(q.x, q.y), max(q.x, q.y));
+}
+vec2 iv_scale(vec2 a, float k) { return k >= 0.0 ? a * k : a.yx * k; }
+
+ivec4 block_range(Range r) {
+    if (r.lo.x > r.hi.x) return EMPTY_RANGE;                  // no texel (a block outside the map)
+    vec2 h = vec2(r.lo.x, r.hi.x), sx = vec2(r.lo.y, r.hi.y), sy = vec2(r.lo.z, r.hi.z);
+    vec2 inv_len = inversesqrt((iv_sq(sx) + iv_sq(sy) + 1.0).yx);          // 1 / |N|, N = (-sx, -sy, 1)
+    vec2 cos_raw = iv_mul(iv_scale(sx, u_light.x) + iv_scale(sy, u_light.y) - u_light.z, inv_len);
+#ifndef WEIGHT_UNIT
+    if (!(cos_raw.y > 0.0)) return EMPTY_RANGE;               // no normal of the box faces the sun: no weight
+#endif
+    vec2 cos_i = max(cos_raw, 0.0);
+    float eta = 1.0 / u_ior;
+    vec2 cos_t = sqrt(max(1.0 - eta * eta * (1.0 - cos_i * cos_i), 0.0));
+    vec2 k = eta * cos_i - cos_t;
+    vec2 tx = eta * u_light.x + iv_mul(k, iv_mul(-sx.yx, inv_len));
+    vec2 ty = eta * u_light.y + iv_mul(k, iv_mul(-sy.yx, inv_len));
+    vec2 down = max(-eta * u_light.z - iv_mul(k, inv_len).yx, 1e-12);    // -t.z
+    vec2 s = iv_mul(u_depth + h, 1.0 / down.yx);
+    vec2 dx = iv_mul(s, tx) / u_texel, dy = iv_mul(s, ty) / u_texel;
+    vec2 lo = vec2(dx.x, dy.x), hi = vec2(dx.y, dy.y);
+    vec2 margin = 1.0e-4 * (hi - lo) + 1.0e-4 * max(abs(lo), abs(hi)) + 0.01;
+    return window_range(ivec2(floor(clamp(lo - margin, -1.0e9, 1.0e9))), ivec2(floor(clamp(hi + margin, -1.0e9, 1.0e9))));
+}
+#else
+// A block's range as the union of its texels' own: each texel refracted with the scatter dispatch's code.
+// Each texel's {floor(d), floor(d) + 1} widened by one (window_range) covers a floor that two compilations
+// round differently.
+struct Range { ivec4 r; };
+Range range_empty() { return Range(EMPTY_RANGE); }
+Range range_of(ivec2 t, int n) {
+    vec3 s = surface_of(t, n);
+    vec4 b = refract_beam(s.x, s.yz);
+    if (!(b.z > 0.0)) return range_empty();
+    ivec2 fl = ivec2(floor(clamp(b.xy, -1.0e9, 1.0e9)));
+    return Range(window_range(fl, fl));
+}
+Range range_join(Range a, Range b) { return Range(ivec4(min(a.r.xy, b.r.xy), max(a.r.zw, b.r.zw))); }
+ivec4 block_range(Range r) { return r.r; }
+#endif
 
 #ifdef SERIAL_BLOCKS
 // One invocation a block, its texels in turn (llvmpipe: a group per core costs more than the loop, and
@@ -45,10 +107,10 @@ void main() {
     ivec2 block = ivec2(gl_GlobalInvocationID.xy);
     ivec2 t0 = block * B;
     if (t0.x >= n || t0.y >= n) return;
-    ivec4 range = ivec4(EMPTY, EMPTY, -EMPTY, -EMPTY);
+    Range range = range_empty();
     for (int j = 0; j < B && t0.y + j < n; ++j)
-        for (int i = 0; i < B && t0.x + i < n; ++i) range = union_of(range, texel_range(t0 + ivec2(i, j), n));
-    imageStore(u_bounds, block, range);
+        for (int i = 0; i < B && t0.x + i < n; ++i) range = range_join(range, range_of(t0 + ivec2(i, j), n));
+    imageStore(u_bounds, block, block_range(range));
 }
 #else
 // A GPU: an invocation a column of a block (its B texels in turn, their union in registers), BG blocks side by
@@ -58,20 +120,20 @@ void main() {
 // R = 3, its 64 lanes contending for each address.)
 #define BG (COLUMNS / B)             // blocks a group (COLUMNS: invocations a group, a layout needs a literal)
 layout(local_size_x = COLUMNS) in;
-shared ivec4 s_columns[COLUMNS];
+shared Range s_columns[COLUMNS];
 void main() {
     int n = textureSize(u_height, 0).x;
     int lane = int(gl_LocalInvocationID.x);
     ivec2 block = ivec2(int(gl_WorkGroupID.x) * BG + lane / B, gl_WorkGroupID.y);
     ivec2 t0 = block * B + ivec2(lane % B, 0);
-    ivec4 range = ivec4(EMPTY, EMPTY, -EMPTY, -EMPTY);
+    Range range = range_empty();
     if (t0.x < n)                   // the last blocks of a map that is no multiple of B are partial
-        for (int j = 0; j < B && t0.y + j < n; ++j) range = union_of(range, texel_range(t0 + ivec2(0, j), n));
+        for (int j = 0; j < B && t0.y + j < n; ++j) range = range_join(range, range_of(t0 + ivec2(0, j), n));
     s_columns[lane] = range;
     barrier();
     if (lane % B == 0 && t0.x < n) {
-        for (int i = 1; i < B; ++i) range = union_of(range, s_columns[lane + i]);
-        imageStore(u_bounds, block, range);
+        for (int i = 1; i < B; ++i) range = range_join(range, s_columns[lane + i]);
+        imageStore(u_bounds, block, block_range(range));
     }
 }
 #endif
