@@ -59,7 +59,11 @@ frame, and what the region's cheap misses saved does not pay for the list), and 
 slower at 512^2-4096^2, R = 3-31 but for 4096^2, R = 15 and 31, where it is level (0.99-1.00;
 ``fused-forms-gpu-h100.csv``: the bounds pass refracts every texel once, 0.084 ms at 4096^2, and the
 culled dispatch with next to nothing to visit still takes 0.57 of the whole region's frame), so
-``auto`` is the whole region everywhere.
+``auto`` is the whole region everywhere.  ``bounds = "interval"`` makes each block's range from the box of its
+texels' heights and slopes refracted once with interval arithmetic instead of each texel refracted: the same
+products, 0.3-3.4% more texels visited, half the bounds pass on llvmpipe and the same time on an H100
+(``reports/benchmarks/region-h100/``: the GPU's bounds pass is bound by its height reads), so ``auto`` is
+``refract``.
 
 A third form, *texel* (``form = "texel"``, float atomics too), moves the scatter
 form's halo from the input to the output: a group owns a ``T x T`` tile of *texels*, refracts
@@ -109,7 +113,7 @@ class FusedOptions(MethodOptions):
     region: Literal["auto", "window", "culled"] = "auto"
     """scatter form: visit every texel whose window reaches the tile, or only the 8 x 8 blocks whose beams can land in it (a bounds pass first); auto: the whole region (culling measured slower on llvmpipe and an H100)"""
     bounds: Literal["auto", "refract", "interval"] = "auto"
-    """culled region: each block's range from its texels each refracted, or from the box of their heights and slopes refracted once by interval arithmetic; auto: refract"""
+    """culled region: each block's range from its texels each refracted, or from the box of their heights and slopes refracted once by interval arithmetic; auto: refract (interval: half the bounds pass on llvmpipe, the same on an H100, slightly looser)"""
     height_reads: Literal["auto", "fetch", "gather"] = "auto"
     """scatter form, heights not staged: each texel's stencil from five texelFetches or two textureGathers of the repeating texture (no index wraps); auto: gather (measured faster on llvmpipe and an H100)"""
     fetch: Literal["auto", "staged", "direct"] = "auto"
