@@ -67,8 +67,9 @@ PY
       ;;
     region)
       # The scatter form's region whole and culled (a bounds pass first: each texel refracted, or each block's box
-      # of heights and slopes refracted once as intervals) where culling can pay: 1024^2-4096^2.
-      python3 -m experiments.benchmark --methods two-pass-compute,two-pass-fused --form scatter --region window,culled --bounds auto,interval --resolutions 1024,2048,4096 --radii 3,7,15,31 --min-frames 20 --budget-s "${REGION_BUDGET_S:-5}" --no-bound --out "$OUT/fused-region-gpu.csv"
+      # of heights and slopes refracted once as intervals; its heights read from the texture, or staged once)
+      # where culling can pay: 1024^2-4096^2.
+      python3 -m experiments.benchmark --methods two-pass-compute,two-pass-fused --form scatter --region window,culled --bounds auto,interval --bounds-staged false,true --resolutions 1024,2048,4096 --radii 3,7,15,31 --min-frames 20 --budget-s "${REGION_BUDGET_S:-5}" --no-bound --out "$OUT/fused-region-gpu.csv"
       ;;
     ab)
       # One shader against another version of it, alternately, twice (scripts/ab_shader.sh).

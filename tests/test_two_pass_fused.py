@@ -171,7 +171,8 @@ def test_no_tile_fits_is_refused_in_one_line(gl, tmp_path, monkeypatch, capsys):
     ({"form": "texel", "region": "culled"}, "region: an option of the scatter form"),
     ({"region": "culled", "stage_heights": True}, "the staged heights are the whole region's"),
     ({"bounds": "interval"}, "the culled region's bounds pass"),
-    ({"form": "texel", "bounds": "interval"}, "bounds: an option of the scatter form")])
+    ({"form": "texel", "bounds": "interval"}, "bounds: an option of the scatter form"),
+    ({"bounds_staged": True}, "bounds_staged: the culled region's bounds pass")])
 def test_bad_options_are_bad_input(options, match):
     with pytest.raises(InputError, match=match):
         fused.FusedOptions(**options)
@@ -566,6 +567,26 @@ def test_the_gpus_bounds_pass_is_llvmpipes(gl, rng):
         m, _, _ = culled_frame(gl, scene, radius)
         assert bounds_pass_by_columns(gl, m, scene, radius) == m.bounds_tex.read(), (radius, n)
         m.release()
+
+
+@pytest.mark.gl43
+@pytest.mark.parametrize("bounds", ["refract", "interval"])
+def test_the_staged_bounds_pass_stores_what_the_texture_reads_do(gl, rng, bounds):
+    """bounds_staged (the group's strip of heights read into shared memory once, the stencils from there) stores
+    the same bounds as reading each texel's stencil from the texture, byte for byte (the same heights, the same
+    expressions): partial blocks, a map narrower than a group's strip (12^2: its border wraps more than once),
+    two groups a row (300^2); and the culled frame with it gives the whole region's map."""
+    for radius, n in ((7, 50), (3, 12), (15, 64), (7, 300)):
+        scene = scene_with_displacement(rng, 3.0, n, 35.0, 27.0)
+        m, _, read = culled_frame(gl, scene, radius, bounds=bounds)
+        staged, got, bytes_staged = culled_frame(gl, scene, radius, bounds=bounds, bounds_staged=True)
+        assert staged.tile.bounds_staged and str(staged.tile).endswith("staged-bounds")
+        assert np.array_equal(bytes_staged, read), (radius, n)
+        whole = render(scene, method="two-pass-fused", radius=radius, repeats=1, pool=MethodPool(), form="scatter",
+                       region="window").map
+        np.testing.assert_allclose(got, whole, rtol=0, atol=1e-6 * whole.max())
+        m.release()
+        staged.release()
 
 
 @pytest.mark.gl43

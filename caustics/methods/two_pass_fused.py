@@ -63,7 +63,9 @@ culled dispatch with next to nothing to visit still takes 0.57 of the whole regi
 texels' heights and slopes refracted once with interval arithmetic instead of each texel refracted: the same
 products, 0.3-3.4% more texels visited, half the bounds pass on llvmpipe and the same time on an H100
 (``reports/benchmarks/region-h100/``: the GPU's bounds pass is bound by its height reads), so ``auto`` is
-``refract``.
+``refract``.  ``bounds_staged`` has each bounds group read its strip of heights into shared memory once and
+take the stencils from there (the same bounds byte for byte; the columns' layout on any renderer, 3.5x
+slower on llvmpipe than its serial pass; for the GPU, not yet timed there).
 
 A third form, *texel* (``form = "texel"``, float atomics too), moves the scatter
 form's halo from the input to the output: a group owns a ``T x T`` tile of *texels*, refracts
@@ -114,6 +116,8 @@ class FusedOptions(MethodOptions):
     """scatter form: visit every texel whose window reaches the tile, or only the 8 x 8 blocks whose beams can land in it (a bounds pass first); auto: the whole region (culling measured slower on llvmpipe and an H100)"""
     bounds: Literal["auto", "refract", "interval"] = "auto"
     """culled region: each block's range from its texels each refracted, or from the box of their heights and slopes refracted once by interval arithmetic; auto: refract (interval: half the bounds pass on llvmpipe, the same on an H100, slightly looser)"""
+    bounds_staged: bool = False
+    """culled region: the bounds pass reads its group's heights into shared memory once (an invocation a block's column, on any renderer), else each texel's stencil from the texture"""
     height_reads: Literal["auto", "fetch", "gather"] = "auto"
     """scatter form, heights not staged: each texel's stencil from five texelFetches or two textureGathers of the repeating texture (no index wraps); auto: gather (measured faster on llvmpipe and an H100)"""
     fetch: Literal["auto", "staged", "direct"] = "auto"
@@ -134,6 +138,8 @@ class FusedOptions(MethodOptions):
             raise InputError(f"{' and '.join(given)}: options of different forms ({', '.join(sorted(forms))})")
         if self.bounds != "auto" and self.region != "culled":
             raise InputError(f"bounds={self.bounds}: the culled region's bounds pass (region=culled)")
+        if self.bounds_staged and self.region != "culled":
+            raise InputError("bounds_staged: the culled region's bounds pass (region=culled)")
         if self.stage_heights and self.region == "culled":
             raise InputError("region=culled and stage_heights: the staged heights are the whole region's")
         if self.stage_heights and self.height_reads != "auto":
@@ -159,6 +165,7 @@ class FusedOptions(MethodOptions):
 # Each form's own options: (the form, the value that asks for nothing).  A tile is every form's.
 FORM_OPTIONS = {"accumulator": ("texel", "auto"), "stage_heights": ("scatter", False),
                 "height_reads": ("scatter", "auto"), "region": ("scatter", "auto"), "bounds": ("scatter", "auto"),
+                "bounds_staged": ("scatter", False),
                 "fetch": ("rows", "auto")}
 
 
@@ -194,6 +201,7 @@ class ScatterTile:
     gathered: bool = False  # each texel's stencil from two textureGathers (GATHER_HEIGHTS) instead of five fetches
     cull_cap: int = 0       # region culled (REGION_CULLED): room for this many blocks in its list; 0: not culled
     interval: bool = False  # culled: the bounds pass's ranges by interval arithmetic (BOUNDS_INTERVAL)
+    bounds_staged: bool = False  # culled: the bounds pass's heights staged in shared memory (STAGE_BOUNDS)
     form = "scatter"
 
     @property
@@ -228,7 +236,8 @@ class ScatterTile:
 
     def __str__(self):
         return (f"scatter {self.t}x{self.l}" + (" staged" if self.staged else "") + (" gathered" if self.gathered else "")
-                + (" culled" if self.culled else "") + (" interval" if self.culled and self.interval else ""))
+                + (" culled" if self.culled else "") + (" interval" if self.culled and self.interval else "")
+                + (" staged-bounds" if self.culled and self.bounds_staged else ""))
 
 
 @dataclass(frozen=True)
@@ -482,7 +491,8 @@ class TwoPassFused(ComputePrepass):
                 culled = o.region == "culled"    # auto: the whole region (culling measured slower everywhere)
                 tile = (with_cull(replace(parse_scatter_tile(forced), staged=staged), radius, resolution, culled) if forced
                         else scatter_tile_for(ctx, radius, limit, max_threads, staged, resolution, culled))
-                tile = replace(tile, gathered=gathered_for(o), interval=culled and o.bounds == "interval")
+                tile = replace(tile, gathered=gathered_for(o), interval=culled and o.bounds == "interval",
+                               bounds_staged=culled and o.bounds_staged)
                 extra = " with staged heights" if staged else ""
             what = f"tile {tile.t}x{tile.l}" if forced else f"two-pass-fused ({tile})"
             refuse_if_over(tile, what + extra, radius, limit, max_threads)
@@ -530,7 +540,9 @@ class TwoPassFused(ComputePrepass):
                 # On a GPU an invocation a block's column, 32 blocks a row a group; on llvmpipe an invocation a
                 # block, 8 x 8 blocks a group (4096 groups of 64 texels at 512^2 took longer than refracting the
                 # map twice over there).
-                grouping = {"SERIAL_BLOCKS": None, "G": SERIAL_GROUP} if is_software(ctx) else {"COLUMNS": CULL_BLOCK * ROW_GROUP}
+                # Staged heights (bounds_staged) are the columns' layout's, on any renderer.
+                grouping = ({"SERIAL_BLOCKS": None, "G": SERIAL_GROUP} if is_software(ctx) and not t.bounds_staged
+                            else {"COLUMNS": CULL_BLOCK * ROW_GROUP, **({"STAGE_BOUNDS": None} if t.bounds_staged else {})})
                 self.bounds_cs = ctx.compute_shader(self.shader("two_pass_fused_bounds.comp.glsl", {
                     "R": R, "B": CULL_BLOCK, **grouping,
                     **dict.fromkeys((["GATHER_HEIGHTS"] if t.gathered else []) + (["BOUNDS_INTERVAL"] if t.interval else [])),

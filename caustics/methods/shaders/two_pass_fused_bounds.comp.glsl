@@ -13,7 +13,8 @@
 // Defines: R, B (block edge), COLUMNS (B x blocks a group) or SERIAL_BLOCKS with G (below), optionally WEIGHT_UNIT,
 // GATHER_HEIGHTS (each texel's stencil from two textureGathers, as in the scatter dispatch) and BOUNDS_INTERVAL
 // (the block's range from the box of its texels' heights and slopes, refracted once by interval arithmetic,
-// instead of each texel refracted: below).
+// instead of each texel refracted: below); with COLUMNS, STAGE_BOUNDS (the group's heights read once into
+// shared memory).
 #include "common.glsl"
 #include "optics.glsl"
 layout(binding = 0) uniform sampler2D u_height;
@@ -47,7 +48,7 @@ vec3 surface_of(ivec2 t, int n) {
 // rounding of some twenty operations (a few ulps each), and then, as a texel's range, by one pixel.
 struct Range { vec3 lo; vec3 hi; };
 Range range_empty() { return Range(vec3(3.0e38), vec3(-3.0e38)); }
-Range range_of(ivec2 t, int n) { vec3 s = surface_of(t, n); return Range(s, s); }
+Range range_from(vec3 s) { return Range(s, s); }
 Range range_join(Range a, Range b) { return Range(min(a.lo, b.lo), max(a.hi, b.hi)); }
 
 vec2 iv_mul(vec2 a, vec2 b) {
@@ -87,8 +88,7 @@ ivec4 block_range(Range r) {
 // round differently.
 struct Range { ivec4 r; };
 Range range_empty() { return Range(EMPTY_RANGE); }
-Range range_of(ivec2 t, int n) {
-    vec3 s = surface_of(t, n);
+Range range_from(vec3 s) {
     vec4 b = refract_beam(s.x, s.yz);
     if (!(b.z > 0.0)) return range_empty();
     ivec2 fl = ivec2(floor(clamp(b.xy, -1.0e9, 1.0e9)));
@@ -97,6 +97,8 @@ Range range_of(ivec2 t, int n) {
 Range range_join(Range a, Range b) { return Range(ivec4(min(a.r.xy, b.r.xy), max(a.r.zw, b.r.zw))); }
 ivec4 block_range(Range r) { return r.r; }
 #endif
+
+Range range_of(ivec2 t, int n) { return range_from(surface_of(t, n)); }
 
 #ifdef SERIAL_BLOCKS
 // One invocation a block, its texels in turn (llvmpipe: a group per core costs more than the loop, and
@@ -121,14 +123,36 @@ void main() {
 #define BG (COLUMNS / B)             // blocks a group (COLUMNS: invocations a group, a layout needs a literal)
 layout(local_size_x = COLUMNS) in;
 shared Range s_columns[COLUMNS];
+#ifdef STAGE_BOUNDS
+// The group's strip of heights, its COLUMNS x B texels and a border of one, each read from the texture once
+// (texelFetch at the wrapped index: the values the gathers return), the stencils then from shared memory with
+// the slopes' own expression (central_slope_of): where reading the stencils (two gathers a texel) bounds the
+// pass rather than refracting them.
+#define SW (COLUMNS + 2)
+shared float s_h[(B + 2) * SW];
+#endif
 void main() {
     int n = textureSize(u_height, 0).x;
     int lane = int(gl_LocalInvocationID.x);
     ivec2 block = ivec2(int(gl_WorkGroupID.x) * BG + lane / B, gl_WorkGroupID.y);
     ivec2 t0 = block * B + ivec2(lane % B, 0);
+#ifdef STAGE_BOUNDS
+    ivec2 corner = ivec2(gl_WorkGroupID.x * COLUMNS, gl_WorkGroupID.y * B) - 1;
+    for (int i = lane; i < (B + 2) * SW; i += COLUMNS)
+        s_h[i] = texelFetch(u_height, ivec2(wrap(corner.x + i % SW, n), wrap(corner.y + i / SW, n)), 0).r;
+    barrier();
+#endif
     Range range = range_empty();
     if (t0.x < n)                   // the last blocks of a map that is no multiple of B are partial
-        for (int j = 0; j < B && t0.y + j < n; ++j) range = range_join(range, range_of(t0 + ivec2(0, j), n));
+        for (int j = 0; j < B && t0.y + j < n; ++j) {
+#ifdef STAGE_BOUNDS
+            int at = (j + 1) * SW + lane + 1;
+            range = range_join(range, range_from(vec3(s_h[at], central_slope_of(s_h[at - 1], s_h[at + 1], s_h[at - SW],
+                                                                                s_h[at + SW]))));
+#else
+            range = range_join(range, range_of(t0 + ivec2(0, j), n));
+#endif
+        }
     s_columns[lane] = range;
     barrier();
     if (lane % B == 0 && t0.x < n) {
