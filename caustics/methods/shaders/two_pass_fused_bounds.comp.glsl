@@ -22,6 +22,13 @@ layout(rgba32i, binding = 1) writeonly uniform iimage2D u_bounds;   // (lo.x, lo
 uniform ivec2 u_centre;
 #define EMPTY (1 << 29)
 #define EMPTY_RANGE ivec4(EMPTY, EMPTY, -EMPTY, -EMPTY)
+#define FACING_SLACK 1.0e-6      // cos_i below which a beam faces away in every compilation (a few ulps of 1)
+#if defined(STAGE_BOUNDS) && !defined(COLUMNS)
+#error "STAGE_BOUNDS stages the columns' strips (COLUMNS)"
+#endif
+#if defined(COLUMNS) && (COLUMNS % B) != 0
+#error "COLUMNS must be a multiple of B: a block's columns are joined within its group"
+#endif
 
 // Offsets fl .. fh (floors of the displacement, per axis) widened by one and clamped to the window, or empty.
 ivec4 window_range(ivec2 fl, ivec2 fh) {
@@ -67,7 +74,9 @@ ivec4 block_range(Range r) {
     vec2 inv_len = inversesqrt((iv_sq(sx) + iv_sq(sy) + 1.0).yx);          // 1 / |N|, N = (-sx, -sy, 1)
     vec2 cos_raw = iv_mul(iv_scale(sx, u_light.x) + iv_scale(sy, u_light.y) - u_light.z, inv_len);
 #ifndef WEIGHT_UNIT
-    if (!(cos_raw.y > 0.0)) return EMPTY_RANGE;               // no normal of the box faces the sun: no weight
+    // No normal of the box faces the sun (by more than rounding: a texel at the edge may face it in the scatter
+    // dispatch's compilation): no weight.
+    if (!(cos_raw.y > -FACING_SLACK)) return EMPTY_RANGE;
 #endif
     vec2 cos_i = max(cos_raw, 0.0);
     float eta = 1.0 / u_ior;
@@ -90,7 +99,11 @@ struct Range { ivec4 r; };
 Range range_empty() { return Range(EMPTY_RANGE); }
 Range range_from(vec3 s) {
     vec4 b = refract_beam(s.x, s.yz);
-    if (!(b.z > 0.0)) return range_empty();
+#ifndef WEIGHT_UNIT
+    // A texel that faces the sun by less than rounding (no weight here) may face it in the scatter dispatch's
+    // compilation, with a weight of that rounding's size: kept.
+    if (!(b.z > 0.0) && !(-dot(u_light, normalize(vec3(-s.yz, 1.0))) > -FACING_SLACK)) return range_empty();
+#endif
     ivec2 fl = ivec2(floor(clamp(b.xy, -1.0e9, 1.0e9)));
     return Range(window_range(fl, fl));
 }
@@ -140,6 +153,7 @@ void main() {
     ivec2 corner = ivec2(gl_WorkGroupID.x * COLUMNS, gl_WorkGroupID.y * B) - 1;
     for (int i = lane; i < (B + 2) * SW; i += COLUMNS)
         s_h[i] = texelFetch(u_height, ivec2(wrap(corner.x + i % SW, n), wrap(corner.y + i / SW, n)), 0).r;
+    memoryBarrierShared();
     barrier();
 #endif
     Range range = range_empty();
@@ -154,6 +168,7 @@ void main() {
 #endif
         }
     s_columns[lane] = range;
+    memoryBarrierShared();
     barrier();
     if (lane % B == 0 && t0.x < n) {
         for (int i = 1; i < B; ++i) range = range_join(range, s_columns[lane + i]);
