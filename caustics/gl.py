@@ -101,6 +101,11 @@ def is_software(ctx) -> bool:
     return "llvmpipe" in r or "softpipe" in r or "swrast" in r
 
 
+def renderer_kind(ctx) -> str:
+    """"software" (a CPU rasteriser) or "gpu": the key of the per-renderer defaults that measurements set."""
+    return "software" if is_software(ctx) else "gpu"
+
+
 @dataclass
 class PassTimer:
     """Times named passes of repeated frames: GPU timer queries, or wall clock on llvmpipe."""

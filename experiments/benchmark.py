@@ -135,18 +135,15 @@ def bench_scene(resolution: int):
                             "light": {"zenith": 20.0, "azimuth": 30.0}})
 
 
-def _ints(text):
-    return [int(v) for v in text.split(",") if v.strip()]
-
-
-def int_list(text: str, flag: str, minimum: int) -> list[int]:
-    """A comma-separated list of integers >= ``minimum`` given to ``--flag``, or a one-line InputError."""
+def int_list(text: str, flag: str, minimum: int | None = None) -> list[int]:
+    """A comma-separated list of integers (>= ``minimum`` where given) given to ``--flag``, or a one-line
+    InputError."""
     try:
         values = [int(v) for v in text.split(",") if v.strip()]
     except ValueError:
         raise InputError(f"--{flag}: expected comma-separated integers, got '{text}'") from None
-    if not values or min(values) < minimum:
-        raise InputError(f"--{flag}: expected integers >= {minimum}, got '{text}'")
+    if not values or (minimum is not None and min(values) < minimum):
+        raise InputError(f"--{flag}: expected integers{f' >= {minimum}' if minimum is not None else ''}, got '{text}'")
     return values
 
 
@@ -327,7 +324,10 @@ def main(argv=None):
     for m in methods:
         if m not in REGISTRY:
             p.error(f"unknown method '{m}' (known: {', '.join(METHOD_NAMES)})")
-    radii = _ints(a.radii)
+    try:
+        radii, resolutions = int_list(a.radii, "radii"), int_list(a.resolutions, "resolutions")
+    except InputError as e:
+        p.error(str(e))
     ctx = get_context()
     info = {**renderer_info(ctx), "code_revision": code_revision()}
     bound = roof = None
@@ -350,7 +350,7 @@ def main(argv=None):
     columns = [f.name for m in methods for f in option_fields(REGISTRY[m].Options)]
     columns = [c for i, c in enumerate(columns) if c not in columns[:i]]
     rows = []
-    for n in _ints(a.resolutions):
+    for n in resolutions:
         rows += time_resolution(ctx, info, n, methods, variants, radii, a, roof, bound, columns)
     fields = []
     for r in rows:

@@ -488,18 +488,15 @@ def test_the_interval_bounds_hold_every_texels_own(gl, rng, n, radius, spread, z
     assert (boxed[..., :2][kept] <= exact[..., :2][kept]).all() and (boxed[..., 2:][kept] >= exact[..., 2:][kept]).all()
     widths = lambda b: (b[..., 2:] - b[..., :2])[kept].mean()
     assert widths(boxed) <= 1.25 * widths(exact) + 2, (widths(boxed), widths(exact))
-    columns = bounds_pass_by_columns(gl, m, scene, radius)
+    columns = bounds_pass_by_columns(gl, m, scene)
     assert columns == m.bounds_tex.read()
     m.release()
 
 
-def bounds_pass_by_columns(gl, m, scene, radius) -> bytes:
+def bounds_pass_by_columns(gl, m, scene) -> bytes:
     """The bounds pass of ``m`` (its heights uploaded) as a GPU runs it: an invocation a block's column, the columns
     joined in shared memory; its output bytes."""
-    flags = (["GATHER_HEIGHTS"] if m.tile.gathered else []) + (["BOUNDS_INTERVAL"] if m.tile.interval else [])
-    cs = gl.compute_shader(m.shader("two_pass_fused_bounds.comp.glsl", {
-        "R": radius, "B": fused.CULL_BLOCK, "COLUMNS": fused.CULL_BLOCK * fused.ROW_GROUP, **dict.fromkeys(flags),
-        **m._prepass_defines()}))
+    cs = gl.compute_shader(m.shader("two_pass_fused_bounds.comp.glsl", m.bounds_defines(columns=True)))
     m.set_optics_uniforms(cs, scene)
     cs["u_centre"].value = m.centre
     out = gl.texture((m.bounds_blocks,) * 2, 4, dtype="i4")
@@ -565,7 +562,7 @@ def test_the_gpus_bounds_pass_is_llvmpipes(gl, rng):
     for radius, n in ((7, 50), (3, 12), (15, 64), (7, 300)):     # 300: 38 blocks a row, two groups
         scene = scene_with_displacement(rng, 3.0, n, 35.0, 27.0)
         m, _, _ = culled_frame(gl, scene, radius)
-        assert bounds_pass_by_columns(gl, m, scene, radius) == m.bounds_tex.read(), (radius, n)
+        assert bounds_pass_by_columns(gl, m, scene) == m.bounds_tex.read(), (radius, n)
         m.release()
 
 

@@ -443,8 +443,8 @@ class AddsToMap:
         super().__init__(ctx, resolution, params)
         writes = getattr(self.options, "map_writes", "image")
         if writes == "auto":
-            from ..gl import is_software
-            writes = MAP_WRITES["software" if is_software(ctx) else "gpu"]
+            from ..gl import renderer_kind
+            writes = MAP_WRITES[renderer_kind(ctx)]
         self.map_in_buffer = writes == "buffer"       # chosen once: the shader's defines follow it
         size = 4 * resolution * resolution
         self.map_buffers = ((ctx.buffer(reserve=size), ctx.buffer(bytes(size))) if self.map_in_buffer else ())

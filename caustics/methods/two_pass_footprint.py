@@ -101,7 +101,7 @@ from typing import Literal
 import numpy as np
 
 from .. import footprint
-from ..gl import is_software
+from ..gl import renderer_kind
 from .base import AddsToMap, ComputePrepass, MapWritesOptions, MethodParams, register
 from .two_pass import TwoPass
 from .two_pass_compute import TwoPassCompute
@@ -209,7 +209,7 @@ class TwoPassFootprintFused(AddsToMap, _Footprint, ComputePrepass):
         super().__init__(ctx, resolution, params)
         refract = self.options.refract
         self.in_tile = refract == "tile" or (refract == "auto"
-                                             and TILE_REFRACTION["software" if is_software(ctx) else "gpu"])
+                                             and TILE_REFRACTION[renderer_kind(ctx)])
         self.uses_prepass = not self.in_tile   # the pre-pass stays for read_beams
         defines = {"R": params.radius, "FOOTPRINT": None}
         if self.in_tile:

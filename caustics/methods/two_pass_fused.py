@@ -539,15 +539,11 @@ class TwoPassFused(ComputePrepass):
                 self.bounds_blocks = -(-resolution // CULL_BLOCK)
                 # On a GPU an invocation a block's column, 32 blocks a row a group; on llvmpipe an invocation a
                 # block, 8 x 8 blocks a group (4096 groups of 64 texels at 512^2 took longer than refracting the
-                # map twice over there).
-                # Staged heights (bounds_staged) are the columns' layout's, on any renderer.
-                grouping = ({"SERIAL_BLOCKS": None, "G": SERIAL_GROUP} if is_software(ctx) and not t.bounds_staged
-                            else {"COLUMNS": CULL_BLOCK * ROW_GROUP, **({"STAGE_BOUNDS": None} if t.bounds_staged else {})})
-                self.bounds_cs = ctx.compute_shader(self.shader("two_pass_fused_bounds.comp.glsl", {
-                    "R": R, "B": CULL_BLOCK, **grouping,
-                    **dict.fromkeys((["GATHER_HEIGHTS"] if t.gathered else []) + (["BOUNDS_INTERVAL"] if t.interval else [])),
-                    **self._prepass_defines()}))
-                self.bounds_groups = bounds_groups(self.bounds_blocks, "COLUMNS" in grouping)
+                # map twice over there).  Staged heights (bounds_staged) are the columns' layout's, on any renderer.
+                columns = not is_software(ctx) or t.bounds_staged
+                self.bounds_cs = ctx.compute_shader(self.shader("two_pass_fused_bounds.comp.glsl",
+                                                                self.bounds_defines(columns)))
+                self.bounds_groups = bounds_groups(self.bounds_blocks, columns)
                 self.bounds_tex = ctx.texture((self.bounds_blocks,) * 2, 4, dtype="i4")
                 self.bounds_tex.filter = (ctx.NEAREST, ctx.NEAREST)
             self.fused_cs = ctx.compute_shader(self.shader(source, defines))
@@ -560,6 +556,15 @@ class TwoPassFused(ComputePrepass):
     @property
     def config(self) -> str:
         return f"tile {self.tile}"
+
+    def bounds_defines(self, columns: bool) -> dict:
+        """The culled region's bounds pass's defines for this tile: an invocation a block's column (``columns``,
+        a GPU's layout and the staged heights') or an invocation a block (llvmpipe's)."""
+        t = self.tile
+        grouping = ({"COLUMNS": CULL_BLOCK * ROW_GROUP, **({"STAGE_BOUNDS": None} if t.bounds_staged else {})}
+                    if columns else {"SERIAL_BLOCKS": None, "G": SERIAL_GROUP})
+        flags = (["GATHER_HEIGHTS"] if t.gathered else []) + (["BOUNDS_INTERVAL"] if t.interval else [])
+        return {"R": self.params.radius, "B": CULL_BLOCK, **grouping, **dict.fromkeys(flags), **self._prepass_defines()}
 
     @property
     def culled(self) -> bool:
