@@ -1,0 +1,178 @@
+#version 430
+// two-pass-fused, scatter form with a culled region (REGION_CULLED in two_pass_fused_scatter.comp.glsl):
+// for each B x B block of texels, the range of offsets (pixel - texel, per axis) its beams can add to.
+//
+// A texel t adds to pixels t + o with o in {floor(d), floor(d) + 1} on each axis, and only where the
+// window admits them: o in [c - R, c + R] (c the flat shift u_centre: k = c.x - o.x, jo = o.y - c.y,
+// |k|, |jo| <= R), and only with a weight > 0.  The block's offsets are the union of its texels'; the
+// scatter dispatch then visits only the blocks whose pixels so bounded reach its tile.  Each texel's
+// {floor(d), floor(d) + 1} is widened by one on each side before the window clamps it: this dispatch
+// refracts with the same code as the scatter dispatch, but a compiler may contract the two differently,
+// and a floor that moves by one must not drop a product (not even at the window's edge).
+// A block none of whose beams adds anywhere stores an empty range (lo > hi).
+// Defines: R, B (block edge), COLUMNS (B x blocks a group) or SERIAL_BLOCKS with G (below), optionally WEIGHT_UNIT,
+// GATHER_HEIGHTS (each texel's stencil from two textureGathers, as in the scatter dispatch) and BOUNDS_INTERVAL
+// (the block's range from the box of its texels' heights and slopes, refracted once by interval arithmetic,
+// instead of each texel refracted: below); with COLUMNS, STAGE_BOUNDS (the group's heights read once into
+// shared memory).
+#include "common.glsl"
+#include "optics.glsl"
+layout(binding = 0) uniform sampler2D u_height;
+layout(rgba32i, binding = 1) writeonly uniform iimage2D u_bounds;   // (lo.x, lo.y, hi.x, hi.y) per block
+uniform ivec2 u_centre;
+#define EMPTY (1 << 29)
+#define EMPTY_RANGE ivec4(EMPTY, EMPTY, -EMPTY, -EMPTY)
+#define FACING_SLACK 1.0e-6      // cos_i below which a beam faces away in every compilation (a few ulps of 1)
+#if defined(STAGE_BOUNDS) && !defined(COLUMNS)
+#error "STAGE_BOUNDS stages the columns' strips (COLUMNS)"
+#endif
+#if defined(COLUMNS) && (COLUMNS % B) != 0
+#error "COLUMNS must be a multiple of B: a block's columns are joined within its group"
+#endif
+
+// Offsets fl .. fh (floors of the displacement, per axis) widened by one and clamped to the window, or empty.
+ivec4 window_range(ivec2 fl, ivec2 fh) {
+    ivec2 lo = max(fl - 1, u_centre - R), hi = min(fh + 2, u_centre + R);
+    return (lo.x <= hi.x && lo.y <= hi.y) ? ivec4(lo, hi) : EMPTY_RANGE;
+}
+
+// Texel t's surface (height, slopes), read as the scatter dispatch reads it.
+vec3 surface_of(ivec2 t, int n) {
+#ifdef GATHER_HEIGHTS
+    return surface_gathered(u_height, t, 1.0 / float(n));
+#else
+    return surface_texel(u_height, t, n);
+#endif
+}
+
+#ifdef BOUNDS_INTERVAL
+// A block's range from intervals: each texel contributes its (height, dh/dx, dh/dy) to the block's box
+// [lo, hi], and the box goes through refract_beam's expressions once, each as an interval (the products'
+// four corners, the squares' zero, monotone functions at their ends), so the displacement's interval holds
+// every texel's displacement whatever the texels' correlations (looser than the texels' own union, never
+// narrower).  cos_t and k = eta cos_i - cos_t both grow with cos_i (cos_t >= eta cos_i since eta < 1), so
+// their ends are those of cos_i.  The interval is widened by 1e-4 of its size and 0.01 pixel for the float
+// rounding of some twenty operations (a few ulps each), and then, as a texel's range, by one pixel.
+struct Range { vec3 lo; vec3 hi; };
+Range range_empty() { return Range(vec3(3.0e38), vec3(-3.0e38)); }
+Range range_from(vec3 s) { return Range(s, s); }
+Range range_join(Range a, Range b) { return Range(min(a.lo, b.lo), max(a.hi, b.hi)); }
+
+vec2 iv_mul(vec2 a, vec2 b) {
+    vec4 p = vec4(a.x * b.x, a.x * b.y, a.y * b.x, a.y * b.y);
+    return vec2(min(min(p.x, p.y), min(p.z, p.w)), max(max(p.x, p.y), max(p.z, p.w)));
+}
+vec2 iv_sq(vec2 a) {
+    vec2 q = a * a;
+    return vec2(a.x <= 0.0 && a.y >= 0.0 ? 0.0 : min(q.x, q.y), max(q.x, q.y));
+}
+vec2 iv_scale(vec2 a, float k) { return k >= 0.0 ? a * k : a.yx * k; }
+
+ivec4 block_range(Range r) {
+    if (r.lo.x > r.hi.x) return EMPTY_RANGE;                  // no texel (a block outside the map)
+    vec2 h = vec2(r.lo.x, r.hi.x), sx = vec2(r.lo.y, r.hi.y), sy = vec2(r.lo.z, r.hi.z);
+    vec2 inv_len = inversesqrt((iv_sq(sx) + iv_sq(sy) + 1.0).yx);          // 1 / |N|, N = (-sx, -sy, 1)
+    vec2 cos_raw = iv_mul(iv_scale(sx, u_light.x) + iv_scale(sy, u_light.y) - u_light.z, inv_len);
+#ifndef WEIGHT_UNIT
+    // No normal of the box faces the sun (by more than rounding: a texel at the edge may face it in the scatter
+    // dispatch's compilation): no weight.
+    if (!(cos_raw.y > -FACING_SLACK)) return EMPTY_RANGE;
+#endif
+    vec2 cos_i = max(cos_raw, 0.0);
+    float eta = 1.0 / u_ior;
+    vec2 cos_t = sqrt(max(1.0 - eta * eta * (1.0 - cos_i * cos_i), 0.0));
+    vec2 k = eta * cos_i - cos_t;
+    vec2 tx = eta * u_light.x + iv_mul(k, iv_mul(-sx.yx, inv_len));
+    vec2 ty = eta * u_light.y + iv_mul(k, iv_mul(-sy.yx, inv_len));
+    vec2 down = max(-eta * u_light.z - iv_mul(k, inv_len).yx, 1e-12);    // -t.z
+    vec2 s = iv_mul(u_depth + h, 1.0 / down.yx);
+    vec2 dx = iv_mul(s, tx) / u_texel, dy = iv_mul(s, ty) / u_texel;
+    vec2 lo = vec2(dx.x, dy.x), hi = vec2(dx.y, dy.y);
+    vec2 margin = 1.0e-4 * (hi - lo) + 1.0e-4 * max(abs(lo), abs(hi)) + 0.01;
+    return window_range(ivec2(floor(clamp(lo - margin, -1.0e9, 1.0e9))), ivec2(floor(clamp(hi + margin, -1.0e9, 1.0e9))));
+}
+#else
+// A block's range as the union of its texels' own: each texel refracted with the scatter dispatch's code.
+// Each texel's {floor(d), floor(d) + 1} widened by one (window_range) covers a floor that two compilations
+// round differently.
+struct Range { ivec4 r; };
+Range range_empty() { return Range(EMPTY_RANGE); }
+Range range_from(vec3 s) {
+    vec4 b = refract_beam(s.x, s.yz);
+#ifndef WEIGHT_UNIT
+    // A texel that faces the sun by less than rounding (no weight here) may face it in the scatter dispatch's
+    // compilation, with a weight of that rounding's size: kept.
+    if (!(b.z > 0.0) && !(-dot(u_light, normalize(vec3(-s.yz, 1.0))) > -FACING_SLACK)) return range_empty();
+#endif
+    ivec2 fl = ivec2(floor(clamp(b.xy, -1.0e9, 1.0e9)));
+    return Range(window_range(fl, fl));
+}
+Range range_join(Range a, Range b) { return Range(ivec4(min(a.r.xy, b.r.xy), max(a.r.zw, b.r.zw))); }
+ivec4 block_range(Range r) { return r.r; }
+#endif
+
+Range range_of(ivec2 t, int n) { return range_from(surface_of(t, n)); }
+
+#ifdef SERIAL_BLOCKS
+// One invocation a block, its texels in turn (llvmpipe: a group per core costs more than the loop, and
+// 8 x 8 invocations a block made 4096 groups at 512^2), G x G blocks a group.
+layout(local_size_x = G, local_size_y = G) in;
+void main() {
+    int n = textureSize(u_height, 0).x;
+    ivec2 block = ivec2(gl_GlobalInvocationID.xy);
+    ivec2 t0 = block * B;
+    if (t0.x >= n || t0.y >= n) return;
+    Range range = range_empty();
+    for (int j = 0; j < B && t0.y + j < n; ++j)
+        for (int i = 0; i < B && t0.x + i < n; ++i) range = range_join(range, range_of(t0 + ivec2(i, j), n));
+    imageStore(u_bounds, block, block_range(range));
+}
+#else
+// A GPU: an invocation a column of a block (its B texels in turn, their union in registers), BG blocks side by
+// side a group, so a warp's lanes read consecutive texels of a row; each block's first invocation then joins
+// its B columns from shared memory.  (An invocation a texel, a group a block, joined by four shared atomics a
+// texel on the block's four bounds: 0.167 ms at 4096^2 on an H100, more than the whole region's frame at
+// R = 3, its 64 lanes contending for each address.)
+#define BG (COLUMNS / B)             // blocks a group (COLUMNS: invocations a group, a layout needs a literal)
+layout(local_size_x = COLUMNS) in;
+shared Range s_columns[COLUMNS];
+#ifdef STAGE_BOUNDS
+// The group's strip of heights, its COLUMNS x B texels and a border of one, each read from the texture once
+// (texelFetch at the wrapped index: the values the gathers return), the stencils then from shared memory with
+// the slopes' own expression (central_slope_of): where reading the stencils (two gathers a texel) bounds the
+// pass rather than refracting them.
+#define SW (COLUMNS + 2)
+shared float s_h[(B + 2) * SW];
+#endif
+void main() {
+    int n = textureSize(u_height, 0).x;
+    int lane = int(gl_LocalInvocationID.x);
+    ivec2 block = ivec2(int(gl_WorkGroupID.x) * BG + lane / B, gl_WorkGroupID.y);
+    ivec2 t0 = block * B + ivec2(lane % B, 0);
+#ifdef STAGE_BOUNDS
+    ivec2 corner = ivec2(gl_WorkGroupID.x * COLUMNS, gl_WorkGroupID.y * B) - 1;
+    for (int i = lane; i < (B + 2) * SW; i += COLUMNS)
+        s_h[i] = texelFetch(u_height, ivec2(wrap(corner.x + i % SW, n), wrap(corner.y + i / SW, n)), 0).r;
+    memoryBarrierShared();
+    barrier();
+#endif
+    Range range = range_empty();
+    if (t0.x < 0)                   // the last blocks of a map that is no multiple of B are partial
+        for (int j = 0; j < B && t0.y + j < n; ++j) {
+#ifdef STAGE_BOUNDS
+            int at = (j + 1) * SW + lane + 1;
+            range = range_join(range, range_from(vec3(s_h[at], central_slope_of(s_h[at - 1], s_h[at + 1], s_h[at - SW],
+                                                                                s_h[at + SW]))));
+#else
+            range = range_join(range, range_of(t0 + ivec2(0, j), n));
+#endif
+        }
+    s_columns[lane] = range;
+    memoryBarrierShared();
+    barrier();
+    if (lane % B == 0 && t0.x < n) {
+        for (int i = 1; i < B; ++i) range = range_join(range, s_columns[lane + i]);
+        imageStore(u_bounds, block, block_range(range));
+    }
+}
+#endif

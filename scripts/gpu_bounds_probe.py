@@ -1,0 +1,123 @@
+"""The culled region's bounds pass (two_pass_fused_bounds.comp.glsl), other versions of its shader against the
+tree's: each a complete copy of the file with one thing changed (reports/benchmarks/bounds-probe-h100/variants/),
+its dispatch alone timed with GL_TIME_ELAPSED, all versions interleaved round by round at each resolution and
+``bounds``, and each one's bounds compared byte for byte with the tree's on the same driver (a version that
+leaves out work on purpose, such as ``empty`` or ``noread``, differs).
+
+Each version gets the tree's defines for the GPU layout (an invocation a block's column); a file whose name
+has ``staged`` also gets STAGE_BOUNDS (the layout of 281fa32's staged heights), and ``texel`` (an invocation
+a texel) 128 columns a group with its own group count.  The benchmark's scene at R = 3.
+Usage: python scripts/gpu_bounds_probe.py OUT.csv [--variants DIR] [--resolutions 1024,4096] [--rounds 40]
+"""
+from __future__ import annotations
+
+import argparse
+import csv
+import sys
+import tempfile
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+from caustics.gl import get_context, renderer_info          # noqa: E402
+from caustics.methods import REGISTRY, MethodParams          # noqa: E402
+from caustics.methods import two_pass_fused as fused         # noqa: E402
+from caustics.methods.base import shader_source              # noqa: E402
+from experiments.benchmark import bench_scene, int_list      # noqa: E402
+
+NAME = "two_pass_fused_bounds.comp.glsl"
+WARM_ROUNDS = 3
+
+
+def compiled_versions(ctx, m, scene, variants) -> dict:
+    """The tree's bounds pass of ``m`` and each variant file's, compiled with its defines: name -> (program, groups)."""
+    versions = {"tree": (m.bounds_cs, m.bounds_groups)}
+    for v in variants:
+        defines = m.bounds_defines(columns=True)
+        groups = m.bounds_groups
+        if "staged" in v.stem:
+            defines["STAGE_BOUNDS"] = None
+        if v.stem == "texel":
+            defines["COLUMNS"] = 128
+            groups = (-(-m.n // 128), m.bounds_blocks, 1)
+        with tempfile.TemporaryDirectory() as d:
+            Path(d, NAME).write_text(v.read_text())
+            try:
+                cs = ctx.compute_shader(shader_source(NAME, defines, (Path(d), *m.shader_dirs())))
+            except Exception as e:   # a version this driver refuses: one line, the rest go on
+                print(f"{v.stem}: not compiled: {str(e).strip().splitlines()[-1][:200]}")
+                continue
+        for name, value in (("u_centre", m.centre),):
+            if name in cs:
+                cs[name].value = value
+        m.set_optics_uniforms(cs, scene)
+        versions[v.stem] = (cs, groups)
+    return versions
+
+
+def time_versions(ctx, m, versions: dict, rounds: int) -> tuple[dict, dict]:
+    """Each version's dispatch times (ms) over ``rounds`` interleaved rounds after the warm ones, and whether its
+    bounds equal the tree's."""
+    times = {k: [] for k in versions}
+    same, ref = {}, None
+    for r in range(rounds + WARM_ROUNDS):
+        for k, (cs, groups) in versions.items():
+            m.height_tex.use(0)
+            m.bounds_tex.bind_to_image(1, read=False, write=True)
+            q = ctx.query(time=True)
+            with q:
+                cs.run(*groups)
+            ctx.memory_barrier()
+            ctx.finish()
+            if r == 0:
+                data = m.bounds_tex.read()
+                ref = data if k == "tree" else ref
+                same[k] = data == ref
+            if r >= WARM_ROUNDS:
+                times[k].append(q.elapsed / 1e6)
+    return times, same
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    p.add_argument("out")
+    p.add_argument("--variants", default=str(Path(__file__).resolve().parents[1] / "reports/benchmarks/bounds-probe-h100/variants"))
+    p.add_argument("--resolutions", default="1024,2048,4096")
+    p.add_argument("--rounds", type=int, default=40)
+    a = p.parse_args(argv)
+    ctx = get_context(430)
+    info = renderer_info(ctx)
+    print(info)
+    variants = sorted(Path(a.variants).glob("*.glsl"))
+    rows = []
+    for n in int_list(a.resolutions, "--resolutions", minimum=8):
+        scene = bench_scene(n)
+        for bounds in ("refract", "interval"):
+            m = REGISTRY["two-pass-fused"](ctx, n, MethodParams(radius=3, options=fused.FusedOptions(
+                form="scatter", region="culled", bounds=bounds)))
+            m.set_scene(scene)
+            m.upload(scene.heights())
+            versions = compiled_versions(ctx, m, scene, variants)
+            times, same = time_versions(ctx, m, versions, a.rounds)
+            tree_ms = float(np.median(times["tree"]))
+            for k, t in times.items():
+                q1, med, q3 = np.percentile(t, [25, 50, 75])
+                rows.append({"resolution": n, "bounds": bounds, "variant": k, "median_ms": round(float(med), 5),
+                             "q25_ms": round(float(q1), 5), "q75_ms": round(float(q3), 5), "frames": len(t),
+                             "ratio_to_tree": round(float(med) / tree_ms, 3) if tree_ms > 0 else "",
+                             "same_bounds": same[k], "renderer": info["renderer"]})
+                print(" ".join(str(rows[-1][c]) for c in ("resolution", "bounds", "variant", "median_ms", "ratio_to_tree", "same_bounds")))
+            for k, (cs, _) in versions.items():
+                if k != "tree":
+                    cs.release()
+            m.release()
+    with open(a.out, "w", newline="") as f:
+        w = csv.DictWriter(f, fieldnames=list(rows[0]))
+        w.writeheader()
+        w.writerows(rows)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
