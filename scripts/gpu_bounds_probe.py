@@ -1,13 +1,14 @@
 """The culled region's bounds pass (two_pass_fused_bounds.comp.glsl), other versions of its shader against the
-tree's: each a complete copy of the file with one thing changed (reports/benchmarks/bounds-probe-h100/variants/),
-its dispatch alone timed with GL_TIME_ELAPSED, all versions interleaved round by round at each resolution and
-``bounds``, and each one's bounds compared byte for byte with the tree's on the same driver (a version that
-leaves out work on purpose, such as ``empty`` or ``noread``, differs).
+tree's: the shader of commit 281fa32 (reports/benchmarks/bounds-probe-h100/base-281fa32.glsl), and that shader
+with one thing changed (``variants.toml`` beside it: what, and the text replaced).  Each version's dispatch
+alone is timed with GL_TIME_ELAPSED (on a GPU: llvmpipe's queries read about zero for compute), all versions
+interleaved round by round at each resolution and ``bounds``, and each one's bounds are compared byte for byte
+with the tree's on the same driver (a version that leaves out work on purpose, such as ``empty``, differs).
 
-Each version gets the tree's defines for the GPU layout (an invocation a block's column); a file whose name
-has ``staged`` also gets STAGE_BOUNDS (the layout of 281fa32's staged heights), and ``texel`` (an invocation
-a texel) 128 columns a group with its own group count.  The benchmark's scene at R = 3.
-Usage: python scripts/gpu_bounds_probe.py OUT.csv [--variants DIR] [--resolutions 1024,4096] [--rounds 40]
+Each version gets the tree's defines for the GPU layout (an invocation a block's column); a version whose name
+has ``staged`` also gets STAGE_BOUNDS (281fa32's staged heights), and ``texel`` (an invocation a texel) 128
+columns a group with its own group count.  The benchmark's scene at R = 3.
+Usage: python scripts/gpu_bounds_probe.py OUT.csv [--resolutions 1024,4096] [--rounds 40] [--only slide,empty]
 """
 from __future__ import annotations
 
@@ -15,6 +16,7 @@ import argparse
 import csv
 import sys
 import tempfile
+import tomllib
 from pathlib import Path
 
 import numpy as np
@@ -27,32 +29,47 @@ from caustics.methods.base import shader_source              # noqa: E402
 from experiments.benchmark import bench_scene, int_list      # noqa: E402
 
 NAME = "two_pass_fused_bounds.comp.glsl"
+PROBE = Path(__file__).resolve().parents[1] / "reports/benchmarks/bounds-probe-h100"
 WARM_ROUNDS = 3
+
+
+def version_sources(only: set[str] | None = None) -> dict[str, str]:
+    """Each version's source: the base file, and each ``variants.toml`` entry's replacements applied to it."""
+    base = (PROBE / "base-281fa32.glsl").read_text()
+    sources = {"base-281fa32": base}
+    for name, entry in tomllib.loads((PROBE / "variants.toml").read_text()).items():
+        text = base
+        for old, new in entry["replace"]:
+            if text.count(old) != 1:
+                raise ValueError(f"variants.toml [{name}]: a replaced text is not in the base exactly once")
+            text = text.replace(old, new)
+        sources[name] = text
+    return {k: v for k, v in sources.items() if only is None or k in only}
 
 
 def compiled_versions(ctx, m, scene, variants) -> dict:
     """The tree's bounds pass of ``m`` and each variant file's, compiled with its defines: name -> (program, groups)."""
     versions = {"tree": (m.bounds_cs, m.bounds_groups)}
-    for v in variants:
+    for stem, source in variants.items():
         defines = m.bounds_defines(columns=True)
         groups = m.bounds_groups
-        if "staged" in v.stem:
+        if "staged" in stem:
             defines["STAGE_BOUNDS"] = None
-        if v.stem == "texel":
+        if stem == "texel":
             defines["COLUMNS"] = 128
             groups = (-(-m.n // 128), m.bounds_blocks, 1)
         with tempfile.TemporaryDirectory() as d:
-            Path(d, NAME).write_text(v.read_text())
+            Path(d, NAME).write_text(source)
             try:
                 cs = ctx.compute_shader(shader_source(NAME, defines, (Path(d), *m.shader_dirs())))
             except Exception as e:   # a version this driver refuses: one line, the rest go on
-                print(f"{v.stem}: not compiled: {str(e).strip().splitlines()[-1][:200]}")
+                print(f"{stem}: not compiled: {str(e).strip().splitlines()[-1][:200]}")
                 continue
         for name, value in (("u_centre", m.centre),):
             if name in cs:
                 cs[name].value = value
         m.set_optics_uniforms(cs, scene)
-        versions[v.stem] = (cs, groups)
+        versions[stem] = (cs, groups)
     return versions
 
 
@@ -82,14 +99,14 @@ def time_versions(ctx, m, versions: dict, rounds: int) -> tuple[dict, dict]:
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     p.add_argument("out")
-    p.add_argument("--variants", default=str(Path(__file__).resolve().parents[1] / "reports/benchmarks/bounds-probe-h100/variants"))
+    p.add_argument("--only", default=None, help="comma-separated version names (default: every one)")
     p.add_argument("--resolutions", default="1024,2048,4096")
     p.add_argument("--rounds", type=int, default=40)
     a = p.parse_args(argv)
     ctx = get_context(430)
     info = renderer_info(ctx)
     print(info)
-    variants = sorted(Path(a.variants).glob("*.glsl"))
+    variants = version_sources(set(a.only.split(",")) if a.only else None)
     rows = []
     for n in int_list(a.resolutions, "--resolutions", minimum=8):
         scene = bench_scene(n)
