@@ -42,9 +42,7 @@ VARIANTS = [("scatter fetch", "two-pass-fused", {"form": "scatter", "height_read
             *[(f"scatter fetch -{a}", "two-pass-fused", {"form": "scatter", "height_reads": "fetch"}, a)
               for a in ("atomics", "fetches", "optics", "optics+atomics")],
             ("scatter culled", "two-pass-fused", {"form": "scatter", "region": "culled"}, "none"),
-            ("scatter culled interval", "two-pass-fused", {"form": "scatter", "region": "culled", "bounds": "interval"}, "none"),
-            ("scatter culled interval staged", "two-pass-fused",
-             {"form": "scatter", "region": "culled", "bounds": "interval", "bounds_staged": True}, "none"),
+            ("scatter culled refract", "two-pass-fused", {"form": "scatter", "region": "culled", "bounds": "refract"}, "none"),
             ("scatter-compute", "scatter-compute", {}, "none"),
             ("footprint-fused tile", "two-pass-footprint-fused", {"refract": "tile"}, "none")]
 KINDS = ("fp32", "int", "convert", "texture", "atomic", "memory", "control", "other")

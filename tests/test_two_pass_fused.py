@@ -171,8 +171,7 @@ def test_no_tile_fits_is_refused_in_one_line(gl, tmp_path, monkeypatch, capsys):
     ({"form": "texel", "region": "culled"}, "region: an option of the scatter form"),
     ({"region": "culled", "stage_heights": True}, "the staged heights are the whole region's"),
     ({"bounds": "interval"}, "the culled region's bounds pass"),
-    ({"form": "texel", "bounds": "interval"}, "bounds: an option of the scatter form"),
-    ({"bounds_staged": True}, "bounds_staged: the culled region's bounds pass")])
+    ({"form": "texel", "bounds": "interval"}, "bounds: an option of the scatter form")])
 def test_bad_options_are_bad_input(options, match):
     with pytest.raises(InputError, match=match):
         fused.FusedOptions(**options)
@@ -458,7 +457,7 @@ def test_the_bounds_pass_bounds_where_each_block_adds(gl, rng, radius, n, spread
     tile they cannot reach: with displacements of ~2 pixels at R = 15 each block's range spans a few
     pixels, not the window's 31."""
     scene = scene_with_displacement(rng, spread, n, 35.0, 27.0)
-    m, _, got = culled_frame(gl, scene, radius)
+    m, _, got = culled_frame(gl, scene, radius, bounds="refract")
     lo, hi = block_bounds(m.read_beams(), search_centre(scene), radius, n)
     # got[y, x] holds block (x, y): (lo.x, lo.y, hi.x, hi.y); one texel's floor may differ by one between
     # the two shaders' float contractions (what the widening covers), so equal to within one.
@@ -480,8 +479,9 @@ def test_the_interval_bounds_hold_every_texels_own(gl, rng, n, radius, spread, z
     (where beams facing away add too); and not much looser than the union: on average at most a quarter and two
     pixels wider (the box ignores how a block's heights and slopes go together)."""
     scene = scene_with_displacement(rng, spread, n, zenith, azimuth)
-    _, _, exact = culled_frame(gl, scene, radius, weight=weight)
-    m, _, boxed = culled_frame(gl, scene, radius, weight=weight, bounds="interval")
+    _, _, exact = culled_frame(gl, scene, radius, weight=weight, bounds="refract")
+    m, _, boxed = culled_frame(gl, scene, radius, weight=weight)      # auto: the interval bounds
+    assert m.tile.interval
     kept = exact[..., 0] <= exact[..., 2]
     assert kept.any()
     assert (boxed[..., 0] <= boxed[..., 2])[kept].all()
@@ -556,34 +556,17 @@ def test_the_scatter_dispatch_visits_only_the_blocks_the_bounds_keep(gl, rng):
 
 
 @pytest.mark.gl43
-def test_the_gpus_bounds_pass_is_llvmpipes(gl, rng):
-    """The bounds pass a GPU runs (an invocation a block's column, the columns joined in shared memory) stores
-    what llvmpipe's (an invocation a block, in turn) does, partial blocks and rows of blocks included."""
-    for radius, n in ((7, 50), (3, 12), (15, 64), (7, 300)):     # 300: 38 blocks a row, two groups
-        scene = scene_with_displacement(rng, 3.0, n, 35.0, 27.0)
-        m, _, _ = culled_frame(gl, scene, radius)
-        assert bounds_pass_by_columns(gl, m, scene) == m.bounds_tex.read(), (radius, n)
-        m.release()
-
-
-@pytest.mark.gl43
-@pytest.mark.parametrize("bounds", ["refract", "interval"])
-def test_the_staged_bounds_pass_stores_what_the_texture_reads_do(gl, rng, bounds):
-    """bounds_staged (the group's strip of heights read into shared memory once, the stencils from there) stores
-    the same bounds as reading each texel's stencil from the texture, byte for byte (the same heights, the same
-    expressions): partial blocks, a map narrower than a group's strip (12^2: its border wraps more than once),
-    two groups a row (300^2); and the culled frame with it gives the whole region's map."""
+@pytest.mark.parametrize("bounds,height_reads", [("refract", "auto"), ("interval", "auto"), ("interval", "fetch")])
+def test_the_gpus_bounds_pass_is_llvmpipes(gl, rng, bounds, height_reads):
+    """The bounds pass a GPU runs (an invocation a block's column, its rows' heights gathered in pairs, the columns
+    joined in shared memory) stores what llvmpipe's (an invocation a block, each texel's stencil read in turn, by
+    gathers or by fetches) does, byte for byte: partial blocks, a map narrower than a group's 256 columns (12^2:
+    the gathers wrap), two groups a row (300^2)."""
     for radius, n in ((7, 50), (3, 12), (15, 64), (7, 300)):
         scene = scene_with_displacement(rng, 3.0, n, 35.0, 27.0)
-        m, _, read = culled_frame(gl, scene, radius, bounds=bounds)
-        staged, got, bytes_staged = culled_frame(gl, scene, radius, bounds=bounds, bounds_staged=True)
-        assert staged.tile.bounds_staged and str(staged.tile).endswith("staged-bounds")
-        assert np.array_equal(bytes_staged, read), (radius, n)
-        whole = render(scene, method="two-pass-fused", radius=radius, repeats=1, pool=MethodPool(), form="scatter",
-                       region="window").map
-        np.testing.assert_allclose(got, whole, rtol=0, atol=1e-6 * whole.max())
+        m, _, _ = culled_frame(gl, scene, radius, bounds=bounds, height_reads=height_reads)
+        assert bounds_pass_by_columns(gl, m, scene) == m.bounds_tex.read(), (radius, n)
         m.release()
-        staged.release()
 
 
 @pytest.mark.gl43

@@ -116,8 +116,6 @@ class FusedOptions(MethodOptions):
     """scatter form: visit every texel whose window reaches the tile, or only the 8 x 8 blocks whose beams can land in it (a bounds pass first); auto: the whole region (culling measured slower on llvmpipe and an H100)"""
     bounds: Literal["auto", "refract", "interval"] = "auto"
     """culled region: each block's range from its texels each refracted, or from the box of their heights and slopes refracted once by interval arithmetic; auto: refract (interval: half the bounds pass on llvmpipe, the same on an H100, slightly looser)"""
-    bounds_staged: bool = False
-    """culled region: the bounds pass reads its group's heights into shared memory once (an invocation a block's column, on any renderer), else each texel's stencil from the texture"""
     height_reads: Literal["auto", "fetch", "gather"] = "auto"
     """scatter form, heights not staged: each texel's stencil from five texelFetches or two textureGathers of the repeating texture (no index wraps); auto: gather (measured faster on llvmpipe and an H100)"""
     fetch: Literal["auto", "staged", "direct"] = "auto"
@@ -138,8 +136,6 @@ class FusedOptions(MethodOptions):
             raise InputError(f"{' and '.join(given)}: options of different forms ({', '.join(sorted(forms))})")
         if self.bounds != "auto" and self.region != "culled":
             raise InputError(f"bounds={self.bounds}: the culled region's bounds pass (region=culled)")
-        if self.bounds_staged and self.region != "culled":
-            raise InputError("bounds_staged: the culled region's bounds pass (region=culled)")
         if self.stage_heights and self.region == "culled":
             raise InputError("region=culled and stage_heights: the staged heights are the whole region's")
         if self.stage_heights and self.height_reads != "auto":
@@ -165,7 +161,6 @@ class FusedOptions(MethodOptions):
 # Each form's own options: (the form, the value that asks for nothing).  A tile is every form's.
 FORM_OPTIONS = {"accumulator": ("texel", "auto"), "stage_heights": ("scatter", False),
                 "height_reads": ("scatter", "auto"), "region": ("scatter", "auto"), "bounds": ("scatter", "auto"),
-                "bounds_staged": ("scatter", False),
                 "fetch": ("rows", "auto")}
 
 
@@ -201,7 +196,6 @@ class ScatterTile:
     gathered: bool = False  # each texel's stencil from two textureGathers (GATHER_HEIGHTS) instead of five fetches
     cull_cap: int = 0       # region culled (REGION_CULLED): room for this many blocks in its list; 0: not culled
     interval: bool = False  # culled: the bounds pass's ranges by interval arithmetic (BOUNDS_INTERVAL)
-    bounds_staged: bool = False  # culled: the bounds pass's heights staged in shared memory (STAGE_BOUNDS)
     form = "scatter"
 
     @property
@@ -236,8 +230,7 @@ class ScatterTile:
 
     def __str__(self):
         return (f"scatter {self.t}x{self.l}" + (" staged" if self.staged else "") + (" gathered" if self.gathered else "")
-                + (" culled" if self.culled else "") + (" interval" if self.culled and self.interval else "")
-                + (" staged-bounds" if self.culled and self.bounds_staged else ""))
+                + (" culled" if self.culled else "") + (" interval" if self.culled and self.interval else ""))
 
 
 @dataclass(frozen=True)
@@ -491,8 +484,7 @@ class TwoPassFused(ComputePrepass):
                 culled = o.region == "culled"    # auto: the whole region (culling measured slower everywhere)
                 tile = (with_cull(replace(parse_scatter_tile(forced), staged=staged), radius, resolution, culled) if forced
                         else scatter_tile_for(ctx, radius, limit, max_threads, staged, resolution, culled))
-                tile = replace(tile, gathered=gathered_for(o), interval=culled and o.bounds == "interval",
-                               bounds_staged=culled and o.bounds_staged)
+                tile = replace(tile, gathered=gathered_for(o), interval=culled and o.bounds != "refract")
                 extra = " with staged heights" if staged else ""
             what = f"tile {tile.t}x{tile.l}" if forced else f"two-pass-fused ({tile})"
             refuse_if_over(tile, what + extra, radius, limit, max_threads)
@@ -539,8 +531,8 @@ class TwoPassFused(ComputePrepass):
                 self.bounds_blocks = -(-resolution // CULL_BLOCK)
                 # On a GPU an invocation a block's column, 32 blocks a row a group; on llvmpipe an invocation a
                 # block, 8 x 8 blocks a group (4096 groups of 64 texels at 512^2 took longer than refracting the
-                # map twice over there).  Staged heights (bounds_staged) are the columns' layout's, on any renderer.
-                columns = not is_software(ctx) or t.bounds_staged
+                # map twice over there).
+                columns = not is_software(ctx)
                 self.bounds_cs = ctx.compute_shader(self.shader("two_pass_fused_bounds.comp.glsl",
                                                                 self.bounds_defines(columns)))
                 self.bounds_groups = bounds_groups(self.bounds_blocks, columns)
@@ -561,8 +553,7 @@ class TwoPassFused(ComputePrepass):
         """The culled region's bounds pass's defines for this tile: an invocation a block's column (``columns``,
         a GPU's layout and the staged heights') or an invocation a block (llvmpipe's)."""
         t = self.tile
-        grouping = ({"COLUMNS": CULL_BLOCK * ROW_GROUP, **({"STAGE_BOUNDS": None} if t.bounds_staged else {})}
-                    if columns else {"SERIAL_BLOCKS": None, "G": SERIAL_GROUP})
+        grouping = {"COLUMNS": CULL_BLOCK * ROW_GROUP} if columns else {"SERIAL_BLOCKS": None, "G": SERIAL_GROUP}
         flags = (["GATHER_HEIGHTS"] if t.gathered else []) + (["BOUNDS_INTERVAL"] if t.interval else [])
         return {"R": self.params.radius, "B": CULL_BLOCK, **grouping, **dict.fromkeys(flags), **self._prepass_defines()}
 

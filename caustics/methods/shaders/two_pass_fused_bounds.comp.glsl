@@ -11,10 +11,10 @@
 // and a floor that moves by one must not drop a product (not even at the window's edge).
 // A block none of whose beams adds anywhere stores an empty range (lo > hi).
 // Defines: R, B (block edge), COLUMNS (B x blocks a group) or SERIAL_BLOCKS with G (below), optionally WEIGHT_UNIT,
-// GATHER_HEIGHTS (each texel's stencil from two textureGathers, as in the scatter dispatch) and BOUNDS_INTERVAL
+// GATHER_HEIGHTS (SERIAL_BLOCKS: each texel's stencil from two textureGathers, as in the scatter dispatch; the
+// columns always gather, a column's rows in pairs: the same height values either way) and BOUNDS_INTERVAL
 // (the block's range from the box of its texels' heights and slopes, refracted once by interval arithmetic,
-// instead of each texel refracted: below); with COLUMNS, STAGE_BOUNDS (the group's heights read once into
-// shared memory).
+// instead of each texel refracted: below).
 #include "common.glsl"
 #include "optics.glsl"
 layout(binding = 0) uniform sampler2D u_height;
@@ -23,11 +23,11 @@ uniform ivec2 u_centre;
 #define EMPTY (1 << 29)
 #define EMPTY_RANGE ivec4(EMPTY, EMPTY, -EMPTY, -EMPTY)
 #define FACING_SLACK 1.0e-6      // cos_i below which a beam faces away in every compilation (a few ulps of 1)
-#if defined(STAGE_BOUNDS) && !defined(COLUMNS)
-#error "STAGE_BOUNDS stages the columns' strips (COLUMNS)"
-#endif
 #if defined(COLUMNS) && (COLUMNS % B) != 0
 #error "COLUMNS must be a multiple of B: a block's columns are joined within its group"
+#endif
+#if defined(COLUMNS) && (B % 2) != 0
+#error "B must be even: a column's rows are read in pairs"
 #endif
 
 // Offsets fl .. fh (floors of the displacement, per axis) widened by one and clamped to the window, or empty.
@@ -128,7 +128,7 @@ void main() {
     imageStore(u_bounds, block, block_range(range));
 }
 #else
-// A GPU: an invocation a column of a block (its B texels in turn, their union in registers), BG blocks side by
+// A GPU: an invocation a column of a block (its B texels' heights read, then their union in registers), BG blocks side by
 // side a group, so a warp's lanes read consecutive texels of a row; each block's first invocation then joins
 // its B columns from shared memory.  (An invocation a texel, a group a block, joined by four shared atomics a
 // texel on the block's four bounds: 0.167 ms at 4096^2 on an H100, more than the whole region's frame at
@@ -136,37 +136,32 @@ void main() {
 #define BG (COLUMNS / B)             // blocks a group (COLUMNS: invocations a group, a layout needs a literal)
 layout(local_size_x = COLUMNS) in;
 shared Range s_columns[COLUMNS];
-#ifdef STAGE_BOUNDS
-// The group's strip of heights, its COLUMNS x B texels and a border of one, each read from the texture once
-// (texelFetch at the wrapped index: the values the gathers return), the stencils then from shared memory with
-// the slopes' own expression (central_slope_of): where reading the stencils (two gathers a texel) bounds the
-// pass rather than refracting them.
-#define SW (COLUMNS + 2)
-shared float s_h[(B + 2) * SW];
-#endif
 void main() {
     int n = textureSize(u_height, 0).x;
     int lane = int(gl_LocalInvocationID.x);
     ivec2 block = ivec2(int(gl_WorkGroupID.x) * BG + lane / B, gl_WorkGroupID.y);
     ivec2 t0 = block * B + ivec2(lane % B, 0);
-#ifdef STAGE_BOUNDS
-    ivec2 corner = ivec2(gl_WorkGroupID.x * COLUMNS, gl_WorkGroupID.y * B) - 1;
-    for (int i = lane; i < (B + 2) * SW; i += COLUMNS)
-        s_h[i] = texelFetch(u_height, ivec2(wrap(corner.x + i % SW, n), wrap(corner.y + i / SW, n)), 0).r;
-    memoryBarrierShared();
-    barrier();
-#endif
+    // The column's heights from two textureGathers a pair of its rows and one each above and below, B + 2 a
+    // column where each texel's own stencil takes two (the pass is bound by its reads when the block's range
+    // comes from intervals: reports/benchmarks/bounds-probe-h100/); the same values as surface_of's gathers.
+    // A gather at the corner (cx, cy) holds texels cx - 1, cx by cy - 1, cy as (x-1, y), (x, y), (x, y-1), (x-1, y-1)
+    // (surface_gathered).  hc[j + 1] = h(x, y0 + j) for j = -1 .. B; hl[j], hr[j] = h(x - 1, y0 + j), h(x + 1, y0 + j).
+    float hc[B + 2], hl[B], hr[B];
+    float inv_n = 1.0 / float(n);
+    for (int k = 0; k < B / 2; ++k) {
+        float cy = float(t0.y + 2 * k + 1);
+        vec4 west = textureGather(u_height, vec2(float(t0.x), cy) * inv_n);
+        vec4 east = textureGather(u_height, vec2(float(t0.x + 1), cy) * inv_n);
+        hl[2 * k] = west.w; hl[2 * k + 1] = west.x; hc[2 * k + 1] = west.z; hc[2 * k + 2] = west.y;
+        hr[2 * k] = east.z; hr[2 * k + 1] = east.y;
+    }
+    hc[0] = textureGather(u_height, vec2(t0) * inv_n).z;
+    hc[B + 1] = textureGather(u_height, vec2(float(t0.x + 1), float(t0.y + B)) * inv_n).x;
     Range range = range_empty();
     if (t0.x < n)                   // the last blocks of a map that is no multiple of B are partial
-        for (int j = 0; j < B && t0.y + j < n; ++j) {
-#ifdef STAGE_BOUNDS
-            int at = (j + 1) * SW + lane + 1;
-            range = range_join(range, range_from(vec3(s_h[at], central_slope_of(s_h[at - 1], s_h[at + 1], s_h[at - SW],
-                                                                                s_h[at + SW]))));
-#else
-            range = range_join(range, range_of(t0 + ivec2(0, j), n));
-#endif
-        }
+        for (int j = 0; j < B; ++j)
+            if (t0.y + j < n)
+                range = range_join(range, range_from(vec3(hc[j + 1], central_slope_of(hl[j], hr[j], hc[j], hc[j + 2]))));
     s_columns[lane] = range;
     memoryBarrierShared();
     barrier();
