@@ -16,6 +16,7 @@ import argparse
 import csv
 import sys
 import tempfile
+import time
 import tomllib
 from pathlib import Path
 
@@ -26,11 +27,12 @@ from caustics.gl import get_context, renderer_info          # noqa: E402
 from caustics.methods import REGISTRY, MethodParams          # noqa: E402
 from caustics.methods import two_pass_fused as fused         # noqa: E402
 from caustics.methods.base import shader_source              # noqa: E402
-from experiments.benchmark import bench_scene, int_list      # noqa: E402
+from experiments.benchmark import bench_scene, int_list, machine_state      # noqa: E402
 
 NAME = "two_pass_fused_bounds.comp.glsl"
 PROBE = Path(__file__).resolve().parents[1] / "reports/benchmarks/bounds-probe-h100"
 WARM_ROUNDS = 3
+SPIN_UP_S = 1.0
 
 
 def version_sources(only: set[str] | None = None) -> dict[str, str]:
@@ -78,6 +80,12 @@ def time_versions(ctx, m, versions: dict, rounds: int) -> tuple[dict, dict]:
     bounds equal the tree's."""
     times = {k: [] for k in versions}
     same, ref = {}, None
+    # The clocks up first: a GPU fresh from idle ran the first resolution's dispatches 2-3x slower (call 12.3).
+    cs, groups = versions["tree"]
+    start = time.perf_counter()
+    while time.perf_counter() - start < SPIN_UP_S:
+        cs.run(*groups)
+        ctx.finish()
     for r in range(rounds + WARM_ROUNDS):
         for k, (cs, groups) in versions.items():
             m.height_tex.use(0)
@@ -116,14 +124,18 @@ def main(argv=None) -> int:
             m.set_scene(scene)
             m.upload(scene.heights())
             versions = compiled_versions(ctx, m, scene, variants)
+            before = machine_state()
             times, same = time_versions(ctx, m, versions, a.rounds)
+            after = machine_state()
+            clocks = {f"{k}_{end}": state.get(k, "") for end, state in (("start", before), ("end", after))
+                      for k in ("gpu_sm_mhz", "gpu_throttle")}
             tree_ms = float(np.median(times["tree"]))
             for k, t in times.items():
                 q1, med, q3 = np.percentile(t, [25, 50, 75])
                 rows.append({"resolution": n, "bounds": bounds, "variant": k, "median_ms": round(float(med), 5),
                              "q25_ms": round(float(q1), 5), "q75_ms": round(float(q3), 5), "frames": len(t),
                              "ratio_to_tree": round(float(med) / tree_ms, 3) if tree_ms > 0 else "",
-                             "same_bounds": same[k], "renderer": info["renderer"]})
+                             "same_bounds": same[k], "renderer": info["renderer"], **clocks})
                 print(" ".join(str(rows[-1][c]) for c in ("resolution", "bounds", "variant", "median_ms", "ratio_to_tree", "same_bounds")))
             for k, (cs, _) in versions.items():
                 if k != "tree":

@@ -28,11 +28,11 @@ methods_benchmark() {
 }
 # Each form of the fused two-pass beside two-pass-compute over the goal's range (512^2-4096^2, R = 3-31),
 # all interleaved in one set of rounds per resolution: scatter (the GPU default) with its heights gathered
-# (auto: two textureGathers, the default) and fetched (height_reads fetch), its region whole (auto) and culled to the
+# (auto: two textureGathers, the default) and fetched (height_reads fetch), its region as auto picks, whole and culled to the
 # blocks whose beams can reach the tile (region culled: a bounds pass first), texel through its shared accumulator,
 # texel with map atomics only, texel as its default picks; $1 seconds of rounds per resolution.
 forms_benchmark() {
-  python3 -m experiments.benchmark --methods two-pass-compute,two-pass-fused --form scatter,texel --accumulator auto,shared,global --height-reads auto,fetch --region auto,culled --resolutions 512,1024,2048,4096 --radii 3,7,15,31 --min-frames 20 --budget-s "$1" --no-bound --out "$OUT/fused-forms-gpu.csv"
+  python3 -m experiments.benchmark --methods two-pass-compute,two-pass-fused --form scatter,texel --accumulator auto,shared,global --height-reads auto,fetch --region auto,window,culled --resolutions 512,1024,2048,4096 --radii 3,7,15,31 --min-frames 20 --budget-s "$1" --no-bound --out "$OUT/fused-forms-gpu.csv"
 }
 for stage in "$@"; do
   case "$stage" in

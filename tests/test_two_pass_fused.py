@@ -304,6 +304,23 @@ def test_the_method_takes_the_gpu_tile_for_its_resolution(gl, monkeypatch):
 
 
 @pytest.mark.gl43
+def test_the_region_is_culled_by_default_only_on_a_gpu_from_its_resolution(gl, monkeypatch):
+    """region auto: the whole region on llvmpipe at any resolution and on a GPU below CULLED_FROM; culled (with the
+    interval bounds) on a GPU from there, unless the heights are staged; region asked for wins either way."""
+    tile = lambda n, **o: REGISTRY["two-pass-fused"].tile_for(gl, 7, fused.FusedOptions(form="scatter", **o), n)
+    big = fused.CULLED_FROM
+    assert not tile(big).culled and not tile(8192).culled           # llvmpipe
+    assert tile(big, region="culled").culled
+    monkeypatch.setattr(fused, "is_software", lambda ctx: False)
+    monkeypatch.setattr(fused, "max_shared_bytes", lambda ctx: 49152)
+    assert not tile(big // 2).culled and not tile(None).culled
+    assert tile(big).culled and tile(big).interval and tile(2 * big).culled
+    assert not tile(big, region="window").culled
+    assert not tile(big, stage_heights=True).culled and tile(big, stage_heights=True).staged
+    assert tile(big // 2, region="culled", bounds="refract").culled and not tile(big // 2, region="culled", bounds="refract").interval
+
+
+@pytest.mark.gl43
 @pytest.mark.parametrize("radius,n", [(0, 33), (16, 40), (39, 24)])
 def test_staged_heights_give_the_same_gather_at_any_radius(gl, rng, radius, n):
     """Staged heights with a window that wraps the map (R = 39 on 24^2: the staged region holds each texel

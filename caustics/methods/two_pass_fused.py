@@ -429,6 +429,23 @@ def texel_tile_for(ctx, radius: int, shared_limit: int, max_threads: int, shared
     return tile
 
 
+# The culled region pays on a GPU from this resolution on (region auto; not on llvmpipe, where it is 1.0-2.2x
+# slower at 512^2): with each column's heights gathered in pairs and interval bounds the bounds pass is 0.061 ms
+# at 4096^2 on an H100, and the culled frame 1.00 / 0.94 / 0.87 / 0.91 of the whole region's at R = 3 / 7 / 15
+# / 31, 1.09-1.43x at 2048^2 and 1.3-1.9x at 1024^2 (reports/benchmarks/region-h100/fused-region-gpu.csv).
+CULLED_FROM = 4096
+
+
+def culled_for(ctx, options: FusedOptions, resolution: int | None) -> bool:
+    """Whether the scatter form visits only the blocks whose beams can reach the tile (``region``): asked for, or
+    by default on a GPU at :data:`CULLED_FROM` and above where the heights are not staged (staged heights are
+    the whole region's)."""
+    if options.region != "auto":
+        return options.region == "culled"
+    return (not is_software(ctx) and resolution is not None and resolution >= CULLED_FROM
+            and not options.stage_heights)
+
+
 def gathered_for(options: FusedOptions) -> bool:
     """Whether the scatter form reads each texel's stencil with two textureGathers (``height_reads``): unless
     fetches are asked for or the heights are staged.  Gathering took 0.81-0.88 of the five fetches' time on
@@ -481,7 +498,7 @@ class TwoPassFused(ComputePrepass):
                 # Heights fetched, staged (stage_heights) or gathered (height_reads); the region visited
                 # whole or by the blocks whose beams can reach the tile (region).
                 staged = o.stage_heights
-                culled = o.region == "culled"    # auto: the whole region (culling measured slower everywhere)
+                culled = culled_for(ctx, o, resolution)
                 tile = (with_cull(replace(parse_scatter_tile(forced), staged=staged), radius, resolution, culled) if forced
                         else scatter_tile_for(ctx, radius, limit, max_threads, staged, resolution, culled))
                 tile = replace(tile, gathered=gathered_for(o), interval=culled and o.bounds != "refract")

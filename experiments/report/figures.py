@@ -804,7 +804,7 @@ def benchmark_figure(out: Path, folder: Path | None = None) -> FigureOut:
 
 def benchmark_variant(method: str, mesh_grid=None, config=None) -> str:
     """What a benchmark row's curve is: the method, mesh-warp with its grid, two-pass-fused with its form
-    (read from ``method_config``, "tile scatter 64x8 [staged|gathered] [culled [interval] [staged-bounds]]", "tile texel 32x8 global", "tile 32x64x4"
+    (read from ``method_config``, "tile scatter 64x8 [staged|gathered] [culled [interval]]", "tile texel 32x8 global", "tile 32x64x4"
     for rows),
     another method with what it chose ("two-pass-footprint-fused (refract tile)")."""
     if method == "mesh-warp" and mesh_grid is not None and finite(mesh_grid):
@@ -814,7 +814,7 @@ def benchmark_variant(method: str, mesh_grid=None, config=None) -> str:
         if words and words[0] == "texel":
             return " ".join(["two-pass-fused texel"] + words[2:3])
         if words and words[0] == "scatter":
-            return "two-pass-fused scatter" + "".join(f" {w}" for w in ("staged", "gathered", "culled", "interval", "staged-bounds") if w in words)
+            return "two-pass-fused scatter" + "".join(f" {w}" for w in ("staged", "gathered", "culled", "interval") if w in words)
         return "two-pass-fused rows"
     if isinstance(config, str) and config:
         return f"{method} ({config})"    # two-pass-footprint-fused's refraction
