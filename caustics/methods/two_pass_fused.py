@@ -45,27 +45,25 @@ texture at the texel's unwrapped index (no wrapped indices, so the region loops 
 (``reports/benchmarks/fused-scatter-options-llvmpipe.csv``) and 0.90-0.99 on an H100 at
 512^2-4096^2, R = 3-31 (``height-reads-h100/fused-forms-gpu.csv``); ``"fetch"`` keeps the five ``texelFetch``es.
 ``region = "culled"`` visits only the 8 x 8 blocks of the region whose beams can land in the tile:
-a bounds pass first refracts each texel once and stores, per block, the offsets (pixel - texel)
-its beams can add to within the window (``two_pass_fused_bounds.comp.glsl``; each beam's two pixels
-widened by one before the window clamps them, so a floor that two compilations round differently
-drops nothing), and each group lists the blocks
-that reach its tile before visiting their texels.  The same products, fewer texels where the
-beams move less than R, and far fewer where they move further (they leave the window and add
-nothing): for the benchmark's scene at R = 31 1.4 texels a pixel at 512^2 and 1.1 at 4096^2 against
-the region's 3.9, 0.02-0.21 at 4096^2 and R = 3-15 against 1.2-2.2
-(``reports/benchmarks/visits/culled-visits.csv``).  On llvmpipe it is
-1.0-2.2x slower than the whole region at every R = 3-31 (the bounds pass alone is a fifth of its
-frame, and what the region's cheap misses saved does not pay for the list), and on an H100 1.09-2.3x
-slower at 512^2-4096^2, R = 3-31 but for 4096^2, R = 15 and 31, where it is level (0.99-1.00;
-``fused-forms-gpu-h100.csv``: the bounds pass refracts every texel once, 0.084 ms at 4096^2, and the
-culled dispatch with next to nothing to visit still takes 0.57 of the whole region's frame), so
-``auto`` is the whole region everywhere.  ``bounds = "interval"`` makes each block's range from the box of its
-texels' heights and slopes refracted once with interval arithmetic instead of each texel refracted: the same
-products, 0.3-3.4% more texels visited, half the bounds pass on llvmpipe and the same time on an H100
-(``reports/benchmarks/region-h100/``: the GPU's bounds pass is bound by its height reads), so ``auto`` is
-``refract``.  ``bounds_staged`` has each bounds group read its strip of heights into shared memory once and
-take the stencils from there (the same bounds byte for byte; the columns' layout on any renderer, 3.5x
-slower on llvmpipe than its serial pass; for the GPU, not yet timed there).
+a bounds pass first stores, per block, the offsets (pixel - texel) its beams can add to within the window
+(``two_pass_fused_bounds.comp.glsl``; each beam's two pixels widened by one before the window clamps them, so a
+floor that two compilations round differently drops nothing), and each group lists the blocks that reach its
+tile before visiting their texels.  The same products, fewer texels where the beams move less than R, and far
+fewer where they move further (they leave the window and add nothing): for the benchmark's scene at R = 31 1.4
+texels a pixel at 512^2 and 1.1 at 4096^2 against the region's 3.9, 0.02-0.21 at 4096^2 and R = 3-15 against
+1.2-2.2 (``reports/benchmarks/visits/culled-visits.csv``).  ``bounds = "interval"`` (auto) makes each block's
+range from the box of its texels' heights and slopes refracted once with interval arithmetic: 0.3-3.4% more
+texels visited than ``"refract"``, each texel refracted (the exact union), and the faster pass on both
+renderers.  On a GPU the pass has an invocation a block's column, which reads the column's heights with
+B + 2 gathers (its rows in pairs) instead of two a texel: with intervals half the pass was its reads (0.043 ms
+with none), and it took 0.084 -> 0.057 ms at 4096^2 on an H100 (refracting 0.082 -> 0.076); staging the
+group's heights in shared memory instead took 1.7-3.6x as long as the paired reads there and went
+(``bounds-probe-h100/``).
+Where it pays (``auto``, :func:`culled_for`): on a GPU from 4096^2, 0.87-1.00 of the whole region's frame on an
+H100 at R = 3-31 (the bounds pass 0.057 ms, the scatter dispatch with next to nothing to visit 0.084); at
+1024^2-2048^2 it is 1.1-1.9x slower there, and on llvmpipe 1.0-2.2x slower at every R = 3-31 (the bounds pass
+alone is a fifth of its frame, and what the region's cheap misses saved does not pay for the list)
+(``region-h100/fused-region-gpu.csv``, ``fused-forms-gpu-h100.csv``).
 
 A third form, *texel* (``form = "texel"``, float atomics too), moves the scatter
 form's halo from the input to the output: a group owns a ``T x T`` tile of *texels*, refracts
@@ -113,9 +111,9 @@ class FusedOptions(MethodOptions):
     stage_heights: bool = False
     """scatter form: stage the region's heights in shared memory first (else fetched from the texture)"""
     region: Literal["auto", "window", "culled"] = "auto"
-    """scatter form: visit every texel whose window reaches the tile, or only the 8 x 8 blocks whose beams can land in it (a bounds pass first); auto: the whole region (culling measured slower on llvmpipe and an H100)"""
+    """scatter form: visit every texel whose window reaches the tile, or only the 8 x 8 blocks whose beams can land in it (a bounds pass first); auto: culled on a GPU from 4096^2, else the whole region (as measured on an H100 and llvmpipe)"""
     bounds: Literal["auto", "refract", "interval"] = "auto"
-    """culled region: each block's range from its texels each refracted, or from the box of their heights and slopes refracted once by interval arithmetic; auto: refract (interval: half the bounds pass on llvmpipe, the same on an H100, slightly looser)"""
+    """culled region: each block's range from its texels each refracted, or from the box of their heights and slopes refracted once by interval arithmetic; auto: interval (the faster pass on llvmpipe and an H100, slightly looser)"""
     height_reads: Literal["auto", "fetch", "gather"] = "auto"
     """scatter form, heights not staged: each texel's stencil from five texelFetches or two textureGathers of the repeating texture (no index wraps); auto: gather (measured faster on llvmpipe and an H100)"""
     fetch: Literal["auto", "staged", "direct"] = "auto"
