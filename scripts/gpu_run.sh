@@ -3,7 +3,7 @@
 # copy of this tree with .gl (the GL loader .debs) and .whl (cp312 wheels: moderngl, glcontext,
 # OpenEXR, colour-science, tomli-w, tqdm, and for refbench and sweep a Mitsuba cut to what the
 # references load, and Dr.Jit) carried, both made by `python scripts/device_wheels.py [--mitsuba]`.
-# Usage: scripts/gpu_run.sh STAGE...   (probe quick maps fused region boundsprobe ab asm methods ablate meshwarp bench refbench sweep;
+# Usage: scripts/gpu_run.sh STAGE...   (probe quick maps fused region boundsprobe scatterprobe ab asm methods ablate meshwarp bench refbench sweep;
 #   bench = fused methods meshwarp; ab: AB_A=FILE_OR_REV AB_SHADER=PATH AB_ARGS='benchmark args', scripts/ab_shader.sh)
 # What came back: python scripts/gpu_summary.py OUT_FOLDER_OR_TGZ.
 set -uo pipefail
@@ -70,9 +70,11 @@ PY
       # of heights and slopes refracted once as intervals) where culling can pay: 1024^2-4096^2.
       python3 -m experiments.benchmark --methods two-pass-compute,two-pass-fused --form scatter --region window,culled --bounds auto,refract --resolutions 1024,2048,4096 --radii 3,7,15,31 --min-frames 20 --budget-s "${REGION_BUDGET_S:-5}" --no-bound --out "$OUT/fused-region-gpu.csv"
       ;;
-    boundsprobe)
-      # The bounds pass's versions (reports/benchmarks/bounds-probe-h100/variants.toml) against the tree's (~10 s).
-      python3 scripts/gpu_bounds_probe.py "$OUT/bounds-probe-gpu.csv" --resolutions 1024,2048,4096 || echo "BOUNDS PROBE FAILED"
+    boundsprobe|scatterprobe)
+      # The culled region's bounds pass, or its scatter dispatch, in versions of its shader against the tree's
+      # (reports/benchmarks/{bounds,scatter}-probe-h100/variants.toml; ~10-30 s; PROBE_ONLY=a,b picks versions).
+      which="${stage%probe}"
+      python3 scripts/gpu_pass_probe.py "$OUT/$which-probe-gpu.csv" --pass "$which" --resolutions "${PROBE_RESOLUTIONS:-1024,2048,4096}" --radii 3,7 ${PROBE_ONLY:+--only "$PROBE_ONLY"} || echo "$which PROBE FAILED"
       ;;
     ab)
       # One shader against another version of it, alternately, twice (scripts/ab_shader.sh).

@@ -553,12 +553,14 @@ class TwoPassFused(ComputePrepass):
                 self.bounds_groups = bounds_groups(self.bounds_blocks, columns)
                 self.bounds_tex = ctx.texture((self.bounds_blocks,) * 2, 4, dtype="i4")
                 self.bounds_tex.filter = (ctx.NEAREST, ctx.NEAREST)
-            self.fused_cs = ctx.compute_shader(self.shader(source, defines))
+            self.fused_shader = (source, defines)
             self.fused_groups = self.groups(t.t)
         else:
             defines = {"R": R, "TX": t.tx, "TY": t.ty, "S": t.s, **({} if t.staged else {"DIRECT_FETCH": None})}
-            self.fused_cs = ctx.compute_shader(self.shader("two_pass_fused.comp.glsl", defines))
+            self.fused_shader = ("two_pass_fused.comp.glsl", defines)
             self.fused_groups = self.groups(t.tx, t.ty)
+        # (file, defines) of the fused dispatch: kept for scripts/gpu_pass_probe.py, which compiles versions of it.
+        self.fused_cs = ctx.compute_shader(self.shader(*self.fused_shader))
 
     @property
     def config(self) -> str:
