@@ -542,7 +542,8 @@ class TwoPassFused(ComputePrepass):
             defines = {"R": R, "T": t.t, "L": t.l, **dict.fromkeys(flags), **self._prepass_defines()}
             if not self.clears_map and t.culled:
                 # The culled region's bounds pass: per 8 x 8 block, where its beams can add to.
-                defines.update({"REGION_CULLED": None, "B": CULL_BLOCK, "CAP": t.cull_cap})
+                # MAP_N: the map's size as a constant (the block list's indices divide by it).
+                defines.update({"REGION_CULLED": None, "B": CULL_BLOCK, "CAP": t.cull_cap, "MAP_N": resolution})
                 self.bounds_blocks = -(-resolution // CULL_BLOCK)
                 # On a GPU an invocation a block's column, 32 blocks a row a group; on llvmpipe an invocation a
                 # block, 8 x 8 blocks a group (4096 groups of 64 texels at 512^2 took longer than refracting the

@@ -18,8 +18,8 @@
 // Defines: R, T (tile edge), L (invocations per edge: L x L), optionally STAGE_HEIGHTS, WEIGHT_UNIT,
 // LIST_LANES (the region dealt out as one list, not by columns: ScatterTile.list_lanes), GATHER_HEIGHTS
 // (each texel's stencil from two textureGathers of the repeating texture at its unwrapped index: no
-// wrapped indices at all, so the region loops step plain integers), REGION_CULLED with B and CAP
-// (below: only the B x B blocks of the region whose beams can land in the tile).
+// wrapped indices at all, so the region loops step plain integers), REGION_CULLED with B, CAP and MAP_N
+// (below: only the B x B blocks of the region whose beams can land in the tile; MAP_N the map's size).
 // ABLATE_* are timing diagnostics for scripts/gpu_fused_ablation.py, never a method's: each takes one
 // cost out of the frame, so its map is wrong.  ABLATE_ATOMICS adds to the accumulator without atomics
 // (lanes that meet race), ABLATE_INT_ATOMICS adds fixed-point integers (the hardware's native shared
@@ -125,7 +125,14 @@ void add_texel(int i, int j, ivec2 origin, ivec2 texel, ivec2 g, int n) {
 }
 
 void main() {
+#ifdef REGION_CULLED
+    // The map's size a constant: every lane finds the region's first and last blocks (block_id: floor_div and
+    // wrap by n), and eight integer divisions by a runtime n cost each lane more than the rest of a culled
+    // dispatch with next to nothing to visit (an H100 at 4096^2, R = 3: reports/benchmarks/scatter-probe-h100/).
+    const int n = MAP_N;
+#else
     int n = textureSize(u_height, 0).x;
+#endif
     ivec2 g = ivec2(gl_WorkGroupID.xy) * T;
     ivec2 l = ivec2(gl_LocalInvocationID.xy);
     for (int i = l.y * L + l.x; i < ACCUM_CELLS; i += L * L) s_map[i] = ZERO;
