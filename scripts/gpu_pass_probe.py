@@ -129,8 +129,12 @@ def time_versions(ctx, m, which: str, versions: dict, rounds: int) -> tuple[dict
     while time.perf_counter() - start < SPIN_UP_S:
         run_version(m, which, *versions["tree"])
         ctx.finish()
+    out = m.bounds_tex if which == "bounds" else m.map_tex
+    zeros = bytes(len(out.read()))
     for r in range(rounds + WARM_ROUNDS):
         for k, (cs, groups) in versions.items():
+            if r == 0:
+                out.write(zeros)      # what a version leaves unwritten reads as zeros, not as the last one's
             q = ctx.query(time=True)
             with q:
                 run_version(m, which, cs, groups)
@@ -142,6 +146,14 @@ def time_versions(ctx, m, which: str, versions: dict, rounds: int) -> tuple[dict
             if r >= WARM_ROUNDS:
                 times[k].append(q.elapsed / 1e6)
     return times, same
+
+
+def at_max_clock(state: dict) -> bool | str:
+    """Whether the GPU's SM clock was within 5% of its maximum ("" where nvidia-smi gave none)."""
+    try:
+        return float(state["gpu_sm_mhz"]) >= 0.95 * float(state["gpu_max_sm_mhz"])
+    except (KeyError, ValueError):
+        return ""
 
 
 def main(argv=None) -> int:
@@ -174,6 +186,12 @@ def main(argv=None) -> int:
             after = machine_state()
             clocks = {f"{k}_{end}": state.get(k, "") for end, state in (("start", before), ("end", after))
                       for k in ("gpu_sm_mhz", "gpu_throttle")}
+            clocks["clocks_at_max"] = at_max_clock(before) and at_max_clock(after)
+            if clocks["clocks_at_max"] is False:
+                # Seen in calls 12.3 and 12.6: the SM clock at 345-510 MHz through one resolution's rounds (every
+                # version 2-3x slow); such rows compare versions only with each other, never with other files.
+                print(f"WARNING {n}^2 R={radius}: SM clock {before.get('gpu_sm_mhz')} -> {after.get('gpu_sm_mhz')} MHz,"
+                      f" below its maximum {before.get('gpu_max_sm_mhz')}")
             tree_ms = float(np.median(times["tree"]))
             for k, t in times.items():
                 q1, med, q3 = np.percentile(t, [25, 50, 75])
