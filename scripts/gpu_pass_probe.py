@@ -6,8 +6,8 @@ beside it: what, and the text replaced), at R = 3 with each ``bounds``.  ``--pas
 dispatch (two_pass_fused_scatter.comp.glsl, the bounds computed first), its versions the tree's shader with one
 cost taken out (reports/benchmarks/scatter-probe-h100/variants.toml: ablations, their maps wrong), at ``--radii``.
 Each version's dispatch alone is timed with GL_TIME_ELAPSED (on a GPU: llvmpipe's queries read about zero for
-compute), all versions interleaved round by round at each resolution, after a second of the tree's dispatches
-to bring the clocks up, the GPU's clocks recorded at both ends; each version's output is compared with the
+compute), DISPATCHES_PER_SAMPLE of them back to back a sample, all versions interleaved round by round at each
+resolution, after a second of the tree's dispatches to bring the clocks up, the GPU's clocks recorded at both ends; each version's output is compared with the
 tree's on the same driver (the bounds byte for byte, the map to 1e-5 of its max).
 
 Each bounds version gets the tree's defines for the GPU layout (an invocation a block's column); a version
@@ -43,6 +43,10 @@ PASSES = {"bounds": ("two_pass_fused_bounds.comp.glsl", BENCHMARKS / "bounds-pro
           "scatter": ("two_pass_fused_scatter.comp.glsl", BENCHMARKS / "scatter-probe-h100", None)}
 WARM_ROUNDS = 3
 SPIN_UP_S = 1.0
+# Dispatches a timed sample (back to back, the pass's own barrier between them): one dispatch and a readback a
+# sample left the GPU idle enough between samples that its SM clock sank to 345-915 MHz in calls 12.3, 12.5 and
+# 12.6 at 4096^2 (the versions' times 2-3x their times at 1980 MHz in the benchmark).
+DISPATCHES_PER_SAMPLE = 10
 MAP_TOLERANCE = 1e-5
 
 
@@ -137,14 +141,15 @@ def time_versions(ctx, m, which: str, versions: dict, rounds: int) -> tuple[dict
                 out.write(zeros)      # what a version leaves unwritten reads as zeros, not as the last one's
             q = ctx.query(time=True)
             with q:
-                run_version(m, which, cs, groups)
+                for _ in range(1 if r == 0 else DISPATCHES_PER_SAMPLE):
+                    run_version(m, which, cs, groups)
             ctx.finish()
             if r == 0:
                 got = output_of(m, which)
                 ref = got if k == "tree" else ref
                 same[k] = same_output(which, got, ref)
             if r >= WARM_ROUNDS:
-                times[k].append(q.elapsed / 1e6)
+                times[k].append(q.elapsed / 1e6 / DISPATCHES_PER_SAMPLE)
     return times, same
 
 

@@ -59,9 +59,9 @@ B + 2 gathers (its rows in pairs) instead of two a texel: with intervals half th
 with none), and it took 0.084 -> 0.057 ms at 4096^2 on an H100 (refracting 0.082 -> 0.076); staging the
 group's heights in shared memory instead took 1.7-3.6x as long as the paired reads there and went
 (``bounds-probe-h100/``).
-Where it pays (``auto``, :func:`culled_for`): on a GPU from 4096^2, 0.87-1.00 of the whole region's frame on an
-H100 at R = 3-31 (the bounds pass 0.057 ms, the scatter dispatch with next to nothing to visit 0.084); at
-1024^2-2048^2 it is 1.1-1.9x slower there, and on llvmpipe 1.0-2.2x slower at every R = 3-31 (the bounds pass
+Where it pays (``auto``, :func:`culled_for`): on a GPU from 4096^2, 0.78-0.86 of the whole region's frame on an
+H100 at R = 3-31 (the bounds pass 0.061 ms, the scatter dispatch with next to nothing to visit 0.064); at
+1024^2-2048^2 it is 1.0-1.7x slower there, and on llvmpipe 1.0-2.2x slower at every R = 3-31 (the bounds pass
 alone is a fifth of its frame, and what the region's cheap misses saved does not pay for the list)
 (``region-h100/fused-region-gpu.csv``, ``fused-forms-gpu-h100.csv``).
 
@@ -437,8 +437,8 @@ def texel_tile_for(ctx, radius: int, shared_limit: int, max_threads: int, shared
 
 # The culled region pays on a GPU from this resolution on (region auto; not on llvmpipe, where it is 1.0-2.2x
 # slower at 512^2): with each column's heights gathered in pairs and interval bounds the bounds pass is 0.061 ms
-# at 4096^2 on an H100, and the culled frame 1.00 / 0.94 / 0.87 / 0.91 of the whole region's at R = 3 / 7 / 15
-# / 31, 1.09-1.43x at 2048^2 and 1.3-1.9x at 1024^2 (reports/benchmarks/region-h100/fused-region-gpu.csv).
+# at 4096^2 on an H100, and the culled frame 0.86 / 0.82 / 0.78 / 0.85 of the whole region's at R = 3 / 7 / 15
+# / 31, 1.02-1.33x at 2048^2 and 1.2-1.7x at 1024^2 (reports/benchmarks/region-h100/fused-region-gpu.csv).
 CULLED_FROM = 4096
 
 
