@@ -587,25 +587,6 @@ def test_the_gpus_bounds_pass_is_llvmpipes(gl, rng, bounds, height_reads):
 
 
 @pytest.mark.gl43
-def test_the_clustered_join_is_asked_for_only_on_nvidias_driver_with_the_extension(gl, monkeypatch):
-    """CLUSTER_JOIN (the columns joined by clustered subgroup reductions) relies on subgroups taking a group's
-    invocations in order: only NVIDIA's driver, and only with GL_KHR_shader_subgroup_clustered; never llvmpipe,
-    whose columns (the tests above) join through shared memory."""
-    from types import SimpleNamespace
-    ctx = lambda vendor, ext: SimpleNamespace(info={"GL_VENDOR": vendor}, extensions=ext)
-    clustered = {"GL_KHR_shader_subgroup", "GL_KHR_shader_subgroup_clustered"}
-    assert fused.cluster_join(ctx("NVIDIA Corporation", clustered))
-    assert not fused.cluster_join(ctx("NVIDIA Corporation", {"GL_KHR_shader_subgroup"}))
-    assert not fused.cluster_join(ctx("AMD", clustered)) and not fused.cluster_join(ctx("Mesa/X.org", clustered))
-    assert not fused.cluster_join(gl)
-    m = REGISTRY["two-pass-fused"](gl, 64, params(7, form="scatter", region="culled"))
-    assert "CLUSTER_JOIN" not in m.bounds_defines(columns=True)
-    monkeypatch.setattr(fused, "cluster_join", lambda c: True)
-    assert "CLUSTER_JOIN" in m.bounds_defines(columns=True) and "CLUSTER_JOIN" not in m.bounds_defines(columns=False)
-    m.release()
-
-
-@pytest.mark.gl43
 def test_a_block_whose_bounds_miss_a_tile_adds_nothing_there(gl, rng):
     """One block's bounds moved half the map away: the tiles its beams land in no longer visit it, so just its
     products go (the map never gains, and loses only where that block's beams land); the window test alone

@@ -364,14 +364,6 @@ def block_id(u, n: int, b: int = CULL_BLOCK):
     return u // n * -(-n // b) + (u % n) // b
 
 
-def cluster_join(ctx) -> bool:
-    """Whether the bounds pass's columns join by clustered subgroup reductions (CLUSTER_JOIN): where the driver has
-    them and its subgroups take a group's invocations in order, B consecutive invocations in one subgroup, which
-    NVIDIA's warps do (GL leaves the mapping to the implementation, so no other vendor is assumed)."""
-    return ("GL_KHR_shader_subgroup_clustered" in ctx.extensions
-            and ctx.info["GL_VENDOR"].lower().startswith("nvidia"))
-
-
 def bounds_groups(blocks: int, by_rows: bool) -> tuple[int, int]:
     """The bounds pass's work groups for ``blocks`` x ``blocks`` blocks: ROW_GROUP blocks of a row a group (a GPU's
     form: an invocation a block's column), or SERIAL_GROUP x SERIAL_GROUP blocks (llvmpipe's: an invocation a block)."""
@@ -579,8 +571,7 @@ class TwoPassFused(ComputePrepass):
         """The culled region's bounds pass's defines for this tile: an invocation a block's column (``columns``,
         a GPU's layout and the staged heights') or an invocation a block (llvmpipe's)."""
         t = self.tile
-        grouping = ({"COLUMNS": CULL_BLOCK * ROW_GROUP, **({"CLUSTER_JOIN": None} if cluster_join(self.ctx) else {})}
-                    if columns else {"SERIAL_BLOCKS": None, "G": SERIAL_GROUP})
+        grouping = {"COLUMNS": CULL_BLOCK * ROW_GROUP} if columns else {"SERIAL_BLOCKS": None, "G": SERIAL_GROUP}
         flags = (["GATHER_HEIGHTS"] if t.gathered else []) + (["BOUNDS_INTERVAL"] if t.interval else [])
         return {"R": self.params.radius, "B": CULL_BLOCK, **grouping, **dict.fromkeys(flags), **self._prepass_defines()}
 

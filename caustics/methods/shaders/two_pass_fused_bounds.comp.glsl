@@ -14,11 +14,7 @@
 // GATHER_HEIGHTS (SERIAL_BLOCKS: each texel's stencil from two textureGathers, as in the scatter dispatch; the
 // columns always gather, a column's rows in pairs: the same height values either way) and BOUNDS_INTERVAL
 // (the block's range from the box of its texels' heights and slopes, refracted once by interval arithmetic,
-// instead of each texel refracted: below); with COLUMNS, CLUSTER_JOIN (a block's columns joined by clustered
-// subgroup reductions instead of through shared memory: below).
-#ifdef CLUSTER_JOIN
-#extension GL_KHR_shader_subgroup_clustered : require
-#endif
+// instead of each texel refracted: below).
 #include "common.glsl"
 #include "optics.glsl"
 layout(binding = 0) uniform sampler2D u_height;
@@ -61,9 +57,6 @@ struct Range { vec3 lo; vec3 hi; };
 Range range_empty() { return Range(vec3(3.0e38), vec3(-3.0e38)); }
 Range range_from(vec3 s) { return Range(s, s); }
 Range range_join(Range a, Range b) { return Range(min(a.lo, b.lo), max(a.hi, b.hi)); }
-#ifdef CLUSTER_JOIN
-Range range_cluster(Range a) { return Range(subgroupClusteredMin(a.lo, B), subgroupClusteredMax(a.hi, B)); }
-#endif
 
 vec2 iv_mul(vec2 a, vec2 b) {
     vec4 p = vec4(a.x * b.x, a.x * b.y, a.y * b.x, a.y * b.y);
@@ -115,9 +108,6 @@ Range range_from(vec3 s) {
     return Range(window_range(fl, fl));
 }
 Range range_join(Range a, Range b) { return Range(ivec4(min(a.r.xy, b.r.xy), max(a.r.zw, b.r.zw))); }
-#ifdef CLUSTER_JOIN
-Range range_cluster(Range a) { return Range(ivec4(subgroupClusteredMin(a.r.xy, B), subgroupClusteredMax(a.r.zw, B))); }
-#endif
 ivec4 block_range(Range r) { return r.r; }
 #endif
 
@@ -145,9 +135,7 @@ void main() {
 // R = 3, its 64 lanes contending for each address.)
 #define BG (COLUMNS / B)             // blocks a group (COLUMNS: invocations a group, a layout needs a literal)
 layout(local_size_x = COLUMNS) in;
-#ifndef CLUSTER_JOIN
 shared Range s_columns[COLUMNS];
-#endif
 void main() {
     int n = textureSize(u_height, 0).x;
     int lane = int(gl_LocalInvocationID.x);
@@ -174,14 +162,6 @@ void main() {
         for (int j = 0; j < B; ++j)
             if (t0.y + j < n)
                 range = range_join(range, range_from(vec3(hc[j + 1], central_slope_of(hl[j], hr[j], hc[j], hc[j + 2]))));
-#ifdef CLUSTER_JOIN
-    // A block's B columns are B consecutive invocations of one subgroup where the subgroups take a group's
-    // invocations in order (NVIDIA's warps of 32: bounds_defines asks for this only there): no shared memory,
-    // no barrier; 0.91 of the shared join's pass by intervals at 4096^2 on an H100 (bounds-probe-h100/).
-    range = range_cluster(range);
-    if (lane % B == 0 && t0.x < n)
-        imageStore(u_bounds, block, block_range(range));
-#else
     s_columns[lane] = range;
     memoryBarrierShared();
     barrier();
@@ -189,6 +169,5 @@ void main() {
         for (int i = 1; i < B; ++i) range = range_join(range, s_columns[lane + i]);
         imageStore(u_bounds, block, block_range(range));
     }
-#endif
 }
 #endif
