@@ -77,7 +77,8 @@ def compiled_versions(ctx, m, scene, which: str, sources: dict) -> dict:
         versions = {"tree": (m.fused_cs, m.fused_groups)}
     for version, source in sources.items():
         if which == "bounds":
-            defines, groups = m.bounds_defines(columns=True), m.bounds_groups
+            # The GPU's layout on any renderer (llvmpipe's own tree is its serial layout: the same bounds).
+            defines, groups = m.bounds_defines(columns=True), fused.bounds_groups(m.bounds_blocks, by_rows=True)
             if "staged" in version:
                 defines["STAGE_BOUNDS"] = None
             if version == "texel":

@@ -41,8 +41,8 @@ def fetch(request):
     return {"form": "rows", "fetch": request.param}
 
 
-FORM_OPTIONS = {"scatter": {"form": "scatter", "height_reads": "fetch"},
-                "scatter-gather": {"form": "scatter", "height_reads": "gather"},
+FORM_OPTIONS = {"scatter": {"form": "scatter", "height_reads": "fetch", "region": "window"},
+                "scatter-gather": {"form": "scatter", "height_reads": "gather", "region": "window"},
                 "scatter-culled": {"form": "scatter", "region": "culled"},
                 "texel-global": {"form": "texel", "accumulator": "global"},
                 "texel-shared": {"form": "texel", "accumulator": "shared"},
@@ -304,20 +304,23 @@ def test_the_method_takes_the_gpu_tile_for_its_resolution(gl, monkeypatch):
 
 
 @pytest.mark.gl43
-def test_the_region_is_culled_by_default_only_on_a_gpu_from_its_resolution(gl, monkeypatch):
-    """region auto: the whole region on llvmpipe at any resolution and on a GPU below CULLED_FROM; culled (with the
-    interval bounds) on a GPU from there, unless the heights are staged; region asked for wins either way."""
-    tile = lambda n, **o: REGISTRY["two-pass-fused"].tile_for(gl, 7, fused.FusedOptions(form="scatter", **o), n)
-    big = fused.CULLED_FROM
-    assert not tile(big).culled and not tile(8192).culled           # llvmpipe
-    assert tile(big, region="culled").culled
+def test_the_region_is_culled_by_default_where_it_was_measured_to_pay(gl, monkeypatch):
+    """region auto: on llvmpipe culled from SOFTWARE_CULLED_FROM_RADIUS at any resolution, the whole region below it;
+    on a GPU culled from CULLED_FROM at any radius (with the interval bounds), the whole region below it; never with
+    staged heights; region asked for wins either way."""
+    tile = lambda r, n, **o: REGISTRY["two-pass-fused"].tile_for(gl, r, fused.FusedOptions(form="scatter", **o), n)
+    big, wide = fused.CULLED_FROM, fused.SOFTWARE_CULLED_FROM_RADIUS
+    assert not tile(wide - 1, big).culled and not tile(7, 8192).culled           # llvmpipe
+    assert tile(wide, 64).culled and tile(wide, 64).interval and tile(wide + 8, None).culled
+    assert not tile(wide, 64, region="window").culled and tile(7, 64, region="culled").culled
+    assert not tile(wide, 64, stage_heights=True).culled
     monkeypatch.setattr(fused, "is_software", lambda ctx: False)
     monkeypatch.setattr(fused, "max_shared_bytes", lambda ctx: 49152)
-    assert not tile(big // 2).culled and not tile(None).culled
-    assert tile(big).culled and tile(big).interval and tile(2 * big).culled
-    assert not tile(big, region="window").culled
-    assert not tile(big, stage_heights=True).culled and tile(big, stage_heights=True).staged
-    assert tile(big // 2, region="culled", bounds="refract").culled and not tile(big // 2, region="culled", bounds="refract").interval
+    assert not tile(7, big // 2).culled and not tile(wide, big // 2).culled and not tile(7, None).culled
+    assert tile(7, big).culled and tile(7, big).interval and tile(3, 2 * big).culled
+    assert not tile(7, big, region="window").culled
+    assert not tile(7, big, stage_heights=True).culled and tile(7, big, stage_heights=True).staged
+    assert tile(7, big // 2, region="culled", bounds="refract").culled and not tile(7, big // 2, region="culled", bounds="refract").interval
 
 
 @pytest.mark.gl43

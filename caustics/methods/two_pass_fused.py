@@ -60,10 +60,10 @@ with none), and it took 0.084 -> 0.057 ms at 4096^2 on an H100 (refracting 0.082
 group's heights in shared memory instead took 1.7-3.6x as long as the paired reads there and went
 (``bounds-probe-h100/``).
 Where it pays (``auto``, :func:`culled_for`): on a GPU from 4096^2, 0.78-0.86 of the whole region's frame on an
-H100 at R = 3-31 (the bounds pass 0.061 ms, the scatter dispatch with next to nothing to visit 0.064); at
-1024^2-2048^2 it is 1.0-1.7x slower there, and on llvmpipe 1.0-2.2x slower at every R = 3-31 (the bounds pass
-alone is a fifth of its frame, and what the region's cheap misses saved does not pay for the list)
-(``region-h100/fused-region-gpu.csv``, ``fused-forms-gpu-h100.csv``).
+H100 at R = 3-31 (the bounds pass 0.061 ms, the scatter dispatch with next to nothing to visit 0.064), and on
+llvmpipe from R = 31, where the whole region's halo is largest (0.89-0.93 at 512^2-1024^2); at 1024^2-2048^2
+it is 1.0-1.7x slower on the H100, and on llvmpipe 1.3-1.7x slower at R = 3-15 (its bounds pass is serial
+there, a block an invocation) (``region-h100/fused-region-gpu.csv``, ``region-llvmpipe/``).
 
 A third form, *texel* (``form = "texel"``, float atomics too), moves the scatter
 form's halo from the input to the output: a group owns a ``T x T`` tile of *texels*, refracts
@@ -111,7 +111,7 @@ class FusedOptions(MethodOptions):
     stage_heights: bool = False
     """scatter form: stage the region's heights in shared memory first (else fetched from the texture)"""
     region: Literal["auto", "window", "culled"] = "auto"
-    """scatter form: visit every texel whose window reaches the tile, or only the 8 x 8 blocks whose beams can land in it (a bounds pass first); auto: culled on a GPU from 4096^2, else the whole region (as measured on an H100 and llvmpipe)"""
+    """scatter form: visit every texel whose window reaches the tile, or only the 8 x 8 blocks whose beams can land in it (a bounds pass first); auto: culled on a GPU from 4096^2 and on llvmpipe from R = 31, else the whole region (as measured on an H100 and llvmpipe)"""
     bounds: Literal["auto", "refract", "interval"] = "auto"
     """culled region: each block's range from its texels each refracted, or from the box of their heights and slopes refracted once by interval arithmetic; auto: interval (the faster pass on llvmpipe and an H100, slightly looser)"""
     height_reads: Literal["auto", "fetch", "gather"] = "auto"
@@ -427,21 +427,27 @@ def texel_tile_for(ctx, radius: int, shared_limit: int, max_threads: int, shared
     return tile
 
 
-# The culled region pays on a GPU from this resolution on (region auto; not on llvmpipe, where it is 1.0-2.2x
-# slower at 512^2): with each column's heights gathered in pairs and interval bounds the bounds pass is 0.061 ms
+# The culled region pays on a GPU from this resolution on (region auto): with each column's heights gathered in pairs and interval bounds the bounds pass is 0.061 ms
 # at 4096^2 on an H100, and the culled frame 0.86 / 0.82 / 0.78 / 0.85 of the whole region's at R = 3 / 7 / 15
 # / 31, 1.02-1.33x at 2048^2 and 1.2-1.7x at 1024^2 (reports/benchmarks/region-h100/fused-region-gpu.csv).
 CULLED_FROM = 4096
+# On llvmpipe it pays from this radius on, where the whole region's halo is largest (3.9 texels a pixel at R = 31):
+# the culled frame 0.93 / 0.89 of the whole region's at 512^2 / 1024^2, R = 31, and 1.30 / 1.27 at R = 15 (IQRs
+# 2-3%; 1.45-1.69 at 512^2, R = 3-15; reports/benchmarks/region-llvmpipe/culled-region-*-llvmpipe.csv).
+SOFTWARE_CULLED_FROM_RADIUS = 31
 
 
-def culled_for(ctx, options: FusedOptions, resolution: int | None) -> bool:
+def culled_for(ctx, options: FusedOptions, resolution: int | None, radius: int) -> bool:
     """Whether the scatter form visits only the blocks whose beams can reach the tile (``region``): asked for, or
-    by default on a GPU at :data:`CULLED_FROM` and above where the heights are not staged (staged heights are
-    the whole region's)."""
+    by default where the heights are not staged (staged heights are the whole region's) on a GPU at
+    :data:`CULLED_FROM` and above, on llvmpipe at :data:`SOFTWARE_CULLED_FROM_RADIUS` and above."""
     if options.region != "auto":
         return options.region == "culled"
-    return (not is_software(ctx) and resolution is not None and resolution >= CULLED_FROM
-            and not options.stage_heights)
+    if options.stage_heights:
+        return False
+    if is_software(ctx):
+        return radius >= SOFTWARE_CULLED_FROM_RADIUS
+    return resolution is not None and resolution >= CULLED_FROM
 
 
 def gathered_for(options: FusedOptions) -> bool:
@@ -496,7 +502,7 @@ class TwoPassFused(ComputePrepass):
                 # Heights fetched, staged (stage_heights) or gathered (height_reads); the region visited
                 # whole or by the blocks whose beams can reach the tile (region).
                 staged = o.stage_heights
-                culled = culled_for(ctx, o, resolution)
+                culled = culled_for(ctx, o, resolution, radius)
                 tile = (with_cull(replace(parse_scatter_tile(forced), staged=staged), radius, resolution, culled) if forced
                         else scatter_tile_for(ctx, radius, limit, max_threads, staged, resolution, culled))
                 tile = replace(tile, gathered=gathered_for(o), interval=culled and o.bounds != "refract")
