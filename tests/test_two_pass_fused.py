@@ -311,9 +311,15 @@ def test_the_region_is_culled_by_default_where_it_was_measured_to_pay(gl, monkey
     tile = lambda r, n, **o: REGISTRY["two-pass-fused"].tile_for(gl, r, fused.FusedOptions(form="scatter", **o), n)
     big, wide = fused.CULLED_FROM, fused.SOFTWARE_CULLED_FROM_RADIUS
     assert not tile(wide - 1, big).culled and not tile(7, 8192).culled           # llvmpipe
-    assert tile(wide, 64).culled and tile(wide, 64).interval and tile(wide + 8, None).culled
+    assert tile(wide, 64).culled and tile(wide, 64).interval and tile(wide + 8, 1024).culled
     assert not tile(wide, 64, region="window").culled and tile(7, 64, region="culled").culled
     assert not tile(wide, 64, stage_heights=True).culled
+    # Where the block list's room would shrink the default tile or not fit, auto keeps the whole region's tile.
+    whole, culled = tile(wide, 1024, region="window"), tile(wide, 1024, region="culled")
+    monkeypatch.setattr(fused, "max_shared_bytes", lambda ctx: culled.shared_bytes(wide) - 4)
+    assert whole.shared_bytes(wide) < culled.shared_bytes(wide) - 4
+    assert tile(wide, 1024) == tile(wide, 1024, region="window") == whole
+    assert tile(wide, 1024, region="culled").t < whole.t                       # asked for: culled, a smaller tile
     monkeypatch.setattr(fused, "is_software", lambda ctx: False)
     monkeypatch.setattr(fused, "max_shared_bytes", lambda ctx: 49152)
     assert not tile(7, big // 2).culled and not tile(wide, big // 2).culled and not tile(7, None).culled

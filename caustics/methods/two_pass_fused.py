@@ -503,8 +503,15 @@ class TwoPassFused(ComputePrepass):
                 # whole or by the blocks whose beams can reach the tile (region).
                 staged = o.stage_heights
                 culled = culled_for(ctx, o, resolution, radius)
-                tile = (with_cull(replace(parse_scatter_tile(forced), staged=staged), radius, resolution, culled) if forced
-                        else scatter_tile_for(ctx, radius, limit, max_threads, staged, resolution, culled))
+                choose = lambda cull: (with_cull(replace(parse_scatter_tile(forced), staged=staged), radius, resolution, cull)
+                                       if forced else scatter_tile_for(ctx, radius, limit, max_threads, staged, resolution, cull))
+                tile = choose(culled)
+                if culled and o.region == "auto":
+                    # Culling by default was measured at the whole region's tile: where the block list's room
+                    # would shrink the tile or not fit at all (a window of hundreds of texels), the whole region.
+                    whole = choose(False)
+                    if tile.t < whole.t or tile.shared_bytes(radius) > limit:
+                        culled, tile = False, whole
                 tile = replace(tile, gathered=gathered_for(o), interval=culled and o.bounds != "refract")
                 extra = " with staged heights" if staged else ""
             what = f"tile {tile.t}x{tile.l}" if forced else f"two-pass-fused ({tile})"
