@@ -61,7 +61,8 @@ group's heights in shared memory instead took 1.7-3.6x as long as the paired rea
 (``bounds-probe-h100/``).
 Where it pays (``auto``, :func:`culled_for`): on a GPU from 4096^2, 0.78-0.86 of the whole region's frame on an
 H100 at R = 3-31 (the bounds pass 0.061 ms, the scatter dispatch with next to nothing to visit 0.064), and on
-llvmpipe from R = 31, where the whole region's halo is largest (0.89-0.93 at 512^2-1024^2); at 1024^2-2048^2
+llvmpipe from R = 31, where the whole region's halo is largest (0.89-0.93 at 512^2-1024^2; llvmpipe's default form
+there is the texel form, :func:`form_for`, so this is the scatter form asked for); at 1024^2-2048^2
 it is 1.0-1.7x slower on the H100, and on llvmpipe 1.3-1.7x slower at R = 3-15 (its bounds pass is serial
 there, a block an invocation) (``region-h100/fused-region-gpu.csv``, ``region-llvmpipe/``).
 
@@ -433,7 +434,8 @@ def texel_tile_for(ctx, radius: int, shared_limit: int, max_threads: int, shared
 CULLED_FROM = 4096
 # On llvmpipe it pays from this radius on, where the whole region's halo is largest (3.9 texels a pixel at R = 31):
 # the culled frame 0.93 / 0.89 of the whole region's at 512^2 / 1024^2, R = 31, and 1.30 / 1.27 at R = 15 (IQRs
-# 2-3%; 1.45-1.69 at 512^2, R = 3-15; reports/benchmarks/region-llvmpipe/culled-region-*-llvmpipe.csv).
+# 2-3%; 1.45-1.69 at 512^2, R = 3-15; reports/benchmarks/region-llvmpipe/culled-region-*-llvmpipe.csv).  (With
+# form auto llvmpipe takes the texel form from R = 16 on: this is for the scatter form asked for.)
 SOFTWARE_CULLED_FROM_RADIUS = 31
 
 
