@@ -64,7 +64,7 @@ H100 at R = 3-31 (the bounds pass 0.061 ms, the scatter dispatch with next to no
 llvmpipe from R = 31, where the whole region's halo is largest (0.89-0.93 at 512^2-1024^2; llvmpipe's default form
 there is the texel form, :func:`form_for`, so this is the scatter form asked for); at 1024^2-2048^2
 it is 1.0-1.7x slower on the H100, and on llvmpipe 1.3-1.7x slower at R = 3-15 (its bounds pass is serial
-there, a block an invocation) (``region-h100/fused-region-gpu.csv``, ``region-llvmpipe/``).
+there, a block an invocation) (``fused-region-gpu-h100.csv``, ``region-llvmpipe/``).
 
 A third form, *texel* (``form = "texel"``, float atomics too), moves the scatter
 form's halo from the input to the output: a group owns a ``T x T`` tile of *texels*, refracts
@@ -430,7 +430,7 @@ def texel_tile_for(ctx, radius: int, shared_limit: int, max_threads: int, shared
 
 # The culled region pays on a GPU from this resolution on (region auto): with each column's heights gathered in pairs and interval bounds the bounds pass is 0.061 ms
 # at 4096^2 on an H100, and the culled frame 0.86 / 0.82 / 0.78 / 0.85 of the whole region's at R = 3 / 7 / 15
-# / 31, 1.02-1.33x at 2048^2 and 1.2-1.7x at 1024^2 (reports/benchmarks/region-h100/fused-region-gpu.csv).
+# / 31, 1.02-1.33x at 2048^2 and 1.2-1.7x at 1024^2 (reports/benchmarks/fused-region-gpu-h100.csv).
 CULLED_FROM = 4096
 # On llvmpipe it pays from this radius on, where the whole region's halo is largest (3.9 texels a pixel at R = 31):
 # the culled frame 0.93 / 0.89 of the whole region's at 512^2 / 1024^2, R = 31, and 1.30 / 1.27 at R = 15 (IQRs
