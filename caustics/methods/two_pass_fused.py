@@ -428,9 +428,10 @@ def texel_tile_for(ctx, radius: int, shared_limit: int, max_threads: int, shared
     return tile
 
 
-# The culled region pays on a GPU from this resolution on (region auto): with each column's heights gathered in pairs and interval bounds the bounds pass is 0.061 ms
-# at 4096^2 on an H100, and the culled frame 0.86 / 0.82 / 0.78 / 0.85 of the whole region's at R = 3 / 7 / 15
-# / 31, 1.02-1.33x at 2048^2 and 1.2-1.7x at 1024^2 (reports/benchmarks/fused-region-gpu-h100.csv).
+# The culled region pays on a GPU from this resolution on (region auto): with each column's heights gathered in
+# pairs and interval bounds the bounds pass is 0.061 ms at 4096^2 on an H100, and the culled frame 0.86 / 0.82 /
+# 0.78 / 0.85 of the whole region's at R = 3 / 7 / 15 / 31, 1.02-1.33x at 2048^2 and 1.2-1.7x at 1024^2
+# (reports/benchmarks/fused-region-gpu-h100.csv).
 CULLED_FROM = 4096
 # On llvmpipe it pays from this radius on, where the whole region's halo is largest (3.9 texels a pixel at R = 31):
 # the culled frame 0.93 / 0.89 of the whole region's at 512^2 / 1024^2, R = 31, and 1.30 / 1.27 at R = 15 (IQRs

@@ -36,15 +36,6 @@ ivec4 window_range(ivec2 fl, ivec2 fh) {
     return (lo.x <= hi.x && lo.y <= hi.y) ? ivec4(lo, hi) : EMPTY_RANGE;
 }
 
-// Texel t's surface (height, slopes), read as the scatter dispatch reads it.
-vec3 surface_of(ivec2 t, int n) {
-#ifdef GATHER_HEIGHTS
-    return surface_gathered(u_height, t, 1.0 / float(n));
-#else
-    return surface_texel(u_height, t, n);
-#endif
-}
-
 #ifdef BOUNDS_INTERVAL
 // A block's range from intervals: each texel contributes its (height, dh/dx, dh/dy) to the block's box
 // [lo, hi], and the box goes through refract_beam's expressions once, each as an interval (the products'
@@ -111,9 +102,17 @@ Range range_join(Range a, Range b) { return Range(ivec4(min(a.r.xy, b.r.xy), max
 ivec4 block_range(Range r) { return r.r; }
 #endif
 
+#ifdef SERIAL_BLOCKS
+// Texel t's surface (height, slopes), read as the scatter dispatch reads it, and its range.
+vec3 surface_of(ivec2 t, int n) {
+#ifdef GATHER_HEIGHTS
+    return surface_gathered(u_height, t, 1.0 / float(n));
+#else
+    return surface_texel(u_height, t, n);
+#endif
+}
 Range range_of(ivec2 t, int n) { return range_from(surface_of(t, n)); }
 
-#ifdef SERIAL_BLOCKS
 // One invocation a block, its texels in turn (llvmpipe: a group per core costs more than the loop, and
 // 8 x 8 invocations a block made 4096 groups at 512^2), G x G blocks a group.
 layout(local_size_x = G, local_size_y = G) in;
@@ -143,7 +142,7 @@ void main() {
     ivec2 t0 = block * B + ivec2(lane % B, 0);
     // The column's heights from two textureGathers a pair of its rows and one each above and below, B + 2 a
     // column where each texel's own stencil takes two (the pass is bound by its reads when the block's range
-    // comes from intervals: reports/benchmarks/bounds-probe-h100/); the same values as surface_of's gathers.
+    // comes from intervals: reports/benchmarks/bounds-probe-h100/); the same values as the serial layout's surface_of.
     // A gather at the corner (cx, cy) holds texels cx - 1, cx by cy - 1, cy as (x-1, y), (x, y), (x, y-1), (x-1, y-1)
     // (surface_gathered).  hc[j + 1] = h(x, y0 + j) for j = -1 .. B; hl[j], hr[j] = h(x - 1, y0 + j), h(x + 1, y0 + j).
     float hc[B + 2], hl[B], hr[B];
