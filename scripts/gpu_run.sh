@@ -3,7 +3,7 @@
 # copy of this tree with .gl (the GL loader .debs) and .whl (cp312 wheels: moderngl, glcontext,
 # OpenEXR, colour-science, tomli-w, tqdm, and for refbench and sweep a Mitsuba cut to what the
 # references load, and Dr.Jit) carried, both made by `python scripts/device_wheels.py [--mitsuba]`.
-# Usage: scripts/gpu_run.sh STAGE...   (probe quick maps fused region boundsprobe scatterprobe ab asm methods ablate meshwarp bench refbench sweep;
+# Usage: scripts/gpu_run.sh STAGE...   (probe quick maps fused region boundsprobe scatterprobe tiles ab asm methods ablate meshwarp bench refbench sweep;
 #   bench = fused methods meshwarp; ab: AB_A=FILE_OR_REV AB_SHADER=PATH AB_ARGS='benchmark args', scripts/ab_shader.sh)
 # What came back: python scripts/gpu_summary.py OUT_FOLDER_OR_TGZ.
 set -uo pipefail
@@ -75,6 +75,11 @@ PY
       # (reports/benchmarks/{bounds,scatter}-probe-h100/variants.toml; ~10-30 s; PROBE_ONLY=a,b picks versions).
       which="${stage%probe}"
       python3 scripts/gpu_pass_probe.py "$OUT/$which-probe-gpu.csv" --pass "$which" --resolutions "${PROBE_RESOLUTIONS:-1024,2048,4096}" --radii 3,7 ${PROBE_ONLY:+--only "$PROBE_ONLY"} || echo "$which PROBE FAILED"
+      ;;
+    tiles)
+      # The scatter form's tiles (T x L: T pixels a tile by L x L invocations) beside each cell's default, where the
+      # whole region is the default (512^2-2048^2): how many texels a lane takes, against how many groups an SM holds.
+      python3 -m experiments.benchmark --methods two-pass-fused --form scatter --tile "${TILES:-none,32x16,32x32,64x16,64x32}" --resolutions "${TILE_RESOLUTIONS:-512,1024,2048}" --radii 3,7,15,31 --min-frames 20 --budget-s "${TILE_BUDGET_S:-3}" --no-bound --out "$OUT/fused-tile-scatter-gpu.csv"
       ;;
     ab)
       # One shader against another version of it, alternately, twice (scripts/ab_shader.sh).
