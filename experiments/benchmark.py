@@ -64,12 +64,18 @@ two-pass-fused                  ``P + 9 N + 20 + S``: per window texel ax, w, te
                                 sum of S slab accumulators.  The tile's halo
                                 (Pass 1 redone for 2R rows per tile) is overhead,
                                 not need: not counted.
-two-pass-fused, scatter form    ``P + 46``: per texel clamp, floor, conversion (6),
-                                2 x-taps (conversion, add, abs, 1 -, max, x weight:
-                                6 each), 4 y-taps (5 each, the product and the
-                                atomic add: 7 each); its refraction is the
-                                pre-pass's P.  The halo (``((T + 2R) / T)^2``
-                                texels per pixel) not counted.
+two-pass-fused, scatter and     ``P + 28``: per texel clamp (4), floor (2), fraction
+texel forms                     f = d - floor(d) (2), conversion (2); the four tents
+                                as 1 - f and f, each admitted by the window (two
+                                1 -, four selects: 6); the early out's two sums (2);
+                                weight x ax (2); four products (4) and their atomic
+                                adds (4).  Its refraction is the pre-pass's P.  The
+                                halo (``((T + 2R) / T)^2`` texels per pixel) not
+                                counted.  (Until session 13: ``P + 46``, the taps
+                                as the texel form still computes them, max(0, 1 -
+                                |t - x + d|), each from its own conversion, add, abs,
+                                1 - and max; the two are equal (t - x + d is f or
+                                f - 1), so the fewer slots are the method's need.)
 naive-gather(-compute)          ``P + 8 N^2 + N``: per window texel ax (3), w (1),
                                 ay (3), fma (1), no early out.
 two-pass-footprint(-compute)    ``P + 30 + 30 N``: five-point slopes and the widths
@@ -84,8 +90,9 @@ two-pass-footprint-fused        ``P + 30 + 66``: slopes and widths (~30); per te
                                 not need, so not counted (as the scatter form's halo).
 scatter                         ``P + 57``: vertex 12, 4 fragments x 10, 4 blend
                                 adds, resolve 1.
-scatter-compute                 ``P + 46``: the fused scatter form's products
-                                without its window tests (integer, not counted).
+scatter-compute                 ``P + 22``: the fused scatter form's products
+                                without its window (no selects, no early out's sums);
+                                the shader still takes 46 (the taps as above).
 mesh-warp (grid K)              ``~124 + 150 K^2``: spline or Catmull-Rom surface
                                 data ~124 per texel; per lattice vertex (K^2 per
                                 texel) bicubic Hermite ~70, refraction ~56, two
@@ -126,6 +133,10 @@ from caustics.provenance import code_revision
 from caustics.scene import scene_from_dict
 
 PREPASS_SLOTS = 60
+# A texel's four products as tents 1 - f and f (the module docstring's table): with the window's admission and the
+# early out (two-pass-fused's scatter and texel forms), and without (scatter-compute).
+FUSED_PRODUCT_SLOTS = 28
+SCATTER_PRODUCT_SLOTS = 22
 
 
 def bench_scene(resolution: int):
@@ -158,7 +169,7 @@ def arithmetic_slots(method: str, resolution: int, radius: int, mesh_grid: int =
     """FP32 instruction slots per frame of ``method`` (the module docstring's table)."""
     N, P = 2 * radius + 1, PREPASS_SLOTS
     if method == "two-pass-fused" and form in ("scatter", "texel"):
-        return float(P + 46) * resolution * resolution
+        return float(P + FUSED_PRODUCT_SLOTS) * resolution * resolution
     per_pixel = {
         "two-pass": P + 14 * N,
         "two-pass-compute": P + 14 * N,
@@ -169,7 +180,7 @@ def arithmetic_slots(method: str, resolution: int, radius: int, mesh_grid: int =
         "two-pass-footprint-compute": P + 30 + 30 * N,
         "two-pass-footprint-fused": P + 30 + 66,
         "scatter": P + 57,
-        "scatter-compute": P + 46,
+        "scatter-compute": P + SCATTER_PRODUCT_SLOTS,
         "mesh-warp": 124 + 150 * mesh_grid ** 2,
     }
     if method not in per_pixel:
@@ -192,6 +203,25 @@ def roofline(frame_ms: float, nbytes: float, flops: float, bandwidth_gbs: float,
     return {"roofline_ms": r, "x_roofline": frame_ms / r if r > 0 else math.nan,
             "roofline_bytes_ms": t_bytes, "roofline_flops_ms": t_flops,
             "roofline_limit": "bandwidth" if t_bytes >= t_flops else "arithmetic"}
+
+
+def roofline_columns(frame_ms: float, nbytes: float, flops: float, bandwidth_gbs: float, fma_gflops: float,
+                     passes: int, dispatch_ms: float) -> dict:
+    """A row's roofline and dispatch-floor columns as the benchmark writes them (floats to 5 decimals)."""
+    rl = roofline(frame_ms, nbytes, flops, bandwidth_gbs, fma_gflops)
+    rl.update(dispatch_floor(frame_ms, rl["roofline_ms"], passes, dispatch_ms))
+    return {k: (round(v, 5) if isinstance(v, float) else v) for k, v in rl.items()}
+
+
+def config_form(method_config: str) -> tuple[str, int]:
+    """two-pass-fused's form and slab count from a row's ``method_config`` ("tile scatter 64x32 ...", "tile texel
+    32x16 shared", "tile 32x64x4"): what :func:`method_flops` reads from the allocated method's tile."""
+    words = str(method_config).split()
+    if len(words) >= 2 and words[0] == "tile" and words[1] in ("scatter", "texel"):
+        return words[1], 1
+    if len(words) >= 2 and words[0] == "tile" and words[1].count("x") == 2:
+        return "rows", int(words[1].split("x")[2])
+    return "rows", 1
 
 
 def dispatch_floor(frame_ms: float, roofline_ms: float, passes: int, dispatch_ms: float) -> dict:
@@ -529,9 +559,8 @@ def cell_row(m, timed: Timed, converged: bool, info: dict, rates: dict, bound, m
         row["fma_gflops"] = round(rates["fma_gflops"], 3)
         for k in ("copy_ms", "copy_iqr_ms", "fma_ms", "fma_iqr_ms", "dispatch_ms"):
             row[f"roofline_{k}"] = round(rates[k], 5)
-        rl = roofline(float(med), row["bytes_min"], row["flops"], rates["bandwidth_gbs"], rates["fma_gflops"])
-        rl.update(dispatch_floor(float(med), rl["roofline_ms"], len(s), rates["dispatch_ms"]))
-        row.update({k: (round(v, 5) if isinstance(v, float) else v) for k, v in rl.items()})
+        row.update(roofline_columns(float(med), row["bytes_min"], row["flops"], rates["bandwidth_gbs"],
+                                    rates["fma_gflops"], len(s), rates["dispatch_ms"]))
     if bound is not None:
         b = bound.time(traffic, repeats=max(3, min(min_frames, 10)))
         bms = sum(b["passes"].values())

@@ -155,3 +155,48 @@ def test_a_methods_options_are_timed_side_by_side(gl, tmp_path, capsys):
         with pytest.raises(SystemExit):
             bench.main(argv + ["--resolutions", "16", "--out", str(tmp_path / "x.csv")])
         assert match in capsys.readouterr().err
+
+
+@pytest.mark.gl43
+def test_recounting_a_benchmark_file_reproduces_what_the_benchmark_wrote(gl, tmp_path, capsys):
+    """experiments.recount_roofline reads each row's form from its method_config, as the benchmark reads it from
+    the allocated method's tile: a fresh file needs no recount (every form, scatter-compute, mesh-warp's grid); a
+    row whose flops an older count wrote gets back the benchmark's own columns; a bad file is exit 2, untouched."""
+    import pandas as pd
+    from experiments import recount_roofline as rr
+    out = tmp_path / "b.csv"
+    bench.main(["--methods", "two-pass-fused,scatter-compute,mesh-warp", "--resolutions", "32", "--radii", "2",
+                "--form", "scatter,texel,rows", "--mesh-grid", "2", "--min-frames", "2", "--max-frames", "2",
+                "--no-bound", "--out", str(out)])
+    fresh = out.read_text()
+    assert rr.main([str(out), "--check"]) == 0 and out.read_text() == fresh
+    df = pd.read_csv(out, keep_default_na=False)
+    assert sorted(df["form"]) == ["", "", "rows", "scatter", "texel"]
+    scatter = df["form"] == "scatter"
+    assert df.loc[scatter, "flops"].iloc[0] == 2 * 32 * 32 * (60 + bench.FUSED_PRODUCT_SLOTS)
+    stale = df.copy()
+    stale.loc[scatter, "flops"] = 2 * 32 * 32 * (60 + 46)          # the count before session 13
+    stale.loc[scatter, ["roofline_ms", "x_roofline", "floor_ms", "x_floor"]] = -1.0
+    stale.to_csv(out, index=False)
+    assert rr.main([str(out), "--check"]) == 1                      # it would change
+    assert rr.main([str(out)]) == 0
+    back = pd.read_csv(out, keep_default_na=False)
+    for col in ("flops", "roofline_ms", "x_roofline", "roofline_flops_ms", "floor_ms", "x_floor"):
+        # floor_ms from the stored (5-decimal) dispatch time: within that rounding of the benchmark's.
+        np.testing.assert_allclose(back[col].astype(float), df[col].astype(float), rtol=2e-3, err_msg=col)
+    assert (back["roofline_limit"] == df["roofline_limit"]).all()
+    assert (back.drop(columns=["flops", "roofline_ms", "x_roofline", "roofline_flops_ms", "roofline_bytes_ms",
+                                "roofline_limit", "floor_ms", "x_floor"]).astype(str)
+            == df.drop(columns=["flops", "roofline_ms", "x_roofline", "roofline_flops_ms", "roofline_bytes_ms",
+                                "roofline_limit", "floor_ms", "x_floor"]).astype(str)).all().all()
+    # A row the recount needs whose frame time is not a number: one line, exit 2, the file as it was.
+    bad = stale.copy()
+    bad["frame_ms"] = bad["frame_ms"].astype(object)
+    bad.loc[scatter, "frame_ms"] = "fast"
+    bad.to_csv(out, index=False)
+    before = out.read_bytes()
+    capsys.readouterr()
+    assert rr.main([str(out)]) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and "frame_ms" in err and "not a number" in err
+    assert out.read_bytes() == before
