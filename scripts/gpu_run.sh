@@ -74,7 +74,7 @@ PY
       # The culled region's bounds pass, or its scatter dispatch, in versions of its shader against the tree's
       # (reports/benchmarks/{bounds,scatter}-probe-h100/variants.toml; ~10-30 s; PROBE_ONLY=a,b picks versions).
       which="${stage%probe}"
-      python3 scripts/gpu_pass_probe.py "$OUT/$which-probe-gpu.csv" --pass "$which" --resolutions "${PROBE_RESOLUTIONS:-1024,2048,4096}" --radii 3,7 ${PROBE_ONLY:+--only "$PROBE_ONLY"} || echo "$which PROBE FAILED"
+      python3 scripts/gpu_pass_probe.py "$OUT/$which-probe-gpu.csv" --pass "$which" --resolutions "${PROBE_RESOLUTIONS:-1024,2048,4096}" --radii "${PROBE_RADII:-3,7}" ${PROBE_ONLY:+--only "$PROBE_ONLY"} || echo "$which PROBE FAILED"
       ;;
     tiles)
       # The scatter form's tiles (T x L: T pixels a tile by L x L invocations) beside each cell's default, where the

@@ -618,6 +618,40 @@ def test_a_block_whose_bounds_miss_a_tile_adds_nothing_there(gl, rng):
     m.release()
 
 
+@pytest.mark.gl43
+def test_a_tile_that_keeps_no_block_stores_zeros(gl):
+    """The culled scatter dispatch leaves a tile that keeps no block at once, storing its zeros: on the benchmark's
+    scene at 512^2, R = 1, 16-pixel tiles (the window truncates most beams), some tiles keep none and the rest
+    some, and the map is the whole region's to float rounding, zero exactly in the empty tiles; with every block's
+    bounds empty the whole map is stored as zeros over the frame before."""
+    from experiments.benchmark import bench_scene
+    scene = bench_scene(512)
+    m, culled, bounds = culled_frame(gl, scene, 1, tile="16x8")
+    visits = m.culled_tile_visits()
+    assert 0.05 < (visits == 0).mean() < 0.95
+    whole = render(scene, method="two-pass-fused", radius=1, repeats=1, pool=MethodPool(), form="scatter",
+                   region="window").map
+    assert np.max(np.abs(culled - whole)) <= 1e-6 * np.max(whole)
+    empty = np.kron(visits == 0, np.ones((16, 16), dtype=bool))
+    assert not culled[empty].any() and not whole[empty].any() and culled[~empty].any()
+    m.bounds_tex.write(np.tile(EMPTY_BOUNDS, (m.bounds_blocks,) * 2 + (1,)).tobytes())
+    m.fused()
+    assert m.culled_visits() == 0 and not m.read_map().any()
+    m.release()
+
+
+@pytest.mark.gl43
+def test_the_bounds_pass_joins_columns_by_subgroups_only_where_the_driver_shows_its_clusters(gl):
+    """llvmpipe has no subgroup operations: subgroup_join says so (without compiling the clustered check), the
+    bounds pass keeps its shared-memory join, and the method's config does not name the subgroup join."""
+    assert fused.SUBGROUP_EXTENSION not in gl.extensions and not fused.subgroup_join(gl)
+    m = REGISTRY["two-pass-fused"](gl, 64, MethodParams(radius=3, options=fused.FusedOptions(form="scatter",
+                                                                                           region="culled")))
+    assert not m.cluster_join and "CLUSTER_JOIN" not in m.bounds_defines(columns=True)
+    assert m.config.endswith("culled interval")
+    m.release()
+
+
 def test_the_block_list_holds_every_region_at_every_start():
     """culled_blocks (the shared list's room) is the most blocks a region meets, by enumeration: every start,
     partial last blocks, regions wider than the map."""

@@ -365,6 +365,42 @@ def block_id(u, n: int, b: int = CULL_BLOCK):
     return u // n * -(-n // b) + (u % n) // b
 
 
+SUBGROUP_EXTENSION = "GL_KHR_shader_subgroup"
+_subgroup_join: dict[int, bool] = {}
+
+
+def subgroup_join(ctx) -> bool:
+    """Whether this context's bounds pass joins a block's columns with clustered subgroup min and max
+    (CLUSTER_JOIN): where the driver has GL_KHR_shader_subgroup, compiles its clustered operations, and forms a
+    COLUMNS-wide group's clusters of CULL_BLOCK from consecutive invocations, as a dispatch of
+    subgroup_clusters.comp.glsl shows (GL promises no such layout).  Asked once per context.  llvmpipe has no
+    subgroup operations: its bounds pass is the serial layout anyway."""
+    key = id(ctx)
+    if key not in _subgroup_join:
+        _subgroup_join[key] = SUBGROUP_EXTENSION in ctx.extensions and _clusters_are_columns(ctx)
+    return _subgroup_join[key]
+
+
+def _clusters_are_columns(ctx) -> bool:
+    from .base import shader_source
+    columns, groups = CULL_BLOCK * ROW_GROUP, 4
+    try:
+        cs = ctx.compute_shader(shader_source("subgroup_clusters.comp.glsl", {"COLUMNS": columns, "B": CULL_BLOCK}))
+    except Exception:                   # the driver lacks the clustered operations: a compile error
+        return False
+    buf = ctx.buffer(reserve=8 * columns * groups)
+    try:
+        buf.bind_to_storage_buffer(0)
+        cs.run(groups)
+        ctx.memory_barrier()
+        got = np.frombuffer(buf.read(), dtype=np.int32).reshape(groups, columns, 2)
+    finally:
+        buf.release()
+        cs.release()
+    lane = np.arange(columns)
+    return bool(np.all(got[..., 0] == lane - lane % CULL_BLOCK) and np.all(got[..., 1] == lane - lane % CULL_BLOCK + CULL_BLOCK - 1))
+
+
 def bounds_groups(blocks: int, by_rows: bool) -> tuple[int, int]:
     """The bounds pass's work groups for ``blocks`` x ``blocks`` blocks: ROW_GROUP blocks of a row a group (a GPU's
     form: an invocation a block's column), or SERIAL_GROUP x SERIAL_GROUP blocks (llvmpipe's: an invocation a block)."""
@@ -565,6 +601,7 @@ class TwoPassFused(ComputePrepass):
                 # block, 8 x 8 blocks a group (4096 groups of 64 texels at 512^2 took longer than refracting the
                 # map twice over there).
                 columns = not is_software(ctx)
+                self.cluster_join = columns and subgroup_join(ctx)
                 self.bounds_cs = ctx.compute_shader(self.shader("two_pass_fused_bounds.comp.glsl",
                                                                 self.bounds_defines(columns)))
                 self.bounds_groups = bounds_groups(self.bounds_blocks, columns)
@@ -579,16 +616,19 @@ class TwoPassFused(ComputePrepass):
         # (file, defines) of the fused dispatch: kept for scripts/gpu_pass_probe.py, which compiles versions of it.
         self.fused_cs = ctx.compute_shader(self.shader(*self.fused_shader))
 
+    cluster_join = False    # the bounds pass's columns joined by clustered subgroup operations (subgroup_join)
+
     @property
     def config(self) -> str:
-        return f"tile {self.tile}"
+        return f"tile {self.tile}" + (" subgroup-join" if self.culled and self.cluster_join else "")
 
     def bounds_defines(self, columns: bool) -> dict:
         """The culled region's bounds pass's defines for this tile: an invocation a block's column (``columns``,
         a GPU's layout and the staged heights') or an invocation a block (llvmpipe's)."""
         t = self.tile
         grouping = {"COLUMNS": CULL_BLOCK * ROW_GROUP} if columns else {"SERIAL_BLOCKS": None, "G": SERIAL_GROUP}
-        flags = (["GATHER_HEIGHTS"] if t.gathered else []) + (["BOUNDS_INTERVAL"] if t.interval else [])
+        flags = (["GATHER_HEIGHTS"] if t.gathered else []) + (["BOUNDS_INTERVAL"] if t.interval else []) + (
+            ["CLUSTER_JOIN"] if columns and self.cluster_join else [])
         return {"R": self.params.radius, "B": CULL_BLOCK, **grouping, **dict.fromkeys(flags), **self._prepass_defines()}
 
     @property
@@ -604,6 +644,11 @@ class TwoPassFused(ComputePrepass):
     def culled_visits(self) -> float:
         """Texels the scatter dispatch of the last frame visited per map pixel with the culled region: the
         blocks each tile lists (the shader's test, on the bounds pass's output) times their texels."""
+        return float(self.culled_tile_visits().sum()) / (self.n * self.n)
+
+    def culled_tile_visits(self) -> np.ndarray:
+        """Texels each tile (rows of tiles by columns) visits with the culled region, as culled_visits counts them:
+        0 where the tile keeps no block (the scatter shader then stores its zeros and leaves)."""
         n, t, r, b, nb = self.n, self.tile.t, self.params.radius, CULL_BLOCK, self.bounds_blocks
         w = t + 2 * r
         bounds = np.frombuffer(self.bounds_tex.read(), dtype=np.int32).reshape(nb, nb, 4)   # [block y, block x]
@@ -614,7 +659,8 @@ class TwoPassFused(ComputePrepass):
             period, index = ids // nb, ids % nb
             return period * n + index * b - g, index, np.minimum(b, n - index * b)
 
-        visited = 0
+        tiles = -(-n // t)
+        visited = np.zeros((tiles, tiles), dtype=np.int64)
         for gy in range(0, n, t):
             sy, iy, ny = axis(gy - self.centre[1] - r, gy)
             for gx in range(0, n, t):
@@ -622,8 +668,8 @@ class TwoPassFused(ComputePrepass):
                 o = bounds[iy[:, None], ix[None, :]]
                 kept = ((sx[None, :] + o[..., 0] < t) & (sx[None, :] + nx[None, :] - 1 + o[..., 2] >= 0)
                         & (sy[:, None] + o[..., 1] < t) & (sy[:, None] + ny[:, None] - 1 + o[..., 3] >= 0))
-                visited += int(np.sum(kept * nx[None, :] * ny[:, None]))
-        return visited / (n * n)
+                visited[gy // t, gx // t] = int(np.sum(kept * nx[None, :] * ny[:, None]))
+        return visited
 
     def bounds(self):
         self.height_tex.use(0)

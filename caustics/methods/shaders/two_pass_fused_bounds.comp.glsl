@@ -1,4 +1,7 @@
 #version 430
+#ifdef CLUSTER_JOIN
+#extension GL_KHR_shader_subgroup_clustered : require
+#endif
 // two-pass-fused, scatter form with a culled region (REGION_CULLED in two_pass_fused_scatter.comp.glsl):
 // for each B x B block of texels, the range of offsets (pixel - texel, per axis) its beams can add to.
 //
@@ -14,7 +17,9 @@
 // GATHER_HEIGHTS (SERIAL_BLOCKS: each texel's stencil from two textureGathers, as in the scatter dispatch; the
 // columns always gather, a column's rows in pairs: the same height values either way) and BOUNDS_INTERVAL
 // (the block's range from the box of its texels' heights and slopes, refracted once by interval arithmetic,
-// instead of each texel refracted: below).
+// instead of each texel refracted: below), CLUSTER_JOIN (the GPU layout: a block's B columns joined by clustered
+// subgroup min and max instead of through shared memory and a barrier, where subgroup_join found the clusters
+// to be the blocks' columns: 0.91 of the interval pass's time on an H100, reports/benchmarks/bounds-probe-h100/).
 #include "common.glsl"
 #include "optics.glsl"
 layout(binding = 0) uniform sampler2D u_height;
@@ -48,6 +53,9 @@ struct Range { vec3 lo; vec3 hi; };
 Range range_empty() { return Range(vec3(3.0e38), vec3(-3.0e38)); }
 Range range_from(vec3 s) { return Range(s, s); }
 Range range_join(Range a, Range b) { return Range(min(a.lo, b.lo), max(a.hi, b.hi)); }
+#ifdef CLUSTER_JOIN
+Range cluster_join(Range a) { return Range(subgroupClusteredMin(a.lo, B), subgroupClusteredMax(a.hi, B)); }
+#endif
 
 vec2 iv_mul(vec2 a, vec2 b) {
     vec4 p = vec4(a.x * b.x, a.x * b.y, a.y * b.x, a.y * b.y);
@@ -99,6 +107,9 @@ Range range_from(vec3 s) {
     return Range(window_range(fl, fl));
 }
 Range range_join(Range a, Range b) { return Range(ivec4(min(a.r.xy, b.r.xy), max(a.r.zw, b.r.zw))); }
+#ifdef CLUSTER_JOIN
+Range cluster_join(Range a) { return Range(ivec4(subgroupClusteredMin(a.r.xy, B), subgroupClusteredMax(a.r.zw, B))); }
+#endif
 ivec4 block_range(Range r) { return r.r; }
 #endif
 
@@ -134,7 +145,9 @@ void main() {
 // R = 3, its 64 lanes contending for each address.)
 #define BG (COLUMNS / B)             // blocks a group (COLUMNS: invocations a group, a layout needs a literal)
 layout(local_size_x = COLUMNS) in;
+#ifndef CLUSTER_JOIN
 shared Range s_columns[COLUMNS];
+#endif
 void main() {
     int n = textureSize(u_height, 0).x;
     int lane = int(gl_LocalInvocationID.x);
@@ -161,6 +174,10 @@ void main() {
         for (int j = 0; j < B; ++j)
             if (t0.y + j < n)
                 range = range_join(range, range_from(vec3(hc[j + 1], central_slope_of(hl[j], hr[j], hc[j], hc[j + 2]))));
+#ifdef CLUSTER_JOIN
+    range = cluster_join(range);     // every lane of the cluster is here: none has left the loop early
+    if (lane % B == 0 && t0.x < n) imageStore(u_bounds, block, block_range(range));
+#else
     s_columns[lane] = range;
     memoryBarrierShared();
     barrier();
@@ -168,5 +185,6 @@ void main() {
         for (int i = 1; i < B; ++i) range = range_join(range, s_columns[lane + i]);
         imageStore(u_bounds, block, block_range(range));
     }
+#endif
 }
 #endif

@@ -135,9 +135,11 @@ void main() {
 #endif
     ivec2 g = ivec2(gl_WorkGroupID.xy) * T;
     ivec2 l = ivec2(gl_LocalInvocationID.xy);
-    for (int i = l.y * L + l.x; i < ACCUM_CELLS; i += L * L) s_map[i] = ZERO;
 #ifdef REGION_CULLED
+    // The accumulator is cleared only once the tile is known to keep a block (below).
     if (l.x == 0 && l.y == 0) s_kept = 0;
+#else
+    for (int i = l.y * L + l.x; i < ACCUM_CELLS; i += L * L) s_map[i] = ZERO;
 #endif
     barrier();
     // Texel (i, j) of the region is unwrapped texel g - centre - R + (i, j).
@@ -167,6 +169,18 @@ void main() {
     }
     barrier();
     int kept = s_kept;
+    // A tile no block's beams reach (most of a large map's tiles at a small R: a window truncates most beams)
+    // is zero: stored as such, with no accumulator to clear or read.  kept is the group's (read after the
+    // barrier), so the whole group leaves here or none of it does, and the barriers below stay uniform.
+    if (kept == 0) {
+        for (int i = l.y * L + l.x; i < T * T; i += L * L) {
+            ivec2 q = g + ivec2(i % T, i / T);
+            if (q.x < n && q.y < n) imageStore(u_map, q, vec4(0.0));
+        }
+        return;
+    }
+    for (int i = l.y * L + l.x; i < ACCUM_CELLS; i += L * L) s_map[i] = ZERO;
+    barrier();
 #if (L * L) % (B * B) == 0
     // Each invocation keeps its texel of a block, BPS blocks a step (one on llvmpipe, where the block
     // is then the same for the whole group: one load, not one per lane).
