@@ -78,7 +78,8 @@ def compiled_versions(ctx, m, scene, which: str, sources: dict) -> dict:
     for version, source in sources.items():
         if which == "bounds":
             # The GPU's layout on any renderer (llvmpipe's own tree is its serial layout: the same bounds).
-            defines, groups = m.bounds_defines(columns=True), fused.bounds_groups(m.bounds_blocks, by_rows=True)
+            # The versions change the frozen base, whose groups take one row of blocks each (the tree's take B).
+            defines, groups = m.bounds_defines(columns=True), (-(-m.bounds_blocks // fused.ROW_GROUP), m.bounds_blocks)
             if "staged" in version:
                 defines["STAGE_BOUNDS"] = None
             if version == "texel":

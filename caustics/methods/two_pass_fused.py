@@ -402,9 +402,10 @@ def _clusters_are_columns(ctx) -> bool:
 
 
 def bounds_groups(blocks: int, by_rows: bool) -> tuple[int, int]:
-    """The bounds pass's work groups for ``blocks`` x ``blocks`` blocks: ROW_GROUP blocks of a row a group (a GPU's
-    form: an invocation a block's column), or SERIAL_GROUP x SERIAL_GROUP blocks (llvmpipe's: an invocation a block)."""
-    return (-(-blocks // ROW_GROUP), blocks) if by_rows else (-(-blocks // SERIAL_GROUP),) * 2
+    """The bounds pass's work groups for ``blocks`` x ``blocks`` blocks: ROW_GROUP blocks of a row by CULL_BLOCK rows
+    of blocks a group (a GPU's form: an invocation a block's column, a block row after another), or SERIAL_GROUP x
+    SERIAL_GROUP blocks (llvmpipe's: an invocation a block)."""
+    return (-(-blocks // ROW_GROUP), -(-blocks // CULL_BLOCK)) if by_rows else (-(-blocks // SERIAL_GROUP),) * 2
 
 
 def culled_blocks(resolution: int | None, w: int, b: int = CULL_BLOCK) -> int:

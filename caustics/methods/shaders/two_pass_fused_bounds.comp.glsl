@@ -139,10 +139,12 @@ void main() {
 }
 #else
 // A GPU: an invocation a column of a block (its B texels' heights read, then their union in registers), BG blocks side by
-// side a group, so a warp's lanes read consecutive texels of a row; each block's first invocation then joins
-// its B columns from shared memory.  (An invocation a texel, a group a block, joined by four shared atomics a
-// texel on the block's four bounds: 0.167 ms at 4096^2 on an H100, more than the whole region's frame at
-// R = 3, its 64 lanes contending for each address.)
+// side a group, so a warp's lanes read consecutive texels of a row; a block's B columns are then joined, by clustered
+// subgroup operations (CLUSTER_JOIN) or through shared memory.  A group takes B blocks down each of its columns in
+// turn, and lane j of a block's cluster keeps the join of the j-th: so the block's range (block_range: by intervals,
+// some 150 instructions) is then worked out by every lane at once, not by one lane in B while the rest wait.  (An
+// invocation a texel, a group a block, joined by four shared atomics a texel on the block's four bounds: 0.167 ms at
+// 4096^2 on an H100, more than the whole region's frame at R = 3, its 64 lanes contending for each address.)
 #define BG (COLUMNS / B)             // blocks a group (COLUMNS: invocations a group, a layout needs a literal)
 layout(local_size_x = COLUMNS) in;
 #ifndef CLUSTER_JOIN
@@ -151,40 +153,45 @@ shared Range s_columns[COLUMNS];
 void main() {
     int n = textureSize(u_height, 0).x;
     int lane = int(gl_LocalInvocationID.x);
-    ivec2 block = ivec2(int(gl_WorkGroupID.x) * BG + lane / B, gl_WorkGroupID.y);
-    ivec2 t0 = block * B + ivec2(lane % B, 0);
-    // The column's heights from two textureGathers a pair of its rows and one each above and below, B + 2 a
-    // column where each texel's own stencil takes two (the pass is bound by its reads when the block's range
-    // comes from intervals: reports/benchmarks/bounds-probe-h100/); the same values as the serial layout's surface_of.
-    // A gather at the corner (cx, cy) holds texels cx - 1, cx by cy - 1, cy as (x-1, y), (x, y), (x, y-1), (x-1, y-1)
-    // (surface_gathered).  hc[j + 1] = h(x, y0 + j) for j = -1 .. B; hl[j], hr[j] = h(x - 1, y0 + j), h(x + 1, y0 + j).
-    float hc[B + 2], hl[B], hr[B];
+    int x = (int(gl_WorkGroupID.x) * BG + lane / B) * B + lane % B;     // this invocation's column of texels
+    int first_row = int(gl_WorkGroupID.y) * B;                           // the group's first row of blocks
     float inv_n = 1.0 / float(n);
-    for (int k = 0; k < B / 2; ++k) {
-        float cy = float(t0.y + 2 * k + 1);
-        vec4 west = textureGather(u_height, vec2(float(t0.x), cy) * inv_n);
-        vec4 east = textureGather(u_height, vec2(float(t0.x + 1), cy) * inv_n);
-        hl[2 * k] = west.w; hl[2 * k + 1] = west.x; hc[2 * k + 1] = west.z; hc[2 * k + 2] = west.y;
-        hr[2 * k] = east.z; hr[2 * k + 1] = east.y;
-    }
-    hc[0] = textureGather(u_height, vec2(t0) * inv_n).z;
-    hc[B + 1] = textureGather(u_height, vec2(float(t0.x + 1), float(t0.y + B)) * inv_n).x;
-    Range range = range_empty();
-    if (t0.x < n)                   // the last blocks of a map that is no multiple of B are partial
-        for (int j = 0; j < B; ++j)
-            if (t0.y + j < n)
-                range = range_join(range, range_from(vec3(hc[j + 1], central_slope_of(hl[j], hr[j], hc[j], hc[j + 2]))));
+    Range mine = range_empty();      // the columns' join of block row first_row + lane % B
+    for (int k = 0; k < B; ++k) {
+        int y0 = (first_row + k) * B;
+        // The column's heights from two textureGathers a pair of its rows and one each above and below, B + 2 a
+        // column where each texel's own stencil takes two (the pass is bound by its reads when the block's range
+        // comes from intervals: reports/benchmarks/bounds-probe-h100/); the same values as the serial layout's
+        // surface_of.  A gather at the corner (cx, cy) holds texels cx - 1, cx by cy - 1, cy as (x-1, y), (x, y),
+        // (x, y-1), (x-1, y-1) (surface_gathered).  hc[j + 1] = h(x, y0 + j) for j = -1 .. B; hl[j], hr[j] =
+        // h(x - 1, y0 + j), h(x + 1, y0 + j).
+        float hc[B + 2], hl[B], hr[B];
+        for (int p = 0; p < B / 2; ++p) {
+            float cy = float(y0 + 2 * p + 1);
+            vec4 west = textureGather(u_height, vec2(float(x), cy) * inv_n);
+            vec4 east = textureGather(u_height, vec2(float(x + 1), cy) * inv_n);
+            hl[2 * p] = west.w; hl[2 * p + 1] = west.x; hc[2 * p + 1] = west.z; hc[2 * p + 2] = west.y;
+            hr[2 * p] = east.z; hr[2 * p + 1] = east.y;
+        }
+        hc[0] = textureGather(u_height, vec2(float(x), float(y0)) * inv_n).z;
+        hc[B + 1] = textureGather(u_height, vec2(float(x + 1), float(y0 + B)) * inv_n).x;
+        Range range = range_empty();
+        if (x < n)                   // the last blocks of a map that is no multiple of B are partial
+            for (int j = 0; j < B; ++j)
+                if (y0 + j < n)
+                    range = range_join(range, range_from(vec3(hc[j + 1], central_slope_of(hl[j], hr[j], hc[j], hc[j + 2]))));
 #ifdef CLUSTER_JOIN
-    range = cluster_join(range);     // every lane of the cluster is here: none has left the loop early
-    if (lane % B == 0 && t0.x < n) imageStore(u_bounds, block, block_range(range));
+        range = cluster_join(range);     // every lane of the cluster is here: none has left the loop early
 #else
-    s_columns[lane] = range;
-    memoryBarrierShared();
-    barrier();
-    if (lane % B == 0 && t0.x < n) {
-        for (int i = 1; i < B; ++i) range = range_join(range, s_columns[lane + i]);
-        imageStore(u_bounds, block, block_range(range));
-    }
+        s_columns[lane] = range;
+        memoryBarrierShared();
+        barrier();
+        for (int i = 0; i < B; ++i) range = range_join(range, s_columns[lane - lane % B + i]);
+        barrier();                       // read before the next row of blocks overwrites it
 #endif
+        if (lane % B == k) mine = range;
+    }
+    ivec2 block = ivec2(x / B, first_row + lane % B);
+    if (block.x * B < n && block.y * B < n) imageStore(u_bounds, block, block_range(mine));
 }
 #endif
