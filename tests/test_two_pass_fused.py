@@ -519,16 +519,17 @@ def test_the_interval_bounds_hold_every_texels_own(gl, rng, n, radius, spread, z
     m.release()
 
 
-def bounds_pass_by_columns(gl, m, scene) -> bytes:
+def bounds_pass_by_columns(gl, m, scene, rows: int | None = None) -> bytes:
     """The bounds pass of ``m`` (its heights uploaded) as a GPU runs it: an invocation a block's column, the columns
-    joined in shared memory; its output bytes."""
-    cs = gl.compute_shader(m.shader("two_pass_fused_bounds.comp.glsl", m.bounds_defines(columns=True)))
+    joined in shared memory, ``rows`` rows of blocks a group (the method's choice by default); its output bytes."""
+    rows = m.bounds_rows if rows is None else rows
+    cs = gl.compute_shader(m.shader("two_pass_fused_bounds.comp.glsl", {**m.bounds_defines(columns=True), "ROWS": rows}))
     m.set_optics_uniforms(cs, scene)
     cs["u_centre"].value = m.centre
     out = gl.texture((m.bounds_blocks,) * 2, 4, dtype="i4")
     m.height_tex.use(0)
     out.bind_to_image(1, read=False, write=True)
-    cs.run(*fused.bounds_groups(m.bounds_blocks, by_rows=True))
+    cs.run(*fused.bounds_groups(m.bounds_blocks, by_rows=True, rows=rows))
     gl.memory_barrier()
     data = out.read()
     out.release()
@@ -587,12 +588,22 @@ def test_the_gpus_bounds_pass_is_llvmpipes(gl, rng, bounds, height_reads):
     """The bounds pass a GPU runs (an invocation a block's column, its rows' heights gathered in pairs, the columns
     joined in shared memory) stores what llvmpipe's (an invocation a block, each texel's stencil read in turn, by
     gathers or by fetches) does, byte for byte: partial blocks, a map narrower than a group's 256 columns (12^2:
-    the gathers wrap), two groups a row (300^2)."""
+    the gathers wrap), two groups a row (300^2), a group a row of blocks and a group B rows of blocks (a map
+    whose rows of blocks are no multiple of B: 300^2 has 38)."""
     for radius, n in ((7, 50), (3, 12), (15, 64), (7, 300)):
         scene = scene_with_displacement(rng, 3.0, n, 35.0, 27.0)
         m, _, _ = culled_frame(gl, scene, radius, bounds=bounds, height_reads=height_reads)
-        assert bounds_pass_by_columns(gl, m, scene) == m.bounds_tex.read(), (radius, n)
+        for rows in (1, fused.CULL_BLOCK):
+            assert bounds_pass_by_columns(gl, m, scene, rows) == m.bounds_tex.read(), (radius, n, rows)
         m.release()
+
+
+def test_the_gpus_bounds_groups_take_b_rows_of_blocks_by_intervals_where_groups_stay_many():
+    b = fused.CULL_BLOCK
+    assert fused.bounds_rows(4096 // b, interval=True) == b and fused.bounds_rows(2048 // b, interval=True) == b
+    assert fused.bounds_rows(1024 // b, interval=True) == 1 and fused.bounds_rows(4096 // b, interval=False) == 1
+    assert fused.bounds_groups(300 // b + 1, by_rows=True, rows=b) == (2, 5)        # 38 rows of blocks: 5 groups
+    assert fused.bounds_groups(38, by_rows=True) == (2, 38)
 
 
 @pytest.mark.gl43

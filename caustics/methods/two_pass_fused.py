@@ -401,11 +401,18 @@ def _clusters_are_columns(ctx) -> bool:
     return bool(np.all(got[..., 0] == lane - lane % CULL_BLOCK) and np.all(got[..., 1] == lane - lane % CULL_BLOCK + CULL_BLOCK - 1))
 
 
-def bounds_groups(blocks: int, by_rows: bool) -> tuple[int, int]:
-    """The bounds pass's work groups for ``blocks`` x ``blocks`` blocks: ROW_GROUP blocks of a row by CULL_BLOCK rows
+def bounds_rows(blocks: int, interval: bool) -> int:
+    """Rows of blocks a GPU's bounds group takes (ROWS): CULL_BLOCK by intervals where that still leaves
+    2 GPU_MIN_GROUPS groups (2048^2 and up), else one (two_pass_fused_bounds.comp.glsl says what was measured)."""
+    many = -(-blocks // ROW_GROUP) * -(-blocks // CULL_BLOCK) >= 2 * GPU_MIN_GROUPS
+    return CULL_BLOCK if interval and many else 1
+
+
+def bounds_groups(blocks: int, by_rows: bool, rows: int = 1) -> tuple[int, int]:
+    """The bounds pass's work groups for ``blocks`` x ``blocks`` blocks: ROW_GROUP blocks of a row by ``rows`` rows
     of blocks a group (a GPU's form: an invocation a block's column, a block row after another), or SERIAL_GROUP x
     SERIAL_GROUP blocks (llvmpipe's: an invocation a block)."""
-    return (-(-blocks // ROW_GROUP), -(-blocks // CULL_BLOCK)) if by_rows else (-(-blocks // SERIAL_GROUP),) * 2
+    return (-(-blocks // ROW_GROUP), -(-blocks // rows)) if by_rows else (-(-blocks // SERIAL_GROUP),) * 2
 
 
 def culled_blocks(resolution: int | None, w: int, b: int = CULL_BLOCK) -> int:
@@ -605,7 +612,7 @@ class TwoPassFused(ComputePrepass):
                 self.cluster_join = columns and subgroup_join(ctx)
                 self.bounds_cs = ctx.compute_shader(self.shader("two_pass_fused_bounds.comp.glsl",
                                                                 self.bounds_defines(columns)))
-                self.bounds_groups = bounds_groups(self.bounds_blocks, columns)
+                self.bounds_groups = bounds_groups(self.bounds_blocks, columns, self.bounds_rows)
                 self.bounds_tex = ctx.texture((self.bounds_blocks,) * 2, 4, dtype="i4")
                 self.bounds_tex.filter = (ctx.NEAREST, ctx.NEAREST)
             self.fused_shader = (source, defines)
@@ -620,6 +627,11 @@ class TwoPassFused(ComputePrepass):
     cluster_join = False    # the bounds pass's columns joined by clustered subgroup operations (subgroup_join)
 
     @property
+    def bounds_rows(self) -> int:
+        """Rows of blocks a group of the GPU's bounds pass takes (bounds_rows)."""
+        return bounds_rows(self.bounds_blocks, self.tile.interval)
+
+    @property
     def config(self) -> str:
         return f"tile {self.tile}" + (" subgroup-join" if self.culled and self.cluster_join else "")
 
@@ -627,7 +639,8 @@ class TwoPassFused(ComputePrepass):
         """The culled region's bounds pass's defines for this tile: an invocation a block's column (``columns``,
         a GPU's layout and the staged heights') or an invocation a block (llvmpipe's)."""
         t = self.tile
-        grouping = {"COLUMNS": CULL_BLOCK * ROW_GROUP} if columns else {"SERIAL_BLOCKS": None, "G": SERIAL_GROUP}
+        grouping = ({"COLUMNS": CULL_BLOCK * ROW_GROUP, "ROWS": self.bounds_rows} if columns
+                    else {"SERIAL_BLOCKS": None, "G": SERIAL_GROUP})
         flags = (["GATHER_HEIGHTS"] if t.gathered else []) + (["BOUNDS_INTERVAL"] if t.interval else []) + (
             ["CLUSTER_JOIN"] if columns and self.cluster_join else [])
         return {"R": self.params.radius, "B": CULL_BLOCK, **grouping, **dict.fromkeys(flags), **self._prepass_defines()}

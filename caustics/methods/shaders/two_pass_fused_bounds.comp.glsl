@@ -13,7 +13,7 @@
 // refracts with the same code as the scatter dispatch, but a compiler may contract the two differently,
 // and a floor that moves by one must not drop a product (not even at the window's edge).
 // A block none of whose beams adds anywhere stores an empty range (lo > hi).
-// Defines: R, B (block edge), COLUMNS (B x blocks a group) or SERIAL_BLOCKS with G (below), optionally WEIGHT_UNIT,
+// Defines: R, B (block edge), COLUMNS (B x blocks a group) with ROWS (rows of blocks a group), or SERIAL_BLOCKS with G (below), optionally WEIGHT_UNIT,
 // GATHER_HEIGHTS (SERIAL_BLOCKS: each texel's stencil from two textureGathers, as in the scatter dispatch; the
 // columns always gather, a column's rows in pairs: the same height values either way) and BOUNDS_INTERVAL
 // (the block's range from the box of its texels' heights and slopes, refracted once by interval arithmetic,
@@ -30,6 +30,9 @@ uniform ivec2 u_centre;
 #define FACING_SLACK 1.0e-6      // cos_i below which a beam faces away in every compilation (a few ulps of 1)
 #if defined(COLUMNS) && (COLUMNS % B) != 0
 #error "COLUMNS must be a multiple of B: a block's columns are joined within its group"
+#endif
+#if defined(COLUMNS) && ROWS != 1 && ROWS != B
+#error "ROWS: 1 or B rows of blocks a group (a block's cluster has B lanes to keep their joins)"
 #endif
 #if defined(COLUMNS) && (B % 2) != 0
 #error "B must be even: a column's rows are read in pairs"
@@ -140,9 +143,11 @@ void main() {
 #else
 // A GPU: an invocation a column of a block (its B texels' heights read, then their union in registers), BG blocks side by
 // side a group, so a warp's lanes read consecutive texels of a row; a block's B columns are then joined, by clustered
-// subgroup operations (CLUSTER_JOIN) or through shared memory.  A group takes B blocks down each of its columns in
-// turn, and lane j of a block's cluster keeps the join of the j-th: so the block's range (block_range: by intervals,
-// some 150 instructions) is then worked out by every lane at once, not by one lane in B while the rest wait.  (An
+// subgroup operations (CLUSTER_JOIN) or through shared memory.  A group takes ROWS (1 or B) blocks down each of its
+// columns in turn, and lane j of a block's cluster keeps the join of the j-th: with ROWS = B the block's range
+// (block_range: by intervals, some 150 instructions) is worked out by every lane at once, not by one lane in B while
+// the rest wait (0.96 of the pass's time at 4096^2 on an H100, 0.92 at 2048^2; with a B-th of the groups, 1.3x
+// slower at 1024^2, and slower refracting each texel, whose block_range is a copy: ROWS = 1 there).  (An
 // invocation a texel, a group a block, joined by four shared atomics a texel on the block's four bounds: 0.167 ms at
 // 4096^2 on an H100, more than the whole region's frame at R = 3, its 64 lanes contending for each address.)
 #define BG (COLUMNS / B)             // blocks a group (COLUMNS: invocations a group, a layout needs a literal)
@@ -154,10 +159,10 @@ void main() {
     int n = textureSize(u_height, 0).x;
     int lane = int(gl_LocalInvocationID.x);
     int x = (int(gl_WorkGroupID.x) * BG + lane / B) * B + lane % B;     // this invocation's column of texels
-    int first_row = int(gl_WorkGroupID.y) * B;                           // the group's first row of blocks
+    int first_row = int(gl_WorkGroupID.y) * ROWS;                        // the group's first row of blocks
     float inv_n = 1.0 / float(n);
-    Range mine = range_empty();      // the columns' join of block row first_row + lane % B
-    for (int k = 0; k < B; ++k) {
+    Range mine = range_empty();      // the columns' join of block row first_row + lane % B (lane % B < ROWS)
+    for (int k = 0; k < ROWS; ++k) {
         int y0 = (first_row + k) * B;
         // The column's heights from two textureGathers a pair of its rows and one each above and below, B + 2 a
         // column where each texel's own stencil takes two (the pass is bound by its reads when the block's range
@@ -192,6 +197,6 @@ void main() {
         if (lane % B == k) mine = range;
     }
     ivec2 block = ivec2(x / B, first_row + lane % B);
-    if (block.x * B < n && block.y * B < n) imageStore(u_bounds, block, block_range(mine));
+    if (lane % B < ROWS && block.x * B < n && block.y * B < n) imageStore(u_bounds, block, block_range(mine));
 }
 #endif
