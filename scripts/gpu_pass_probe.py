@@ -78,8 +78,9 @@ def compiled_versions(ctx, m, scene, which: str, sources: dict) -> dict:
     for version, source in sources.items():
         if which == "bounds":
             # The GPU's layout on any renderer (llvmpipe's own tree is its serial layout: the same bounds).
-            # The versions change the frozen base, whose groups take one row of blocks each (the tree's take B).
-            defines, groups = m.bounds_defines(columns=True), (-(-m.bounds_blocks // fused.ROW_GROUP), m.bounds_blocks)
+            # The versions change the frozen base: a column an invocation, COLUMNS / B blocks and one row of them a group.
+            base_row = fused.BOUNDS_LANES // fused.CULL_BLOCK
+            defines, groups = m.bounds_defines(columns=True), (-(-m.bounds_blocks // base_row), m.bounds_blocks)
             if "staged" in version:
                 defines["STAGE_BOUNDS"] = None
             if version == "texel":

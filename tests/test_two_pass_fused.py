@@ -585,25 +585,27 @@ def test_the_scatter_dispatch_visits_only_the_blocks_the_bounds_keep(gl, rng):
 @pytest.mark.gl43
 @pytest.mark.parametrize("bounds,height_reads", [("refract", "auto"), ("interval", "auto"), ("interval", "fetch")])
 def test_the_gpus_bounds_pass_is_llvmpipes(gl, rng, bounds, height_reads):
-    """The bounds pass a GPU runs (an invocation a block's column, its rows' heights gathered in pairs, the columns
-    joined in shared memory) stores what llvmpipe's (an invocation a block, each texel's stencil read in turn, by
+    """The bounds pass a GPU runs (an invocation two columns of a block, their rows' heights gathered in pairs, a
+    block's invocations joined in shared memory) stores what llvmpipe's (an invocation a block, each texel's stencil read in turn, by
     gathers or by fetches) does, byte for byte: partial blocks, a map narrower than a group's 256 columns (12^2:
-    the gathers wrap), two groups a row (300^2), a group a row of blocks and a group B rows of blocks (a map
-    whose rows of blocks are no multiple of B: 300^2 has 38)."""
-    for radius, n in ((7, 50), (3, 12), (15, 64), (7, 300)):
+    the gathers wrap), two groups a row (300^2), an odd size (97^2: an invocation's second column off the map),
+    a group a row of blocks and a group B / 2 rows of blocks (a map whose rows of blocks are no multiple of it:
+    300^2 has 38)."""
+    for radius, n in ((7, 50), (3, 12), (15, 64), (7, 300), (3, 97)):
         scene = scene_with_displacement(rng, 3.0, n, 35.0, 27.0)
         m, _, _ = culled_frame(gl, scene, radius, bounds=bounds, height_reads=height_reads)
-        for rows in (1, fused.CULL_BLOCK):
+        for rows in (1, fused.BOUNDS_CLUSTER):
             assert bounds_pass_by_columns(gl, m, scene, rows) == m.bounds_tex.read(), (radius, n, rows)
         m.release()
 
 
-def test_the_gpus_bounds_groups_take_b_rows_of_blocks_by_intervals_where_groups_stay_many():
-    b = fused.CULL_BLOCK
-    assert fused.bounds_rows(4096 // b, interval=True) == b and fused.bounds_rows(2048 // b, interval=True) == b
+def test_the_gpus_bounds_groups_take_rows_of_blocks_by_intervals_where_groups_stay_many():
+    b, c = fused.CULL_BLOCK, fused.BOUNDS_CLUSTER
+    assert fused.bounds_rows(4096 // b, interval=True) == c and fused.bounds_rows(2048 // b, interval=True) == c
     assert fused.bounds_rows(1024 // b, interval=True) == 1 and fused.bounds_rows(4096 // b, interval=False) == 1
-    assert fused.bounds_groups(300 // b + 1, by_rows=True, rows=b) == (2, 5)        # 38 rows of blocks: 5 groups
-    assert fused.bounds_groups(38, by_rows=True) == (2, 38)
+    assert fused.ROW_GROUP * c == fused.BOUNDS_LANES
+    assert fused.bounds_groups(300 // b + 1, by_rows=True, rows=c) == (1, 10)      # 38 rows of blocks: 10 groups
+    assert fused.bounds_groups(65, by_rows=True) == (2, 65)
 
 
 @pytest.mark.gl43

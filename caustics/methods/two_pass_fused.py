@@ -356,7 +356,9 @@ def gpu_scatter_tile(resolution: int | None) -> ScatterTile:
 
 CULL_BLOCK = 8   # texels per edge of the culled region's blocks (two_pass_fused_bounds.comp.glsl's B)
 SERIAL_GROUP = 8  # llvmpipe's bounds pass: G x G blocks a group, an invocation a block (SERIAL_BLOCKS)
-ROW_GROUP = 32    # a GPU's bounds pass: BG blocks side by side a group, an invocation a block's column
+BOUNDS_LANES = 256                            # a GPU's bounds pass: invocations a group (COLUMNS)
+BOUNDS_CLUSTER = CULL_BLOCK // 2              # ... an invocation two columns of a block: B / 2 invocations a block
+ROW_GROUP = BOUNDS_LANES // BOUNDS_CLUSTER    # ... blocks side by side a group (BG)
 
 
 def block_id(u, n: int, b: int = CULL_BLOCK):
@@ -372,7 +374,7 @@ _subgroup_join: dict[int, bool] = {}
 def subgroup_join(ctx) -> bool:
     """Whether this context's bounds pass joins a block's columns with clustered subgroup min and max
     (CLUSTER_JOIN): where the driver has GL_KHR_shader_subgroup, compiles its clustered operations, and forms a
-    COLUMNS-wide group's clusters of CULL_BLOCK from consecutive invocations, as a dispatch of
+    COLUMNS-wide group's clusters of BOUNDS_CLUSTER (a block's invocations) from consecutive invocations, as a dispatch of
     subgroup_clusters.comp.glsl shows (GL promises no such layout).  Asked once per context.  llvmpipe has no
     subgroup operations: its bounds pass is the serial layout anyway."""
     key = id(ctx)
@@ -383,9 +385,9 @@ def subgroup_join(ctx) -> bool:
 
 def _clusters_are_columns(ctx) -> bool:
     from .base import shader_source
-    columns, groups = CULL_BLOCK * ROW_GROUP, 4
+    columns, groups, c = BOUNDS_LANES, 4, BOUNDS_CLUSTER
     try:
-        cs = ctx.compute_shader(shader_source("subgroup_clusters.comp.glsl", {"COLUMNS": columns, "B": CULL_BLOCK}))
+        cs = ctx.compute_shader(shader_source("subgroup_clusters.comp.glsl", {"COLUMNS": columns, "CLUSTER": c}))
     except Exception:                   # the driver lacks the clustered operations: a compile error
         return False
     buf = ctx.buffer(reserve=8 * columns * groups)
@@ -398,14 +400,14 @@ def _clusters_are_columns(ctx) -> bool:
         buf.release()
         cs.release()
     lane = np.arange(columns)
-    return bool(np.all(got[..., 0] == lane - lane % CULL_BLOCK) and np.all(got[..., 1] == lane - lane % CULL_BLOCK + CULL_BLOCK - 1))
+    return bool(np.all(got[..., 0] == lane - lane % c) and np.all(got[..., 1] == lane - lane % c + c - 1))
 
 
 def bounds_rows(blocks: int, interval: bool) -> int:
-    """Rows of blocks a GPU's bounds group takes (ROWS): CULL_BLOCK by intervals where that still leaves
+    """Rows of blocks a GPU's bounds group takes (ROWS): BOUNDS_CLUSTER by intervals where that still leaves
     2 GPU_MIN_GROUPS groups (2048^2 and up), else one (two_pass_fused_bounds.comp.glsl says what was measured)."""
-    many = -(-blocks // ROW_GROUP) * -(-blocks // CULL_BLOCK) >= 2 * GPU_MIN_GROUPS
-    return CULL_BLOCK if interval and many else 1
+    many = -(-blocks // ROW_GROUP) * -(-blocks // BOUNDS_CLUSTER) >= 2 * GPU_MIN_GROUPS
+    return BOUNDS_CLUSTER if interval and many else 1
 
 
 def bounds_groups(blocks: int, by_rows: bool, rows: int = 1) -> tuple[int, int]:
@@ -639,7 +641,7 @@ class TwoPassFused(ComputePrepass):
         """The culled region's bounds pass's defines for this tile: an invocation a block's column (``columns``,
         a GPU's layout and the staged heights') or an invocation a block (llvmpipe's)."""
         t = self.tile
-        grouping = ({"COLUMNS": CULL_BLOCK * ROW_GROUP, "ROWS": self.bounds_rows} if columns
+        grouping = ({"COLUMNS": BOUNDS_LANES, "ROWS": self.bounds_rows} if columns
                     else {"SERIAL_BLOCKS": None, "G": SERIAL_GROUP})
         flags = (["GATHER_HEIGHTS"] if t.gathered else []) + (["BOUNDS_INTERVAL"] if t.interval else []) + (
             ["CLUSTER_JOIN"] if columns and self.cluster_join else [])

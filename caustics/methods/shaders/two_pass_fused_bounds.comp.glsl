@@ -13,11 +13,11 @@
 // refracts with the same code as the scatter dispatch, but a compiler may contract the two differently,
 // and a floor that moves by one must not drop a product (not even at the window's edge).
 // A block none of whose beams adds anywhere stores an empty range (lo > hi).
-// Defines: R, B (block edge), COLUMNS (B x blocks a group) with ROWS (rows of blocks a group), or SERIAL_BLOCKS with G (below), optionally WEIGHT_UNIT,
+// Defines: R, B (block edge), COLUMNS (invocations a group, B / 2 a block) with ROWS (rows of blocks a group), or SERIAL_BLOCKS with G (below), optionally WEIGHT_UNIT,
 // GATHER_HEIGHTS (SERIAL_BLOCKS: each texel's stencil from two textureGathers, as in the scatter dispatch; the
 // columns always gather, a column's rows in pairs: the same height values either way) and BOUNDS_INTERVAL
 // (the block's range from the box of its texels' heights and slopes, refracted once by interval arithmetic,
-// instead of each texel refracted: below), CLUSTER_JOIN (the GPU layout: a block's B columns joined by clustered
+// instead of each texel refracted: below), CLUSTER_JOIN (the GPU layout: a block's B / 2 invocations joined by clustered
 // subgroup min and max instead of through shared memory and a barrier, where subgroup_join found the clusters
 // to be the blocks' columns: 0.91 of the interval pass's time on an H100, reports/benchmarks/bounds-probe-h100/).
 #include "common.glsl"
@@ -31,8 +31,8 @@ uniform ivec2 u_centre;
 #if defined(COLUMNS) && (COLUMNS % B) != 0
 #error "COLUMNS must be a multiple of B: a block's columns are joined within its group"
 #endif
-#if defined(COLUMNS) && ROWS != 1 && ROWS != B
-#error "ROWS: 1 or B rows of blocks a group (a block's cluster has B lanes to keep their joins)"
+#if defined(COLUMNS) && ROWS != 1 && ROWS != B / 2
+#error "ROWS: 1 or B / 2 rows of blocks a group (a block's cluster has B / 2 lanes to keep their joins)"
 #endif
 #if defined(COLUMNS) && (B % 2) != 0
 #error "B must be even: a column's rows are read in pairs"
@@ -57,7 +57,7 @@ Range range_empty() { return Range(vec3(3.0e38), vec3(-3.0e38)); }
 Range range_from(vec3 s) { return Range(s, s); }
 Range range_join(Range a, Range b) { return Range(min(a.lo, b.lo), max(a.hi, b.hi)); }
 #ifdef CLUSTER_JOIN
-Range cluster_join(Range a) { return Range(subgroupClusteredMin(a.lo, B), subgroupClusteredMax(a.hi, B)); }
+Range cluster_join(Range a) { return Range(subgroupClusteredMin(a.lo, B / 2), subgroupClusteredMax(a.hi, B / 2)); }
 #endif
 
 vec2 iv_mul(vec2 a, vec2 b) {
@@ -111,7 +111,7 @@ Range range_from(vec3 s) {
 }
 Range range_join(Range a, Range b) { return Range(ivec4(min(a.r.xy, b.r.xy), max(a.r.zw, b.r.zw))); }
 #ifdef CLUSTER_JOIN
-Range cluster_join(Range a) { return Range(ivec4(subgroupClusteredMin(a.r.xy, B), subgroupClusteredMax(a.r.zw, B))); }
+Range cluster_join(Range a) { return Range(ivec4(subgroupClusteredMin(a.r.xy, B / 2), subgroupClusteredMax(a.r.zw, B / 2))); }
 #endif
 ivec4 block_range(Range r) { return r.r; }
 #endif
@@ -141,62 +141,69 @@ void main() {
     imageStore(u_bounds, block, block_range(range));
 }
 #else
-// A GPU: an invocation a column of a block (its B texels' heights read, then their union in registers), BG blocks side by
-// side a group, so a warp's lanes read consecutive texels of a row; a block's B columns are then joined, by clustered
-// subgroup operations (CLUSTER_JOIN) or through shared memory.  A group takes ROWS (1 or B) blocks down each of its
-// columns in turn, and lane j of a block's cluster keeps the join of the j-th: with ROWS = B the block's range
-// (block_range: by intervals, some 150 instructions) is worked out by every lane at once, not by one lane in B while
-// the rest wait (0.96 of the pass's time at 4096^2 on an H100, 0.92 at 2048^2; with a B-th of the groups, 1.3x
-// slower at 1024^2, and slower refracting each texel, whose block_range is a copy: ROWS = 1 there).  (An
-// invocation a texel, a group a block, joined by four shared atomics a texel on the block's four bounds: 0.167 ms at
-// 4096^2 on an H100, more than the whole region's frame at R = 3, its 64 lanes contending for each address.)
-#define BG (COLUMNS / B)             // blocks a group (COLUMNS: invocations a group, a layout needs a literal)
+// A GPU: an invocation two columns of a block (their 2B texels' heights read, then their union in registers), BG
+// blocks side by side a group, so a warp's lanes read consecutive texels of a row; a block's B / 2 invocations (its
+// cluster) are then joined, by clustered subgroup operations (CLUSTER_JOIN) or through shared memory.  Two columns
+// an invocation: the two gathers a pair of rows then hold both columns and their outer neighbours (B + 2 gathers for
+// 2B texels, half of one column's).  A group takes ROWS (1 or B / 2) blocks down each of its columns in turn, and lane
+// j of a block's cluster keeps the join of the j-th: with ROWS = B / 2 the block's range (block_range: by intervals,
+// some 150 instructions) is worked out by every lane at once, not by one lane in B / 2 while the rest wait (with a
+// column an invocation and B rows: 0.96 of the pass's time at 4096^2 on an H100, 0.92 at 2048^2; with a B-th of the
+// groups, 1.3x slower at 1024^2, and slower refracting each texel, whose block_range is a copy: ROWS = 1 there).
+// (An invocation a texel, a group a block, joined by four shared atomics a texel on the block's four bounds:
+// 0.167 ms at 4096^2 on an H100, more than the whole region's frame at R = 3, its 64 lanes contending for each address.)
+#define CLUSTER (B / 2)              // invocations a block
+#define BG (COLUMNS / CLUSTER)       // blocks a group (COLUMNS: invocations a group, a layout needs a literal)
 layout(local_size_x = COLUMNS) in;
 #ifndef CLUSTER_JOIN
 shared Range s_columns[COLUMNS];
 #endif
+// The union of texel (x, y)'s range into r, for a texel in the map.
+void add_texel(inout Range r, int x, int y, int n, float h, float west, float east, float south, float north) {
+    if (x < n && y < n) r = range_join(r, range_from(vec3(h, central_slope_of(west, east, south, north))));
+}
 void main() {
     int n = textureSize(u_height, 0).x;
     int lane = int(gl_LocalInvocationID.x);
-    int x = (int(gl_WorkGroupID.x) * BG + lane / B) * B + lane % B;     // this invocation's column of texels
-    int first_row = int(gl_WorkGroupID.y) * ROWS;                        // the group's first row of blocks
+    int x = (int(gl_WorkGroupID.x) * BG + lane / CLUSTER) * B + 2 * (lane % CLUSTER);   // columns x and x + 1
+    int first_row = int(gl_WorkGroupID.y) * ROWS;                                        // the group's first row of blocks
     float inv_n = 1.0 / float(n);
-    Range mine = range_empty();      // the columns' join of block row first_row + lane % B (lane % B < ROWS)
+    Range mine = range_empty();      // the cluster's join of block row first_row + lane % CLUSTER (lane % CLUSTER < ROWS)
     for (int k = 0; k < ROWS; ++k) {
         int y0 = (first_row + k) * B;
-        // The column's heights from two textureGathers a pair of its rows and one each above and below, B + 2 a
-        // column where each texel's own stencil takes two (the pass is bound by its reads when the block's range
-        // comes from intervals: reports/benchmarks/bounds-probe-h100/); the same values as the serial layout's
-        // surface_of.  A gather at the corner (cx, cy) holds texels cx - 1, cx by cy - 1, cy as (x-1, y), (x, y),
-        // (x, y-1), (x-1, y-1) (surface_gathered).  hc[j + 1] = h(x, y0 + j) for j = -1 .. B; hl[j], hr[j] =
-        // h(x - 1, y0 + j), h(x + 1, y0 + j).
-        float hc[B + 2], hl[B], hr[B];
+        // Both columns' heights and their outer neighbours' from two textureGathers a pair of rows and one each above
+        // and below: the same values as the serial layout's surface_of.  A gather at the corner (cx, cy) holds texels
+        // cx - 1, cx by cy - 1, cy as (x-1, y), (x, y), (x, y-1), (x-1, y-1) (surface_gathered).  For j = -1 .. B:
+        // a[j + 1], b[j + 1] = h(x, y0 + j), h(x + 1, y0 + j); for j = 0 .. B - 1: w[j], e[j] = h(x - 1, y0 + j),
+        // h(x + 2, y0 + j).
+        float a[B + 2], b[B + 2], w[B], e[B];
         for (int p = 0; p < B / 2; ++p) {
             float cy = float(y0 + 2 * p + 1);
-            vec4 west = textureGather(u_height, vec2(float(x), cy) * inv_n);
-            vec4 east = textureGather(u_height, vec2(float(x + 1), cy) * inv_n);
-            hl[2 * p] = west.w; hl[2 * p + 1] = west.x; hc[2 * p + 1] = west.z; hc[2 * p + 2] = west.y;
-            hr[2 * p] = east.z; hr[2 * p + 1] = east.y;
+            vec4 left = textureGather(u_height, vec2(float(x), cy) * inv_n);        // columns x - 1, x
+            vec4 right = textureGather(u_height, vec2(float(x + 2), cy) * inv_n);   // columns x + 1, x + 2
+            w[2 * p] = left.w; w[2 * p + 1] = left.x; a[2 * p + 1] = left.z; a[2 * p + 2] = left.y;
+            b[2 * p + 1] = right.w; b[2 * p + 2] = right.x; e[2 * p] = right.z; e[2 * p + 1] = right.y;
         }
-        hc[0] = textureGather(u_height, vec2(float(x), float(y0)) * inv_n).z;
-        hc[B + 1] = textureGather(u_height, vec2(float(x + 1), float(y0 + B)) * inv_n).x;
+        vec4 above = textureGather(u_height, vec2(float(x + 1), float(y0)) * inv_n);       // rows y0 - 1, y0
+        vec4 below = textureGather(u_height, vec2(float(x + 1), float(y0 + B)) * inv_n);   // rows y0 + B - 1, y0 + B
+        a[0] = above.w; b[0] = above.z; a[B + 1] = below.x; b[B + 1] = below.y;
         Range range = range_empty();
-        if (x < n)                   // the last blocks of a map that is no multiple of B are partial
-            for (int j = 0; j < B; ++j)
-                if (y0 + j < n)
-                    range = range_join(range, range_from(vec3(hc[j + 1], central_slope_of(hl[j], hr[j], hc[j], hc[j + 2]))));
+        for (int j = 0; j < B; ++j) {
+            add_texel(range, x, y0 + j, n, a[j + 1], w[j], b[j + 1], a[j], a[j + 2]);
+            add_texel(range, x + 1, y0 + j, n, b[j + 1], a[j + 1], e[j], b[j], b[j + 2]);
+        }
 #ifdef CLUSTER_JOIN
         range = cluster_join(range);     // every lane of the cluster is here: none has left the loop early
 #else
         s_columns[lane] = range;
         memoryBarrierShared();
         barrier();
-        for (int i = 0; i < B; ++i) range = range_join(range, s_columns[lane - lane % B + i]);
+        for (int i = 0; i < CLUSTER; ++i) range = range_join(range, s_columns[lane - lane % CLUSTER + i]);
         barrier();                       // read before the next row of blocks overwrites it
 #endif
-        if (lane % B == k) mine = range;
+        if (lane % CLUSTER == k) mine = range;
     }
-    ivec2 block = ivec2(x / B, first_row + lane % B);
-    if (lane % B < ROWS && block.x * B < n && block.y * B < n) imageStore(u_bounds, block, block_range(mine));
+    ivec2 block = ivec2(x / B, first_row + lane % CLUSTER);
+    if (lane % CLUSTER < ROWS && block.x * B < n && block.y * B < n) imageStore(u_bounds, block, block_range(mine));
 }
 #endif
