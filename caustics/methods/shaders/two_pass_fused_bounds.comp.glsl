@@ -145,7 +145,8 @@ void main() {
 // blocks side by side a group, so a warp's lanes read consecutive texels of a row; a block's B / 2 invocations (its
 // cluster) are then joined, by clustered subgroup operations (CLUSTER_JOIN) or through shared memory.  Two columns
 // an invocation: the two gathers a pair of rows then hold both columns and their outer neighbours (B + 2 gathers for
-// 2B texels, half of one column's).  A group takes ROWS (1 or B / 2) blocks down each of its columns in turn, and lane
+// 2B texels, half of one column's; B + 1 for each row of blocks after a group's first, whose gather above is the
+// last one below).  A group takes ROWS (1 or B / 2) blocks down each of its columns in turn, and lane
 // j of a block's cluster keeps the join of the j-th: with ROWS = B / 2 the block's range (block_range: by intervals,
 // some 150 instructions) is worked out by every lane at once, not by one lane in B / 2 while the rest wait (with a
 // column an invocation and B rows: 0.96 of the pass's time at 4096^2 on an H100, 0.92 at 2048^2; with a B-th of the
@@ -169,6 +170,8 @@ void main() {
     int first_row = int(gl_WorkGroupID.y) * ROWS;                                        // the group's first row of blocks
     float inv_n = 1.0 / float(n);
     Range mine = range_empty();      // the cluster's join of block row first_row + lane % CLUSTER (lane % CLUSTER < ROWS)
+    // Rows y0 - 1 and y0 of both columns: for the next row of blocks, the gather of this one's last two rows.
+    vec4 above = textureGather(u_height, vec2(float(x + 1), float(first_row * B)) * inv_n);
     for (int k = 0; k < ROWS; ++k) {
         int y0 = (first_row + k) * B;
         // Both columns' heights and their outer neighbours' from two textureGathers a pair of rows and one each above
@@ -184,9 +187,9 @@ void main() {
             w[2 * p] = left.w; w[2 * p + 1] = left.x; a[2 * p + 1] = left.z; a[2 * p + 2] = left.y;
             b[2 * p + 1] = right.w; b[2 * p + 2] = right.x; e[2 * p] = right.z; e[2 * p + 1] = right.y;
         }
-        vec4 above = textureGather(u_height, vec2(float(x + 1), float(y0)) * inv_n);       // rows y0 - 1, y0
         vec4 below = textureGather(u_height, vec2(float(x + 1), float(y0 + B)) * inv_n);   // rows y0 + B - 1, y0 + B
         a[0] = above.w; b[0] = above.z; a[B + 1] = below.x; b[B + 1] = below.y;
+        above = below;
         Range range = range_empty();
         for (int j = 0; j < B; ++j) {
             add_texel(range, x, y0 + j, n, a[j + 1], w[j], b[j + 1], a[j], a[j + 2]);
