@@ -97,6 +97,8 @@ def compiled_versions(ctx, m, scene, which: str, sources: dict) -> dict:
                 continue
         if "u_centre" in cs:
             cs["u_centre"].value = m.centre
+        if "u_frame" in cs:              # the frame whose tiles the bounds pass flagged (its last run)
+            cs["u_frame"].value = m.frame_id
         m.set_optics_uniforms(cs, scene)
         versions[version] = (cs, groups)
     return versions

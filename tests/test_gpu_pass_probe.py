@@ -49,7 +49,7 @@ def test_every_scatter_ablation_changes_the_map(gl, tmp_path):
     assert rows.loc["tree", "same_output"] and rows.loc["tree", "config"].endswith("culled interval")
     # Without the clear the accumulator holds what shared memory held: on llvmpipe that can be the tree's own
     # sums of the dispatch before (storeonly then stores the right map), so those two are not judged.
-    # clearfirst is the dispatch before empty tiles left early: the same map.
-    assert rows.loc["clearfirst", "same_output"]
-    ablations = set(rows.index) - {"tree", "noclear", "storeonly", "clearfirst"}
+    # clearfirst is the dispatch before empty tiles left early, noflags the tree with every tile listed: the same map.
+    assert rows.loc["clearfirst", "same_output"] and rows.loc["noflags", "same_output"]
+    ablations = set(rows.index) - {"tree", "noclear", "storeonly", "clearfirst", "noflags"}
     assert len(ablations) == 5 and not rows.loc[sorted(ablations), "same_output"].any()

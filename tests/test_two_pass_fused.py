@@ -529,6 +529,9 @@ def bounds_pass_by_columns(gl, m, scene, rows: int | None = None) -> bytes:
     out = gl.texture((m.bounds_blocks,) * 2, 4, dtype="i4")
     m.height_tex.use(0)
     out.bind_to_image(1, read=False, write=True)
+    if "u_frame" in cs:
+        cs["u_frame"].value = m.frame_id
+    m.tile_flags.bind_to_image(2, read=False, write=True)
     cs.run(*fused.bounds_groups(m.bounds_blocks, by_rows=True, rows=rows))
     gl.memory_barrier()
     data = out.read()
@@ -647,10 +650,104 @@ def test_a_tile_that_keeps_no_block_stores_zeros(gl):
     assert np.max(np.abs(culled - whole)) <= 1e-6 * np.max(whole)
     empty = np.kron(visits == 0, np.ones((16, 16), dtype=bool))
     assert not culled[empty].any() and not whole[empty].any() and culled[~empty].any()
+    # The bounds pass flagged every tile that keeps a block, and not all of them: the rest leave before their list.
+    flagged = m.read_tile_flags()
+    assert flagged[visits > 0].all() and not flagged.all()
     m.bounds_tex.write(np.tile(EMPTY_BOUNDS, (m.bounds_blocks,) * 2 + (1,)).tobytes())
     m.fused()
     assert m.culled_visits() == 0 and not m.read_map().any()
+    # Flags of an earlier frame: every tile is stored as zeros, whatever its block list would keep.
+    m.bounds_tex.write(bounds.tobytes())
+    m.fused()
+    assert np.array_equal(m.read_map(), culled) or np.max(np.abs(m.read_map() - culled)) <= 1e-6 * np.max(culled)
+    m.frame_id += 1
+    m.fused_cs["u_frame"].value = m.frame_id
+    m.fused()
+    assert not m.read_map().any()
     m.release()
+
+
+@pytest.mark.gl43
+def test_tiles_covered_is_the_tiles_of_every_pixel_of_a_range(gl):
+    """tile_flags.glsl's tiles_covered against the tiles of each pixel of the range, wrapped: ranges inside the map,
+    across its edge (either way, from several periods off), exactly as wide as the map and wider, on maps that
+    are and are not multiples of the tile."""
+    from caustics.methods.base import shader_source
+    cases = []
+    for n, t in ((64, 16), (50, 16), (97, 32), (8, 16)):
+        for p0 in (-3 * n - 5, -n, -7, -1, 0, 5, n - 3, n, 2 * n + 1):
+            for width in (1, 2, 9, t, t + 1, n - 1, n, n + 5, 3 * n):
+                cases.append((n, t, p0, p0 + width - 1))
+    src = """#version 430
+#include "common.glsl"
+#define TILE u_tile
+uniform int u_tile;
+#include "tile_flags.glsl"
+layout(local_size_x = 64) in;
+layout(std430, binding = 0) readonly buffer Cases { ivec4 cases[]; };
+layout(std430, binding = 1) writeonly buffer Out { ivec4 tiles[]; };
+uniform int u_count;
+void main() {
+    int i = int(gl_GlobalInvocationID.x);
+    if (i < u_count) tiles[i] = tiles_covered(cases[i].z, cases[i].w, cases[i].x);
+}
+"""
+    import tempfile
+    from pathlib import Path
+    with tempfile.TemporaryDirectory() as d:
+        Path(d, "t.comp.glsl").write_text(src)
+        from caustics.methods.base import CORE_SHADERS
+        text = shader_source("t.comp.glsl", None, (Path(d), CORE_SHADERS))
+    by_tile = {}
+    for c in cases:
+        by_tile.setdefault(c[1], []).append(c)
+    for t, group in by_tile.items():
+        cs = gl.compute_shader(text)
+        cs["u_tile"].value, cs["u_count"].value = t, len(group)
+        data = gl.buffer(np.array(group, dtype=np.int32).tobytes())
+        out = gl.buffer(reserve=16 * len(group))
+        data.bind_to_storage_buffer(0)
+        out.bind_to_storage_buffer(1)
+        cs.run(-(-len(group) // 64))
+        got = np.frombuffer(out.read(), dtype=np.int32).reshape(-1, 4)
+        for (n, _, p0, p1), (x, y, z, w) in zip(group, got):
+            want = set((np.arange(p0, p1 + 1) % n // t).tolist())
+            assert set(range(x, y + 1)) | set(range(z, w + 1)) == want, (n, t, p0, p1, (x, y, z, w))
+        for o in (cs, data, out):
+            o.release()
+
+
+def expected_tile_flags(bounds: np.ndarray, n: int, t: int) -> np.ndarray:
+    """The tiles (rows by columns) some block's range reaches on the repeating map, pixel by pixel: the scatter
+    dispatch's test of a block against a tile, for every place the block's periods meet it."""
+    b, nt = fused.CULL_BLOCK, -(-n // t)
+    flags = np.zeros((nt, nt), dtype=bool)
+    for by in range(bounds.shape[0]):
+        for bx in range(bounds.shape[1]):
+            lo_x, lo_y, hi_x, hi_y = bounds[by, bx]
+            if lo_x > hi_x or lo_y > hi_y:
+                continue
+            xs = np.arange(bx * b + lo_x, bx * b + min(b, n - bx * b) - 1 + hi_x + 1) % n // t
+            ys = np.arange(by * b + lo_y, by * b + min(b, n - by * b) - 1 + hi_y + 1) % n // t
+            flags[np.ix_(np.unique(ys), np.unique(xs))] = True
+    return flags
+
+
+@pytest.mark.gl43
+@pytest.mark.parametrize("radius,n,tile,spread", [(3, 64, "16x8", 2.0), (7, 50, "16x8", 6.0), (2, 97, "32x8", 20.0),
+                                                  (31, 40, "16x8", 3.0)])
+def test_the_bounds_pass_flags_the_tiles_its_blocks_reach(gl, rng, radius, n, tile, spread):
+    """The flags are the tiles the blocks' ranges reach, exactly as counted pixel by pixel: maps that are no multiple
+    of the tile (partial last tiles and blocks), ranges that wrap the map's edge (a sun far off the zenith) and ones
+    wider than the map (R = 31 on 40^2); both bounds kinds on llvmpipe's serial layout and the GPU's columns."""
+    scene = scene_with_displacement(rng, spread, n, 35.0, 27.0)
+    for bounds_kind in ("interval", "refract"):
+        m, _, bounds = culled_frame(gl, scene, radius, tile=tile, bounds=bounds_kind)
+        want = expected_tile_flags(bounds, n, m.tile.t)
+        assert np.array_equal(m.read_tile_flags(), want), bounds_kind
+        assert bounds_pass_by_columns(gl, m, scene) == m.bounds_tex.read()     # the columns' bounds, and their flags:
+        assert np.array_equal(m.read_tile_flags(), want), bounds_kind          # (the same frame number, rewritten)
+        m.release()
 
 
 @pytest.mark.gl43

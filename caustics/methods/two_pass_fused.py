@@ -617,6 +617,10 @@ class TwoPassFused(ComputePrepass):
                 self.bounds_groups = bounds_groups(self.bounds_blocks, columns, self.bounds_rows)
                 self.bounds_tex = ctx.texture((self.bounds_blocks,) * 2, 4, dtype="i4")
                 self.bounds_tex.filter = (ctx.NEAREST, ctx.NEAREST)
+                # The tiles some block reaches, as the frame number that flagged them (0: none yet, frames count from 1).
+                self.tile_flags = ctx.texture(self.groups(t.t), 1, dtype="i4",
+                                              data=np.zeros(self.groups(t.t)[::-1], dtype=np.int32).tobytes())
+                self.frame_id = 0
             self.fused_shader = (source, defines)
             self.fused_groups = self.groups(t.t)
         else:
@@ -645,7 +649,8 @@ class TwoPassFused(ComputePrepass):
                     else {"SERIAL_BLOCKS": None, "G": SERIAL_GROUP})
         flags = (["GATHER_HEIGHTS"] if t.gathered else []) + (["BOUNDS_INTERVAL"] if t.interval else []) + (
             ["CLUSTER_JOIN"] if columns and self.cluster_join else [])
-        return {"R": self.params.radius, "B": CULL_BLOCK, **grouping, **dict.fromkeys(flags), **self._prepass_defines()}
+        return {"R": self.params.radius, "B": CULL_BLOCK, "TILE": t.t, **grouping, **dict.fromkeys(flags),
+                **self._prepass_defines()}
 
     @property
     def culled(self) -> bool:
@@ -688,15 +693,26 @@ class TwoPassFused(ComputePrepass):
         return visited
 
     def bounds(self):
+        self.frame_id += 1                  # this frame's tiles flagged with it (the scatter dispatch compares)
+        for cs in (self.bounds_cs, self.fused_cs):
+            if "u_frame" in cs:
+                cs["u_frame"].value = self.frame_id
         self.height_tex.use(0)
         self.bounds_tex.bind_to_image(1, read=False, write=True)
+        self.tile_flags.bind_to_image(2, read=False, write=True)
         self.bounds_cs.run(*self.bounds_groups)
         self.ctx.memory_barrier()
+
+    def read_tile_flags(self) -> np.ndarray:
+        """Which tiles the last bounds pass flagged (rows of tiles by columns): those some block's range reaches."""
+        shape = self.groups(self.tile.t)[::-1]
+        return np.frombuffer(self.tile_flags.read(), dtype=np.int32).reshape(shape) == self.frame_id
 
     def fused(self):
         (self.height_tex if self.scatter else self.beam_tex).use(0)
         if self.culled:
             self.bounds_tex.use(1)
+            self.tile_flags.bind_to_image(2, read=True, write=False)
         if self.clears_map:
             self.map_fbo.clear(0.0, 0.0, 0.0, 0.0)   # part of the frame: its products are added to the map
         self.map_tex.bind_to_image(0, read=self.clears_map, write=True)
@@ -716,4 +732,4 @@ class TwoPassFused(ComputePrepass):
         return super().traffic() + [("fused", 16 * n2, 4 * n2)]
 
     def gl_objects(self):
-        return [self.fused_cs] + ([self.bounds_cs, self.bounds_tex] if self.culled else []) + super().gl_objects()
+        return [self.fused_cs] + ([self.bounds_cs, self.bounds_tex, self.tile_flags] if self.culled else []) + super().gl_objects()

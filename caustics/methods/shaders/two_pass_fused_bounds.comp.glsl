@@ -13,7 +13,7 @@
 // refracts with the same code as the scatter dispatch, but a compiler may contract the two differently,
 // and a floor that moves by one must not drop a product (not even at the window's edge).
 // A block none of whose beams adds anywhere stores an empty range (lo > hi).
-// Defines: R, B (block edge), COLUMNS (invocations a group, B / 2 a block) with ROWS (rows of blocks a group), or SERIAL_BLOCKS with G (below), optionally WEIGHT_UNIT,
+// Defines: R, B (block edge), TILE (the scatter dispatch's tile edge), COLUMNS (invocations a group, B / 2 a block) with ROWS (rows of blocks a group), or SERIAL_BLOCKS with G (below), optionally WEIGHT_UNIT,
 // GATHER_HEIGHTS (SERIAL_BLOCKS: each texel's stencil from two textureGathers, as in the scatter dispatch; the
 // columns always gather, a column's rows in pairs: the same height values either way) and BOUNDS_INTERVAL
 // (the block's range from the box of its texels' heights and slopes, refracted once by interval arithmetic,
@@ -22,9 +22,15 @@
 // to be the blocks' columns: 0.91 of the interval pass's time on an H100, reports/benchmarks/bounds-probe-h100/).
 #include "common.glsl"
 #include "optics.glsl"
+#include "tile_flags.glsl"
 layout(binding = 0) uniform sampler2D u_height;
 layout(rgba32i, binding = 1) writeonly uniform iimage2D u_bounds;   // (lo.x, lo.y, hi.x, hi.y) per block
 uniform ivec2 u_centre;
+// Every TILE x TILE tile of the map that some block's range reaches, flagged with this frame's number, so that the
+// scatter dispatch can store a tile no block reaches as zeros without building its block list (most of a large
+// map's tiles at a small R: 94% at 4096^2, R = 3, on the benchmark's scene).  A number, not a flag: no clear a frame.
+layout(r32i, binding = 2) writeonly uniform iimage2D u_tile_flags;
+uniform int u_frame;
 #define EMPTY (1 << 29)
 #define EMPTY_RANGE ivec4(EMPTY, EMPTY, -EMPTY, -EMPTY)
 #define FACING_SLACK 1.0e-6      // cos_i below which a beam faces away in every compilation (a few ulps of 1)
@@ -116,6 +122,21 @@ Range cluster_join(Range a) { return Range(ivec4(subgroupClusteredMin(a.r.xy, B 
 ivec4 block_range(Range r) { return r.r; }
 #endif
 
+// Stores the block's range and flags the tiles it reaches (the scatter dispatch's test of a block against a tile,
+// for every tile and every place the block's periods meet it).
+void store_block(ivec2 block, ivec4 r, int n) {
+    imageStore(u_bounds, block, r);
+    if (r.x > r.z || r.y > r.w) return;                     // no beam of the block adds anywhere
+    ivec2 t0 = block * B, last = t0 + min(ivec2(B), ivec2(n) - t0) - 1;
+    ivec4 tx = tiles_covered(t0.x + r.x, last.x + r.z, n), ty = tiles_covered(t0.y + r.y, last.y + r.w, n);
+    for (int a = 0; a < 2; ++a)
+        for (int c = 0; c < 2; ++c) {
+            ivec2 lo = ivec2(a == 0 ? tx.x : tx.z, c == 0 ? ty.x : ty.z), hi = ivec2(a == 0 ? tx.y : tx.w, c == 0 ? ty.y : ty.w);
+            for (int j = lo.y; j <= hi.y; ++j)
+                for (int i = lo.x; i <= hi.x; ++i) imageStore(u_tile_flags, ivec2(i, j), ivec4(u_frame));
+        }
+}
+
 #ifdef SERIAL_BLOCKS
 // Texel t's surface (height, slopes), read as the scatter dispatch reads it, and its range.
 vec3 surface_of(ivec2 t, int n) {
@@ -138,7 +159,7 @@ void main() {
     Range range = range_empty();
     for (int j = 0; j < B && t0.y + j < n; ++j)
         for (int i = 0; i < B && t0.x + i < n; ++i) range = range_join(range, range_of(t0 + ivec2(i, j), n));
-    imageStore(u_bounds, block, block_range(range));
+    store_block(block, block_range(range), n);
 }
 #else
 // A GPU: an invocation two columns of a block (their 2B texels' heights read, then their union in registers), BG
@@ -207,6 +228,6 @@ void main() {
         if (lane % CLUSTER == k) mine = range;
     }
     ivec2 block = ivec2(x / B, first_row + lane % CLUSTER);
-    if (lane % CLUSTER < ROWS && block.x * B < n && block.y * B < n) imageStore(u_bounds, block, block_range(mine));
+    if (lane % CLUSTER < ROWS && block.x * B < n && block.y * B < n) store_block(block, block_range(mine), n);
 }
 #endif

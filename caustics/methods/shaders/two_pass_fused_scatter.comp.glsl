@@ -66,6 +66,9 @@ shared float s_map[ACCUM_CELLS];
 // Where the region's beams can land, per B x B block of texels (two_pass_fused_bounds.comp.glsl):
 // offsets (pixel - texel) lo.xy .. hi.xy; the blocks of the region that can reach the tile, listed.
 layout(binding = 1) uniform isampler2D u_bounds;
+// This frame's number where some block's range reaches the tile (two_pass_fused_bounds.comp.glsl's store_block).
+layout(r32i, binding = 2) readonly uniform iimage2D u_tile_flags;
+uniform int u_frame;
 shared ivec4 s_blocks[CAP];        // (unwrapped start, wrapped start) of each block kept
 shared int s_kept;
 #endif
@@ -77,6 +80,14 @@ shared float s_h[HW * HW];
 #endif
 
 #ifdef REGION_CULLED
+// The tile at g stored as zeros (a tile that keeps no block).
+void store_zeros(ivec2 g, ivec2 l, int n) {
+    for (int i = l.y * L + l.x; i < T * T; i += L * L) {
+        ivec2 q = g + ivec2(i % T, i / T);
+        if (q.x < n && q.y < n) imageStore(u_map, q, vec4(0.0));
+    }
+}
+
 // The linear index p nb + k of the block holding unwrapped texel u: block k of period p (nb a period).
 int block_id(int u, int n, int nb) { return floor_div(u, n) * nb + wrap(u, n) / B; }
 #endif
@@ -136,6 +147,12 @@ void main() {
     ivec2 g = ivec2(gl_WorkGroupID.xy) * T;
     ivec2 l = ivec2(gl_LocalInvocationID.xy);
 #ifdef REGION_CULLED
+    // A tile no block reaches (the bounds pass did not flag it this frame) is zero: stored as such with no block list,
+    // no barrier.  The flag is the group's (one address), so the whole group leaves here or none of it does.
+    if (imageLoad(u_tile_flags, ivec2(gl_WorkGroupID.xy)).r != u_frame) {
+        store_zeros(g, l, n);
+        return;
+    }
     // The accumulator is cleared only once the tile is known to keep a block (below).
     if (l.x == 0 && l.y == 0) s_kept = 0;
 #else
@@ -173,10 +190,7 @@ void main() {
     // is zero: stored as such, with no accumulator to clear or read.  kept is the group's (read after the
     // barrier), so the whole group leaves here or none of it does, and the barriers below stay uniform.
     if (kept == 0) {
-        for (int i = l.y * L + l.x; i < T * T; i += L * L) {
-            ivec2 q = g + ivec2(i % T, i / T);
-            if (q.x < n && q.y < n) imageStore(u_map, q, vec4(0.0));
-        }
+        store_zeros(g, l, n);
         return;
     }
     for (int i = l.y * L + l.x; i < ACCUM_CELLS; i += L * L) s_map[i] = ZERO;
