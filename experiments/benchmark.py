@@ -69,7 +69,8 @@ texel forms                     f = d - floor(d) (2), conversion (2); the four t
                                 as 1 - f and f, each admitted by the window (two
                                 1 -, four selects: 6); the early out's two sums (2);
                                 weight x ax (2); four products (4) and their atomic
-                                adds (4).  Its refraction is the pre-pass's P.  The
+                                adds (4); its three compares are not counted, as P's
+                                are not.  Its refraction is the pre-pass's P.  The
                                 halo (``((T + 2R) / T)^2`` texels per pixel) not
                                 counted.  (Until session 13: ``P + 46``, the taps
                                 as the texel form still computes them, max(0, 1 -

@@ -26,7 +26,7 @@ from caustics.errors import InputError
 from experiments import benchmark as bench
 
 NEEDS = ("method", "resolution", "radius", "frame_ms", "bytes_min", "flops", "bandwidth_gbs", "fma_gflops")
-FLOOR_NEEDS = ("passes", "roofline_dispatch_ms")
+FLOOR_NEEDS = ("passes", "roofline_dispatch_ms")     # the dispatch floor's inputs, where the file has floor_ms
 
 
 def number(row: dict, key: str, where: str) -> float:
@@ -41,22 +41,26 @@ def number(row: dict, key: str, where: str) -> float:
 
 def recounted_flops(row: dict, where: str) -> float:
     form, slabs = bench.config_form(row.get("method_config", ""))
-    grid = row.get("mesh_grid") or "4"
+    grid = int(number(row, "mesh_grid", where)) if row.get("mesh_grid") else 4
     try:
         return 2.0 * bench.arithmetic_slots(row["method"], int(number(row, "resolution", where)),
-                                            int(number(row, "radius", where)), mesh_grid=int(float(grid)),
-                                            slabs=slabs, form=form)
-    except KeyError as e:
+                                            int(number(row, "radius", where)), mesh_grid=grid, slabs=slabs, form=form)
+    except (KeyError, ValueError) as e:
         raise InputError(f"{where}: {e.args[0]}") from None
 
 
 def recount_rows(fields: list[str], rows: list[dict], name: str) -> int:
     """Recount ``rows`` in place; returns how many changed."""
     changed = 0
+    floor = "floor_ms" in fields
+    if floor and not set(FLOOR_NEEDS) <= set(fields):
+        raise InputError(f"{name}: has floor_ms but not {' and '.join(c for c in FLOOR_NEEDS if c not in fields)}")
     for i, row in enumerate(rows):
+        where = f"{name} row {i + 1}"
+        if None in row:
+            raise InputError(f"{where}: more fields than the header's {len(fields)}")
         if row.get("status", "ok") != "ok" or not row.get("fma_gflops"):
             continue                       # a refused row, or one timed without the roofline kernels
-        where = f"{name} row {i + 2}"
         flops = recounted_flops(row, where)
         if math.isclose(flops, number(row, "flops", where), rel_tol=1e-9):
             continue
@@ -64,8 +68,8 @@ def recount_rows(fields: list[str], rows: list[dict], name: str) -> int:
         frame = number(row, "frame_ms", where)
         rl = bench.roofline_columns(frame, number(row, "bytes_min", where), flops, number(row, "bandwidth_gbs", where),
                                     number(row, "fma_gflops", where),
-                                    int(number(row, "passes", where)) if "passes" in fields else 1,
-                                    number(row, "roofline_dispatch_ms", where) if "passes" in fields else 0.0)
+                                    int(number(row, "passes", where)) if floor else 1,
+                                    number(row, "roofline_dispatch_ms", where) if floor else 0.0)
         cols.update({k: v for k, v in rl.items() if k in fields})
         for k, v in cols.items():
             if k in fields:
@@ -75,10 +79,12 @@ def recount_rows(fields: list[str], rows: list[dict], name: str) -> int:
 
 
 def recount_file(path: Path) -> tuple[str, int] | None:
-    """The file's new text and rows changed, or None where it has no roofline columns."""
+    """The file's new text and rows changed, or None where it has no roofline columns.  The text keeps the file's
+    line ending (the benchmark's csv writer ends lines with \\r\\n; pandas with \\n)."""
     try:
-        text = path.read_text()
-        reader = csv.DictReader(io.StringIO(text))
+        with open(path, newline="", encoding="utf-8") as f:
+            text = f.read()
+        reader = csv.DictReader(io.StringIO(text, newline=""))
         fields = list(reader.fieldnames or [])
         rows = list(reader)
     except (OSError, UnicodeDecodeError, csv.Error) as e:
@@ -86,8 +92,8 @@ def recount_file(path: Path) -> tuple[str, int] | None:
     if not set(NEEDS) <= set(fields):
         return None
     changed = recount_rows(fields, rows, str(path))
-    out = io.StringIO()
-    writer = csv.DictWriter(out, fieldnames=fields, lineterminator="\n")
+    out = io.StringIO(newline="")
+    writer = csv.DictWriter(out, fieldnames=fields, lineterminator="\r\n" if "\r\n" in text else "\n")
     writer.writeheader()
     writer.writerows(rows)
     return out.getvalue(), changed
@@ -109,14 +115,20 @@ def main(argv=None) -> int:
             print(f"{path}: no roofline columns, left alone")
             continue
         text, changed = result
-        print(f"{path}: {changed} row(s) recounted")
+        print(f"{path}: {changed} row(s) {'to recount' if args.check else 'recounted'}")
         if not changed:
             continue
         stale += 1
         if not args.check:
             tmp = path.with_name(path.name + ".recount.tmp")
-            tmp.write_text(text)
-            os.replace(tmp, path)                                 # whole or not at all
+            try:
+                with open(tmp, "w", newline="", encoding="utf-8") as f:
+                    f.write(text)
+                os.replace(tmp, path)                             # whole or not at all
+            except OSError as e:
+                tmp.unlink(missing_ok=True)
+                print(f"error: {path}: cannot write it ({e})", file=sys.stderr)
+                return 2
     return 1 if args.check and stale else 0
 
 

@@ -168,18 +168,32 @@ def test_recounting_a_benchmark_file_reproduces_what_the_benchmark_wrote(gl, tmp
     bench.main(["--methods", "two-pass-fused,scatter-compute,mesh-warp", "--resolutions", "32", "--radii", "2",
                 "--form", "scatter,texel,rows", "--mesh-grid", "2", "--min-frames", "2", "--max-frames", "2",
                 "--no-bound", "--out", str(out)])
-    fresh = out.read_text()
-    assert rr.main([str(out), "--check"]) == 0 and out.read_text() == fresh
+    fresh = out.read_bytes()
+    assert b"\r\n" in fresh                                          # the benchmark's csv writer's line ending
+    assert rr.main([str(out), "--check"]) == 0 and out.read_bytes() == fresh
     df = pd.read_csv(out, keep_default_na=False)
     assert sorted(df["form"]) == ["", "", "rows", "scatter", "texel"]
     scatter = df["form"] == "scatter"
     assert df.loc[scatter, "flops"].iloc[0] == 2 * 32 * 32 * (60 + bench.FUSED_PRODUCT_SLOTS)
-    stale = df.copy()
-    stale.loc[scatter, "flops"] = 2 * 32 * 32 * (60 + 46)          # the count before session 13
-    stale.loc[scatter, ["roofline_ms", "x_roofline", "floor_ms", "x_floor"]] = -1.0
-    stale.to_csv(out, index=False)
+    # The scatter row as the count before session 13 wrote it, the file otherwise byte for byte the benchmark's.
+    import csv
+    import io
+    reader = csv.DictReader(io.StringIO(fresh.decode(), newline=""))
+    rows = list(reader)
+    i = next(k for k, r in enumerate(rows) if r["form"] == "scatter")
+    rows[i].update({"flops": str(2.0 * 32 * 32 * (60 + 46)), "roofline_ms": "-1.0", "x_roofline": "-1.0",
+                    "floor_ms": "-1.0", "x_floor": "-1.0"})
+    text = io.StringIO(newline="")
+    writer = csv.DictWriter(text, fieldnames=reader.fieldnames)   # \r\n, as the benchmark writes
+    writer.writeheader()
+    writer.writerows(rows)
+    out.write_bytes(text.getvalue().encode())
+    stale_lines = out.read_bytes().split(b"\r\n")
     assert rr.main([str(out), "--check"]) == 1                      # it would change
     assert rr.main([str(out)]) == 0
+    back_lines = out.read_bytes().split(b"\r\n")
+    assert len(back_lines) == len(stale_lines)
+    assert [j for j, (a, b) in enumerate(zip(stale_lines, back_lines)) if a != b] == [i + 1]   # that row alone
     back = pd.read_csv(out, keep_default_na=False)
     for col in ("flops", "roofline_ms", "x_roofline", "roofline_flops_ms", "floor_ms", "x_floor"):
         # floor_ms from the stored (5-decimal) dispatch time: within that rounding of the benchmark's.
@@ -189,14 +203,26 @@ def test_recounting_a_benchmark_file_reproduces_what_the_benchmark_wrote(gl, tmp
                                 "roofline_limit", "floor_ms", "x_floor"]).astype(str)
             == df.drop(columns=["flops", "roofline_ms", "x_roofline", "roofline_flops_ms", "roofline_bytes_ms",
                                 "roofline_limit", "floor_ms", "x_floor"]).astype(str)).all().all()
-    # A row the recount needs whose frame time is not a number: one line, exit 2, the file as it was.
-    bad = stale.copy()
-    bad["frame_ms"] = bad["frame_ms"].astype(object)
-    bad.loc[scatter, "frame_ms"] = "fast"
-    bad.to_csv(out, index=False)
-    before = out.read_bytes()
-    capsys.readouterr()
-    assert rr.main([str(out)]) == 2
-    err = capsys.readouterr().err.strip()
-    assert len(err.splitlines()) == 1 and "frame_ms" in err and "not a number" in err
-    assert out.read_bytes() == before
+    # Bad rows the recount needs: a frame time that is not a number, more fields than the header, a mesh grid
+    # that is not a number: one line, exit 2, the file as it was.
+    mesh = next(k for k, r in enumerate(rows) if r["method"] == "mesh-warp")
+    for case, message in (("frame", "not a number"), ("fields", "more fields"), ("grid", "mesh_grid")):
+        bad = [dict(r) for r in rows]
+        if case == "frame":
+            bad[i]["frame_ms"] = "fast"
+        if case == "grid":
+            bad[mesh].update({"mesh_grid": "four", "flops": "1.0"})       # a row the recount must read
+        text = io.StringIO(newline="")
+        writer = csv.DictWriter(text, fieldnames=reader.fieldnames)
+        writer.writeheader()
+        writer.writerows(bad)
+        lines = text.getvalue().split("\r\n")
+        if case == "fields":
+            lines[i + 1] += ",extra"
+        out.write_bytes("\r\n".join(lines).encode())
+        before = out.read_bytes()
+        capsys.readouterr()
+        assert rr.main([str(out)]) == 2, case
+        err = capsys.readouterr().err.strip()
+        assert len(err.splitlines()) == 1 and message in err, err
+        assert out.read_bytes() == before

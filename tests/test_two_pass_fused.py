@@ -520,8 +520,9 @@ def test_the_interval_bounds_hold_every_texels_own(gl, rng, n, radius, spread, z
 
 
 def bounds_pass_by_columns(gl, m, scene, rows: int | None = None) -> bytes:
-    """The bounds pass of ``m`` (its heights uploaded) as a GPU runs it: an invocation a block's column, the columns
-    joined in shared memory, ``rows`` rows of blocks a group (the method's choice by default); its output bytes."""
+    """The bounds pass of ``m`` (its heights uploaded) as a GPU without clustered subgroup operations runs it: an
+    invocation two columns of a block, a block's invocations joined in shared memory, ``rows`` rows of blocks a
+    group (the method's choice by default); its output bytes."""
     rows = m.bounds_rows if rows is None else rows
     cs = gl.compute_shader(m.shader("two_pass_fused_bounds.comp.glsl", {**m.bounds_defines(columns=True), "ROWS": rows}))
     m.set_optics_uniforms(cs, scene)
@@ -627,10 +628,10 @@ def test_a_block_whose_bounds_miss_a_tile_adds_nothing_there(gl, rng):
     assert lost.min() >= -1e-6 * full.max() and lost.max() > 1e-3 * full.max()
     assert set(zip(*np.nonzero(lost > 1e-6 * full.max()))) <= block_reach(m, range(16, 24), range(24, 32))
     every = np.tile(np.array([-(1 << 20), -(1 << 20), 1 << 20, 1 << 20], dtype=np.int32), (m.bounds_blocks,) * 2 + (1,))
-    m.bounds_tex.write(every.tobytes())
-    assert m.culled_visits() >= m.tile.halo_factor(7)
+    m.bounds_tex.write(every.tobytes())                  # bounds written here, not by a bounds pass: no flags
+    assert m.culled_visits(flagged=False) >= m.tile.halo_factor(7)
     m.bounds_tex.write(np.tile(EMPTY_BOUNDS, (m.bounds_blocks,) * 2 + (1,)).tobytes())
-    assert m.culled_visits() == 0
+    assert m.culled_visits(flagged=False) == 0
     m.release()
 
 
@@ -643,7 +644,8 @@ def test_a_tile_that_keeps_no_block_stores_zeros(gl):
     from experiments.benchmark import bench_scene
     scene = bench_scene(512)
     m, culled, bounds = culled_frame(gl, scene, 1, tile="16x8")
-    visits = m.culled_tile_visits()
+    visits = m.culled_tile_visits(flagged=False)
+    assert np.array_equal(m.culled_tile_visits(), visits)      # every tile that lists a block is flagged (512^2: full tiles)
     assert 0.05 < (visits == 0).mean() < 0.95
     whole = render(scene, method="two-pass-fused", radius=1, repeats=1, pool=MethodPool(), form="scatter",
                    region="window").map
@@ -655,7 +657,7 @@ def test_a_tile_that_keeps_no_block_stores_zeros(gl):
     assert flagged[visits > 0].all() and not flagged.all()
     m.bounds_tex.write(np.tile(EMPTY_BOUNDS, (m.bounds_blocks,) * 2 + (1,)).tobytes())
     m.fused()
-    assert m.culled_visits() == 0 and not m.read_map().any()
+    assert m.culled_visits(flagged=False) == 0 and not m.read_map().any()
     # Flags of an earlier frame: every tile is stored as zeros, whatever its block list would keep.
     m.bounds_tex.write(bounds.tobytes())
     m.fused()

@@ -54,11 +54,14 @@ texels a pixel at 512^2 and 1.1 at 4096^2 against the region's 3.9, 0.02-0.21 at
 1.2-2.2 (``reports/benchmarks/visits/culled-visits.csv``).  ``bounds = "interval"`` (auto) makes each block's
 range from the box of its texels' heights and slopes refracted once with interval arithmetic: 0.3-3.4% more
 texels visited than ``"refract"``, each texel refracted (the exact union), and the faster pass on both
-renderers.  On a GPU the pass has an invocation a block's column, which reads the column's heights with
-B + 2 gathers (its rows in pairs) instead of two a texel: with intervals half the pass was its reads (0.043 ms
-with none), and it took 0.084 -> 0.057 ms at 4096^2 on an H100 (refracting 0.082 -> 0.076); staging the
-group's heights in shared memory instead took 1.7-3.6x as long as the paired reads there and went
-(``bounds-probe-h100/``).
+renderers.  On a GPU the pass has an invocation two columns of a block, which reads them and their outer
+neighbours with B + 2 gathers (rows in pairs) instead of two a texel; a block's four invocations are joined by
+clustered subgroup operations where the driver shows its clusters (:func:`subgroup_join`), and a group takes
+four rows of blocks in turn by intervals at 2048^2 and up (:func:`bounds_rows`).  By intervals the pass went
+from 0.084 ms (two gathers a texel) to 0.037 at 4096^2 on an H100 (``bounds-probe-h100/``,
+``session13/``); staging the group's heights in shared memory instead took 1.7-3.6x as long as the paired reads
+and went.  The pass also flags the tiles its blocks reach, so that the scatter dispatch stores a tile no block
+reaches as zeros before building any block list.
 Where it pays (``auto``, :func:`culled_for`): on a GPU from 4096^2, 0.78-0.86 of the whole region's frame on an
 H100 at R = 3-31 (the bounds pass 0.061 ms, the scatter dispatch with next to nothing to visit 0.064), and on
 llvmpipe from R = 31, where the whole region's halo is largest (0.89-0.93 at 512^2-1024^2; llvmpipe's default form
@@ -91,6 +94,7 @@ another form is refused (an option that would be silently ignored is a wrong ben
 """
 from __future__ import annotations
 
+import weakref
 from dataclasses import dataclass, replace
 from typing import Literal
 
@@ -368,7 +372,7 @@ def block_id(u, n: int, b: int = CULL_BLOCK):
 
 
 SUBGROUP_EXTENSION = "GL_KHR_shader_subgroup"
-_subgroup_join: dict[int, bool] = {}
+_subgroup_join: "weakref.WeakKeyDictionary" = weakref.WeakKeyDictionary()
 
 
 def subgroup_join(ctx) -> bool:
@@ -377,10 +381,9 @@ def subgroup_join(ctx) -> bool:
     COLUMNS-wide group's clusters of BOUNDS_CLUSTER (a block's invocations) from consecutive invocations, as a dispatch of
     subgroup_clusters.comp.glsl shows (GL promises no such layout).  Asked once per context.  llvmpipe has no
     subgroup operations: its bounds pass is the serial layout anyway."""
-    key = id(ctx)
-    if key not in _subgroup_join:
-        _subgroup_join[key] = SUBGROUP_EXTENSION in ctx.extensions and _clusters_are_columns(ctx)
-    return _subgroup_join[key]
+    if ctx not in _subgroup_join:
+        _subgroup_join[ctx] = SUBGROUP_EXTENSION in ctx.extensions and _clusters_are_columns(ctx)
+    return _subgroup_join[ctx]
 
 
 def _clusters_are_columns(ctx) -> bool:
@@ -396,6 +399,8 @@ def _clusters_are_columns(ctx) -> bool:
         cs.run(groups)
         ctx.memory_barrier()
         got = np.frombuffer(buf.read(), dtype=np.int32).reshape(groups, columns, 2)
+    except Exception:                   # the check itself failed on this driver: the shared-memory join
+        return False
     finally:
         buf.release()
         cs.release()
@@ -412,8 +417,8 @@ def bounds_rows(blocks: int, interval: bool) -> int:
 
 def bounds_groups(blocks: int, by_rows: bool, rows: int = 1) -> tuple[int, int]:
     """The bounds pass's work groups for ``blocks`` x ``blocks`` blocks: ROW_GROUP blocks of a row by ``rows`` rows
-    of blocks a group (a GPU's form: an invocation a block's column, a block row after another), or SERIAL_GROUP x
-    SERIAL_GROUP blocks (llvmpipe's: an invocation a block)."""
+    of blocks a group (a GPU's form: an invocation two columns of a block, a block row after another), or
+    SERIAL_GROUP x SERIAL_GROUP blocks (llvmpipe's: an invocation a block)."""
     return (-(-blocks // ROW_GROUP), -(-blocks // rows)) if by_rows else (-(-blocks // SERIAL_GROUP),) * 2
 
 
@@ -607,9 +612,9 @@ class TwoPassFused(ComputePrepass):
                 # MAP_N: the map's size as a constant (the block list's indices divide by it).
                 defines.update({"REGION_CULLED": None, "B": CULL_BLOCK, "CAP": t.cull_cap, "MAP_N": resolution})
                 self.bounds_blocks = -(-resolution // CULL_BLOCK)
-                # On a GPU an invocation a block's column, 32 blocks a row a group; on llvmpipe an invocation a
-                # block, 8 x 8 blocks a group (4096 groups of 64 texels at 512^2 took longer than refracting the
-                # map twice over there).
+                # On a GPU an invocation two columns of a block, ROW_GROUP blocks by bounds_rows rows a group; on
+                # llvmpipe an invocation a block, 8 x 8 blocks a group (4096 groups of 64 texels at 512^2 took
+                # longer than refracting the map twice over there).
                 columns = not is_software(ctx)
                 self.cluster_join = columns and subgroup_join(ctx)
                 self.bounds_cs = ctx.compute_shader(self.shader("two_pass_fused_bounds.comp.glsl",
@@ -617,7 +622,8 @@ class TwoPassFused(ComputePrepass):
                 self.bounds_groups = bounds_groups(self.bounds_blocks, columns, self.bounds_rows)
                 self.bounds_tex = ctx.texture((self.bounds_blocks,) * 2, 4, dtype="i4")
                 self.bounds_tex.filter = (ctx.NEAREST, ctx.NEAREST)
-                # The tiles some block reaches, as the frame number that flagged them (0: none yet, frames count from 1).
+                # The tiles some block reaches, as the number of the frame that flagged them (frames count from 1;
+                # before any bounds pass, u_frame's 0 matches every tile: all listed, which is never wrong).
                 self.tile_flags = ctx.texture(self.groups(t.t), 1, dtype="i4",
                                               data=np.zeros(self.groups(t.t)[::-1], dtype=np.int32).tobytes())
                 self.frame_id = 0
@@ -642,8 +648,8 @@ class TwoPassFused(ComputePrepass):
         return f"tile {self.tile}" + (" subgroup-join" if self.culled and self.cluster_join else "")
 
     def bounds_defines(self, columns: bool) -> dict:
-        """The culled region's bounds pass's defines for this tile: an invocation a block's column (``columns``,
-        a GPU's layout and the staged heights') or an invocation a block (llvmpipe's)."""
+        """The culled region's bounds pass's defines for this tile: an invocation two columns of a block
+        (``columns``, a GPU's layout) or an invocation a block (llvmpipe's)."""
         t = self.tile
         grouping = ({"COLUMNS": BOUNDS_LANES, "ROWS": self.bounds_rows} if columns
                     else {"SERIAL_BLOCKS": None, "G": SERIAL_GROUP})
@@ -662,14 +668,18 @@ class TwoPassFused(ComputePrepass):
             self.set_optics_uniforms(cs, scene)
             cs["u_centre"].value = self.centre
 
-    def culled_visits(self) -> float:
+    def culled_visits(self, flagged: bool = True) -> float:
         """Texels the scatter dispatch of the last frame visited per map pixel with the culled region: the
-        blocks each tile lists (the shader's test, on the bounds pass's output) times their texels."""
-        return float(self.culled_tile_visits().sum()) / (self.n * self.n)
+        blocks each tile lists (the shader's test, on the bounds pass's output) times their texels, in the tiles
+        the bounds pass flagged (``flagged``; False: in every tile, as if each built its list)."""
+        return float(self.culled_tile_visits(flagged).sum()) / (self.n * self.n)
 
-    def culled_tile_visits(self) -> np.ndarray:
+    def culled_tile_visits(self, flagged: bool = True) -> np.ndarray:
         """Texels each tile (rows of tiles by columns) visits with the culled region, as culled_visits counts them:
-        0 where the tile keeps no block (the scatter shader then stores its zeros and leaves)."""
+        0 where the tile keeps no block, and (``flagged``) where the bounds pass did not flag it: the scatter
+        shader then stores its zeros and leaves.  (A flag is a block reaching one of the tile's pixels on the map;
+        the list's test also keeps a block that reaches only the cells of a partial last tile beyond the map,
+        which are never stored: such a tile may list blocks and not be flagged.)"""
         n, t, r, b, nb = self.n, self.tile.t, self.params.radius, CULL_BLOCK, self.bounds_blocks
         w = t + 2 * r
         bounds = np.frombuffer(self.bounds_tex.read(), dtype=np.int32).reshape(nb, nb, 4)   # [block y, block x]
@@ -690,7 +700,7 @@ class TwoPassFused(ComputePrepass):
                 kept = ((sx[None, :] + o[..., 0] < t) & (sx[None, :] + nx[None, :] - 1 + o[..., 2] >= 0)
                         & (sy[:, None] + o[..., 1] < t) & (sy[:, None] + ny[:, None] - 1 + o[..., 3] >= 0))
                 visited[gy // t, gx // t] = int(np.sum(kept * nx[None, :] * ny[:, None]))
-        return visited
+        return visited * self.read_tile_flags() if flagged else visited
 
     def bounds(self):
         self.frame_id += 1                  # this frame's tiles flagged with it (the scatter dispatch compares)

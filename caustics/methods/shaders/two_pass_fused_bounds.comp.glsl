@@ -34,8 +34,8 @@ uniform int u_frame;
 #define EMPTY (1 << 29)
 #define EMPTY_RANGE ivec4(EMPTY, EMPTY, -EMPTY, -EMPTY)
 #define FACING_SLACK 1.0e-6      // cos_i below which a beam faces away in every compilation (a few ulps of 1)
-#if defined(COLUMNS) && (COLUMNS % B) != 0
-#error "COLUMNS must be a multiple of B: a block's columns are joined within its group"
+#if defined(COLUMNS) && (COLUMNS % (B / 2)) != 0
+#error "COLUMNS must be a multiple of B / 2: a block's invocations are joined within its group"
 #endif
 #if defined(COLUMNS) && ROWS != 1 && ROWS != B / 2
 #error "ROWS: 1 or B / 2 rows of blocks a group (a block's cluster has B / 2 lanes to keep their joins)"
