@@ -62,11 +62,11 @@ from 0.084 ms (two gathers a texel) to 0.037 at 4096^2 on an H100 (``bounds-prob
 ``session13/``); staging the group's heights in shared memory instead took 1.7-3.6x as long as the paired reads
 and went.  The pass also flags the tiles its blocks reach, so that the scatter dispatch stores a tile no block
 reaches as zeros before building any block list.
-Where it pays (``auto``, :func:`culled_for`): on a GPU from 4096^2, 0.78-0.86 of the whole region's frame on an
-H100 at R = 3-31 (the bounds pass 0.061 ms, the scatter dispatch with next to nothing to visit 0.064), and on
+Where it pays (``auto``, :func:`culled_for`): on a GPU from 4096^2, 0.64-0.83 of the whole region's frame on an
+H100 at R = 3-31 (at R = 3 the bounds pass 0.042 ms, the scatter dispatch 0.052), and on
 llvmpipe from R = 31, where the whole region's halo is largest (0.89-0.93 at 512^2-1024^2; llvmpipe's default form
 there is the texel form, :func:`form_for`, so this is the scatter form asked for); at 1024^2-2048^2
-it is 1.0-1.7x slower on the H100, and on llvmpipe 1.3-1.7x slower at R = 3-15 (its bounds pass is serial
+it is 1.0-2.1x slower on the H100, and on llvmpipe 1.3-1.7x slower at R = 3-15 (its bounds pass is serial
 there, a block an invocation) (``fused-region-gpu-h100.csv``, ``region-llvmpipe/``).
 
 A third form, *texel* (``form = "texel"``, float atomics too), moves the scatter
@@ -607,6 +607,7 @@ class TwoPassFused(ComputePrepass):
                     ["GATHER_HEIGHTS"] if t.gathered else [])
             source = "two_pass_fused_texel.comp.glsl" if self.clears_map else "two_pass_fused_scatter.comp.glsl"
             defines = {"R": R, "T": t.t, "L": t.l, **dict.fromkeys(flags), **self._prepass_defines()}
+            tiles = self.groups(t.t)            # a work group a tile
             if not self.clears_map and t.culled:
                 # The culled region's bounds pass: per 8 x 8 block, where its beams can add to.
                 # MAP_N: the map's size as a constant (the block list's indices divide by it).
@@ -624,11 +625,10 @@ class TwoPassFused(ComputePrepass):
                 self.bounds_tex.filter = (ctx.NEAREST, ctx.NEAREST)
                 # The tiles some block reaches, as the number of the frame that flagged them (frames count from 1;
                 # before any bounds pass, u_frame's 0 matches every tile: all listed, which is never wrong).
-                self.tile_flags = ctx.texture(self.groups(t.t), 1, dtype="i4",
-                                              data=np.zeros(self.groups(t.t)[::-1], dtype=np.int32).tobytes())
+                self.tile_flags = ctx.texture(tiles, 1, dtype="i4", data=np.zeros(tiles[::-1], dtype=np.int32).tobytes())
                 self.frame_id = 0
             self.fused_shader = (source, defines)
-            self.fused_groups = self.groups(t.t)
+            self.fused_groups = tiles
         else:
             defines = {"R": R, "TX": t.tx, "TY": t.ty, "S": t.s, **({} if t.staged else {"DIRECT_FETCH": None})}
             self.fused_shader = ("two_pass_fused.comp.glsl", defines)
@@ -690,8 +690,7 @@ class TwoPassFused(ComputePrepass):
             period, index = ids // nb, ids % nb
             return period * n + index * b - g, index, np.minimum(b, n - index * b)
 
-        tiles = -(-n // t)
-        visited = np.zeros((tiles, tiles), dtype=np.int64)
+        visited = np.zeros(self.fused_groups[::-1], dtype=np.int64)
         for gy in range(0, n, t):
             sy, iy, ny = axis(gy - self.centre[1] - r, gy)
             for gx in range(0, n, t):
@@ -715,8 +714,7 @@ class TwoPassFused(ComputePrepass):
 
     def read_tile_flags(self) -> np.ndarray:
         """Which tiles the last bounds pass flagged (rows of tiles by columns): those some block's range reaches."""
-        shape = self.groups(self.tile.t)[::-1]
-        return np.frombuffer(self.tile_flags.read(), dtype=np.int32).reshape(shape) == self.frame_id
+        return np.frombuffer(self.tile_flags.read(), dtype=np.int32).reshape(self.fused_groups[::-1]) == self.frame_id
 
     def fused(self):
         (self.height_tex if self.scatter else self.beam_tex).use(0)
