@@ -46,11 +46,10 @@ def test_every_scatter_ablation_changes_the_map(gl, tmp_path):
     out = tmp_path / "scatter.csv"
     assert probe.main([str(out), "--pass", "scatter", "--resolutions", "64", "--radii", "3", "--rounds", "1"]) == 0
     rows = pd.read_csv(out).set_index("variant")
-    assert rows.loc["tree", "same_output"] and rows.loc["tree", "config"].endswith("culled interval strided")
+    assert rows.loc["tree", "same_output"] and rows.loc["tree", "config"].endswith("culled interval")
     # Without the clear the accumulator holds what shared memory held: on llvmpipe that can be the tree's own
     # sums of the dispatch before (storeonly then stores the right map), so those two are not judged.
     # clearfirst is the dispatch before empty tiles left early, noflags the tree with every tile listed: the same map.
-    # raster is the tree with its tiles in raster order, clearlisted with a flagged tile's accumulator cleared first.
-    assert rows.loc[["clearfirst", "noflags", "raster", "clearlisted"], "same_output"].all()
-    ablations = set(rows.index) - {"tree", "noclear", "storeonly", "clearfirst", "noflags", "raster", "clearlisted"}
+    assert rows.loc["clearfirst", "same_output"] and rows.loc["noflags", "same_output"]
+    ablations = set(rows.index) - {"tree", "noclear", "storeonly", "clearfirst", "noflags"}
     assert len(ablations) == 5 and not rows.loc[sorted(ablations), "same_output"].any()

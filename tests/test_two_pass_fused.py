@@ -171,9 +171,7 @@ def test_no_tile_fits_is_refused_in_one_line(gl, tmp_path, monkeypatch, capsys):
     ({"form": "texel", "region": "culled"}, "region: an option of the scatter form"),
     ({"region": "culled", "stage_heights": True}, "the staged heights are the whole region's"),
     ({"bounds": "interval"}, "the culled region's bounds pass"),
-    ({"form": "texel", "bounds": "interval"}, "bounds: an option of the scatter form"),
-    ({"tile_order": "strided"}, "the culled region's scatter dispatch"),
-    ({"region": "culled", "tile_order": "spiral"}, "tile_order: expected auto | raster | strided")])
+    ({"form": "texel", "bounds": "interval"}, "bounds: an option of the scatter form")])
 def test_bad_options_are_bad_input(options, match):
     with pytest.raises(InputError, match=match):
         fused.FusedOptions(**options)
@@ -450,7 +448,7 @@ def test_the_culled_region_gives_the_whole_regions_sums(gl, rng, radius, n, tile
     options = {"form": "scatter", "tile": tile, "height_reads": reads}
     err, res, m = fused_error(scene, radius, pool=MethodPool(), region="culled", bounds=bounds, **options)
     assert m.culled and [p for p, _ in m.passes()] == ["bounds", "fused"]
-    assert str(m.tile).endswith("culled" + (" interval" if bounds == "interval" else "") + " strided")
+    assert str(m.tile).endswith("culled" + (" interval" if bounds == "interval" else ""))
     assert err <= 1e-5, (m.tile, err)
     whole = render(scene, method="two-pass-fused", radius=radius, repeats=1, pool=MethodPool(), region="window",
                    **options).map
@@ -754,47 +752,6 @@ def test_the_bounds_pass_flags_the_tiles_its_blocks_reach(gl, rng, radius, n, ti
         m.release()
 
 
-@pytest.mark.parametrize("tiles", [1, 2, 3, 4, 7, 16, 63, 64, 100, 256, 1024])
-def test_the_tile_stride_takes_every_tile_once(tiles):
-    """The strided order (the shader's (x s mod tiles, (y s + x) mod tiles) for group (x, y)) is a permutation of
-    the tiles, and a row of groups spreads along the map: it meets every row of tiles once."""
-    s = fused.tile_stride(tiles)
-    gx, gy = np.meshgrid(np.arange(tiles), np.arange(tiles))
-    tx, ty = (gx * s) % tiles, (gy * s + gx) % tiles
-    assert len(set(zip(tx.ravel(), ty.ravel()))) == tiles * tiles
-    assert all(len(set(ty[row])) == tiles for row in range(tiles))
-    if tiles >= 16:          # near the golden section: consecutive groups a long way apart along x
-        assert 0.55 * tiles < s < 0.7 * tiles
-
-
-@pytest.mark.gl43
-@pytest.mark.parametrize("radius,n,tile,spread", [(3, 50, "16x8", 3.0), (7, 97, "32x32", 5.6), (31, 128, "16x8", 24.8),
-                                                  (5, 40, "7x3", 4.0), (1, 120, "8x8", None)])
-def test_the_strided_tile_order_gives_the_raster_orders_map(gl, rng, radius, n, tile, spread):
-    """The culled scatter dispatch's groups taking the tiles strided store the same map as in raster order, byte for
-    byte (a tile's sums do not depend on the group that makes them), partial last tiles included, and where most
-    tiles are not flagged (R = 1 against a spread of 4 pixels: the flag read must be the tile's, not the group's);
-    every tile is stored (a map first filled with NaN has none left)."""
-    # spread None: one steep diagonal wave, whose beams the window admits only in bands (a third of the tiles empty).
-    scene = (scene_with_displacement(rng, spread, n, 35.0, 27.0) if spread else
-             make_scene(n, depth=0.5, waves=[(0.1, (1, 1), 0.3)], zenith=35.0, azimuth=27.0))
-    maps = {}
-    for order in ("raster", "strided"):
-        m = REGISTRY["two-pass-fused"](gl, n, MethodParams(radius=radius, options=fused.FusedOptions(
-            form="scatter", region="culled", tile=tile, tile_order=order)))
-        assert m.tile.strided == (order == "strided") and ("TILE_STRIDE" in m.fused_shader[1]) == (order == "strided")
-        m.set_scene(scene)
-        m.upload(scene.heights())
-        m.map_tex.write(np.full((n, n), np.nan, dtype=np.float32).tobytes())
-        m.frame()
-        maps[order] = m.read_map()
-        if radius == 1:
-            assert 0.2 < m.read_tile_flags().mean() < 0.8, m.read_tile_flags().mean()
-        m.release()
-    assert np.isfinite(maps["strided"]).all() and maps["strided"].max() > 0
-    assert maps["strided"].tobytes() == maps["raster"].tobytes()
-
-
 @pytest.mark.gl43
 def test_the_bounds_pass_joins_columns_by_subgroups_only_where_the_driver_shows_its_clusters(gl):
     """llvmpipe has no subgroup operations: subgroup_join says so (without compiling the clustered check), the
@@ -803,7 +760,7 @@ def test_the_bounds_pass_joins_columns_by_subgroups_only_where_the_driver_shows_
     m = REGISTRY["two-pass-fused"](gl, 64, MethodParams(radius=3, options=fused.FusedOptions(form="scatter",
                                                                                            region="culled")))
     assert not m.cluster_join and "CLUSTER_JOIN" not in m.bounds_defines(columns=True)
-    assert m.config.endswith("culled interval strided")
+    assert m.config.endswith("culled interval")
     m.release()
 
 

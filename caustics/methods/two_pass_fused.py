@@ -94,7 +94,6 @@ another form is refused (an option that would be silently ignored is a wrong ben
 """
 from __future__ import annotations
 
-import math
 import weakref
 from dataclasses import dataclass, replace
 from typing import Literal
@@ -120,8 +119,6 @@ class FusedOptions(MethodOptions):
     """scatter form: visit every texel whose window reaches the tile, or only the 8 x 8 blocks whose beams can land in it (a bounds pass first); auto: culled on a GPU from 4096^2 and on llvmpipe from R = 31, else the whole region (as measured on an H100 and llvmpipe)"""
     bounds: Literal["auto", "refract", "interval"] = "auto"
     """culled region: each block's range from its texels each refracted, or from the box of their heights and slopes refracted once by interval arithmetic; auto: interval (the faster pass on llvmpipe and an H100, slightly looser)"""
-    tile_order: Literal["auto", "raster", "strided"] = "auto"
-    """culled region: the scatter dispatch's work groups take the tiles in raster order, or in a stride across the map (a heavy tile beside empty ones at any moment: stores overlap visits); auto: strided"""
     height_reads: Literal["auto", "fetch", "gather"] = "auto"
     """scatter form, heights not staged: each texel's stencil from five texelFetches or two textureGathers of the repeating texture (no index wraps); auto: gather (measured faster on llvmpipe and an H100)"""
     fetch: Literal["auto", "staged", "direct"] = "auto"
@@ -142,8 +139,6 @@ class FusedOptions(MethodOptions):
             raise InputError(f"{' and '.join(given)}: options of different forms ({', '.join(sorted(forms))})")
         if self.bounds != "auto" and self.region != "culled":
             raise InputError(f"bounds={self.bounds}: the culled region's bounds pass (region=culled)")
-        if self.tile_order != "auto" and self.region != "culled":
-            raise InputError(f"tile_order={self.tile_order}: the culled region's scatter dispatch (region=culled)")
         if self.stage_heights and self.region == "culled":
             raise InputError("region=culled and stage_heights: the staged heights are the whole region's")
         if self.stage_heights and self.height_reads != "auto":
@@ -169,7 +164,6 @@ class FusedOptions(MethodOptions):
 # Each form's own options: (the form, the value that asks for nothing).  A tile is every form's.
 FORM_OPTIONS = {"accumulator": ("texel", "auto"), "stage_heights": ("scatter", False),
                 "height_reads": ("scatter", "auto"), "region": ("scatter", "auto"), "bounds": ("scatter", "auto"),
-                "tile_order": ("scatter", "auto"),
                 "fetch": ("rows", "auto")}
 
 
@@ -205,7 +199,6 @@ class ScatterTile:
     gathered: bool = False  # each texel's stencil from two textureGathers (GATHER_HEIGHTS) instead of five fetches
     cull_cap: int = 0       # region culled (REGION_CULLED): room for this many blocks in its list; 0: not culled
     interval: bool = False  # culled: the bounds pass's ranges by interval arithmetic (BOUNDS_INTERVAL)
-    strided: bool = False   # culled: the tiles taken in a stride across the map (TILE_STRIDE), not in raster order
     form = "scatter"
 
     @property
@@ -240,8 +233,7 @@ class ScatterTile:
 
     def __str__(self):
         return (f"scatter {self.t}x{self.l}" + (" staged" if self.staged else "") + (" gathered" if self.gathered else "")
-                + (" culled" if self.culled else "") + (" interval" if self.culled and self.interval else "")
-                + (" strided" if self.culled and self.strided else ""))
+                + (" culled" if self.culled else "") + (" interval" if self.culled and self.interval else ""))
 
 
 @dataclass(frozen=True)
@@ -440,16 +432,6 @@ def culled_blocks(resolution: int | None, w: int, b: int = CULL_BLOCK) -> int:
     return int(np.max(block_id(r + w - 1, resolution, b) - block_id(r, resolution, b) + 1))
 
 
-def tile_stride(tiles: int) -> int:
-    """The culled scatter dispatch's stride through its ``tiles`` x ``tiles`` tiles (TILE_STRIDE: group (x, y) takes
-    tile (x s mod tiles, (y s + x) mod tiles)): coprime with ``tiles`` (so every tile is taken once) and near their
-    golden section, so that a row of groups takes tiles spread evenly along the map."""
-    s = max(1, round(0.6180339887 * tiles))
-    while math.gcd(s, tiles) != 1:
-        s += 1
-    return s
-
-
 def with_cull(tile: ScatterTile, radius: int, resolution: int | None, culled: bool) -> ScatterTile:
     """``tile`` with room for the culled region's block list (its square of :func:`culled_blocks`), or without."""
     cap = culled_blocks(resolution, tile.t + 2 * radius) ** 2 if culled else 0
@@ -584,8 +566,7 @@ class TwoPassFused(ComputePrepass):
                     whole = choose(False)
                     if tile.t < whole.t or tile.shared_bytes(radius) > limit:
                         culled, tile = False, whole
-                tile = replace(tile, gathered=gathered_for(o), interval=culled and o.bounds != "refract",
-                               strided=culled and o.tile_order != "raster")
+                tile = replace(tile, gathered=gathered_for(o), interval=culled and o.bounds != "refract")
                 extra = " with staged heights" if staged else ""
             what = f"tile {tile.t}x{tile.l}" if forced else f"two-pass-fused ({tile})"
             refuse_if_over(tile, what + extra, radius, limit, max_threads)
@@ -631,8 +612,6 @@ class TwoPassFused(ComputePrepass):
                 # The culled region's bounds pass: per 8 x 8 block, where its beams can add to.
                 # MAP_N: the map's size as a constant (the block list's indices divide by it).
                 defines.update({"REGION_CULLED": None, "B": CULL_BLOCK, "CAP": t.cull_cap, "MAP_N": resolution})
-                if t.strided:
-                    defines.update({"TILE_STRIDE": tile_stride(tiles[0]), "TILES_X": tiles[0], "TILES_Y": tiles[1]})
                 self.bounds_blocks = -(-resolution // CULL_BLOCK)
                 # On a GPU an invocation two columns of a block, ROW_GROUP blocks by bounds_rows rows a group; on
                 # llvmpipe an invocation a block, 8 x 8 blocks a group (4096 groups of 64 texels at 512^2 took

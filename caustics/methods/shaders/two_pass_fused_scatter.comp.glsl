@@ -19,8 +19,7 @@
 // LIST_LANES (the region dealt out as one list, not by columns: ScatterTile.list_lanes), GATHER_HEIGHTS
 // (each texel's stencil from two textureGathers of the repeating texture at its unwrapped index: no
 // wrapped indices at all, so the region loops step plain integers), REGION_CULLED with B, CAP and MAP_N
-// (below: only the B x B blocks of the region whose beams can land in the tile; MAP_N the map's size), optionally
-// TILE_STRIDE with TILES_X and TILES_Y (the tiles in a strided order, main: ScatterTile.strided).
+// (below: only the B x B blocks of the region whose beams can land in the tile; MAP_N the map's size).
 // ABLATE_* are timing diagnostics for scripts/gpu_fused_ablation.py, never a method's: each takes one
 // cost out of the frame, so its map is wrong.  ABLATE_ATOMICS adds to the accumulator without atomics
 // (lanes that meet race), ABLATE_INT_ATOMICS adds fixed-point integers (the hardware's native shared
@@ -145,23 +144,12 @@ void main() {
 #else
     int n = textureSize(u_height, 0).x;
 #endif
-#ifdef TILE_STRIDE
-    // Group (x, y) takes tile (x S mod TILES_X, (y S + x) mod TILES_Y), S = TILE_STRIDE (coprime with both: every tile
-    // once; products of a few million at most).  The GPU runs consecutive groups together, a few rows of them, and the
-    // tiles some beam reaches lie in bands: in raster order it would run a band's heavy tiles together, then the empty
-    // tiles' stores together.  Strided, a row of groups takes tiles spread over the whole map, so each SM has heavy and
-    // empty tiles at once, stores overlapping visits.
-    uvec2 k = gl_WorkGroupID.xy;
-    ivec2 tile = ivec2((k.x * uint(TILE_STRIDE)) % uint(TILES_X), (k.y * uint(TILE_STRIDE) + k.x) % uint(TILES_Y));
-#else
-    ivec2 tile = ivec2(gl_WorkGroupID.xy);
-#endif
-    ivec2 g = tile * T;
+    ivec2 g = ivec2(gl_WorkGroupID.xy) * T;
     ivec2 l = ivec2(gl_LocalInvocationID.xy);
 #ifdef REGION_CULLED
     // A tile no block reaches (the bounds pass did not flag it this frame) is zero: stored as such with no block list,
     // no barrier.  The flag is the group's (one address), so the whole group leaves here or none of it does.
-    if (imageLoad(u_tile_flags, tile).r != u_frame) {
+    if (imageLoad(u_tile_flags, ivec2(gl_WorkGroupID.xy)).r != u_frame) {
         store_zeros(g, l, n);
         return;
     }
