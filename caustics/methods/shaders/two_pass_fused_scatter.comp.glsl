@@ -92,10 +92,8 @@ void store_zeros(ivec2 g, ivec2 l, int n) {
 int block_id(int u, int n, int nb) { return floor_div(u, n) * nb + wrap(u, n) / B; }
 #endif
 
-void add_beam(int tx, int ty, vec4 b, ivec2 g);
-
-// Region texel (i, j), unwrapped (tx, ty) = origin + (i, j), at wrapped index `texel`: refracts it and adds its
-// (up to) four products to the tile's accumulator.
+// Region texel (i, j), unwrapped (tx, ty) = origin + (i, j), at wrapped index `texel` (unused with
+// GATHER_HEIGHTS): refracts it and adds its (up to) four products to the tile's accumulator.
 void add_texel(int i, int j, ivec2 origin, ivec2 texel, ivec2 g, int n) {
     int tx = origin.x + i, ty = origin.y + j;
 #ifdef STAGE_HEIGHTS
@@ -112,22 +110,6 @@ void add_texel(int i, int j, ivec2 origin, ivec2 texel, ivec2 g, int n) {
 #else
     vec4 b = refract_texel(u_height, texel, n);
 #endif
-    add_beam(tx, ty, b, g);
-}
-
-#ifdef GATHER_HEIGHTS
-// Two texels (unwrapped t0, t1), their four gathers made before either is refracted: a lane's texels would otherwise
-// wait for their reads one after the other (at 512^2-2048^2 a frame is a few of them a lane, latency more than
-// throughput).  Each is added where its flag says (a texel past the region's or the list's end: read, not added).
-void add_texel_pair(ivec2 t0, ivec2 t1, bool add0, bool add1, ivec2 g, float inv_n) {
-    vec3 s0 = surface_gathered(u_height, t0, inv_n), s1 = surface_gathered(u_height, t1, inv_n);
-    if (add0) add_beam(t0.x, t0.y, refract_beam(s0.x, s0.yz), g);
-    if (add1) add_beam(t1.x, t1.y, refract_beam(s1.x, s1.yz), g);
-}
-#endif
-
-// Texel (tx, ty)'s beam b: its (up to) four products added to the tile's accumulator.
-void add_beam(int tx, int ty, vec4 b, ivec2 g) {
     if (!(b.z > 0.0)) return;
     // The beam lands between pixels p0 and p0 + 1 on each axis, p0 = t + floor(d) (first_pixel), where
     // the two-pass's tents max(0, 1 - |(t - x) + d|) are 1 - f and f, f = d - floor(d) (one rounding at
@@ -219,42 +201,21 @@ void main() {
     const int BPS = (L * L) / (B * B);
     int lane = l.y * L + l.x;
     ivec2 within = ivec2(lane % B, (lane / B) % B);
-#ifdef GATHER_HEIGHTS
-    // Blocks k and k + BPS a step, as a pair (add_texel_pair; past the list's end the pair's second is its first).
-    float inv_n = 1.0 / float(n);
-    for (int k = lane / (B * B); k < kept; k += 2 * BPS) {
-        ivec4 b0 = s_blocks[k], b1 = s_blocks[min(k + BPS, kept - 1)];
-        add_texel_pair(b0.xy + within, b1.xy + within, all(lessThan(b0.zw + within, ivec2(n))),
-                       k + BPS < kept && all(lessThan(b1.zw + within, ivec2(n))), g, inv_n);
-    }
-#else
     for (int k = lane / (B * B); k < kept; k += BPS) {
         ivec4 blk = s_blocks[k];
-        if (blk.z + within.x < n && blk.w + within.y < n)       // a partial block's texels only
-            add_texel(blk.x + within.x - origin.x, blk.y + within.y - origin.y, origin, blk.zw + within, g, n);
-    }
-#endif
 #else
     for (int q = l.y * L + l.x; q < kept * B * B; q += L * L) {
         ivec4 blk = s_blocks[q / (B * B)];
         ivec2 within = ivec2(q % B, (q / B) % B);
+#endif
         if (blk.z + within.x < n && blk.w + within.y < n)       // a partial block's texels only
             add_texel(blk.x + within.x - origin.x, blk.y + within.y - origin.y, origin, blk.zw + within, g, n);
     }
-#endif
 #elif defined(GATHER_HEIGHTS) && defined(LIST_LANES)
-    // The list's texels q and q + L^2 a step, as a pair (add_texel_pair).
-    float inv_n = 1.0 / float(n);
-    for (int q = l.y * L + l.x; q < W * W; q += 2 * L * L) {
-        int q1 = q + L * L;
-        add_texel_pair(origin + ivec2(q % W, q / W), origin + ivec2(q1 % W, q1 / W), true, q1 < W * W, g, inv_n);
-    }
+    for (int q = l.y * L + l.x; q < W * W; q += L * L) add_texel(q % W, q / W, origin, ivec2(0), g, n);
 #elif defined(GATHER_HEIGHTS)
-    // Rows j and j + L of a column a step, as a pair (add_texel_pair).
-    float inv_n = 1.0 / float(n);
-    for (int j = l.y; j < W; j += 2 * L)
-        for (int i = l.x; i < W; i += L)
-            add_texel_pair(origin + ivec2(i, j), origin + ivec2(i, j + L), true, j + L < W, g, inv_n);
+    for (int j = l.y; j < W; j += L)
+        for (int i = l.x; i < W; i += L) add_texel(i, j, origin, ivec2(0), g, n);
 #elif defined(LIST_LANES)
     // The W x W region dealt out to the L x L invocations as one list, row after row (q = j W + i).
     // Where W is well short of a multiple of L (W = 70 at T = 64, R = 3, L = 32) the column layout
