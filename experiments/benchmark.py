@@ -6,7 +6,12 @@ Timing.  For each resolution the frames of every method at every R are interleav
 (one frame of each in turn, after one untimed warm-up frame each), so load from other
 processes on a shared machine, and a GPU's clock changes, fall on all of them alike,
 across methods and across R; the roofline kernels (:mod:`caustics.methods.roofline`)
-take their turn in the same rounds.  At least ``--min-frames`` rounds; then rounds go
+take their turn in the same rounds.  Each timed frame follows ``--lead-frames`` (default 1)
+untimed frames of its own, finished, so that it starts from the state its own frames leave,
+not the one the entry before it in the round leaves: a frame is then timed as it would run
+frame after frame.  (Without the lead, on an H100 at 4096^2 a configuration read 7% faster
+right after two-pass-compute than the identical one after it, and 10% faster than alone in
+its rounds: reports/benchmarks/session14/.)  At least ``--min-frames`` rounds; then rounds go
 on, for the entries not yet stable, until the 95% interval of each one's median frame
 time (``1.58 IQR / sqrt(n)``, the notch of a box plot) is within ``--target-spread`` of
 the median, or until the resolution has run ``--budget-s`` seconds or ``--max-frames``
@@ -271,14 +276,22 @@ def median_ci(samples) -> float:
 
 
 class Timed:
-    """One method (or the roofline kernels) in an interleaved cell: its timer and per-frame totals."""
+    """One method (or the roofline kernels) in an interleaved cell: its timer and per-frame totals.
 
-    def __init__(self, name, frame_fn, ctx):
-        self.name, self.frame_fn = name, frame_fn
+    ``lead``: untimed work run (and finished) right before each timed frame, its own frames
+    (``--lead-frames``), so that each timed frame starts from the state its own last frame leaves
+    (the GPU's L2 holding its map's writes, not another method's), whatever ran before it in the round.
+    """
+
+    def __init__(self, name, frame_fn, ctx, lead=None):
+        self.name, self.frame_fn, self.lead, self.ctx = name, frame_fn, lead, ctx
         self.timer = PassTimer(ctx)
         self.totals: list[float] = []
 
     def run(self):
+        if self.lead is not None:
+            self.lead()
+            self.ctx.finish()
         before = {k: len(v) for k, v in self.timer.samples.items()}
         self.frame_fn(self.timer)
         self.totals.append(sum(v[-1] for k, v in self.timer.samples.items() if len(v) > before.get(k, 0)))
@@ -321,6 +334,17 @@ def spin_up(roof, seconds: float = 0.5) -> None:
         roof.ctx.finish()
 
 
+def lead_frames(frame, count: int):
+    """``count`` untimed calls of ``frame`` (a Timed entry's lead), or None for none."""
+    if count <= 0:
+        return None
+
+    def lead():
+        for _ in range(count):
+            frame()
+    return lead
+
+
 def method_frame(m):
     """One timed frame from the heights uploaded at allocation.  (Uploading them again every
     frame, untimed, left a GPU idle most of the wall time where frames are short: the 2048^2
@@ -338,6 +362,9 @@ def main(argv=None):
     p.add_argument("--min-frames", type=int, default=20, help="timed frames per method at least (default 20)")
     p.add_argument("--max-frames", type=int, default=200, help="timed frames per method at most (default 200)")
     p.add_argument("--repeats", type=int, default=None, help="exactly this many timed frames per method (no adaptive stop)")
+    p.add_argument("--lead-frames", type=int, default=1,
+                   help="untimed frames of the same method right before each timed one (default 1: each frame timed from "
+                        "the state its own last frame leaves, not the one the method before it in the round leaves)")
     p.add_argument("--target-spread", type=float, default=0.03,
                    help="stop adding frames once the median's 95%% interval is within this fraction (default 0.03)")
     add_option_list_flags(p)
@@ -349,8 +376,8 @@ def main(argv=None):
     a = p.parse_args(argv)
     if a.repeats is not None:
         a.min_frames = a.max_frames = a.repeats
-    if a.min_frames < 1 or a.max_frames < a.min_frames or not a.target_spread > 0:
-        p.error("--min-frames must be >= 1, --max-frames >= --min-frames, --target-spread > 0")
+    if a.min_frames < 1 or a.max_frames < a.min_frames or not a.target_spread > 0 or a.lead_frames < 0:
+        p.error("--min-frames must be >= 1, --max-frames >= --min-frames, --target-spread > 0, --lead-frames >= 0")
     methods = list(METHOD_NAMES) if a.methods == "all" else a.methods.split(",")
     for m in methods:
         if m not in REGISTRY:
@@ -482,13 +509,14 @@ def time_resolution(ctx, info, n, methods, variants, radii, a, roof, bound, colu
                 allocated.append(m)
                 if not cls.uses_radius:
                     once[key] = len(cell)
-                cell.append((base, Timed(f"{method}{values} R={R}", method_frame(m), ctx), m, None))
+                cell.append((base, Timed(f"{method}{values} R={R}", method_frame(m), ctx, lead_frames(m.frame, a.lead_frames)),
+                             m, None))
     entries = [c[1] for c in cell if c[1] is not None]
     if roof is not None and entries:
         roof.reset()
         roof.frame()            # warm-up
         roof.reset()
-        entries.append(Timed("roofline", lambda timer: roof.frame(timer), ctx))
+        entries.append(Timed("roofline", lambda timer: roof.frame(timer), ctx, lead_frames(roof.run, a.lead_frames)))
     if roof is not None and entries and not info["software"]:
         spin_up(roof)
     state0 = machine_state()

@@ -33,7 +33,7 @@ from caustics.errors import InputError
 from caustics.gl import get_context, renderer_info
 from caustics.methods import REGISTRY, MethodParams
 from caustics.methods.roofline import Roofline
-from experiments.benchmark import Timed, bench_scene, interleave, method_frame, spin_up
+from experiments.benchmark import Timed, bench_scene, interleave, lead_frames, method_frame, spin_up
 
 ABLATIONS = {"none": (), "atomics": ("ABLATE_ATOMICS",), "int-atomics": ("ABLATE_INT_ATOMICS",),
              "fetches": ("ABLATE_FETCHES",), "optics": ("ABLATE_OPTICS",),
@@ -97,7 +97,7 @@ def time_cell(ctx, roof, method: str, n: int, radius: int, tile: str | None, a) 
         m.upload(heights)
         m.frame()                                         # compile and warm up, untimed
         methods.append(m)
-        entries.append(Timed(name, method_frame(m), ctx))
+        entries.append(Timed(name, method_frame(m), ctx, lead_frames(m.frame, 1)))   # each from its own state
     entries.append(Timed("dispatch", lambda timer: timer.measure("dispatch", roof.empty), ctx))
     spin_up(roof)
     converged = interleave(entries, a.min_frames, a.max_frames, 0.02, a.budget_s)

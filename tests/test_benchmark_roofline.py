@@ -226,3 +226,43 @@ def test_recounting_a_benchmark_file_reproduces_what_the_benchmark_wrote(gl, tmp
         err = capsys.readouterr().err.strip()
         assert len(err.splitlines()) == 1 and message in err, err
         assert out.read_bytes() == before
+
+
+def test_each_timed_frame_follows_its_own_lead_frames(gl):
+    """interleave runs every entry's lead (its own untimed frames, finished) right before each of its timed frames,
+    so no timed frame starts from the state another entry left; with no lead the frames alternate plainly."""
+    calls = []
+
+    def entry(name, lead_count):
+        def frame(timer):
+            calls.append(name)
+            timer.measure("pass", lambda: None)
+        return bench.Timed(name, frame, gl, bench.lead_frames(lambda: calls.append(name + " lead"), lead_count))
+
+    bench.interleave([entry("a", 2), entry("b", 1), entry("c", 0)], min_frames=3, max_frames=3, target=1.0,
+                     budget_s=0)
+    assert calls == ["a lead", "a lead", "a", "b lead", "b", "c"] * 3
+    assert bench.lead_frames(lambda: None, 0) is None
+
+
+def test_lead_frames_run_in_the_benchmark_and_are_not_timed(gl, tmp_path, monkeypatch):
+    """--lead-frames K: each method's frame runs K + 1 times a round (its timed frame and K untimed ones) and only
+    the timed ones are counted; a negative count is a usage error."""
+    from caustics.methods import base
+    counts = {"frames": 0}
+    real = base.GLMethod.frame
+
+    def counted(self, timer=None):
+        counts["frames"] += 1
+        return real(self, timer)
+    monkeypatch.setattr(base.GLMethod, "frame", counted)
+    out = tmp_path / "lead.csv"
+    bench.main(["--methods", "two-pass-compute", "--resolutions", "16", "--radii", "1", "--repeats", "3",
+                "--lead-frames", "2", "--no-bound", "--no-roofline", "--out", str(out)])
+    import pandas as pd
+    df = pd.read_csv(out)
+    assert df["repeats"].tolist() == [3]
+    assert counts["frames"] == 1 + 3 * (2 + 1)        # the warm-up, then 3 rounds of two leads and one timed frame
+    with pytest.raises(SystemExit) as e:
+        bench.main(["--lead-frames", "-1", "--out", str(out)])
+    assert e.value.code == 2

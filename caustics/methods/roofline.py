@@ -82,6 +82,12 @@ class Roofline:
     def empty(self):
         self.empty_cs.run(1)
 
+    def run(self) -> None:
+        """The copy, FMA and empty dispatch, untimed (a benchmark's lead frame)."""
+        self.copy()
+        self.fma()
+        self.empty()
+
     def frame(self, timer: PassTimer | None = None) -> None:
         """One timed copy, FMA and empty dispatch (into this object's timer unless one is given)."""
         t = timer or self.timer
