@@ -298,6 +298,13 @@ def test_the_method_takes_the_gpu_tile_for_its_resolution(gl, monkeypatch):
     scatter = fused.FusedOptions(form="scatter")
     assert REGISTRY["two-pass-fused"].tile_for(gl, 7, scatter, 512).t == 32
     assert REGISTRY["two-pass-fused"].tile_for(gl, 31, scatter, 2048).t == 64
+    # Culled (4096^2 and up): 32 pixels by 16 x 16 invocations up to GPU_CULLED_SMALL_TILE_TO, 64 x 32 beyond.
+    small = fused.GPU_CULLED_SMALL_TILE_TO
+    for r, want in ((3, (32, 16)), (small, (32, 16)), (small + 1, (64, 32)), (31, (64, 32))):
+        got = REGISTRY["two-pass-fused"].tile_for(gl, r, scatter, fused.CULLED_FROM)
+        assert got.culled and (got.t, got.l) == want, (r, got)
+    assert REGISTRY["two-pass-fused"].tile_for(gl, 7, fused.FusedOptions(form="scatter", region="window"),
+                                               fused.CULLED_FROM).t == 64
     m = REGISTRY["two-pass-fused"](gl, 512, params(7, form="scatter"))
     assert m.tile == fused.ScatterTile(32, 32, gathered=True)
     m.release()

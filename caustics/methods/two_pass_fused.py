@@ -351,8 +351,18 @@ LIST_LANES_BELOW = 0.9
 GPU_MIN_GROUPS = 120
 
 
-def gpu_scatter_tile(resolution: int | None) -> ScatterTile:
-    """The GPU's scatter tile for this resolution before any shared-memory limit (see above)."""
+# The culled region's GPU tile up to GPU_CULLED_SMALL_TILE_TO (R): 32 pixels by 16 x 16 invocations, four times
+# the groups of a quarter the size.  At 4096^2 on an H100 with lead frames (reports/benchmarks/session14/call4-h100,
+# call5-h100, two calls): 0.97 / 0.96 / 0.93 of the 64 x 32 tile's frame at R = 3 / 7 / 15, and 1.10x at R = 31,
+# where 64 x 32 stays (of 32x8, 24x8, 16x8, 32x24, 40x16, 48x16, 48x24, 64x16, 96x32 none was faster at any R).
+GPU_CULLED_SMALL_TILE = ScatterTile(32, 16)
+GPU_CULLED_SMALL_TILE_TO = 15
+
+
+def gpu_scatter_tile(resolution: int | None, radius: int | None = None, culled: bool = False) -> ScatterTile:
+    """The GPU's scatter tile for this resolution (and, culled, R) before any shared-memory limit (see above)."""
+    if culled and radius is not None and radius <= GPU_CULLED_SMALL_TILE_TO:
+        return GPU_CULLED_SMALL_TILE
     if resolution is not None and (-(-resolution // GPU_SCATTER_TILE.t)) ** 2 < GPU_MIN_GROUPS:
         return ScatterTile(32, 32)
     return GPU_SCATTER_TILE
@@ -438,14 +448,20 @@ def with_cull(tile: ScatterTile, radius: int, resolution: int | None, culled: bo
     return replace(tile, cull_cap=cap)
 
 
+def base_scatter_tile(ctx, radius: int, resolution: int | None, culled: bool) -> ScatterTile:
+    """The scatter tile the context's rule picks, before any limit: llvmpipe's, or the GPU's by resolution and
+    (culled) R."""
+    return SOFTWARE_SCATTER_TILE if is_software(ctx) else gpu_scatter_tile(resolution, radius, culled)
+
+
 def scatter_tile_for(ctx, radius: int, shared_limit: int, max_threads: int, staged: bool = False,
                      resolution: int | None = None, culled: bool = False) -> ScatterTile:
     """llvmpipe: 64 x 64 pixels by 8 x 8 invocations: it runs a group on one core and pays for halo
     texels, not for idle lanes (measured: reports/benchmarks/NOTES.md).  A GPU: 32 x 32 invocations on
     a tile of 32 or 64 pixels by resolution (:func:`gpu_scatter_tile`).  Halved while over
     ``shared_limit`` at this R (staged heights grow with it) or ``max_threads``."""
-    tile = replace(SOFTWARE_SCATTER_TILE if is_software(ctx) else gpu_scatter_tile(resolution), staged=staged)
-    tile = with_cull(tile, radius, resolution, culled)
+    tile = with_cull(replace(base_scatter_tile(ctx, radius, resolution, culled), staged=staged), radius, resolution,
+                     culled)
     while tile.shared_bytes(radius) > shared_limit and tile.t > 1:
         tile = with_cull(ScatterTile(tile.t // 2, min(tile.l, tile.t // 2), staged), radius, resolution, culled)
     while tile.invocations > max_threads and tile.l > 1:
@@ -561,11 +577,11 @@ class TwoPassFused(ComputePrepass):
                                        if forced else scatter_tile_for(ctx, radius, limit, max_threads, staged, resolution, cull))
                 tile = choose(culled)
                 if culled and o.region == "auto":
-                    # Culling by default was measured at the whole region's tile: where the block list's room
-                    # would shrink the tile or not fit at all (a window of hundreds of texels), the whole region.
-                    whole = choose(False)
-                    if tile.t < whole.t or tile.shared_bytes(radius) > limit:
-                        culled, tile = False, whole
+                    # Culling by default was measured at its own rule's tile: where the block list's room would
+                    # shrink the tile or not fit at all (a window of hundreds of texels), the whole region.
+                    shrunk = not forced and tile.t < base_scatter_tile(ctx, radius, resolution, True).t
+                    if shrunk or tile.shared_bytes(radius) > limit:
+                        culled, tile = False, choose(False)
                 tile = replace(tile, gathered=gathered_for(o), interval=culled and o.bounds != "refract")
                 extra = " with staged heights" if staged else ""
             what = f"tile {tile.t}x{tile.l}" if forced else f"two-pass-fused ({tile})"
