@@ -3,7 +3,7 @@
 # copy of this tree with .gl (the GL loader .debs) and .whl (cp312 wheels: moderngl, glcontext,
 # OpenEXR, colour-science, tomli-w, tqdm, and for refbench and sweep a Mitsuba cut to what the
 # references load, and Dr.Jit) carried, both made by `python scripts/device_wheels.py [--mitsuba]`.
-# Usage: scripts/gpu_run.sh STAGE...   (probe quick maps fused region boundsprobe scatterprobe tiles ab asm methods ablate meshwarp bench refbench sweep;
+# Usage: scripts/gpu_run.sh STAGE...   (probe quick maps fused region empty boundsprobe scatterprobe tiles ab asm methods ablate meshwarp bench refbench sweep;
 #   bench = fused methods meshwarp; ab: AB_A=FILE_OR_REV AB_SHADER=PATH AB_ARGS='benchmark args', scripts/ab_shader.sh)
 # What came back: python scripts/gpu_summary.py OUT_FOLDER_OR_TGZ.
 set -uo pipefail
@@ -69,6 +69,10 @@ PY
       # The scatter form's region whole and culled (a bounds pass first: each texel refracted, or each block's box
       # of heights and slopes refracted once as intervals) where culling can pay: 1024^2-4096^2.
       python3 -m experiments.benchmark --methods two-pass-compute,two-pass-fused --form scatter --region window,culled --bounds auto,refract --resolutions 1024,2048,4096 --radii 3,7,15,31 --min-frames 20 --budget-s "${REGION_BUDGET_S:-5}" --no-bound --out "$OUT/fused-region-gpu.csv"
+      ;;
+    empty)
+      # The culled region's empty tiles stored as zeros by the scatter dispatch, or left to a clear of the map first.
+      python3 -m experiments.benchmark --methods two-pass-fused --form scatter --region culled --empty-tiles store,clear --resolutions "${EMPTY_RESOLUTIONS:-2048,4096}" --radii 3,7,15,31 --min-frames 20 --budget-s "${EMPTY_BUDGET_S:-5}" --no-bound --out "$OUT/fused-empty-tiles-gpu.csv"
       ;;
     boundsprobe|scatterprobe)
       # The culled region's bounds pass, or its scatter dispatch, in versions of its shader against the tree's

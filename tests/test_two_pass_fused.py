@@ -171,7 +171,9 @@ def test_no_tile_fits_is_refused_in_one_line(gl, tmp_path, monkeypatch, capsys):
     ({"form": "texel", "region": "culled"}, "region: an option of the scatter form"),
     ({"region": "culled", "stage_heights": True}, "the staged heights are the whole region's"),
     ({"bounds": "interval"}, "the culled region's bounds pass"),
-    ({"form": "texel", "bounds": "interval"}, "bounds: an option of the scatter form")])
+    ({"form": "texel", "bounds": "interval"}, "bounds: an option of the scatter form"),
+    ({"empty_tiles": "clear"}, "the culled region's empty tiles"),
+    ({"region": "culled", "empty_tiles": "skip"}, "empty_tiles: expected auto | store | clear")])
 def test_bad_options_are_bad_input(options, match):
     with pytest.raises(InputError, match=match):
         fused.FusedOptions(**options)
@@ -757,6 +759,34 @@ def test_the_bounds_pass_flags_the_tiles_its_blocks_reach(gl, rng, radius, n, ti
         assert bounds_pass_by_columns(gl, m, scene) == m.bounds_tex.read()     # the columns' bounds, and their flags:
         assert np.array_equal(m.read_tile_flags(), want), bounds_kind          # (the same frame number, rewritten)
         m.release()
+
+
+@pytest.mark.gl43
+@pytest.mark.parametrize("radius,n,tile,spread", [(1, 120, "8x8", None), (3, 50, "16x8", 3.0), (5, 40, "7x3", 4.0)])
+def test_empty_tiles_left_to_a_clear_give_the_stored_zeros_map(gl, rng, radius, n, tile, spread):
+    """empty_tiles = clear: the frame clears the map and the scatter dispatch stores only the tiles some block reaches;
+    the map is the one with every empty tile's zeros stored, byte for byte, over a map first filled with NaN (so every
+    pixel was written in the frame), where a third of the tiles are empty (one steep diagonal wave at R = 1), at a
+    partial last tile and with groups that are no multiple of a block (7 x 3)."""
+    scene = (scene_with_displacement(rng, spread, n, 35.0, 27.0) if spread else
+             make_scene(n, depth=0.5, waves=[(0.1, (1, 1), 0.3)], zenith=35.0, azimuth=27.0))
+    maps = {}
+    for mode in ("store", "clear"):
+        m = REGISTRY["two-pass-fused"](gl, n, MethodParams(radius=radius, options=fused.FusedOptions(
+            form="scatter", region="culled", tile=tile, empty_tiles=mode)))
+        assert m.tile.cleared == (mode == "clear") and ("MAP_CLEARED" in m.fused_shader[1]) == (mode == "clear")
+        assert str(m.tile).endswith(" cleared") == (mode == "clear")
+        m.set_scene(scene)
+        m.upload(scene.heights())
+        for _ in range(2):          # the second frame over the first one's map: the clear is part of every frame
+            m.map_tex.write(np.full((n, n), np.nan, dtype=np.float32).tobytes())
+            m.frame()
+        maps[mode] = m.read_map()
+        if spread is None:
+            assert 0.2 < m.read_tile_flags().mean() < 0.8, m.read_tile_flags().mean()
+        m.release()
+    assert np.isfinite(maps["clear"]).all() and maps["clear"].max() > 0
+    assert maps["clear"].tobytes() == maps["store"].tobytes()
 
 
 @pytest.mark.gl43

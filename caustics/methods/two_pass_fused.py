@@ -119,6 +119,8 @@ class FusedOptions(MethodOptions):
     """scatter form: visit every texel whose window reaches the tile, or only the 8 x 8 blocks whose beams can land in it (a bounds pass first); auto: culled on a GPU from 4096^2 and on llvmpipe from R = 31, else the whole region (as measured on an H100 and llvmpipe)"""
     bounds: Literal["auto", "refract", "interval"] = "auto"
     """culled region: each block's range from its texels each refracted, or from the box of their heights and slopes refracted once by interval arithmetic; auto: interval (the faster pass on llvmpipe and an H100, slightly looser)"""
+    empty_tiles: Literal["auto", "store", "clear"] = "auto"
+    """culled region: the tiles no block reaches stored as zeros by the scatter dispatch, or the map cleared first (a framebuffer clear, which a driver may make without writing every byte) and those tiles left alone; auto: store"""
     height_reads: Literal["auto", "fetch", "gather"] = "auto"
     """scatter form, heights not staged: each texel's stencil from five texelFetches or two textureGathers of the repeating texture (no index wraps); auto: gather (measured faster on llvmpipe and an H100)"""
     fetch: Literal["auto", "staged", "direct"] = "auto"
@@ -139,6 +141,8 @@ class FusedOptions(MethodOptions):
             raise InputError(f"{' and '.join(given)}: options of different forms ({', '.join(sorted(forms))})")
         if self.bounds != "auto" and self.region != "culled":
             raise InputError(f"bounds={self.bounds}: the culled region's bounds pass (region=culled)")
+        if self.empty_tiles != "auto" and self.region != "culled":
+            raise InputError(f"empty_tiles={self.empty_tiles}: the culled region's empty tiles (region=culled)")
         if self.stage_heights and self.region == "culled":
             raise InputError("region=culled and stage_heights: the staged heights are the whole region's")
         if self.stage_heights and self.height_reads != "auto":
@@ -164,6 +168,7 @@ class FusedOptions(MethodOptions):
 # Each form's own options: (the form, the value that asks for nothing).  A tile is every form's.
 FORM_OPTIONS = {"accumulator": ("texel", "auto"), "stage_heights": ("scatter", False),
                 "height_reads": ("scatter", "auto"), "region": ("scatter", "auto"), "bounds": ("scatter", "auto"),
+                "empty_tiles": ("scatter", "auto"),
                 "fetch": ("rows", "auto")}
 
 
@@ -199,6 +204,7 @@ class ScatterTile:
     gathered: bool = False  # each texel's stencil from two textureGathers (GATHER_HEIGHTS) instead of five fetches
     cull_cap: int = 0       # region culled (REGION_CULLED): room for this many blocks in its list; 0: not culled
     interval: bool = False  # culled: the bounds pass's ranges by interval arithmetic (BOUNDS_INTERVAL)
+    cleared: bool = False   # culled: the map cleared before the scatter dispatch, its empty tiles not stored (MAP_CLEARED)
     form = "scatter"
 
     @property
@@ -233,7 +239,8 @@ class ScatterTile:
 
     def __str__(self):
         return (f"scatter {self.t}x{self.l}" + (" staged" if self.staged else "") + (" gathered" if self.gathered else "")
-                + (" culled" if self.culled else "") + (" interval" if self.culled and self.interval else ""))
+                + (" culled" if self.culled else "") + (" interval" if self.culled and self.interval else "")
+                + (" cleared" if self.culled and self.cleared else ""))
 
 
 @dataclass(frozen=True)
@@ -582,7 +589,8 @@ class TwoPassFused(ComputePrepass):
                     shrunk = not forced and tile.t < base_scatter_tile(ctx, radius, resolution, True).t
                     if shrunk or tile.shared_bytes(radius) > limit:
                         culled, tile = False, choose(False)
-                tile = replace(tile, gathered=gathered_for(o), interval=culled and o.bounds != "refract")
+                tile = replace(tile, gathered=gathered_for(o), interval=culled and o.bounds != "refract",
+                               cleared=culled and o.empty_tiles == "clear")
                 extra = " with staged heights" if staged else ""
             what = f"tile {tile.t}x{tile.l}" if forced else f"two-pass-fused ({tile})"
             refuse_if_over(tile, what + extra, radius, limit, max_threads)
@@ -615,6 +623,8 @@ class TwoPassFused(ComputePrepass):
         self.uses_prepass = not self.scatter
         # The texel form adds into the map, so its frame clears it first.
         self.clears_map = isinstance(t, TexelTile)
+        # The culled region with empty_tiles = clear: the map cleared in the frame, its empty tiles then not stored.
+        self.clears_empty_tiles = isinstance(t, ScatterTile) and t.culled and t.cleared
         if self.scatter:
             if self.clears_map:
                 flags = ["SHARED_ACCUM"] if t.shared else []
@@ -627,7 +637,8 @@ class TwoPassFused(ComputePrepass):
             if not self.clears_map and t.culled:
                 # The culled region's bounds pass: per 8 x 8 block, where its beams can add to.
                 # MAP_N: the map's size as a constant (the block list's indices divide by it).
-                defines.update({"REGION_CULLED": None, "B": CULL_BLOCK, "CAP": t.cull_cap, "MAP_N": resolution})
+                defines.update({"REGION_CULLED": None, "B": CULL_BLOCK, "CAP": t.cull_cap, "MAP_N": resolution,
+                                **({"MAP_CLEARED": None} if t.cleared else {})})
                 self.bounds_blocks = -(-resolution // CULL_BLOCK)
                 # On a GPU an invocation two columns of a block, ROW_GROUP blocks by bounds_rows rows a group; on
                 # llvmpipe an invocation a block, 8 x 8 blocks a group (4096 groups of 64 texels at 512^2 took
@@ -737,8 +748,10 @@ class TwoPassFused(ComputePrepass):
         if self.culled:
             self.bounds_tex.use(1)
             self.tile_flags.bind_to_image(2, read=True, write=False)
-        if self.clears_map:
-            self.map_fbo.clear(0.0, 0.0, 0.0, 0.0)   # part of the frame: its products are added to the map
+        if self.clears_map or self.clears_empty_tiles:
+            # Part of the frame: the texel form adds its products to the map; the culled region with
+            # empty_tiles = clear leaves its empty tiles' zeros to this clear.
+            self.map_fbo.clear(0.0, 0.0, 0.0, 0.0)
         self.map_tex.bind_to_image(0, read=self.clears_map, write=True)
         self.fused_cs.run(*self.fused_groups)
         self.ctx.memory_barrier()

@@ -19,7 +19,8 @@
 // LIST_LANES (the region dealt out as one list, not by columns: ScatterTile.list_lanes), GATHER_HEIGHTS
 // (each texel's stencil from two textureGathers of the repeating texture at its unwrapped index: no
 // wrapped indices at all, so the region loops step plain integers), REGION_CULLED with B, CAP and MAP_N
-// (below: only the B x B blocks of the region whose beams can land in the tile; MAP_N the map's size).
+// (below: only the B x B blocks of the region whose beams can land in the tile; MAP_N the map's size) and
+// optionally MAP_CLEARED (store_zeros).
 // ABLATE_* are timing diagnostics for scripts/gpu_fused_ablation.py, never a method's: each takes one
 // cost out of the frame, so its map is wrong.  ABLATE_ATOMICS adds to the accumulator without atomics
 // (lanes that meet race), ABLATE_INT_ATOMICS adds fixed-point integers (the hardware's native shared
@@ -80,8 +81,13 @@ shared float s_h[HW * HW];
 #endif
 
 #ifdef REGION_CULLED
-// The tile at g stored as zeros (a tile that keeps no block).
+// The tile at g stored as zeros (a tile that keeps no block), unless the frame cleared the map first (MAP_CLEARED:
+// FusedOptions.empty_tiles = clear; a driver may clear without writing every byte, and then no empty tile's zeros
+// are written at all, nor written back from the cache by the next frame's bounds pass).
 void store_zeros(ivec2 g, ivec2 l, int n) {
+#ifdef MAP_CLEARED
+    return;
+#endif
     for (int i = l.y * L + l.x; i < T * T; i += L * L) {
         ivec2 q = g + ivec2(i % T, i / T);
         if (q.x < n && q.y < n) imageStore(u_map, q, vec4(0.0));
