@@ -810,3 +810,27 @@ def test_the_block_list_holds_every_region_at_every_start():
             met = max(len({(u // n, (u % n) // b) for u in range(r, r + w)}) for r in range(n))
             assert fused.culled_blocks(n, w) == met, (n, w)
             assert fused.culled_blocks(None, w) >= met or n < b
+
+
+@pytest.mark.gl43
+@pytest.mark.parametrize("method,options", [("two-pass-fused", {"form": "texel", "accumulator": "shared"}),
+                                            ("two-pass-fused", {"form": "texel", "accumulator": "global"}),
+                                            ("scatter-compute", {}), ("two-pass-footprint-fused", {})])
+def test_a_frame_that_adds_into_the_map_clears_it_first(gl, rng, method, options):
+    """The methods whose products are added into the map (map atomics) clear it inside every frame with a compute
+    dispatch (GLMethod.clear_map): a frame over a map of NaN gives the map a frame over zeros gives (to the float
+    atomics' order), and a second frame does not add onto the first."""
+    n = 48
+    scene = scene_with_displacement(rng, 3.0, n, 35.0, 27.0)
+    cls = REGISTRY[method]
+    m = cls(gl, n, MethodParams(radius=3, options=cls.Options(**options)))
+    m.set_scene(scene)
+    m.upload(scene.heights())
+    m.frame()
+    first = m.read_map()
+    m.map_tex.write(np.full((n, n), np.nan, dtype=np.float32).tobytes())
+    m.frame()
+    again = m.read_map()
+    m.release()
+    assert np.isfinite(again).all() and first.max() > 0
+    np.testing.assert_allclose(again, first, rtol=0, atol=1e-6 * first.max())

@@ -364,6 +364,18 @@ class GLMethod:
         n2 = self.n * self.n
         return [("prepass", 4 * n2, 16 * n2)]
 
+    clear_cs = None    # clear_map's compute shader, made on first use (a GL 4.3 context: the compute methods')
+
+    def clear_map(self) -> None:
+        """Zeros into the map by a compute dispatch (``clear_map.comp.glsl``), for a compute frame that then adds
+        into it.  Not the framebuffer's clear: on an H100 that added 1.2 ms at 4096^2 and 0.30 ms at 2048^2 to a frame
+        of compute dispatches (reports/benchmarks/session14/call8-h100/), where the map's bytes take 0.03 and 0.007 ms."""
+        if self.clear_cs is None:
+            self.clear_cs = self.ctx.compute_shader(self.shader("clear_map.comp.glsl"))
+        self.map_tex.bind_to_image(0, read=False, write=True)
+        self.clear_cs.run(*self.groups())
+        self.ctx.memory_barrier()
+
     def read_beams(self) -> Beams:
         """The pre-pass output as :class:`Beams` (for tests and statistics, outside timed frames)."""
         if not self.uses_prepass:
@@ -373,7 +385,8 @@ class GLMethod:
 
     def gl_objects(self) -> list:
         """Every GL object this method owns (subclasses add theirs)."""
-        return [self.map_fbo, self.beam_fbo, self.vao, self.prepass_prog, self.height_tex, self.beam_tex, self.map_tex]
+        return ([self.clear_cs] if self.clear_cs is not None else []) + [
+            self.map_fbo, self.beam_fbo, self.vao, self.prepass_prog, self.height_tex, self.beam_tex, self.map_tex]
 
     def release(self) -> None:
         """Free the GPU resources: framebuffers and vertex arrays before what they reference."""
@@ -429,7 +442,8 @@ MAP_WRITES = {"software": "image", "gpu": "image"}
 class AddsToMap:
     """For a compute method that adds its products to the map with float atomics
     (``GL_NV_shader_atomic_float``): a context without them is refused in one line, and
-    :meth:`add_to_map` clears the map inside the frame and runs the dispatch that adds into it.
+    :meth:`add_to_map` clears the map inside the frame (:meth:`GLMethod.clear_map`) and runs the dispatch
+    that adds into it.
     Put it before the method's GLMethod base (``class M(AddsToMap, ComputePrepass)``).
 
     Where the products go is the method's option ``map_writes`` (where it has one): ``image``, the map
@@ -487,7 +501,7 @@ class AddsToMap:
             self.ctx.memory_barrier()
             self.map_tex.write(buf)            # a GPU-side copy (pixel unpack buffer)
             return
-        self.map_fbo.clear(0.0, 0.0, 0.0, 0.0)
+        self.clear_map()
         self.map_tex.bind_to_image(0, read=True, write=True)
         cs.run(*self.groups())
         self.ctx.memory_barrier()

@@ -120,7 +120,7 @@ class FusedOptions(MethodOptions):
     bounds: Literal["auto", "refract", "interval"] = "auto"
     """culled region: each block's range from its texels each refracted, or from the box of their heights and slopes refracted once by interval arithmetic; auto: interval (the faster pass on llvmpipe and an H100, slightly looser)"""
     empty_tiles: Literal["auto", "store", "clear"] = "auto"
-    """culled region: the tiles no block reaches stored as zeros by the scatter dispatch, or the map cleared first (a framebuffer clear, which a driver may make without writing every byte) and those tiles left alone; auto: store"""
+    """culled region: the tiles no block reaches stored as zeros by the scatter dispatch, or the map cleared first (a dispatch of its own) and those tiles left alone; auto: store"""
     height_reads: Literal["auto", "fetch", "gather"] = "auto"
     """scatter form, heights not staged: each texel's stencil from five texelFetches or two textureGathers of the repeating texture (no index wraps); auto: gather (measured faster on llvmpipe and an H100)"""
     fetch: Literal["auto", "staged", "direct"] = "auto"
@@ -751,7 +751,7 @@ class TwoPassFused(ComputePrepass):
         if self.clears_map or self.clears_empty_tiles:
             # Part of the frame: the texel form adds its products to the map; the culled region with
             # empty_tiles = clear leaves its empty tiles' zeros to this clear.
-            self.map_fbo.clear(0.0, 0.0, 0.0, 0.0)
+            self.clear_map()
         self.map_tex.bind_to_image(0, read=self.clears_map, write=True)
         self.fused_cs.run(*self.fused_groups)
         self.ctx.memory_barrier()

@@ -82,8 +82,7 @@ shared float s_h[HW * HW];
 
 #ifdef REGION_CULLED
 // The tile at g stored as zeros (a tile that keeps no block), unless the frame cleared the map first (MAP_CLEARED:
-// FusedOptions.empty_tiles = clear; a driver may clear without writing every byte, and then no empty tile's zeros
-// are written at all, nor written back from the cache by the next frame's bounds pass).
+// FusedOptions.empty_tiles = clear, a dispatch of its own: GLMethod.clear_map).
 void store_zeros(ivec2 g, ivec2 l, int n) {
 #ifdef MAP_CLEARED
     return;
