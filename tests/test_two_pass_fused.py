@@ -384,9 +384,8 @@ def test_every_texel_tile_gives_the_same_gather(gl, rng, tile, accum):
 
 @pytest.mark.gl43
 def test_texel_form_accumulator_falls_back_to_map_atomics(gl, rng):
-    """On llvmpipe the texel form's default is map atomics at every R (forced tiles too); on a GPU the
-    shared accumulator while it flushes at most 4 entries a texel (2R <= T) and fits.  At R = 64 map
-    atomics are exact; the accumulator asked for there is refused in one line."""
+    """The texel form's default is map atomics at every R (forced tiles too), on llvmpipe and on a GPU (both
+    measured faster).  At R = 64 map atomics are exact; the accumulator asked for there is refused in one line."""
     texel = fused.FusedOptions(form="texel")
     limit = fused.max_shared_bytes(gl)
     assert not any(REGISTRY["two-pass-fused"].tile_for(gl, r, texel).shared for r in (0, 7, 16, 64))
@@ -395,8 +394,7 @@ def test_texel_form_accumulator_falls_back_to_map_atomics(gl, rng):
     class Gpu:
         info = {"GL_RENDERER": "NVIDIA H100 80GB HBM3/PCIe/SSE2"}
     t = fused.TexelTile(32, 16)
-    assert fused.default_shared(Gpu(), t, 16, 49152) and not fused.default_shared(Gpu(), t, 17, 49152)
-    assert not fused.default_shared(Gpu(), t, 7, 4096)                 # 46 x 47 floats do not fit 4 KiB
+    assert not any(fused.default_shared(Gpu(), t, r, 49152) for r in (0, 3, 7, 16, 31))
     assert fused.TexelTile(16, 8).shared_bytes(64) > limit
     scene = scene_with_displacement(rng, 30.0, 40, 30.0, 120.0)
     err, _, m = fused_error(scene, 64, pool=MethodPool(), form="texel")

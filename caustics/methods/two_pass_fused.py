@@ -74,14 +74,18 @@ form's halo from the input to the output: a group owns a ``T x T`` tile of *texe
 each exactly once, and adds the same four products to the map (cleared first, in the frame)
 with image float atomics, either gathered first in a shared accumulator over the
 ``(T + 2R)^2`` pixels the tile's windows reach (one atomic per nonzero entry;
-``accumulator = "shared"``; on a GPU the default while 2R <= T) or each product its own
-atomic (``global``: no shared memory, a cost that does not grow with R; llvmpipe's default).  On
+``accumulator = "shared"``) or each product its own atomic (``global``: no shared memory, a cost
+that does not grow with R; the default, :func:`default_shared`), into a map its frame clears first
+(:meth:`GLMethod.clear_map`).  On
 llvmpipe (512^2) the texel form with map atomics is 1.3x slower than the scatter form at R = 3
 (image atomics cost more there than refracting a 1.2x halo), level at R = 15 and 1.45x faster at
 R = 31 (``reports/benchmarks/fused-forms-llvmpipe.csv``), so llvmpipe's default form is chosen
 by R (:func:`form_for`): scatter up to R = 15, texel from R = 16.  On a GPU it is the candidate
-for the large-R halo; on an H100 it was 1.9-8.9x slower than the scatter form in every cell
-(512^2-4096^2, R = 3-31), so the scatter form is the GPU's (``two_pass_fused_texel.comp.glsl``).
+for the large-R halo; on an H100 (its map cleared by a dispatch, not by the framebuffer's clear,
+which had made it 1.9-8.9x slower) it takes 0.97-1.6x the scatter form's frame with map atomics
+(512^2-4096^2, R = 3-31; 0.97 and 0.99 at 2048^2, R = 7 and 512^2, R = 31:
+``reports/benchmarks/session14/call9-h100/``), so the scatter form stays the GPU's
+(``two_pass_fused_texel.comp.glsl``).
 
 Shared memory per group (rows): ``2 S (TX + 2R) 16`` bytes of staged beams (two buffers, so
 one barrier per row; none when direct) and ``4 S TY TX`` of accumulators, against
@@ -477,13 +481,12 @@ def scatter_tile_for(ctx, radius: int, shared_limit: int, max_threads: int, stag
 
 
 def default_shared(ctx, tile: TexelTile, radius: int, shared_limit: int) -> bool:
-    """The texel form's accumulator where none is asked for.  llvmpipe: map atomics, faster at every R
-    measured (512^2: 8.1 / 9.7 / 9.8 / 9.7 ms at R = 3 / 7 / 15 / 31 against 8.5 / 10.8 / 12.7 / 35.4
-    through the accumulator).  A GPU (unmeasured): the shared accumulator while its flush is at most 4
-    entries a texel (2R <= T) and it fits, map atomics beyond (their cost does not grow with R)."""
-    if is_software(ctx):
-        return False
-    return 2 * radius <= tile.t and replace(tile, shared=True).shared_bytes(radius) <= shared_limit
+    """The texel form's accumulator where none is asked for: map atomics on every context, measured faster at every
+    R on llvmpipe (512^2: 8.1 / 9.7 / 9.8 / 9.7 ms at R = 3 / 7 / 15 / 31 against 8.5 / 10.8 / 12.7 / 35.4 through
+    the accumulator) and in 14 of 16 cells on an H100 (512^2-4096^2, R = 3-31, with the map cleared by a dispatch:
+    0.27-0.96 of the accumulator's frame; 1.04 and 1.11x at R = 7 and 512^2, 1024^2;
+    reports/benchmarks/session14/call9-h100/fused-forms-gpu.csv)."""
+    return False
 
 
 def texel_tile_for(ctx, radius: int, shared_limit: int, max_threads: int, shared: bool | None) -> TexelTile:
