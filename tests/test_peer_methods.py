@@ -529,7 +529,7 @@ def test_sweep_takes_coverage_and_max_gain_axes():
 def test_map_writes_auto_follows_the_renderer_rule(gl, rng, monkeypatch):
     """``map_writes = auto`` takes MAP_WRITES's choice for this renderer, once, when the method is made: with the
     rule set to the buffer the shader adds to the buffer (the same map as the image's to float rounding), and the
-    memory estimate (made before any context) counts the buffer and its zero source wherever the rule may pick it."""
+    memory estimate (made before any context) counts the buffer wherever the rule may pick it."""
     from caustics.gl import is_software
     from caustics.methods import base
     kind = "software" if is_software(gl) else "gpu"
@@ -540,7 +540,7 @@ def test_map_writes_auto_follows_the_renderer_rule(gl, rng, monkeypatch):
         monkeypatch.setitem(base.MAP_WRITES, kind, choice)
         m = cls(gl, 40, MethodParams())                   # not pooled: made under this rule
         try:
-            assert m.map_in_buffer == (choice == "buffer") and len(m.map_buffers) == (2 if choice == "buffer" else 0)
+            assert m.map_in_buffer == (choice == "buffer") and len(m.map_buffers) == (1 if choice == "buffer" else 0)
             assert m.config == ("map buffer" if choice == "buffer" else "")
             m.set_scene(scene)
             m.upload(scene.heights())
@@ -553,6 +553,6 @@ def test_map_writes_auto_follows_the_renderer_rule(gl, rng, monkeypatch):
     assert np.max(np.abs(maps["buffer"] - maps["image"])) <= 1e-6 * np.max(maps["image"])
     auto = MethodParams(options=cls.Options(map_writes="auto"))
     image = MethodParams(options=cls.Options(map_writes="image"))
-    assert cls.intermediate_bytes(40, auto) - cls.intermediate_bytes(40, image) == 8 * 40 * 40   # the rule has a buffer
+    assert cls.intermediate_bytes(40, auto) - cls.intermediate_bytes(40, image) == 4 * 40 * 40   # the rule has a buffer
     monkeypatch.setitem(base.MAP_WRITES, kind, "image")
     assert cls.intermediate_bytes(40, auto) == cls.intermediate_bytes(40, image)                # no rule picks it

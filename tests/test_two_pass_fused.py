@@ -813,11 +813,14 @@ def test_the_block_list_holds_every_region_at_every_start():
 @pytest.mark.gl43
 @pytest.mark.parametrize("method,options", [("two-pass-fused", {"form": "texel", "accumulator": "shared"}),
                                             ("two-pass-fused", {"form": "texel", "accumulator": "global"}),
-                                            ("scatter-compute", {}), ("two-pass-footprint-fused", {})])
+                                            ("scatter-compute", {}), ("two-pass-footprint-fused", {}),
+                                            ("scatter-compute", {"map_writes": "buffer"}),
+                                            ("two-pass-footprint-fused", {"map_writes": "buffer"})])
 def test_a_frame_that_adds_into_the_map_clears_it_first(gl, rng, method, options):
     """The methods whose products are added into the map (map atomics) clear it inside every frame with a compute
-    dispatch (GLMethod.clear_map): a frame over a map of NaN gives the map a frame over zeros gives (to the float
-    atomics' order), and a second frame does not add onto the first."""
+    dispatch (GLMethod.clear_map, or map_buffer.comp.glsl for the buffer, then copied into the map): a frame over a map
+    of NaN gives the map a frame over zeros gives (to the float atomics' order), and a second frame does not add onto
+    the first."""
     n = 48
     scene = scene_with_displacement(rng, 3.0, n, 35.0, 27.0)
     cls = REGISTRY[method]

@@ -449,8 +449,8 @@ class AddsToMap:
     Where the products go is the method's option ``map_writes`` (where it has one): ``image``, the map
     texture itself (``imageAtomicAdd`` on an r32f image, what the methods always did), or ``buffer``, a
     shader storage buffer of ``n^2`` floats in row order (``atomicAdd`` on buffer memory, the GPU's
-    plain global atomics rather than its image path), cleared by a copy from a zero buffer and copied
-    into the map texture after the dispatch, both inside the frame.  The shader sees the choice as
+    plain global atomics rather than its image path), cleared before the dispatch and copied into the
+    map texture after it, both by compute dispatches inside the frame.  The shader sees the choice as
     ``MAP_BUFFER`` (``map_defines``) and adds through ``MAP_ADD`` of ``common.glsl`` either way."""
 
     def __init__(self, ctx, resolution: int, params: MethodParams):
@@ -461,7 +461,11 @@ class AddsToMap:
             writes = MAP_WRITES[renderer_kind(ctx)]
         self.map_in_buffer = writes == "buffer"       # chosen once: the shader's defines follow it
         size = 4 * resolution * resolution
-        self.map_buffers = ((ctx.buffer(reserve=size), ctx.buffer(bytes(size))) if self.map_in_buffer else ())
+        self.map_buffers = (ctx.buffer(reserve=size),) if self.map_in_buffer else ()
+        # The buffer cleared and copied into the map by compute dispatches (map_buffer.comp.glsl), not by a buffer
+        # copy and a texture upload: the frame's pipeline unswitched (as GLMethod.clear_map).
+        self.map_buffer_cs = (tuple(ctx.compute_shader(self.shader("map_buffer.comp.glsl", d))
+                                    for d in ({"CLEAR_BUFFER": None}, {})) if self.map_in_buffer else ())
 
     def map_defines(self) -> dict:
         """The defines of the shader that adds to the map (``MAP_BUFFER`` where it adds into the buffer)."""
@@ -471,15 +475,15 @@ class AddsToMap:
         """The frame's extra passes over memory with ``map_writes = buffer``: the clear (a copy) and the
         copy into the map texture (each n^2 floats read and written)."""
         n2 = self.n * self.n
-        return [("map_clear", 4 * n2, 4 * n2), ("map_copy", 4 * n2, 4 * n2)] if self.map_in_buffer else []
+        return [("map_clear", 0, 4 * n2), ("map_copy", 4 * n2, 4 * n2)] if self.map_in_buffer else []
 
     @classmethod
     def intermediate_bytes(cls, resolution: int, params) -> int:
-        """The method's, plus the buffer and its zero source where the options ask for them (``auto``: where
+        """The method's, plus the buffer where the options ask for it (``auto``: where
         MAP_WRITES picks the buffer for some renderer, since this is judged before a context is at hand)."""
         writes = getattr(params.options, "map_writes", "image") if params.options is not None else "auto"
         buffer = writes == "buffer" or (writes == "auto" and "buffer" in MAP_WRITES.values())
-        return super().intermediate_bytes(resolution, params) + (8 * resolution ** 2 if buffer else 0)
+        return super().intermediate_bytes(resolution, params) + (4 * resolution ** 2 if buffer else 0)
 
     @classmethod
     def check_fits(cls, ctx, resolution, params):
@@ -493,13 +497,17 @@ class AddsToMap:
         unit 0 and the map as image 0 (or as storage buffer 0, then copied into the map texture)."""
         source.use(0)
         if self.map_in_buffer:
-            buf, zeros = self.map_buffers
-            self.ctx.copy_buffer(buf, zeros)
+            (buf,), (clear_cs, copy_cs) = self.map_buffers, self.map_buffer_cs
             buf.bind_to_storage_buffer(0)
-            cs["u_map_width"].value = self.n
+            for c in (clear_cs, cs, copy_cs):
+                c["u_map_width"].value = self.n
+            clear_cs.run(*self.groups())
+            self.ctx.memory_barrier()
             cs.run(*self.groups())
             self.ctx.memory_barrier()
-            self.map_tex.write(buf)            # a GPU-side copy (pixel unpack buffer)
+            self.map_tex.bind_to_image(0, read=False, write=True)
+            copy_cs.run(*self.groups())
+            self.ctx.memory_barrier()
             return
         self.clear_map()
         self.map_tex.bind_to_image(0, read=True, write=True)
@@ -507,4 +515,4 @@ class AddsToMap:
         self.ctx.memory_barrier()
 
     def gl_objects(self) -> list:
-        return list(self.map_buffers) + super().gl_objects()
+        return list(self.map_buffer_cs) + list(self.map_buffers) + super().gl_objects()
