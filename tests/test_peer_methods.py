@@ -537,7 +537,7 @@ def test_map_writes_auto_follows_the_renderer_rule(gl, rng, monkeypatch):
     cls = REGISTRY["scatter-compute"]
     maps = {}
     for choice in ("image", "buffer"):
-        monkeypatch.setitem(base.MAP_WRITES, kind, choice)
+        monkeypatch.setitem(base.MAP_WRITES["scatter-compute"], kind, choice)
         m = cls(gl, 40, MethodParams())                   # not pooled: made under this rule
         try:
             assert m.map_in_buffer == (choice == "buffer") and len(m.map_buffers) == (1 if choice == "buffer" else 0)
@@ -554,5 +554,6 @@ def test_map_writes_auto_follows_the_renderer_rule(gl, rng, monkeypatch):
     auto = MethodParams(options=cls.Options(map_writes="auto"))
     image = MethodParams(options=cls.Options(map_writes="image"))
     assert cls.intermediate_bytes(40, auto) - cls.intermediate_bytes(40, image) == 4 * 40 * 40   # the rule has a buffer
-    monkeypatch.setitem(base.MAP_WRITES, kind, "image")
+    for k in ("software", "gpu"):
+        monkeypatch.setitem(base.MAP_WRITES["scatter-compute"], k, "image")
     assert cls.intermediate_bytes(40, auto) == cls.intermediate_bytes(40, image)                # no rule picks it

@@ -428,15 +428,17 @@ class ComputePrepass(GLMethod):
 class MapWritesOptions(MethodOptions):
     """The options of a method that adds its products to the map with float atomics (``--map-writes``)."""
     map_writes: Literal["auto", "image", "buffer"] = "auto"
-    """where the products are added: the map image (imageAtomicAdd), or a storage buffer (atomicAdd) copied into the map after the dispatch; auto: MAP_WRITES"""
+    """where the products are added: the map image (imageAtomicAdd), or a storage buffer (atomicAdd) copied into the map after the dispatch; auto: by method and renderer (MAP_WRITES: the buffer for scatter-compute on a GPU, else the image)"""
 
 
-# Where map_writes = auto sends the products, by renderer kind: the image on both.  On an H100 the buffer (its
-# atomics, its clear and its copy into the map) took 1.5-1.9x the image's frame for scatter-compute and 1.6-1.9x
-# for two-pass-footprint-fused at 512^2-4096^2 (reports/benchmarks/map-writes-h100/); the two copies move 16 bytes
-# a pixel (0.11 ms at 4096^2), the buffer added 0.87 ms there to scatter-compute and 1.04 ms to footprint-fused
-# (more products a texel), so its atomics are the slower ones.  On llvmpipe (512^2) 0.96 of the image's, noise.
-MAP_WRITES = {"software": "image", "gpu": "image"}
+# Where map_writes = auto sends each method's products, by renderer kind.  With the buffer cleared and copied into the
+# map by compute dispatches (session 14; before, a buffer copy and a texture upload made it 1.5-1.9x the image's frame,
+# reports/benchmarks/map-writes-h100/), on an H100 (methods-gpu-h100.csv, call 14.11) scatter-compute's frame with the
+# buffer is 0.86 / 0.77 of the image's at 1024^2 / 2048^2 and 1.03x at 512^2 (an H200, call 14.10: 0.86 / 0.76 / 1.05x),
+# two-pass-footprint-fused's 1.02-1.28x in every cell (its products, more a texel, are the slower in the buffer).  On
+# llvmpipe (512^2) the buffer was 0.96 of the image's for both, noise: the image.
+MAP_WRITES = {"scatter-compute": {"software": "image", "gpu": "buffer"},
+              "two-pass-footprint-fused": {"software": "image", "gpu": "image"}}
 
 
 class AddsToMap:
@@ -458,7 +460,7 @@ class AddsToMap:
         writes = getattr(self.options, "map_writes", "image")
         if writes == "auto":
             from ..gl import renderer_kind
-            writes = MAP_WRITES[renderer_kind(ctx)]
+            writes = MAP_WRITES[self.name][renderer_kind(ctx)]
         self.map_in_buffer = writes == "buffer"       # chosen once: the shader's defines follow it
         size = 4 * resolution * resolution
         self.map_buffers = (ctx.buffer(reserve=size),) if self.map_in_buffer else ()
@@ -482,7 +484,7 @@ class AddsToMap:
         """The method's, plus the buffer where the options ask for it (``auto``: where
         MAP_WRITES picks the buffer for some renderer, since this is judged before a context is at hand)."""
         writes = getattr(params.options, "map_writes", "image") if params.options is not None else "auto"
-        buffer = writes == "buffer" or (writes == "auto" and "buffer" in MAP_WRITES.values())
+        buffer = writes == "buffer" or (writes == "auto" and "buffer" in MAP_WRITES[cls.name].values())
         return super().intermediate_bytes(resolution, params) + (4 * resolution ** 2 if buffer else 0)
 
     @classmethod
