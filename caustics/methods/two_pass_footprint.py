@@ -191,9 +191,8 @@ class FootprintFusedOptions(MapWritesOptions):
 
 # Where refract = auto refracts, by renderer kind.  llvmpipe, 512^2, interleaved (frame ms, R = 3 / 7): prepass
 # 17.9 / 22.0, tile 23.8 / 27.8 (its shared-memory accesses with per-invocation addresses cost more than texel
-# fetches, as for two-pass-fused's staging).  Not yet measured on a GPU, where one dispatch instead of two halves
-# the dispatch floor and the beams' 32 B a texel through memory go (two-pass-fused's scatter form, which
-# refracts in its dispatch, was the H200's fastest): tile there until a GPU run says otherwise.
+# fetches, as for two-pass-fused's staging).  On an H100 (512^2-2048^2, R = 3-15, methods-gpu-h100.csv of session
+# 14's call 11) tile takes 0.49-0.73 of prepass's frame: one dispatch, and no beams through memory.
 TILE_REFRACTION = {"software": False, "gpu": True}
 
 
