@@ -545,7 +545,7 @@ def time_resolution(ctx, info, n, methods, variants, radii, a, roof, bound, colu
             continue
         row = {**base, **cell_row(m, timed, converged[timed.name], info, rates, bound, a.min_frames),
                **{f"{k}_start": v for k, v in state0.items()}, **{f"{k}_end": v for k, v in state1.items()},
-               "interleaved_with": len(entries) - 1}
+               "interleaved_with": len(entries) - 1, "lead_frames": a.lead_frames}
         ref = paired.get(base["radius"])
         if ref is not None:
             k = min(len(timed.totals), len(ref.totals))

@@ -57,11 +57,12 @@ VARIANTS = [("two-pass-fused", {"form": "scatter", "height_reads": "fetch"}),
             ("two-pass-fused", {"form": "scatter", "height_reads": "gather"}),
             ("two-pass-fused", {"form": "scatter", "region": "culled"}),
             ("two-pass-fused", {"form": "scatter", "region": "culled", "bounds": "refract"}),
+            ("two-pass-fused", {"form": "scatter", "region": "culled", "empty_tiles": "clear"}),
             ("two-pass-fused", {"form": "scatter", "stage_heights": True, "tile": "32x16"}),
             ("two-pass-fused", {"form": "texel", "accumulator": "shared"}),
             ("two-pass-fused", {"form": "texel", "accumulator": "global"}), ("two-pass-fused", {"form": "rows"}),
             ("naive-gather-compute", {}), ("naive-gather-compute", {"stage_window": True}),
-            ("scatter-compute", {}), ("scatter-compute", {"map_writes": "buffer"}),
+            ("scatter-compute", {"map_writes": "image"}), ("scatter-compute", {"map_writes": "buffer"}),
             ("two-pass-footprint-fused", {"refract": "prepass"}), ("two-pass-footprint-fused", {"refract": "tile"}),
             ("two-pass-footprint-fused", {"refract": "tile", "map_writes": "buffer"})]
 

@@ -261,7 +261,7 @@ def test_lead_frames_run_in_the_benchmark_and_are_not_timed(gl, tmp_path, monkey
                 "--lead-frames", "2", "--no-bound", "--no-roofline", "--out", str(out)])
     import pandas as pd
     df = pd.read_csv(out)
-    assert df["repeats"].tolist() == [3]
+    assert df["repeats"].tolist() == [3] and df["lead_frames"].tolist() == [2]      # the file says how it was timed
     assert counts["frames"] == 1 + 3 * (2 + 1)        # the warm-up, then 3 rounds of two leads and one timed frame
     with pytest.raises(SystemExit) as e:
         bench.main(["--lead-frames", "-1", "--out", str(out)])

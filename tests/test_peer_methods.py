@@ -557,3 +557,12 @@ def test_map_writes_auto_follows_the_renderer_rule(gl, rng, monkeypatch):
     for k in ("software", "gpu"):
         monkeypatch.setitem(base.MAP_WRITES["scatter-compute"], k, "image")
     assert cls.intermediate_bytes(40, auto) == cls.intermediate_bytes(40, image)                # no rule picks it
+
+
+def test_every_method_that_adds_into_the_map_has_a_map_writes_rule():
+    """Each registered method with map atomics has its own measured rule in MAP_WRITES; a method the table does not
+    name (a plugin's) gets the image on every renderer, not a KeyError."""
+    from caustics.methods import base
+    adders = [name for name, cls in REGISTRY.items() if issubclass(cls, base.AddsToMap)]
+    assert sorted(adders) == sorted(base.MAP_WRITES)
+    assert base.map_writes_rule("a.plugin:Method") == {"software": "image", "gpu": "image"}

@@ -307,6 +307,15 @@ def test_the_method_takes_the_gpu_tile_for_its_resolution(gl, monkeypatch):
         assert got.culled and (got.t, got.l) == want, (r, got)
     assert REGISTRY["two-pass-fused"].tile_for(gl, 7, fused.FusedOptions(form="scatter", region="window"),
                                                fused.CULLED_FROM).t == 64
+    # Where the shared memory would shrink the culled rule's own tile, auto takes the whole region (its tile shrunk
+    # too); asked for, the culled region keeps its shrunk tile.
+    small = fused.with_cull(fused.GPU_CULLED_SMALL_TILE, 7, fused.CULLED_FROM, True).shared_bytes(7)
+    monkeypatch.setattr(fused, "max_shared_bytes", lambda ctx: small - 4)
+    auto = REGISTRY["two-pass-fused"].tile_for(gl, 7, scatter, fused.CULLED_FROM)
+    asked = REGISTRY["two-pass-fused"].tile_for(gl, 7, fused.FusedOptions(form="scatter", region="culled"),
+                                                fused.CULLED_FROM)
+    assert not auto.culled and auto.shared_bytes(7) <= small - 4
+    assert asked.culled and asked.t < fused.GPU_CULLED_SMALL_TILE.t
     m = REGISTRY["two-pass-fused"](gl, 512, params(7, form="scatter"))
     assert m.tile == fused.ScatterTile(32, 32, gathered=True)
     m.release()

@@ -439,6 +439,12 @@ class MapWritesOptions(MethodOptions):
 # llvmpipe (512^2) the buffer was 0.96 of the image's for both, noise: the image.
 MAP_WRITES = {"scatter-compute": {"software": "image", "gpu": "buffer"},
               "two-pass-footprint-fused": {"software": "image", "gpu": "image"}}
+MAP_WRITES_OTHERWISE = {"software": "image", "gpu": "image"}     # a method MAP_WRITES does not name (a plugin's)
+
+
+def map_writes_rule(method: str) -> dict:
+    """Where ``map_writes = auto`` sends ``method``'s products, by renderer kind (MAP_WRITES, else the image)."""
+    return MAP_WRITES.get(method, MAP_WRITES_OTHERWISE)
 
 
 class AddsToMap:
@@ -460,7 +466,7 @@ class AddsToMap:
         writes = getattr(self.options, "map_writes", "image")
         if writes == "auto":
             from ..gl import renderer_kind
-            writes = MAP_WRITES[self.name][renderer_kind(ctx)]
+            writes = map_writes_rule(self.name)[renderer_kind(ctx)]
         self.map_in_buffer = writes == "buffer"       # chosen once: the shader's defines follow it
         size = 4 * resolution * resolution
         self.map_buffers = (ctx.buffer(reserve=size),) if self.map_in_buffer else ()
@@ -474,17 +480,17 @@ class AddsToMap:
         return {"MAP_BUFFER": None} if self.map_in_buffer else {}
 
     def map_write_traffic(self) -> list[tuple[str, int, int]]:
-        """The frame's extra passes over memory with ``map_writes = buffer``: the clear (a copy) and the
-        copy into the map texture (each n^2 floats read and written)."""
+        """The frame's extra passes over memory: the clear (n^2 floats written, of the map or of the buffer) and,
+        with ``map_writes = buffer``, the copy into the map texture (n^2 floats read and written)."""
         n2 = self.n * self.n
-        return [("map_clear", 0, 4 * n2), ("map_copy", 4 * n2, 4 * n2)] if self.map_in_buffer else []
+        return [("map_clear", 0, 4 * n2)] + ([("map_copy", 4 * n2, 4 * n2)] if self.map_in_buffer else [])
 
     @classmethod
     def intermediate_bytes(cls, resolution: int, params) -> int:
         """The method's, plus the buffer where the options ask for it (``auto``: where
         MAP_WRITES picks the buffer for some renderer, since this is judged before a context is at hand)."""
         writes = getattr(params.options, "map_writes", "image") if params.options is not None else "auto"
-        buffer = writes == "buffer" or (writes == "auto" and "buffer" in MAP_WRITES[cls.name].values())
+        buffer = writes == "buffer" or (writes == "auto" and "buffer" in map_writes_rule(cls.name).values())
         return super().intermediate_bytes(resolution, params) + (4 * resolution ** 2 if buffer else 0)
 
     @classmethod

@@ -62,11 +62,11 @@ from 0.084 ms (two gathers a texel) to 0.037 at 4096^2 on an H100 (``bounds-prob
 ``session13/``); staging the group's heights in shared memory instead took 1.7-3.6x as long as the paired reads
 and went.  The pass also flags the tiles its blocks reach, so that the scatter dispatch stores a tile no block
 reaches as zeros before building any block list.
-Where it pays (``auto``, :func:`culled_for`): on a GPU from 4096^2, 0.64-0.83 of the whole region's frame on an
-H100 at R = 3-31 (at R = 3 the bounds pass 0.042 ms, the scatter dispatch 0.052), and on
+Where it pays (``auto``, :func:`culled_for`): on a GPU from 4096^2, 0.62-0.83 of the whole region's frame on an
+H100 at R = 3-31 (at R = 3 the bounds pass 0.048 ms, the scatter dispatch 0.051, frame after frame), and on
 llvmpipe from R = 31, where the whole region's halo is largest (0.89-0.93 at 512^2-1024^2; llvmpipe's default form
 there is the texel form, :func:`form_for`, so this is the scatter form asked for); at 1024^2-2048^2
-it is 1.0-2.1x slower on the H100, and on llvmpipe 1.3-1.7x slower at R = 3-15 (its bounds pass is serial
+it is 1.0-1.8x slower on the H100, and on llvmpipe 1.3-1.7x slower at R = 3-15 (its bounds pass is serial
 there, a block an invocation) (``fused-region-gpu-h100.csv``, ``region-llvmpipe/``).
 
 A third form, *texel* (``form = "texel"``, float atomics too), moves the scatter
@@ -75,8 +75,8 @@ each exactly once, and adds the same four products to the map (cleared first, in
 with image float atomics, either gathered first in a shared accumulator over the
 ``(T + 2R)^2`` pixels the tile's windows reach (one atomic per nonzero entry;
 ``accumulator = "shared"``) or each product its own atomic (``global``: no shared memory, a cost
-that does not grow with R; the default, :func:`default_shared`), into a map its frame clears first
-(:meth:`GLMethod.clear_map`).  On
+that grows with R only as beams that the window admits add more products; the default,
+:func:`default_shared`), into a map its frame clears first (:meth:`GLMethod.clear_map`).  On
 llvmpipe (512^2) the texel form with map atomics is 1.3x slower than the scatter form at R = 3
 (image atomics cost more there than refracting a 1.2x halo), level at R = 15 and 1.45x faster at
 R = 31 (``reports/benchmarks/fused-forms-llvmpipe.csv``), so llvmpipe's default form is chosen
@@ -116,7 +116,7 @@ class FusedOptions(MethodOptions):
     form: Literal["auto", "scatter", "texel", "rows"] = "auto"
     """scatter: a group per map tile refracts every texel reaching it; texel: each texel refracted once, its products added to the map; rows: Pass 1 rows in shared memory; auto: by context and R"""
     accumulator: Literal["auto", "shared", "global"] = "auto"
-    """texel form: products gathered in a shared accumulator first, or each its own map atomic; auto: by context and R"""
+    """texel form: products gathered in a shared accumulator first, or each its own map atomic; auto: map atomics (measured faster on llvmpipe and an H100)"""
     stage_heights: bool = False
     """scatter form: stage the region's heights in shared memory first (else fetched from the texture)"""
     region: Literal["auto", "window", "culled"] = "auto"
@@ -364,7 +364,7 @@ GPU_MIN_GROUPS = 120
 
 # The culled region's GPU tile up to GPU_CULLED_SMALL_TILE_TO (R): 32 pixels by 16 x 16 invocations, four times
 # the groups of a quarter the size.  At 4096^2 on an H100 with lead frames (reports/benchmarks/session14/call4-h100,
-# call5-h100, two calls): 0.97 / 0.96 / 0.93 of the 64 x 32 tile's frame at R = 3 / 7 / 15, and 1.10x at R = 31,
+# call5-h100, two calls): 0.97 / 0.96 / 0.93-0.94 of the 64 x 32 tile's frame at R = 3 / 7 / 15, and 1.10x at R = 31,
 # where 64 x 32 stays (of 32x8, 24x8, 16x8, 32x24, 40x16, 48x16, 48x24, 64x16, 96x32 none was faster at any R).
 GPU_CULLED_SMALL_TILE = ScatterTile(32, 16)
 GPU_CULLED_SMALL_TILE_TO = 15
@@ -469,7 +469,8 @@ def scatter_tile_for(ctx, radius: int, shared_limit: int, max_threads: int, stag
                      resolution: int | None = None, culled: bool = False) -> ScatterTile:
     """llvmpipe: 64 x 64 pixels by 8 x 8 invocations: it runs a group on one core and pays for halo
     texels, not for idle lanes (measured: reports/benchmarks/NOTES.md).  A GPU: 32 x 32 invocations on
-    a tile of 32 or 64 pixels by resolution (:func:`gpu_scatter_tile`).  Halved while over
+    a tile of 32 or 64 pixels by resolution, or (culled, R up to GPU_CULLED_SMALL_TILE_TO) 16 x 16 on 32 pixels
+    (:func:`gpu_scatter_tile`).  Halved while over
     ``shared_limit`` at this R (staged heights grow with it) or ``max_threads``."""
     tile = with_cull(replace(base_scatter_tile(ctx, radius, resolution, culled), staged=staged), radius, resolution,
                      culled)
@@ -505,10 +506,9 @@ def texel_tile_for(ctx, radius: int, shared_limit: int, max_threads: int, shared
     return tile
 
 
-# The culled region pays on a GPU from this resolution on (region auto): with each column's heights gathered in
-# pairs and interval bounds the bounds pass is 0.061 ms at 4096^2 on an H100, and the culled frame 0.86 / 0.82 /
-# 0.78 / 0.85 of the whole region's at R = 3 / 7 / 15 / 31, 1.02-1.33x at 2048^2 and 1.2-1.7x at 1024^2
-# (reports/benchmarks/fused-region-gpu-h100.csv).
+# The culled region pays on a GPU from this resolution on (region auto): on an H100, frame after frame, the culled
+# frame is 0.68 / 0.63 / 0.62 / 0.83 of the whole region's at R = 3 / 7 / 15 / 31 at 4096^2, 1.00-1.31x at 2048^2 and
+# 1.32-1.84x at 1024^2 (reports/benchmarks/fused-region-gpu-h100.csv, session 14's call 7).
 CULLED_FROM = 4096
 # On llvmpipe it pays from this radius on, where the whole region's halo is largest (3.9 texels a pixel at R = 31):
 # the culled frame 0.93 / 0.89 of the whole region's at 512^2 / 1024^2, R = 31, and 1.30 / 1.27 at R = 15 (IQRs
@@ -766,9 +766,10 @@ class TwoPassFused(ComputePrepass):
         n2 = self.n * self.n
         if self.culled:
             nb2 = 16 * self.bounds_blocks ** 2
-            return [("bounds", 4 * n2, nb2), ("fused", 4 * n2 + nb2, 4 * n2)]
+            clear = [("map_clear", 0, 4 * n2)] if self.clears_empty_tiles else []
+            return [("bounds", 4 * n2, nb2)] + clear + [("fused", 4 * n2 + nb2, 4 * n2)]
         if self.scatter:
-            return [("fused", 4 * n2, 4 * n2)]
+            return ([("map_clear", 0, 4 * n2)] if self.clears_map else []) + [("fused", 4 * n2, 4 * n2)]
         return super().traffic() + [("fused", 16 * n2, 4 * n2)]
 
     def gl_objects(self):

@@ -1,5 +1,5 @@
 #version 430
-// The map's zeros by a compute dispatch (ComputePrepass.clear_map): a compute method whose frame adds into the map
+// The map's zeros by a compute dispatch (GLMethod.clear_map): a compute method whose frame adds into the map
 // clears it so, without switching to the graphics pipeline.  A framebuffer clear of the same r32f texture took
 // 1.2 ms at 4096^2 on an H100 (reports/benchmarks/session14/call8-h100/), 40x the bytes' time.
 layout(local_size_x = 16, local_size_y = 16) in;
