@@ -376,6 +376,10 @@ class GLMethod:
         self.clear_cs.run(*self.groups())
         self.ctx.memory_barrier()
 
+    def map_clear_traffic(self) -> list[tuple[str, int, int]]:
+        """The bytes of a clear of the map or of a map-sized buffer (:meth:`traffic`'s entry): n^2 floats written."""
+        return [("map_clear", 0, 4 * self.n * self.n)]
+
     def read_beams(self) -> Beams:
         """The pre-pass output as :class:`Beams` (for tests and statistics, outside timed frames)."""
         if not self.uses_prepass:
@@ -474,6 +478,8 @@ class AddsToMap:
         # copy and a texture upload: the frame's pipeline unswitched (as GLMethod.clear_map).
         self.map_buffer_cs = (tuple(ctx.compute_shader(self.shader("map_buffer.comp.glsl", d))
                                     for d in ({"CLEAR_BUFFER": None}, {})) if self.map_in_buffer else ())
+        for c in self.map_buffer_cs:
+            c["u_map_width"].value = resolution
 
     def map_defines(self) -> dict:
         """The defines of the shader that adds to the map (``MAP_BUFFER`` where it adds into the buffer)."""
@@ -483,7 +489,7 @@ class AddsToMap:
         """The frame's extra passes over memory: the clear (n^2 floats written, of the map or of the buffer) and,
         with ``map_writes = buffer``, the copy into the map texture (n^2 floats read and written)."""
         n2 = self.n * self.n
-        return [("map_clear", 0, 4 * n2)] + ([("map_copy", 4 * n2, 4 * n2)] if self.map_in_buffer else [])
+        return self.map_clear_traffic() + ([("map_copy", 4 * n2, 4 * n2)] if self.map_in_buffer else [])
 
     @classmethod
     def intermediate_bytes(cls, resolution: int, params) -> int:
@@ -507,8 +513,7 @@ class AddsToMap:
         if self.map_in_buffer:
             (buf,), (clear_cs, copy_cs) = self.map_buffers, self.map_buffer_cs
             buf.bind_to_storage_buffer(0)
-            for c in (clear_cs, cs, copy_cs):
-                c["u_map_width"].value = self.n
+            cs["u_map_width"].value = self.n
             clear_cs.run(*self.groups())
             self.ctx.memory_barrier()
             cs.run(*self.groups())

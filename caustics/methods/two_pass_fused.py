@@ -766,10 +766,10 @@ class TwoPassFused(ComputePrepass):
         n2 = self.n * self.n
         if self.culled:
             nb2 = 16 * self.bounds_blocks ** 2
-            clear = [("map_clear", 0, 4 * n2)] if self.clears_empty_tiles else []
+            clear = self.map_clear_traffic() if self.clears_empty_tiles else []
             return [("bounds", 4 * n2, nb2)] + clear + [("fused", 4 * n2 + nb2, 4 * n2)]
         if self.scatter:
-            return ([("map_clear", 0, 4 * n2)] if self.clears_map else []) + [("fused", 4 * n2, 4 * n2)]
+            return (self.map_clear_traffic() if self.clears_map else []) + [("fused", 4 * n2, 4 * n2)]
         return super().traffic() + [("fused", 16 * n2, 4 * n2)]
 
     def gl_objects(self):
